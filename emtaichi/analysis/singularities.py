@@ -1,0 +1,489 @@
+"""Phase singularities, contour-intersection tips, classification and pairing (CONVENTIONS section 6).
+
+Arrays index ``[t, x, y]`` (2D) or ``[t, x, y, z]`` (3D, analysed per z-slice in the (x, y) plane),
+``indexing="ij"``: x is the first spatial axis. Coordinates are 1D arrays (metres or lambda_s), strictly
+increasing.
+
+Line-integral singularities (:func:`find_singularities`)
+--------------------------------------------------------
+For every 2 x 2 plaquette with corners ``(i, j), (i+1, j), (i+1, j+1), (i, j+1)`` (counter-clockwise in
+the (x, y) plane) the wrapped phase differences are summed; ``charge = round(sum / 2 pi)`` is +1, -1 or
+0. Charge +1 means the phase increases counter-clockwise. A plaquette with any corner amplitude below
+the noise floor, ``A < floor * max(A of that frame)`` or ``A <= abs_floor``, has an undefined phase and is
+masked: never reported (:func:`plaquette_charges` returns the mask, :func:`masked_counts` counts the
+masked plaquettes that would otherwise be singular). The position is the zero of the bilinear
+interpolant of ``exp(i phi)`` over the plaquette (a winding of +-1 of the corner phasors forces exactly one
+zero inside: along each edge the interpolant is a chord between two unit phasors less than pi apart, so
+the boundary curve winds once around the origin). For an exact linear vortex ``(x - x0) + i (y - y0)``
+it is exact; the plaquette centre (CONVENTIONS' position) is the fallback.
+
+Contour-intersection tips (:func:`find_tips`)
+---------------------------------------------
+The seed's second method: the intersection of the ``s = s_c`` contour (``s_c`` the mean of the frame's
+minimum and maximum) with the ``ds/dt = 0`` contour. In each lattice cell where both ``F = s - s_c`` and
+``G = -ds/dt`` change sign among the corners, the two bilinear interpolants are solved together (the
+complex bilinear ``F + i G = 0``, up to two roots per cell). The tip charge is the sign of the Jacobian
+of (F, G) in (x, y): for ``s = cos(phi)`` with phase ``phi`` it equals the Hilbert phase charge.
+
+Classification (:func:`classify`)
+---------------------------------
+The amplitude is normalised to [0, 1] per frame (``A / max A``). The seed's score is the sum of the four
+normalised corner amplitudes of the singular plaquette (paired when above ``threshold_seed``, default
+0.15). Its value scales with the grid spacing (the corners sit ~dx/sqrt(2) from a zero of A that grows
+linearly), so its threshold is tied to the grid. The resolution-independent score is the mean
+normalised amplitude on a circle of fixed physical radius ``radius`` around the singularity (bilinear
+interpolation, points outside the tissue dropped): it converges as dx -> 0.
+
+Pairing (:func:`pair`)
+----------------------
+A mechanical singularity is paired (ground truth) when an electrical one lies in the same frame (and
+z-slice) within ``distance`` (coordinate units). :func:`precision_recall` scores a classifier against it.
+
+Tables
+------
+Singularities and tips are numpy structured arrays with fields ``frame`` (int32), ``x``, ``y``
+(float64, coordinate units), ``z`` (3D only) and ``charge`` (int8); :func:`classify` adds ``paired``
+(bool, ground truth, False without electrical data), ``score`` (the seed's score), ``score_r`` (circle
+score), ``pred_seed`` and ``pred_r`` (bool: classified paired).
+
+This module uses numpy only (no taichi).
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["plaquette_charges", "find_singularities", "masked_counts", "find_tips", "normalise_amplitude",
+           "seed_score", "circle_score", "classify", "pair", "precision_recall", "counts_per_frame",
+           "sing_dtype", "DEFAULT_FLOOR"]
+
+#: Default relative amplitude noise floor. Corners of a paired singularity on the seed's 320 x 320
+#: grid sit at a few per cent of the frame's largest amplitude, so the floor must be well below the
+#: seed's classification threshold (0.15 for a sum of four corners): see docs/analysis.md.
+DEFAULT_FLOOR = 1e-3
+
+_TWO_PI = 2.0 * np.pi
+
+
+def sing_dtype(three_d: bool = False, extra=()):
+    fields = [("frame", np.int32), ("x", np.float64), ("y", np.float64)]
+    if three_d:
+        fields.append(("z", np.float64))
+    fields.append(("charge", np.int8))
+    fields.extend(extra)
+    return np.dtype(fields)
+
+
+def _wrap(d):
+    return (d + np.pi) % _TWO_PI - np.pi
+
+
+def _as_txy(arr, name):
+    """View [t, x, y] or [t, x, y, z] as [t*, x, y] with t* = (t, z) flattened; returns (view, nz)."""
+    a = np.asarray(arr)
+    if a.ndim == 3:
+        return a, None
+    if a.ndim == 4:
+        nt, nx, ny, nz = a.shape
+        return np.moveaxis(a, 3, 1).reshape(nt * nz, nx, ny), nz
+    raise ValueError(f"{name} must be indexed [t, x, y] or [t, x, y, z], got shape {a.shape}")
+
+
+def _frame_floor(amp_txy, nz, floor, abs_floor):
+    """Per-(t[, z]) threshold array of shape (t*, 1, 1): floor relative to the frame's (volume's) max."""
+    if nz is None:
+        mx = amp_txy.reshape(amp_txy.shape[0], -1).max(axis=1)
+    else:
+        mx = amp_txy.reshape(-1, nz, amp_txy.shape[1] * amp_txy.shape[2]).max(axis=(1, 2))
+        mx = np.repeat(mx, nz)
+    return np.maximum(floor * mx, abs_floor)[:, None, None]
+
+
+def _corner_ok(amp_txy, thr):
+    ok = (amp_txy >= thr) & (amp_txy > 0)
+    return ok[:, :-1, :-1] & ok[:, 1:, :-1] & ok[:, 1:, 1:] & ok[:, :-1, 1:]
+
+
+def plaquette_charges(phase, amplitude=None, floor=DEFAULT_FLOOR, abs_floor=0.0):
+    """Charge of every plaquette and its noise-floor mask.
+
+    Parameters
+    ----------
+    phase : ndarray [t, x, y] or [t, x, y, z], radians
+    amplitude : ndarray of the same shape, optional (None: nothing masked)
+    floor : float
+        Relative noise floor (fraction of the frame's largest amplitude), in [0, 1).
+    abs_floor : float
+        Absolute noise floor (units of the amplitude): corners with ``A <= abs_floor`` are masked.
+
+    Returns
+    -------
+    charge : int8 ndarray [t, x-1, y-1] (or [t, x-1, y-1, z]), 0 where masked
+    masked : bool ndarray of the same shape: the plaquette has a corner below the floor
+    """
+    if not (0.0 <= floor < 1.0):
+        raise ValueError(f"floor must be in [0, 1), got {floor}")
+    if abs_floor < 0:
+        raise ValueError(f"abs_floor must be >= 0, got {abs_floor}")
+    ph, nz = _as_txy(phase, "phase")
+    d1 = _wrap(ph[:, 1:, :-1] - ph[:, :-1, :-1])
+    d2 = _wrap(ph[:, 1:, 1:] - ph[:, 1:, :-1])
+    d3 = _wrap(ph[:, :-1, 1:] - ph[:, 1:, 1:])
+    d4 = _wrap(ph[:, :-1, :-1] - ph[:, :-1, 1:])
+    charge = np.rint((d1 + d2 + d3 + d4) / _TWO_PI).astype(np.int8)
+    if amplitude is not None:
+        amp, nz2 = _as_txy(amplitude, "amplitude")
+        if amp.shape != ph.shape:
+            raise ValueError(f"amplitude shape {np.shape(amplitude)} differs from phase shape {np.shape(phase)}")
+        thr = _frame_floor(amp, nz, floor, abs_floor)
+        masked = ~_corner_ok(amp, thr)
+    else:
+        masked = np.zeros(charge.shape, dtype=bool)
+    charge[masked] = 0
+    if nz is not None:
+        nt = charge.shape[0] // nz
+        charge = np.moveaxis(charge.reshape(nt, nz, *charge.shape[1:]), 1, 3)
+        masked = np.moveaxis(masked.reshape(nt, nz, *masked.shape[1:]), 1, 3)
+    return charge, masked
+
+
+def masked_counts(phase, amplitude, floor=DEFAULT_FLOOR, abs_floor=0.0):
+    """Number of masked plaquettes per frame whose phase winds (reported as masked, never as singular)."""
+    raw, _ = plaquette_charges(phase, None)
+    _, masked = plaquette_charges(phase, amplitude, floor, abs_floor)
+    axes = tuple(range(1, raw.ndim))
+    return ((raw != 0) & masked).sum(axis=axes)
+
+
+# ------------------------------------------------------------------------------------ bilinear roots
+def _bilinear_roots(z00, z10, z01, z11):
+    """Roots (u, v) in [0, 1]^2 of the complex bilinear interpolant of four corner values.
+
+    ``z(u, v) = a + b u + c v + d u v``. Returns ``(u, v, ok)`` with shape (N, 2): up to two roots per
+    cell, ``ok`` marking the valid ones.
+    """
+    a = z00
+    b = z10 - z00
+    c = z01 - z00
+    d = z11 - z10 - z01 + z00
+    A2 = np.imag(c * np.conj(d))
+    A1 = np.imag(a * np.conj(d) + c * np.conj(b))
+    A0 = np.imag(a * np.conj(b))
+    scale = np.maximum.reduce([np.abs(z00), np.abs(z10), np.abs(z01), np.abs(z11)])
+    scale = np.where(scale > 0, scale, 1.0)
+    n = a.shape[0]
+    vs = np.full((n, 2), np.nan)
+    quad = np.abs(A2) > 1e-12 * scale ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        disc = A1 ** 2 - 4 * A2 * A0
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        # numerically stable quadratic roots
+        qq = -0.5 * (A1 + np.copysign(sq, A1))
+        r1 = qq / A2
+        r2 = A0 / qq
+        lin = -A0 / A1
+        vs[:, 0] = np.where(quad, r1, lin)
+        vs[:, 1] = np.where(quad, r2, np.nan)
+        bb = b[:, None] + d[:, None] * vs
+        aa = a[:, None] + c[:, None] * vs
+        us = -np.real(aa * np.conj(bb)) / np.abs(bb) ** 2
+        eps = 1e-9
+        ok = np.isfinite(us) & np.isfinite(vs) & (us >= -eps) & (us <= 1 + eps) & (vs >= -eps) & (vs <= 1 + eps)
+        zres = a[:, None] + b[:, None] * us + c[:, None] * vs + d[:, None] * us * vs
+        ok &= np.abs(zres) <= 1e-6 * scale[:, None]
+    # drop a duplicate second root
+    dup = ok[:, 0] & ok[:, 1] & (np.abs(us[:, 0] - us[:, 1]) < 1e-9) & (np.abs(vs[:, 0] - vs[:, 1]) < 1e-9)
+    ok[dup, 1] = False
+    return np.clip(us, 0, 1), np.clip(vs, 0, 1), ok
+
+
+def _coords(coords, nx, ny):
+    if coords is None:
+        return np.arange(nx, dtype=np.float64), np.arange(ny, dtype=np.float64)
+    if len(coords) < 2:
+        raise ValueError("coords must be (x, y) or (x, y, z) 1D arrays")
+    xs = np.asarray(coords[0], dtype=np.float64)
+    ys = np.asarray(coords[1], dtype=np.float64)
+    if xs.shape != (nx,) or ys.shape != (ny,):
+        raise ValueError(f"coords lengths ({xs.size}, {ys.size}) do not match the grid ({nx}, {ny})")
+    if np.any(np.diff(xs) <= 0) or np.any(np.diff(ys) <= 0):
+        raise ValueError("coords must be strictly increasing")
+    return xs, ys
+
+
+def _zcoords(coords, nz):
+    if nz is None:
+        return None
+    if coords is not None and len(coords) >= 3 and coords[2] is not None:
+        zs = np.asarray(coords[2], dtype=np.float64)
+        if zs.shape != (nz,):
+            raise ValueError(f"z coordinates length {zs.size} does not match nz={nz}")
+        return zs
+    return np.arange(nz, dtype=np.float64)
+
+
+def _table(tstar, i, j, u, v, charge, xs, ys, nz, zs):
+    three_d = nz is not None
+    out = np.zeros(tstar.size, dtype=sing_dtype(three_d))
+    if three_d:
+        out["frame"] = tstar // nz
+        out["z"] = zs[tstar % nz]
+    else:
+        out["frame"] = tstar
+    out["x"] = xs[i] + u * (xs[i + 1] - xs[i])
+    out["y"] = ys[j] + v * (ys[j + 1] - ys[j])
+    out["charge"] = charge
+    if three_d:
+        out = out[np.lexsort((out["x"], out["y"], out["z"], out["frame"]))]
+    return out
+
+
+def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, abs_floor=0.0):
+    """Line-integral phase singularities with charge and sub-plaquette position.
+
+    Parameters
+    ----------
+    phase : ndarray [t, x, y] or [t, x, y, z], radians
+    amplitude : ndarray of the same shape, optional: plaquettes with a corner below the floor are masked
+    coords : (x, y) or (x, y, z) 1D coordinate arrays (default: indices)
+    floor : float
+        Relative amplitude noise floor (fraction of the frame's largest amplitude); default
+        :data:`DEFAULT_FLOOR`.
+    abs_floor : float
+        Absolute amplitude floor (amplitude units).
+
+    Returns
+    -------
+    structured ndarray with fields frame, x, y, (z), charge; sorted by frame.
+    """
+    charge, _ = plaquette_charges(phase, amplitude, floor, abs_floor)
+    ph, nz = _as_txy(phase, "phase")
+    xs, ys = _coords(coords, ph.shape[1], ph.shape[2])
+    zs = _zcoords(coords, nz)
+    ch, _ = _as_txy(charge, "charge")
+    tstar, i, j = np.nonzero(ch)
+    e = np.exp(1j * ph[tstar[:, None], i[:, None] + np.array([0, 1, 0, 1]), j[:, None] + np.array([0, 0, 1, 1])])
+    us, vs, ok = _bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
+    # one root expected; choose the valid root nearest the centre, else the centre
+    dist = np.where(ok, (us - 0.5) ** 2 + (vs - 0.5) ** 2, np.inf)
+    k = np.argmin(dist, axis=1) if dist.size else np.zeros(0, dtype=int)
+    rows = np.arange(tstar.size)
+    has = np.isfinite(dist[rows, k]) if dist.size else np.zeros(0, dtype=bool)
+    u = np.where(has, us[rows, k] if us.size else 0.5, 0.5)
+    v = np.where(has, vs[rows, k] if vs.size else 0.5, 0.5)
+    if np.any(~has):
+        log.debug("%d singular plaquettes without an interior zero: centre used", int((~has).sum()))
+    return _table(tstar, i, j, u, v, ch[tstar, i, j], xs, ys, nz, zs)
+
+
+def find_tips(signal, coords=None, times=None, amplitude=None, floor=DEFAULT_FLOOR, abs_floor=0.0):
+    """Contour-intersection tips: ``s = s_c`` meets ``ds/dt = 0``, solved inside each cell.
+
+    Parameters
+    ----------
+    signal : ndarray [t, x, y] or [t, x, y, z] (raw, no mean subtraction needed)
+    coords : (x, y) or (x, y, z) coordinate arrays
+    times : (T,) sample times for ds/dt (default: frame index); a central difference inside,
+        one-sided second order at the ends (numpy.gradient)
+    amplitude : optional Hilbert amplitude of the same shape: cells with a corner below the floor are
+        masked, as for :func:`find_singularities`
+    floor, abs_floor : noise floors as in :func:`find_singularities`
+
+    Returns
+    -------
+    structured ndarray (frame, x, y, (z), charge); ``s_c`` is per frame (and per z-slice in 3D).
+    """
+    s = np.asarray(signal, dtype=np.float64)
+    if s.shape[0] < 3:
+        raise ValueError(f"find_tips needs at least 3 frames, got {s.shape[0]}")
+    t = np.arange(s.shape[0], dtype=np.float64) if times is None else np.asarray(times, dtype=np.float64)
+    dsdt = np.gradient(s, t, axis=0)
+    st, nz = _as_txy(s, "signal")
+    gt, _ = _as_txy(dsdt, "signal")
+    xs, ys = _coords(coords, st.shape[1], st.shape[2])
+    zs = _zcoords(coords, nz)
+    flat = st.reshape(st.shape[0], -1)
+    sc = 0.5 * (flat.min(axis=1) + flat.max(axis=1))
+    F = st - sc[:, None, None]
+    G = -gt
+    # normalise G so the two interpolants have comparable magnitude (roots are scale invariant per
+    # component, but the residual test is not)
+    gs = np.abs(G).reshape(G.shape[0], -1).max(axis=1)
+    fs = np.abs(F).reshape(F.shape[0], -1).max(axis=1)
+    G = G * np.where(gs > 0, fs / np.where(gs > 0, gs, 1), 1.0)[:, None, None]
+
+    def sign_change(a):
+        c = np.stack([a[:, :-1, :-1], a[:, 1:, :-1], a[:, :-1, 1:], a[:, 1:, 1:]])
+        return (c.min(axis=0) <= 0) & (c.max(axis=0) >= 0) & (c.min(axis=0) < c.max(axis=0))
+
+    cand = sign_change(F) & sign_change(G)
+    if amplitude is not None:
+        amp, _ = _as_txy(amplitude, "amplitude")
+        cand &= _corner_ok(amp, _frame_floor(amp, nz, floor, abs_floor))
+    tstar, i, j = np.nonzero(cand)
+    z = F + 1j * G
+    z00, z10 = z[tstar, i, j], z[tstar, i + 1, j]
+    z01, z11 = z[tstar, i, j + 1], z[tstar, i + 1, j + 1]
+    us, vs, ok = _bilinear_roots(z00, z10, z01, z11)
+    # Jacobian sign at each root: Im(conj(dz/du) dz/dv)
+    b = z10 - z00
+    c = z01 - z00
+    d = z11 - z10 - z01 + z00
+    zu = b[:, None] + d[:, None] * vs
+    zv = c[:, None] + d[:, None] * us
+    jac = np.imag(np.conj(zu) * zv)
+    ok &= jac != 0
+    rr, kk = np.nonzero(ok)
+    return _table(tstar[rr], i[rr], j[rr], us[rr, kk], vs[rr, kk], np.sign(jac[rr, kk]).astype(np.int8),
+                  xs, ys, nz, zs)
+
+
+# ------------------------------------------------------------------------------------ classification
+def normalise_amplitude(amplitude):
+    """Amplitude divided by its largest value in each frame (whole volume in 3D): values in [0, 1]."""
+    a = np.asarray(amplitude, dtype=np.float64)
+    mx = a.reshape(a.shape[0], -1).max(axis=1)
+    mx = np.where(mx > 0, mx, 1.0)
+    return a / mx.reshape((-1,) + (1,) * (a.ndim - 1))
+
+
+def _locate(vals, grid):
+    """Cell index and fraction of positions in a strictly increasing 1D grid (clipped to the grid)."""
+    i = np.clip(np.searchsorted(grid, vals, side="right") - 1, 0, grid.size - 2)
+    f = (vals - grid[i]) / (grid[i + 1] - grid[i])
+    return i, f
+
+
+def _zindex(sing, zs):
+    return np.clip(np.searchsorted(zs, sing["z"] - 1e-9 * (abs(zs[-1]) + 1)), 0, zs.size - 1)
+
+
+def seed_score(sing, amp_norm, coords):
+    """The seed's score: sum of the four normalised corner amplitudes of each singularity's plaquette."""
+    a = np.asarray(amp_norm)
+    xs, ys = _coords(coords, a.shape[1], a.shape[2])
+    i, _ = _locate(sing["x"], xs)
+    j, _ = _locate(sing["y"], ys)
+    f = sing["frame"]
+    if a.ndim == 4:
+        k = _zindex(sing, _zcoords(coords, a.shape[3]))
+        return a[f, i, j, k] + a[f, i + 1, j, k] + a[f, i + 1, j + 1, k] + a[f, i, j + 1, k]
+    return a[f, i, j] + a[f, i + 1, j] + a[f, i + 1, j + 1] + a[f, i, j + 1]
+
+
+def _interp(a, f, x, y, xs, ys, k=None):
+    i, fx = _locate(x, xs)
+    j, fy = _locate(y, ys)
+    if k is None:
+        g = lambda ii, jj: a[f, ii, jj]  # noqa: E731
+    else:
+        g = lambda ii, jj: a[f, ii, jj, k]  # noqa: E731
+    return ((1 - fx) * (1 - fy) * g(i, j) + fx * (1 - fy) * g(i + 1, j)
+            + (1 - fx) * fy * g(i, j + 1) + fx * fy * g(i + 1, j + 1))
+
+
+def circle_score(sing, amp_norm, coords, radius, n_points=32):
+    """Mean normalised amplitude on a circle of physical radius ``radius`` around each singularity.
+
+    Points of the circle outside the tissue are dropped; NaN when none is inside.
+    """
+    if not radius > 0:
+        raise ValueError(f"radius must be > 0 (coordinate units), got {radius}")
+    a = np.asarray(amp_norm)
+    xs, ys = _coords(coords, a.shape[1], a.shape[2])
+    ang = np.linspace(0, 2 * np.pi, n_points, endpoint=False)
+    px = sing["x"][:, None] + radius * np.cos(ang)[None, :]
+    py = sing["y"][:, None] + radius * np.sin(ang)[None, :]
+    inside = (px >= xs[0]) & (px <= xs[-1]) & (py >= ys[0]) & (py <= ys[-1])
+    f = np.broadcast_to(sing["frame"][:, None], px.shape)
+    k = None
+    if a.ndim == 4:
+        k = np.broadcast_to(_zindex(sing, _zcoords(coords, a.shape[3]))[:, None], px.shape)
+    vals = _interp(a, f, px, py, xs, ys, k)
+    vals = np.where(inside, vals, 0.0)
+    cnt = inside.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, vals.sum(axis=1) / cnt, np.nan)
+
+
+def pair(mech, elec, distance):
+    """Ground truth: True where an electrical singularity lies within ``distance`` in the same frame
+    (and the same z-slice in 3D)."""
+    if not distance > 0:
+        raise ValueError(f"pairing distance must be > 0 (coordinate units), got {distance}")
+    out = np.zeros(mech.size, dtype=bool)
+    if elec is None or elec.size == 0 or mech.size == 0:
+        return out
+    three_d = "z" in mech.dtype.names
+    for f in np.unique(mech["frame"]):
+        mi = np.nonzero(mech["frame"] == f)[0]
+        ei = np.nonzero(elec["frame"] == f)[0]
+        if ei.size == 0:
+            continue
+        dx = mech["x"][mi, None] - elec["x"][None, ei]
+        dy = mech["y"][mi, None] - elec["y"][None, ei]
+        d2 = dx * dx + dy * dy
+        if three_d:
+            d2 = np.where(np.isclose(mech["z"][mi, None], elec["z"][None, ei]), d2, np.inf)
+        out[mi] = (d2 <= distance * distance).any(axis=1)
+    return out
+
+
+def classify(mech, amplitude, coords, radius, elec=None, distance=None, threshold_seed=0.15,
+             threshold_r=None):
+    """Scores, predicted classes and (with ``elec``) ground-truth pairing of mechanical singularities.
+
+    Parameters
+    ----------
+    mech : singularity table from :func:`find_singularities`
+    amplitude : the Hilbert amplitude the singularities came from ([t, x, y] or [t, x, y, z])
+    coords : coordinate arrays
+    radius : circle radius of the resolution-independent score (coordinate units)
+    elec : electrical singularity table (or None)
+    distance : pairing distance (coordinate units); required with ``elec``
+    threshold_seed : threshold on the seed's 4-corner score (default 0.15, the seed's)
+    threshold_r : threshold on the circle score (default: ``threshold_seed / 4``, the same mean
+        normalised amplitude per sample point)
+
+    Returns
+    -------
+    structured ndarray: the columns of ``mech`` plus paired, score, score_r, pred_seed, pred_r.
+    """
+    threshold_r = threshold_seed / 4.0 if threshold_r is None else threshold_r
+    an = normalise_amplitude(amplitude)
+    extra = [("paired", np.bool_), ("score", np.float64), ("score_r", np.float64),
+             ("pred_seed", np.bool_), ("pred_r", np.bool_)]
+    out = np.zeros(mech.size, dtype=np.dtype(mech.dtype.descr + extra))
+    for name in mech.dtype.names:
+        out[name] = mech[name]
+    if mech.size:
+        out["score"] = seed_score(mech, an, coords)
+        out["score_r"] = circle_score(mech, an, coords, radius)
+        out["pred_seed"] = out["score"] > threshold_seed
+        out["pred_r"] = out["score_r"] > threshold_r
+    if elec is not None:
+        if distance is None:
+            raise ValueError("classify: a pairing distance is needed with electrical singularities")
+        out["paired"] = pair(mech, elec, distance)
+    return out
+
+
+def precision_recall(predicted, truth):
+    """Precision and recall of ``predicted`` (paired) against ``truth`` (paired); NaN when undefined."""
+    p = np.asarray(predicted, dtype=bool)
+    t = np.asarray(truth, dtype=bool)
+    tp = int((p & t).sum())
+    fp = int((p & ~t).sum())
+    fn = int((~p & t).sum())
+    prec = tp / (tp + fp) if tp + fp else float("nan")
+    rec = tp / (tp + fn) if tp + fn else float("nan")
+    return {"precision": prec, "recall": rec, "tp": tp, "fp": fp, "fn": fn,
+            "tn": int((~p & ~t).sum())}
+
+
+def counts_per_frame(table, n_frames):
+    """Number of rows per frame, shape (n_frames,)."""
+    return np.bincount(np.asarray(table["frame"], dtype=np.int64), minlength=n_frames)[:n_frames]

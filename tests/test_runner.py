@@ -1,0 +1,179 @@
+"""The scene runner: options, validation before writing, records kept on failure and on signals."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from emtaichi.config import Config, ConfigError, dataclass, param
+from emtaichi.scene import Scene
+
+SCENE_SOURCE = textwrap.dedent('''
+    """A tiny scene for the runner tests: a decaying exponential sampled on a cadence."""
+    import time
+    from dataclasses import dataclass
+    import numpy as np
+    from emtaichi.config import Config, param
+    from emtaichi.scene import Scene
+
+    @dataclass(frozen=True)
+    class Params(Config):
+        cells: int = param(16, "cells per side", ge=8)
+        rate: float = param(2.0, "decay rate", unit="1/s", gt=0.0)
+        frames: int = param(5, "frames", ge=1)
+        sleep: float = param(0.0, "wall seconds per frame", unit="s", ge=0.0)
+        fail_at: int = param(-1, "raise at this frame (-1: never)", ge=-1)
+
+    def run(ctx):
+        p = ctx.params
+        x = np.linspace(0, 1, p.cells)
+        ctx.record.set_grid(x=x, y=x, units="m")
+        ctx.record.add_field("U", (p.cells, p.cells), units="1", description="exp(-rate t)")
+        prog = ctx.progress(total=p.frames - 1, unit="frames")
+        for i in range(p.frames):
+            if i == p.fail_at:
+                raise RuntimeError("planned failure")
+            t = 0.1 * i
+            ctx.frame(t, U=np.full((p.cells, p.cells), np.exp(-p.rate * t)))
+            prog.update(i)
+            time.sleep(p.sleep)
+        prog.close()
+        ctx.summary["final"] = float(np.exp(-p.rate * 0.1 * (p.frames - 1)))
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots()
+        ax.plot(x, x)
+        ctx.save_figure(fig)
+
+    scene = Scene("tiny", Params, run, quick={"cells": 8, "frames": 3}, doc="runner test scene")
+
+    if __name__ == "__main__":
+        scene.main()
+''')
+
+
+@pytest.fixture
+def scene_file(tmp_path):
+    d = tmp_path / "scenes"
+    d.mkdir()
+    path = d / "tiny.py"
+    path.write_text(SCENE_SOURCE)
+    return path
+
+
+def _run(args, cwd, **kw):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, env=env,
+                          timeout=120, **kw)
+
+
+def test_script_writes_record_summary_and_figure(scene_file, tmp_path):
+    out = tmp_path / "out"
+    r = _run([str(scene_file), "--quick", "--out", str(out), "--set", "rate=1", "--no-rerun"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out / "tiny.h5") as f:
+        assert f.attrs["complete"] and f.attrs["scene"] == "tiny"
+        cfg = json.loads(f.attrs["config"])
+        assert cfg["cells"] == 8 and cfg["rate"] == 1.0 and cfg["quick"] is True
+        assert f["fields/U"].shape == (3, 8, 8)
+        np.testing.assert_allclose(f["fields/U"][2, 0, 0], np.exp(-0.2), rtol=1e-6)
+    summary = json.loads((out / "tiny.json").read_text())
+    assert summary["complete"] is True and summary["final"] == pytest.approx(np.exp(-0.2))
+    assert (out / "tiny.png").stat().st_size > 0
+
+
+def test_help_lists_every_parameter_with_default_and_unit(scene_file, tmp_path):
+    r = _run([str(scene_file), "--help"], tmp_path)
+    assert r.returncode == 0
+    for name in ("cells", "rate", "frames", "sleep", "fail_at"):
+        assert name in r.stdout
+    assert "1/s" in r.stdout and "--quick" in r.stdout
+
+
+@pytest.mark.parametrize("setting,message", [
+    ("cells=3", "tiny: cells must be an integer >= 8, got 3"),
+    ("rate=nan", "tiny: rate must be a number > 0 (finite), got nan"),
+    ("speed=2", "tiny: unknown parameter 'speed'"),
+])
+def test_bad_input_exits_nonzero_and_writes_nothing(scene_file, tmp_path, setting, message):
+    out = tmp_path / "out"
+    r = _run([str(scene_file), "--out", str(out), "--set", setting], tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_failure_keeps_readable_incomplete_record(scene_file, tmp_path):
+    out = tmp_path / "out"
+    r = _run([str(scene_file), "--out", str(out), "--set", "fail_at=3", "--set", "frames=6"], tmp_path)
+    assert r.returncode != 0 and "planned failure" in r.stderr
+    with h5py.File(out / "tiny.h5") as f:
+        assert not f.attrs["complete"]
+        assert f["fields/U"].shape[0] == 3
+    summary = json.loads((out / "tiny.json").read_text())
+    assert summary["complete"] is False and "planned failure" in summary["error"]
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_closes_record_cleanly(scene_file, tmp_path, sig, code):
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, str(scene_file), "--out", str(out), "--set", "frames=1000",
+                             "--set", "sleep=0.05"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "tiny.h5").exists():
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    with h5py.File(out / "tiny.h5") as f:
+        assert not f.attrs["complete"]
+        n = f["fields/U"].shape[0]
+        assert 1 <= n < 1000 and f["time"].shape[0] == n
+    assert json.loads((out / "tiny.json").read_text())["complete"] is False
+
+
+def test_cli_run_list_info(scene_file, tmp_path):
+    env = dict(os.environ, EMTAICHI_SCENES=str(scene_file.parent))
+    out = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-m", "emtaichi", "run", "tiny", "--quick", "--out", str(out)],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "emtaichi", "list"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "tiny" in r.stdout and "runner test scene" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "emtaichi", "info", str(out / "tiny.h5")], cwd=tmp_path,
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "fields/U: shape (3, 8, 8)" in r.stdout and "complete=True" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "emtaichi", "run", "nosuch"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "scene must be one of" in r.stderr and "tiny" in r.stderr
+
+
+def test_execute_in_process(tmp_path):
+    @dataclass(frozen=True)
+    class Q(Config):
+        n: int = param(4, "n", ge=1)
+
+    seen = []
+
+    def run(ctx):
+        seen.append(ctx.params.n)
+        ctx.summary["n2"] = ctx.params.n ** 2
+
+    s = Scene("inproc", Q, run, quick={"n": 2})
+    res = s.execute(tmp_path, quick=True, overrides={"n": "3"}, rerun=False)
+    assert seen == [3] and res.summary == {"n2": 9}
+    assert json.loads(res.json.read_text())["n2"] == 9
+    assert not res.h5.exists()  # the scene never touched the record, so none was written
+    with pytest.raises(ConfigError):
+        s.execute(tmp_path, overrides={"n": "0"})

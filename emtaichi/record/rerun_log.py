@@ -1,0 +1,335 @@
+"""Streaming rerun recording of a running scene (``NAME.rrd``), for review while it runs and after.
+
+The :class:`RerunRecorder` is an :class:`emtaichi.scene.Observer`: the runner creates one for every
+scene (unless ``--no-rerun``) and shows it each frame and each finished analysis window. It writes to a
+file sink only (no viewer is started); open the file with ``rerun fields/NAME.rrd``.
+
+Entity paths (all on the ``sim_time`` timeline, seconds, or periods T for the dimensionless 2D scenes,
+and on the ``frame`` sequence timeline):
+
+- ``/fields/NAME``: every scalar field of a frame (``Ta``, ``strain``, ``U``, ...), colour-mapped RGB
+  image (``viridis``; the colour range is the field's running min/max so frames stay comparable). The
+  image's columns are x, its rows y with y increasing upwards; a 3D field ``[x, y, z]`` is shown by its
+  top layer (``z = -1``).
+- ``/analysis/KIND/phase``: phase map (``twilight``, cyclic, -pi..pi), ``KIND`` is ``mech`` or ``elec``.
+- ``/analysis/KIND/amplitude``: amplitude normalised to [0, 1] per frame (``magma``).
+- ``/analysis/KIND/singularities``: points in the image's pixel coordinates, coloured by class and
+  charge (see :data:`CLASS_COLORS`), labelled ``+1 paired`` etc.
+- ``/analysis/KIND/tips``: contour-intersection tips (points, smaller, white/black by charge).
+- ``/analysis/KIND/count``: number of singularities in the frame (scalar).
+
+Analysis entities are logged when an analysis window is complete: either when the scene hands one to
+the runner (``ctx.analysis(kind, times, phase=..., amplitude=..., singularities=..., tips=...)``) or,
+when :meth:`RerunRecorder.stream_analysis` is enabled, from the recorder's own windowed Hilbert analysis
+of a field (:class:`emtaichi.analysis.phase.StreamingHilbert`), so a long run can be reviewed while it runs.
+
+The recording is flushed every ``flush_every_s`` seconds of wall time and closed (flushed and
+disconnected) by :meth:`close`, which the runner calls on normal exit, after an exception and after
+SIGINT/SIGTERM (the runner turns SIGTERM into an exception); an ``atexit`` hook closes a recorder that
+was never closed.
+"""
+from __future__ import annotations
+
+import atexit
+import logging
+import time
+import weakref
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+try:  # the runner's observer base class (absent only if the runner is not importable)
+    from emtaichi.scene import Observer as _Observer
+except Exception:  # pragma: no cover
+    _Observer = object
+
+__all__ = ["RerunRecorder", "CLASS_COLORS", "colormap_image"]
+
+#: RGB colour of a singularity point by (class, charge): class "paired"/"unpaired" from the classifier
+#: column ``pred_r`` (or ``paired`` ground truth when no prediction), "unclassified" otherwise.
+CLASS_COLORS = {
+    ("paired", 1): (40, 110, 255), ("paired", -1): (0, 210, 255),
+    ("unpaired", 1): (255, 40, 40), ("unpaired", -1): (255, 170, 0),
+    ("unclassified", 1): (255, 255, 255), ("unclassified", -1): (20, 20, 20),
+}
+
+_LUT_CACHE: dict[str, np.ndarray] = {}
+
+
+def _lut(name: str) -> np.ndarray:
+    if name not in _LUT_CACHE:
+        import matplotlib
+
+        cmap = matplotlib.colormaps[name]
+        _LUT_CACHE[name] = (cmap(np.linspace(0, 1, 256))[:, :3] * 255).astype(np.uint8)
+    return _LUT_CACHE[name]
+
+
+def colormap_image(arr2d: np.ndarray, vmin: float, vmax: float, cmap: str = "viridis") -> np.ndarray:
+    """``arr[x, y]`` -> RGB uint8 image ``[row, col, 3]`` with columns x and rows y (y up)."""
+    a = np.asarray(arr2d, dtype=np.float64)
+    span = vmax - vmin if vmax > vmin else 1.0
+    idx = np.clip(((a - vmin) / span * 255.0), 0, 255)
+    idx = np.nan_to_num(idx, nan=0.0).astype(np.uint8)
+    return _lut(cmap)[idx.T[::-1]]
+
+
+def _classes(table) -> list[str]:
+    names = table.dtype.names or ()
+    if "pred_r" in names:
+        return ["paired" if p else "unpaired" for p in table["pred_r"]]
+    if "paired" in names:
+        return ["paired" if p else "unpaired" for p in table["paired"]]
+    return ["unclassified"] * table.size
+
+
+class RerunRecorder(_Observer):
+    """Observer streaming a scene to ``path`` (a ``.rrd`` file).
+
+    Parameters
+    ----------
+    path : path-like
+        Output ``.rrd`` file (replaced if it exists).
+    name : str
+        Application id of the recording (the scene name).
+    every : int
+        Log every ``every``-th frame's fields (the analysis of every frame is logged).
+    coords : callable or mapping, optional
+        ``{"x": xs, "y": ys}`` or a callable returning it (evaluated at the first frame), used to place
+        singularity points on the images; default: indices.
+    flush_every_s : float
+        Wall-clock seconds between flushes.
+    """
+
+    def __init__(self, path, name: str = "emtaichi", every: int = 1, coords=None,
+                 flush_every_s: float = 2.0) -> None:
+        import rerun as rr
+
+        if int(every) < 1:
+            raise ValueError(f"every must be an integer >= 1, got {every}")
+        self._rr = rr
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.every = int(every)
+        self.flush_every_s = float(flush_every_s)
+        self._coords_src = coords
+        self._coords = None
+        self.stream = rr.RecordingStream(name)
+        self.stream.save(str(self.path))
+        self._closed = False
+        self._n = 0                  # frames seen
+        self._times: list[float] = []
+        self._ranges: dict[str, tuple[float, float]] = {}
+        self._last_flush = time.monotonic()
+        self._streams: dict[str, dict] = {}
+        self.frames_logged = 0
+        self.analysis_frames_logged: dict[str, int] = {}
+        ref = weakref.ref(self)
+        self._atexit = lambda: (ref() is not None and ref().close(False))
+        atexit.register(self._atexit)
+
+    @classmethod
+    def for_context(cls, ctx) -> "RerunRecorder":
+        """The recorder the runner attaches to a scene: ``ctx.rrd_path``, grid from the record."""
+        def coords():
+            rec = getattr(ctx, "_record", None)
+            if rec is None or "grid" not in rec.file:
+                return None
+            g = rec.file["grid"]
+            return {k: np.asarray(g[k]) for k in g}
+        return cls(ctx.rrd_path, name=ctx.scene.name, coords=coords)
+
+    # -- helpers ------------------------------------------------------------------------------------
+    def _grid(self):
+        if self._coords is None and self._coords_src is not None:
+            c = self._coords_src() if callable(self._coords_src) else self._coords_src
+            if c is not None and "x" in c and "y" in c:
+                self._coords = {k: np.asarray(v, dtype=np.float64) for k, v in c.items()}
+        return self._coords
+
+    def _set_time(self, frame: int, t: float) -> None:
+        self.stream.set_time("frame", sequence=int(frame))
+        self.stream.set_time("sim_time", duration=float(t))
+
+    def _pixels(self, x, y, nx, ny):
+        g = self._grid()
+        if g is None or g["x"].size != nx or g["y"].size != ny:
+            xs, ys = np.arange(nx, dtype=float), np.arange(ny, dtype=float)
+        else:
+            xs, ys = g["x"], g["y"]
+        col = np.interp(x, xs, np.arange(nx)) + 0.5
+        row = (ny - 1 - np.interp(y, ys, np.arange(ny))) + 0.5
+        return np.stack([col, row], axis=-1)
+
+    def _maybe_flush(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_flush >= self.flush_every_s:
+            self.stream.flush(timeout_sec=10.0)
+            self._last_flush = now
+
+    @staticmethod
+    def _plane(a: np.ndarray) -> np.ndarray | None:
+        a = np.asarray(a)
+        if a.ndim == 2:
+            return a
+        if a.ndim == 3:
+            return a[..., -1]
+        return None
+
+    # -- observer protocol ----------------------------------------------------------------------------
+    def on_frame(self, t: float, fields: Mapping[str, np.ndarray]) -> None:
+        if self._closed:
+            return
+        frame = self._n
+        self._n += 1
+        self._times.append(float(t))
+        rr = self._rr
+        if frame % self.every == 0:
+            self._set_time(frame, t)
+            for name, arr in fields.items():
+                plane = self._plane(arr)
+                if plane is None:
+                    continue
+                lo, hi = float(np.nanmin(plane)), float(np.nanmax(plane))
+                if name in self._ranges:
+                    lo, hi = min(lo, self._ranges[name][0]), max(hi, self._ranges[name][1])
+                self._ranges[name] = (lo, hi)
+                self.stream.log(f"fields/{name}", rr.Image(colormap_image(plane, lo, hi, "viridis")))
+            self.frames_logged += 1
+        for kind, st in self._streams.items():
+            if st["field"] in fields:
+                for res in st["hilbert"].push(np.asarray(fields[st["field"]])):
+                    self._stream_result(kind, st, res)
+        self._maybe_flush()
+
+    def on_analysis(self, kind: str, times: np.ndarray, data: Mapping[str, Any]) -> None:
+        """Log a finished analysis window.
+
+        ``data`` may hold ``phase`` and ``amplitude`` (``[t, x, y]``, or ``[t, x, y, z]``: top layer
+        shown), ``singularities`` and ``tips`` (tables with ``frame`` counted from the start of
+        ``times``, i.e. row ``frame`` belongs to ``times[frame]``), and ``first_frame`` (index of
+        ``times[0]`` in the whole run, default: looked up from the frame times seen so far).
+        """
+        if self._closed:
+            return
+        times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        first = data.get("first_frame")
+        if first is None:
+            first = self._frame_of(times[0]) if times.size else 0
+        phase, amp = data.get("phase"), data.get("amplitude")
+        sings, tips = data.get("singularities"), data.get("tips")
+        shape = None
+        for a in (phase, amp):
+            if a is not None:
+                shape = np.shape(a)[1:3]
+        if shape is None:
+            g = self._grid()
+            shape = (g["x"].size, g["y"].size) if g is not None else (1, 1)
+        rr = self._rr
+        for k, t in enumerate(times):
+            self._set_time(first + k, t)
+            if phase is not None:
+                self.stream.log(f"analysis/{kind}/phase",
+                                rr.Image(colormap_image(self._plane(phase[k]), -np.pi, np.pi, "twilight")))
+            if amp is not None:
+                a = self._plane(amp[k])
+                mx = float(np.nanmax(a)) if a.size else 1.0
+                self.stream.log(f"analysis/{kind}/amplitude",
+                                rr.Image(colormap_image(a, 0.0, mx if mx > 0 else 1.0, "magma")))
+            for table, ent, radius in ((sings, "singularities", 3.0), (tips, "tips", 1.5)):
+                if table is None:
+                    continue
+                rows = table[table["frame"] == k]
+                if "z" in (rows.dtype.names or ()) and rows.size:
+                    rows = rows[rows["z"] == rows["z"].max()]
+                pos = self._pixels(rows["x"], rows["y"], *shape) if rows.size else np.zeros((0, 2))
+                if ent == "singularities":
+                    cls = _classes(rows)
+                    colors = [CLASS_COLORS[(c, int(q))] for c, q in zip(cls, rows["charge"])]
+                    labels = [f"{int(q):+d} {c}" for c, q in zip(cls, rows["charge"])]
+                    self.stream.log(f"analysis/{kind}/count", rr.Scalars(float(rows.size)))
+                else:
+                    colors = [CLASS_COLORS[("unclassified", int(q))] for q in rows["charge"]]
+                    labels = [f"{int(q):+d} tip" for q in rows["charge"]]
+                self.stream.log(f"analysis/{kind}/{ent}",
+                                rr.Points2D(pos, radii=radius, colors=colors, labels=labels))
+        self.analysis_frames_logged[kind] = self.analysis_frames_logged.get(kind, 0) + times.size
+        self._maybe_flush(force=True)
+
+    def _frame_of(self, t: float) -> int:
+        if not self._times:
+            return 0
+        return int(np.argmin(np.abs(np.asarray(self._times) - t)))
+
+    # -- own streaming analysis -------------------------------------------------------------------
+    def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
+                        floor: float | None = None) -> None:
+        """Analyse ``field`` window by window as frames arrive and log phase, amplitude and
+        singularities of each window as soon as it is complete (and the tail at :meth:`close`)."""
+        from emtaichi.analysis.phase import StreamingHilbert
+        from emtaichi.analysis.singularities import DEFAULT_FLOOR
+
+        self._streams[kind] = {"field": field, "hilbert": StreamingHilbert(window, hop),
+                               "floor": DEFAULT_FLOOR if floor is None else floor}
+
+    def _stream_result(self, kind, st, res) -> None:
+        from emtaichi.analysis.singularities import find_singularities
+
+        g = self._grid()
+        coords = None
+        ph = res.phase
+        if g is not None and g["x"].size == ph.shape[1] and g["y"].size == ph.shape[2]:
+            coords = (g["x"], g["y"]) + ((g["z"],) if ph.ndim == 4 and "z" in g else ())
+        if ph.ndim == 4 and coords is not None and len(coords) == 2:
+            coords = coords + (np.arange(ph.shape[3], dtype=float),)
+        sing = find_singularities(ph, res.amplitude, coords=coords, floor=st["floor"])
+        self.on_analysis(kind, np.asarray(self._times[res.lo:res.hi]),
+                         {"phase": ph, "amplitude": res.amplitude, "singularities": sing,
+                          "first_frame": res.lo})
+
+    # -- end ----------------------------------------------------------------------------------------
+    def close(self, ok: bool = True) -> None:
+        """Finish streamed analysis (when the run ended cleanly), flush and close the file; idempotent."""
+        if self._closed:
+            return
+        try:
+            if ok:
+                for kind, st in self._streams.items():
+                    for res in st["hilbert"].finish():
+                        self._stream_result(kind, st, res)
+            if not ok:
+                log.info("rerun recording %s closed after an interrupted run", self.path)
+        finally:
+            self._closed = True
+            try:
+                self.stream.flush(timeout_sec=30.0)
+            finally:
+                self.stream.disconnect()
+                try:
+                    atexit.unregister(self._atexit)
+                except Exception:  # pragma: no cover
+                    pass
+
+
+def read_rrd_summary(path) -> dict[str, dict[str, Any]]:
+    """Entity path -> {"rows": n, "frames": sorted distinct ``frame`` values} of a ``.rrd`` file, read
+    with rerun's own reader (``rerun.chunk.RrdReader``)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict[str, Any]] = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        ent = str(chunk.entity_path)
+        e = out.setdefault(ent, {"rows": 0, "frames": set(), "sim_time": set()})
+        e["rows"] += chunk.num_rows
+        if "frame" in chunk.timeline_names:
+            rb = chunk.to_record_batch()
+            e["frames"].update(int(v) for v in rb.column("frame").to_pylist())
+            if "sim_time" in chunk.timeline_names:
+                e["sim_time"].update(rb.column("sim_time").to_pylist())
+    for e in out.values():
+        e["frames"] = sorted(e["frames"])
+        e["sim_time"] = sorted(e["sim_time"])
+    return out

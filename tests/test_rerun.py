@@ -1,0 +1,106 @@
+"""The rerun recording: entities and frame counts read back with rerun's own reader."""
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from emtaichi.analysis.phase import hilbert_phase
+from emtaichi.analysis.singularities import find_singularities
+from emtaichi.config import Config, param
+from emtaichi.record.rerun_log import RerunRecorder, read_rrd_summary
+from emtaichi.scene import Scene
+
+XS = np.linspace(-1, 1, 21)
+YS = np.linspace(-0.5, 1.0, 16)
+X, Y = np.meshgrid(XS, YS, indexing="ij")
+
+
+def _frame(t, n=16):
+    return np.cos(np.arctan2(Y, X) + 2 * np.pi * t / n)
+
+
+def test_recorder_entities_and_frames(tmp_path):
+    path = tmp_path / "r.rrd"
+    rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
+    frames = [_frame(t) for t in range(16)]
+    for t, s in enumerate(frames):
+        rec.on_frame(0.1 * t, {"Ta": s + 1, "strain": -s})
+    ph, amp = hilbert_phase(np.stack(frames))
+    sing = find_singularities(ph, amp, coords=(XS, YS))
+    rec.on_analysis("mech", 0.1 * np.arange(16), {"phase": ph, "amplitude": amp, "singularities": sing})
+    rec.close(True)
+    rec.close(True)  # idempotent
+    info = read_rrd_summary(path)
+    for ent in ("/fields/Ta", "/fields/strain", "/analysis/mech/phase", "/analysis/mech/amplitude",
+                "/analysis/mech/singularities", "/analysis/mech/count"):
+        assert ent in info, sorted(info)
+        assert info[ent]["frames"] == list(range(16)), ent
+    assert len(info["/fields/Ta"]["sim_time"]) == 16
+
+
+def test_cadence_and_streamed_analysis(tmp_path):
+    path = tmp_path / "s.rrd"
+    rec = RerunRecorder(path, "test", every=3, coords={"x": XS, "y": YS})
+    rec.stream_analysis("mech", "strain", window=8, hop=4)
+    for t in range(20):
+        rec.on_frame(float(t), {"strain": _frame(t, 8)})
+        if t == 7:   # the first window [0, 8) is complete: its central frames are already logged
+            assert rec.analysis_frames_logged["mech"] == 6
+    rec.close(True)
+    info = read_rrd_summary(path)
+    assert info["/fields/strain"]["frames"] == list(range(0, 20, 3))
+    assert info["/analysis/mech/phase"]["frames"] == list(range(20))
+    assert info["/analysis/mech/singularities"]["frames"] == list(range(20))
+
+
+@dataclass(frozen=True)
+class _P(Config):
+    frames: int = param(6, "frames", ge=1)
+    fail_at: int = param(-1, "raise at this frame (-1: never)", ge=-1)
+    term_at: int = param(-1, "send a signal to self at this frame (-1: never)", ge=-1)
+    sig: str = param("TERM", "signal to send", choices=("TERM", "INT"))
+
+
+def _run(ctx):
+    import os
+    import signal
+    p = ctx.params
+    ctx.record.set_grid(x=XS, y=YS, units="1")
+    ctx.record.add_field("strain", (XS.size, YS.size), units="1", description="test")
+    for f in range(p.frames):
+        if f == p.fail_at:
+            raise RuntimeError("boom")
+        if f == p.term_at:
+            os.kill(os.getpid(), getattr(signal, "SIG" + p.sig))
+        ctx.frame(0.01 * f, strain=_frame(f))
+
+
+SCENE = Scene("rr_test", _P, _run, doc="rerun test scene")
+
+
+def test_runner_writes_rrd_on_success_and_on_exception(tmp_path):
+    res = SCENE.execute(out_dir=tmp_path)
+    assert read_rrd_summary(res.rrd)["/fields/strain"]["frames"] == list(range(6))
+    with pytest.raises(RuntimeError):
+        SCENE.execute(out_dir=tmp_path / "b", overrides={"fail_at": "3"})
+    assert read_rrd_summary(tmp_path / "b" / "rr_test.rrd")["/fields/strain"]["frames"] == [0, 1, 2]
+    SCENE.execute(out_dir=tmp_path / "c", rerun=False)
+    assert not (tmp_path / "c" / "rr_test.rrd").exists()
+
+
+@pytest.mark.parametrize("sig,code", [("TERM", 143), ("INT", 130)])
+def test_signal_closes_the_recording(tmp_path, sig, code):
+    script = tmp_path / "rr_term.py"
+    script.write_text(textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        sys.path.insert(0, {str(__import__('pathlib').Path(__file__).parent)!r})
+        from test_rerun import SCENE
+        SCENE.main(["--out", {str(tmp_path / 'd')!r}, "--set", "term_at=4", "--set", "sig={sig}"])
+    """))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == code, proc.stderr
+    assert read_rrd_summary(tmp_path / "d" / "rr_test.rrd")["/fields/strain"]["frames"] == [0, 1, 2, 3]

@@ -78,6 +78,10 @@ class Observer:
 def default_observers(ctx: "RunContext") -> list[Observer]:
     """The observers every scene run gets; ``--no-rerun`` (``rerun=False``) leaves out the rerun one."""
     observers: list[Observer] = []
+    if getattr(ctx, "rerun", False):
+        from emtaichi.record.rerun_log import RerunRecorder
+
+        observers.append(RerunRecorder.for_context(ctx))
     return observers
 
 

@@ -334,7 +334,7 @@ class PlaneStressSolver:
             import pyamg
             Abs = self.A.tobsr(blocksize=(2, 2))
             self._ml = pyamg.smoothed_aggregation_solver(
-                Abs, B=self._near_null, symmetry="hermitian", strength="symmetric", max_coarse=500,
+                Abs, B=self._near_null, symmetry="hermitian", strength="symmetric", max_coarse=500, coarse_solver="splu",
                 presmoother=("block_gauss_seidel", {"sweep": "forward"}),
                 postsmoother=("block_gauss_seidel", {"sweep": "backward"}))
             self._M = self._ml.aspreconditioner(cycle="V")

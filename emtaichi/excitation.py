@@ -52,8 +52,9 @@ The properties :attr:`Excitation.U` and :attr:`Excitation.Ta` always name the cu
 to other subsystems' kernels as ``ti.template()`` arguments (same ``[i, j, k]`` indexing).
 """
 
-from __future__ import annotations
 
+
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -195,13 +196,17 @@ def point_model_rhs(U, v, Ta, p: KarmaParams):
     return fu, gv, chi * (p.K_t * U - Ta)
 
 
+@functools.lru_cache(maxsize=64)
 def _action_potential_range(p: KarmaParams) -> tuple[float, float]:
-    """Peak U and peak v of one point-model action potential (fine forward Euler, numpy scalars)."""
-    dt = min(p.tau_U / 50.0, 1e-4)
+    """Peak U and peak v of one point-model action potential (fine forward Euler, Python floats)."""
+    dt = p.tau_U / 20.0
     U, v = 3.0, 0.0
     umax, vmax = U, v
-    for _ in range(int(2.0 * p.tau_v / dt * 4) + 1):
-        du, dv, _ = point_model_rhs(np.float64(U), np.float64(v), 0.0, p)
+    vm_fix = p.v_max
+    for _ in range(int(8.0 * p.tau_v / dt) + 1):
+        h = U * U / (1.0 + math.exp(min(2.0 * (U - p.U_h), 700.0)))
+        du = (-U + (p.U_star - v ** p.M) * h) / p.tau_U
+        dv = ((vm_fix if U >= p.U_v else 0.0) - v) / p.tau_v
         U, v = U + dt * du, v + dt * dv
         umax, vmax = max(umax, U), max(vmax, v)
         if U < 0.05 and v < 0.05:
@@ -249,33 +254,30 @@ class NumpyKarma:
         nz = self.shape[2] if len(self.shape) == 3 else 1
         self.dtype = np.dtype(dtype)
         self.coef = diffusion_coefficients(self.p, self.fibers, nz).astype(self.dtype)
-        if len(self.shape) == 3:
-            self.coef = self.coef[None, None, :, :]
         self.U = np.zeros(self.shape, self.dtype)
         self.v = np.zeros(self.shape, self.dtype)
         self.Ta = np.zeros(self.shape, self.dtype)
 
     def step(self, dt: float) -> None:
-        p, dt = self.p, self.dtype.type(dt)
+        """One forward-Euler step of U, v and Ta (same formulas and precision as the kernels)."""
+        p, f = self.p, self.dtype.type
+        dt = f(dt)
         U, v, Ta = self.U, self.v, self.Ta
-        lap = diffusion_numpy(U, self.coef.reshape(-1, 3) if U.ndim < 3 else self.coef, self.dx,
-                              self.p.D_perp) if U.ndim < 3 else self._lap3(U)
-        f = self.dtype.type
+        lap = diffusion_numpy(U, self.coef, self.dx, p.D_perp)
         e = np.exp(f(2.0) * (U - f(p.U_h)))
         h = U * U / (f(1.0) + e)
-        v2 = v * v
-        v4 = v2 * v2
-        vm = v ** p.M if p.M != 10 else v4 * v4 * v2
+        vm = None                                   # v^M by repeated squaring
+        b = v
+        for bit in _bits(p.M):
+            if bit:
+                vm = b if vm is None else vm * b
+            b = b * b
         du = (-U + (f(p.U_star) - vm) * h) * f(1.0 / p.tau_U)
         dv = (np.where(U >= f(p.U_v), f(p.v_max), f(0.0)) - v) * f(1.0 / p.tau_v)
         chi = np.where(U >= f(p.U_h), f(p.chi_high), f(p.chi_low))
         self.Ta = Ta + dt * chi * (f(p.K_t) * U - Ta)
         self.v = v + dt * dv
         self.U = U + dt * (lap + du)
-
-    def _lap3(self, U):
-        c = self.coef[0, 0] if self.coef.ndim == 4 else self.coef
-        return diffusion_numpy(U, c, self.dx, self.p.D_perp)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -316,8 +318,9 @@ class Excitation:
     Fields
     ------
     U, v, Ta, t_act : see the module docstring (shape ``shape``, dtype of ``precision``).
-    coef : ti.Vector.field(3), shape (nz,)
-        ``(D11, D22, D12 / 4) / dx^2`` per node layer (1/s).
+    coef : ti.Vector.field(4), shape (nz,)
+        ``(D11, D22, D12 / 4, D33) / dx^2`` per node layer (1/s); values, not compile-time constants,
+        so a new spacing or fiber angle reuses the compiled kernels' structure.
     """
 
     def __init__(self, shape: Sequence[int], dx: float, params: KarmaParams | None = None,
@@ -362,17 +365,19 @@ class Excitation:
         self.v = ti.field(dt_, shape=shape)
         self._Ta = [ti.field(dt_, shape=shape), ti.field(dt_, shape=shape)] if self.tension else None
         self.t_act = ti.field(dt_, shape=shape) if self.track_activation else None
-        self.coef = ti.Vector.field(3, dt_, shape=(self.nz,))
+        self.coef = ti.Vector.field(4, dt_, shape=(self.nz,))
         h2 = self.dx * self.dx
-        scaled = self._coef_np / h2
+        scaled = np.empty((self.nz, 4))
+        scaled[:, :3] = self._coef_np / h2
         scaled[:, 2] *= 0.25
+        scaled[:, 3] = self.p.D_perp / h2 if self.dim == 3 else 0.0
         self.coef.from_numpy(scaled.astype(self.np_dtype))
-        self._cz = self.p.D_perp / h2
         self._cur = 0
         # hoisted model constants (compile-time literals)
         p = self.p
-        self._k = dict(Uh=p.U_h, Uv=p.U_v, Us=p.U_star, Kt=p.K_t, itu=1.0 / p.tau_U,
-                       itv=1.0 / p.tau_v, vmax=p.v_max, chh=p.chi_high, chl=p.chi_low)
+        self._Uh, self._Uv, self._Us, self._Kt = p.U_h, p.U_v, p.U_star, p.K_t
+        self._itu, self._itv, self._vmax = 1.0 / p.tau_U, 1.0 / p.tau_v, p.v_max
+        self._chh, self._chl = p.chi_high, p.chi_low
         self._mbits = _bits(p.M)
         self.reset()
         log.debug("Excitation %s dx=%g fibers=%s %s: dt_max=%.4g s (diffusion %.4g 1/s, reaction "
@@ -466,19 +471,17 @@ class Excitation:
     @ti.func
     def reaction(self, u, v):
         """Karma kinetics: returns ``(f(U, v) / tau_U, g(U, v) / tau_v)`` in 1/s."""
-        k = ti.static(self._k)
-        e = ti.exp(2.0 * (u - k["Uh"]))
+        e = ti.exp(2.0 * (u - self._Uh))
         hh = u * u / (1.0 + e)                     # (1 - tanh(u - Uh)) u^2 / 2
-        fu = (-u + (k["Us"] - self.ipow_M(v)) * hh) * k["itu"]
-        gv = (ti.select(u >= k["Uv"], k["vmax"], 0.0) - v) * k["itv"]
+        fu = (-u + (self._Us - self.ipow_M(v)) * hh) * self._itu
+        gv = (ti.select(u >= self._Uv, self._vmax, 0.0) - v) * self._itv
         return fu, gv
 
     @ti.func
     def tension_rate(self, u, ta):
         """``chi(U) (K_t U - Ta)`` in 1/s."""
-        k = ti.static(self._k)
-        chi = ti.select(u >= k["Uh"], k["chh"], k["chl"])
-        return chi * (k["Kt"] * u - ta)
+        chi = ti.select(u >= self._Uh, self._chh, self._chl)
+        return chi * (self._Kt * u - ta)
 
     @ti.func
     def _flux_x(self, Us: ti.template(), i, j, k, c):
@@ -506,10 +509,10 @@ class Excitation:
 
     @ti.func
     def _idx(self, i, j, k):
-        r = ti.Vector([i, j, k])
         if ti.static(self.dim == 2):
-            r = ti.Vector([i, j])
-        return r
+            return ti.Vector([i, j])
+        else:
+            return ti.Vector([i, j, k])
 
     @ti.func
     def diffusion_boundary(self, Us: ti.template(), i, j, k):
@@ -546,7 +549,7 @@ class Excitation:
             nz = ti.static(self.shape[2])
             kp = ti.min(k + 1, nz - 1)
             km = ti.max(k - 1, 0)
-            r = self._cz * (Us[i, j, kp] + Us[i, j, km] - 2.0 * Us[i, j, k])
+            r = self.coef[k][3] * (Us[i, j, kp] + Us[i, j, km] - 2.0 * Us[i, j, k])
         return r
 
     @ti.func

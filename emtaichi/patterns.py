@@ -8,9 +8,12 @@ Patterns
 --------
 spiral
     ``theta = (-phi + 2 pi t/T) mod 2 pi`` with ``phi`` the polar angle of the point, arm radii
-    ``r_i = lambda_s (theta / 2 pi + i)``, ``i = 0, 1, ...``, and
+    ``r_i = lambda_s (theta / 2 pi + i)``, ``i = -1, 0, 1, ...``, and
     ``Ta = amp * sum_i exp(-(r - r_i)^2 / sigma^2)``: a clockwise rotating Archimedean spiral whose
-    waves move outward (the seed's Eq. (spiralequation) with the sense of rotation of its figures).
+    waves move outward (the seed's Eq. (spiralequation)). The term ``i = -1`` (absent in the seed's
+    sum) makes Ta continuous across the wrap of theta; only the centre is singular. In the (x, y)
+    plane with y up this formula turns counter-clockwise (phi of a crest grows with t); CONVENTIONS
+    calls it clockwise, i.e. as seen in an image drawn with y down.
 target
     Periodic pacing at the centre in steady state: rings ``r_k = lambda_s (t/T + k)``, ``k = 0, 1, ...``,
     ``Ta = amp * sum_k exp(-((r - r_k) / sigma)^2)``.
@@ -66,7 +69,9 @@ def spiral(x, y, t_over_T, amplitude=0.15, sigma=0.15, wavelength=1.0):
     base = wavelength * theta / (2.0 * math.pi)
     rmax = float(np.max(r)) if r.size else 0.0
     out = np.zeros(np.broadcast(x, y).shape)
-    for i in range(_n_terms(rmax, wavelength, sigma)):
+    # i = -1 continues the innermost arm across the wrap of theta (r_i(2 pi) = r_(i+1)(0)); the seed's
+    # sum from i = 0 cuts that arm along a ray from the centre, a jump of Ta that strains the tissue.
+    for i in range(-1, _n_terms(rmax, wavelength, sigma)):
         out += np.exp(-((r - base - i * wavelength) / sigma) ** 2)
     return amplitude * out
 

@@ -100,3 +100,11 @@ def test_bad_pattern_and_rotating_fibers_refused():
         patterns.Ta(0.0, 0.0, 0.0, "scroll")
     with pytest.raises(ValueError, match="rotating"):
         patterns.Ta(0.0, 0.0, 0.0, "spiral", "rotating")
+
+
+def test_spiral_continuous_across_theta_wrap():
+    # just above and below the positive x axis near the centre theta jumps by 2 pi; Ta must not
+    for r in (0.05, 0.2, 0.4, 1.1):
+        above = patterns.spiral(r, 1e-9, 0.0)
+        below = patterns.spiral(r, -1e-9, 0.0)
+        assert above == pytest.approx(below, abs=1e-8)

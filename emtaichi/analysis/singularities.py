@@ -58,12 +58,22 @@ log = logging.getLogger(__name__)
 
 __all__ = ["plaquette_charges", "find_singularities", "masked_counts", "find_tips", "normalise_amplitude",
            "seed_score", "circle_score", "classify", "pair", "precision_recall", "counts_per_frame",
-           "sing_dtype", "DEFAULT_FLOOR"]
+           "sing_dtype", "DEFAULT_FLOOR", "DEFAULT_RADIUS", "DEFAULT_THRESHOLD_R", "SEED_THRESHOLD"]
 
-#: Default relative amplitude noise floor. Corners of a paired singularity on the seed's 320 x 320
-#: grid sit at a few per cent of the frame's largest amplitude, so the floor must be well below the
-#: seed's classification threshold (0.15 for a sum of four corners): see docs/analysis.md.
-DEFAULT_FLOOR = 1e-3
+#: Default relative amplitude noise floor (fraction of the frame's largest amplitude). The smallest
+#: corner amplitude of a real (unpaired) singularity of the anisotropic 2D spiral is ~2e-4 at 160 cells
+#: and ~1e-4 at 320 (it shrinks with dx), while float32 rounding of a strain signal puts noise near
+#: 1e-7: 1e-5 lies between with a factor 10 to 100 on either side (docs/analysis.md). A floor of a few
+#: per cent would mask every unpaired singularity and many paired ones.
+DEFAULT_FLOOR = 1e-5
+
+#: Default radius (lambda_s, the 2D scenes' unit) and threshold of the circle score: the arm thickness
+#: sigma_s; paired singularities score >= 0.155 there, unpaired <= 0.088 on the 2D scenes at 80 to 320
+#: cells (docs/analysis.md), and 0.12 is their geometric mean.
+DEFAULT_RADIUS = 0.15
+DEFAULT_THRESHOLD_R = 0.12
+#: The seed's threshold on its 4-corner score.
+SEED_THRESHOLD = 0.15
 
 _TWO_PI = 2.0 * np.pi
 
@@ -107,6 +117,40 @@ def _corner_ok(amp_txy, thr):
     return ok[:, :-1, :-1] & ok[:, 1:, :-1] & ok[:, 1:, 1:] & ok[:, :-1, 1:]
 
 
+def _raw_and_mask(phase, amplitude, floor, abs_floor):
+    """Winding of every plaquette (no mask) and the noise-floor mask, both [t*, x-1, y-1]."""
+    if not (0.0 <= floor < 1.0):
+        raise ValueError(f"floor must be in [0, 1), got {floor}")
+    if abs_floor < 0:
+        raise ValueError(f"abs_floor must be >= 0, got {abs_floor}")
+    ph, nz = _as_txy(phase, "phase")
+    if ph.dtype not in (np.float32, np.float64):
+        ph = ph.astype(np.float64)
+    two_pi = ph.dtype.type(_TWO_PI)
+    total = np.zeros((ph.shape[0], ph.shape[1] - 1, ph.shape[2] - 1), dtype=ph.dtype)
+    corners = (ph[:, :-1, :-1], ph[:, 1:, :-1], ph[:, 1:, 1:], ph[:, :-1, 1:], ph[:, :-1, :-1])
+    for a, b in zip(corners[:-1], corners[1:]):
+        d = b - a
+        d -= two_pi * np.rint(d / two_pi)
+        total += d
+    raw = np.rint(total / two_pi).astype(np.int8)
+    if amplitude is not None:
+        amp, _ = _as_txy(amplitude, "amplitude")
+        if amp.shape != ph.shape:
+            raise ValueError(f"amplitude shape {np.shape(amplitude)} differs from phase shape {np.shape(phase)}")
+        masked = ~_corner_ok(amp, _frame_floor(amp, nz, floor, abs_floor))
+    else:
+        masked = np.zeros(raw.shape, dtype=bool)
+    return raw, masked, ph, nz
+
+
+def _back(a, nz):
+    if nz is None:
+        return a
+    nt = a.shape[0] // nz
+    return np.moveaxis(a.reshape(nt, nz, *a.shape[1:]), 1, 3)
+
+
 def plaquette_charges(phase, amplitude=None, floor=DEFAULT_FLOOR, abs_floor=0.0):
     """Charge of every plaquette and its noise-floor mask.
 
@@ -124,38 +168,20 @@ def plaquette_charges(phase, amplitude=None, floor=DEFAULT_FLOOR, abs_floor=0.0)
     charge : int8 ndarray [t, x-1, y-1] (or [t, x-1, y-1, z]), 0 where masked
     masked : bool ndarray of the same shape: the plaquette has a corner below the floor
     """
-    if not (0.0 <= floor < 1.0):
-        raise ValueError(f"floor must be in [0, 1), got {floor}")
-    if abs_floor < 0:
-        raise ValueError(f"abs_floor must be >= 0, got {abs_floor}")
-    ph, nz = _as_txy(phase, "phase")
-    d1 = _wrap(ph[:, 1:, :-1] - ph[:, :-1, :-1])
-    d2 = _wrap(ph[:, 1:, 1:] - ph[:, 1:, :-1])
-    d3 = _wrap(ph[:, :-1, 1:] - ph[:, 1:, 1:])
-    d4 = _wrap(ph[:, :-1, :-1] - ph[:, :-1, 1:])
-    charge = np.rint((d1 + d2 + d3 + d4) / _TWO_PI).astype(np.int8)
-    if amplitude is not None:
-        amp, nz2 = _as_txy(amplitude, "amplitude")
-        if amp.shape != ph.shape:
-            raise ValueError(f"amplitude shape {np.shape(amplitude)} differs from phase shape {np.shape(phase)}")
-        thr = _frame_floor(amp, nz, floor, abs_floor)
-        masked = ~_corner_ok(amp, thr)
-    else:
-        masked = np.zeros(charge.shape, dtype=bool)
-    charge[masked] = 0
-    if nz is not None:
-        nt = charge.shape[0] // nz
-        charge = np.moveaxis(charge.reshape(nt, nz, *charge.shape[1:]), 1, 3)
-        masked = np.moveaxis(masked.reshape(nt, nz, *masked.shape[1:]), 1, 3)
-    return charge, masked
+    raw, masked, _, nz = _raw_and_mask(phase, amplitude, floor, abs_floor)
+    raw[masked] = 0
+    return _back(raw, nz), _back(masked, nz)
+
+
+def _masked_per_frame(raw, masked, nz):
+    m = ((raw != 0) & masked).reshape(raw.shape[0], -1).sum(axis=1)
+    return m if nz is None else m.reshape(-1, nz).sum(axis=1)
 
 
 def masked_counts(phase, amplitude, floor=DEFAULT_FLOOR, abs_floor=0.0):
     """Number of masked plaquettes per frame whose phase winds (reported as masked, never as singular)."""
-    raw, _ = plaquette_charges(phase, None)
-    _, masked = plaquette_charges(phase, amplitude, floor, abs_floor)
-    axes = tuple(range(1, raw.ndim))
-    return ((raw != 0) & masked).sum(axis=axes)
+    raw, masked, _, nz = _raw_and_mask(phase, amplitude, floor, abs_floor)
+    return _masked_per_frame(raw, masked, nz)
 
 
 # ------------------------------------------------------------------------------------ bilinear roots
@@ -241,7 +267,8 @@ def _table(tstar, i, j, u, v, charge, xs, ys, nz, zs):
     return out
 
 
-def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, abs_floor=0.0):
+def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, abs_floor=0.0,
+                       return_masked=False):
     """Line-integral phase singularities with charge and sub-plaquette position.
 
     Parameters
@@ -255,15 +282,19 @@ def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, 
     abs_floor : float
         Absolute amplitude floor (amplitude units).
 
+    return_masked : bool
+        Also return the number of masked winding plaquettes per frame.
+
     Returns
     -------
-    structured ndarray with fields frame, x, y, (z), charge; sorted by frame.
+    structured ndarray with fields frame, x, y, (z), charge; sorted by frame
+    (and, with ``return_masked``, an int array of masked counts per frame).
     """
-    charge, _ = plaquette_charges(phase, amplitude, floor, abs_floor)
-    ph, nz = _as_txy(phase, "phase")
+    ch, masked, ph, nz = _raw_and_mask(phase, amplitude, floor, abs_floor)
+    nmask = _masked_per_frame(ch, masked, nz) if return_masked else None
+    ch[masked] = 0
     xs, ys = _coords(coords, ph.shape[1], ph.shape[2])
     zs = _zcoords(coords, nz)
-    ch, _ = _as_txy(charge, "charge")
     tstar, i, j = np.nonzero(ch)
     e = np.exp(1j * ph[tstar[:, None], i[:, None] + np.array([0, 1, 0, 1]), j[:, None] + np.array([0, 0, 1, 1])])
     us, vs, ok = _bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
@@ -276,10 +307,12 @@ def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, 
     v = np.where(has, vs[rows, k] if vs.size else 0.5, 0.5)
     if np.any(~has):
         log.debug("%d singular plaquettes without an interior zero: centre used", int((~has).sum()))
-    return _table(tstar, i, j, u, v, ch[tstar, i, j], xs, ys, nz, zs)
+    table = _table(tstar, i, j, u, v, ch[tstar, i, j], xs, ys, nz, zs)
+    return (table, nmask) if return_masked else table
 
 
-def find_tips(signal, coords=None, times=None, amplitude=None, floor=DEFAULT_FLOOR, abs_floor=0.0):
+def find_tips(signal, coords=None, times=None, amplitude=None, floor=DEFAULT_FLOOR, abs_floor=0.0,
+              level="frame"):
     """Contour-intersection tips: ``s = s_c`` meets ``ds/dt = 0``, solved inside each cell.
 
     Parameters
@@ -291,6 +324,10 @@ def find_tips(signal, coords=None, times=None, amplitude=None, floor=DEFAULT_FLO
     amplitude : optional Hilbert amplitude of the same shape: cells with a corner below the floor are
         masked, as for :func:`find_singularities`
     floor, abs_floor : noise floors as in :func:`find_singularities`
+    level : {"frame", "mean"}
+        ``"frame"`` (the seed's): ``s_c`` is the mean of the frame's minimum and maximum;
+        ``"mean"``: ``s_c`` is each point's temporal mean over the record, the reference the Hilbert
+        phase uses, so that tips and line-integral singularities describe the same level set.
 
     Returns
     -------
@@ -305,9 +342,15 @@ def find_tips(signal, coords=None, times=None, amplitude=None, floor=DEFAULT_FLO
     gt, _ = _as_txy(dsdt, "signal")
     xs, ys = _coords(coords, st.shape[1], st.shape[2])
     zs = _zcoords(coords, nz)
-    flat = st.reshape(st.shape[0], -1)
-    sc = 0.5 * (flat.min(axis=1) + flat.max(axis=1))
-    F = st - sc[:, None, None]
+    if level == "frame":
+        flat = st.reshape(st.shape[0], -1)
+        sc = 0.5 * (flat.min(axis=1) + flat.max(axis=1))
+        F = st - sc[:, None, None]
+    elif level == "mean":
+        F = st - _as_txy(s.mean(axis=0, keepdims=True) * np.ones((s.shape[0],) + (1,) * (s.ndim - 1)),
+                         "signal")[0]
+    else:
+        raise ValueError(f"level must be 'frame' or 'mean', got {level!r}")
     G = -gt
     # normalise G so the two interpolants have comparable magnitude (roots are scale invariant per
     # component, but the residual test is not)
@@ -409,9 +452,15 @@ def circle_score(sing, amp_norm, coords, radius, n_points=32):
         return np.where(cnt > 0, vals.sum(axis=1) / cnt, np.nan)
 
 
-def pair(mech, elec, distance):
-    """Ground truth: True where an electrical singularity lies within ``distance`` in the same frame
-    (and the same z-slice in 3D)."""
+def pair(mech, elec, distance, one_to_one=False):
+    """Ground truth: which mechanical singularities are paired with an electrical one.
+
+    A mechanical singularity is paired when an electrical singularity lies within ``distance`` in the
+    same frame (and the same z-slice in 3D): co-localisation, the seed's criterion. With ``one_to_one``
+    each electrical singularity pairs with at most one mechanical singularity, the nearest (greedy by
+    distance): a pair of mechanical singularities created next to an electrical core then counts one
+    paired and one unpaired.
+    """
     if not distance > 0:
         raise ValueError(f"pairing distance must be > 0 (coordinate units), got {distance}")
     out = np.zeros(mech.size, dtype=bool)
@@ -428,12 +477,20 @@ def pair(mech, elec, distance):
         d2 = dx * dx + dy * dy
         if three_d:
             d2 = np.where(np.isclose(mech["z"][mi, None], elec["z"][None, ei]), d2, np.inf)
-        out[mi] = (d2 <= distance * distance).any(axis=1)
+        d2 = np.where(d2 <= distance * distance, d2, np.inf)
+        if not one_to_one:
+            out[mi] = np.isfinite(d2).any(axis=1)
+            continue
+        while np.isfinite(d2).any():
+            a, b = np.unravel_index(np.argmin(d2), d2.shape)
+            out[mi[a]] = True
+            d2[a, :] = np.inf
+            d2[:, b] = np.inf
     return out
 
 
-def classify(mech, amplitude, coords, radius, elec=None, distance=None, threshold_seed=0.15,
-             threshold_r=None):
+def classify(mech, amplitude, coords, radius=DEFAULT_RADIUS, elec=None, distance=None,
+             threshold_seed=SEED_THRESHOLD, threshold_r=DEFAULT_THRESHOLD_R):
     """Scores, predicted classes and (with ``elec``) ground-truth pairing of mechanical singularities.
 
     Parameters
@@ -445,14 +502,12 @@ def classify(mech, amplitude, coords, radius, elec=None, distance=None, threshol
     elec : electrical singularity table (or None)
     distance : pairing distance (coordinate units); required with ``elec``
     threshold_seed : threshold on the seed's 4-corner score (default 0.15, the seed's)
-    threshold_r : threshold on the circle score (default: ``threshold_seed / 4``, the same mean
-        normalised amplitude per sample point)
+    threshold_r : threshold on the circle score (default :data:`DEFAULT_THRESHOLD_R`)
 
     Returns
     -------
     structured ndarray: the columns of ``mech`` plus paired, score, score_r, pred_seed, pred_r.
     """
-    threshold_r = threshold_seed / 4.0 if threshold_r is None else threshold_r
     an = normalise_amplitude(amplitude)
     extra = [("paired", np.bool_), ("score", np.float64), ("score_r", np.float64),
              ("pred_seed", np.bool_), ("pred_r", np.bool_)]

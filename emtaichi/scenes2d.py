@@ -91,7 +91,8 @@ def _signal_description(fibers: Fibers) -> str:
     return f"fiber strain eps_ff = f . eps f, fibers {fibers.describe()}"
 
 
-def analyse(ctx, times: np.ndarray, Ta: np.ndarray, strain: np.ndarray) -> dict[str, Any] | None:
+def analyse(ctx, times: np.ndarray, xs: np.ndarray, Ta: np.ndarray,
+            strain: np.ndarray) -> dict[str, Any] | None:
     """Analysis step after the frame loop (phase and singularities); a no-op until it is filled in.
 
     Parameters
@@ -99,7 +100,9 @@ def analyse(ctx, times: np.ndarray, Ta: np.ndarray, strain: np.ndarray) -> dict[
     ctx : RunContext
         The running scene (``ctx.params``, ``ctx.record``, ``ctx.summary``, ``ctx.analysis``).
     times : ndarray, shape (T,)
-        Frame times in periods.
+        Frame times in periods (one exact period: frame f at f / T).
+    xs : ndarray, shape (cells,)
+        Cell-centre coordinates in lambda_s, the same for x and y (``/grid/x``, ``/grid/y``).
     Ta, strain : ndarray, shape (T, cells, cells), float32
         Active tension and the analysed strain signal, ``[t, x, y]`` at the cell centres of
         ``/grid``.
@@ -225,7 +228,7 @@ def run(ctx) -> None:
     log.info("%s: %d frames, %s, %.2f s per solve, %.1f iterations per frame", ctx.scene.name, F,
              method, np.mean(solve_s), np.mean(iterations))
 
-    analysis = analyse(ctx, times, Ta_all, strain_all)
+    analysis = analyse(ctx, times, xs, Ta_all, strain_all)
 
     fig = make_figure(ctx, xs, Ta_all, strain_all, fig_frame, nodal_fig, signal_label, analysis)
     ctx.save_figure(fig)

@@ -9,10 +9,13 @@ and hands :func:`run` to its :class:`~emtaichi.scene.Scene`. A run
 3. writes per frame ``/fields/Ta``, ``/fields/strain`` (``tr eps`` for iso tissue, the fiber strain
    ``eps_ff`` otherwise), ``eps_xx``, ``eps_yy``, ``eps_xy``, ``ux``, ``uy``, all at the cell centres in
    ``/grid/x``, ``/grid/y`` (lambda_s units); ``/time`` is in periods (units ``T``);
-4. calls :func:`analyse` with the in-memory ``Ta`` and ``strain`` arrays (the phase and singularity
-   analysis step; see its docstring);
-5. writes the summary (``NAME.json``) and the figure (``NAME.png``: Ta and strain at one frame, plus
-   the strain in deformed coordinates for the plane wave).
+4. calls :func:`analyse` with the in-memory ``Ta`` and ``strain`` arrays: Hilbert phase and amplitude,
+   singularities of the strain (mech) and of Ta (elec), contour tips, classification and pairing,
+   written to ``/analysis/mech/...`` and ``/analysis/elec/...`` and to ``NAME.json`` (``analysis``);
+5. writes the summary (``NAME.json``) and the figure (``NAME.png``: Ta, strain, phase and amplitude
+   with the singularities marked by class, time series and phase portraits at a point near an
+   unpaired singularity and one far from it, counts per frame, and for the plane wave the strain in
+   deformed coordinates).
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from typing import Any
 import numpy as np
 
 from emtaichi import patterns
+from emtaichi.analysis.singularities import (DEFAULT_FLOOR, DEFAULT_RADIUS, DEFAULT_THRESHOLD_R,
+                                             SEED_THRESHOLD)
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.eigenstrain2d import SOLVERS, PlaneStressSolver, choose_solver
 from emtaichi.fibers import Fibers
@@ -76,6 +81,16 @@ class Params2D(Config):
                         gt=0.0, lt=1.0)
     solver: str = param("auto", "linear solver: auto (by grid size), amg (pyamg CG) or lu (sparse LU)",
                         unit="-", choices=SOLVERS)
+    floor: float = param(DEFAULT_FLOOR, "relative amplitude noise floor of the phase analysis",
+                         unit="1", ge=0.0, lt=1.0)
+    score_radius: float = param(DEFAULT_RADIUS, "radius of the circle score (classification)",
+                                unit="lambda_s", gt=0.0)
+    score_threshold: float = param(DEFAULT_THRESHOLD_R, "circle score above which a singularity is "
+                                   "classified paired", unit="1", gt=0.0, lt=1.0)
+    seed_threshold: float = param(SEED_THRESHOLD, "the seed's 4-corner score threshold", unit="1",
+                                  gt=0.0, lt=4.0)
+    pair_distance: float = param(0.3, "ground truth: paired when a singularity of Ta is this close",
+                                 unit="lambda_s", gt=0.0)
 
     def check(self) -> None:
         h = self.L / self.cells
@@ -91,9 +106,22 @@ def _signal_description(fibers: Fibers) -> str:
     return f"fiber strain eps_ff = f . eps f, fibers {fibers.describe()}"
 
 
+#: Absolute amplitude floor of the 2D scenes, relative to the Ta amplitude (the strain and tension
+#: scale): 1e-6 sits above the solver's residual (rtol 1e-8) and float32 rounding (6e-8), so an
+#: identically vanishing signal (the fixed plane wave, ~1e-16) is masked, and far below the smallest
+#: amplitude of a real singularity (~1e-5 of the largest, docs/analysis.md).
+ABS_FLOOR_REL = 1e-6
+
+
 def analyse(ctx, times: np.ndarray, xs: np.ndarray, Ta: np.ndarray,
             strain: np.ndarray) -> dict[str, Any] | None:
-    """Analysis step after the frame loop (phase and singularities); a no-op until it is filled in.
+    """Phase and singularity analysis of the strain (mech) and of Ta (elec), into record and summary.
+
+    Runs :func:`emtaichi.analysis.pipeline.analyse` (Hilbert phase and amplitude over the whole
+    period, line-integral singularities above the noise floor, contour tips, the seed's score and the
+    circle score, pairing against the singularities of Ta within ``pair_distance``), writes
+    ``/analysis/mech/...`` and ``/analysis/elec/...`` into the record, adds counts, classes and
+    precision/recall to ``NAME.json`` (key ``analysis``) and hands both to the rerun recorder.
 
     Parameters
     ----------
@@ -104,41 +132,183 @@ def analyse(ctx, times: np.ndarray, xs: np.ndarray, Ta: np.ndarray,
     xs : ndarray, shape (cells,)
         Cell-centre coordinates in lambda_s, the same for x and y (``/grid/x``, ``/grid/y``).
     Ta, strain : ndarray, shape (T, cells, cells), float32
-        Active tension and the analysed strain signal, ``[t, x, y]`` at the cell centres of
-        ``/grid``.
+        Active tension and the analysed strain signal, ``[t, x, y]``.
 
     Returns
     -------
-    dict or None
-        Anything :func:`make_figure` should draw (passed as its ``analysis`` argument).
+    dict
+        ``{"result": Analysis, "xs": xs}`` for :func:`make_figure`.
     """
-    return None
+    from emtaichi.analysis.pipeline import analyse as run_analysis
+    from emtaichi.analysis.pipeline import write_analysis
+
+    p = ctx.params
+    t0 = time.perf_counter()
+    abs_floor = ABS_FLOOR_REL * p.amplitude
+    res = run_analysis(strain, (xs, xs), times, elec_signal=Ta, floor=p.floor, abs_floor=abs_floor,
+                       elec_abs_floor=abs_floor, radius=p.score_radius, distance=p.pair_distance,
+                       threshold_seed=p.seed_threshold, threshold_r=p.score_threshold)
+    wall = time.perf_counter() - t0
+    write_analysis(ctx.record, res)
+    summ = dict(res.summary)
+    summ["analysis_s"] = wall
+    summ["analysis_parts_s"] = res.timings
+    ctx.summary["analysis"] = summ
+    m = res.mech["singularities"]
+    log.info("%s: mechanical singularities per frame %s (paired %.2f, unpaired %.2f per frame), "
+             "Ta singularities %s; circle-score classifier precision %s recall %s; %.1f s",
+             ctx.scene.name, summ["mech_count_hist"], summ["mech_paired_per_frame_mean"],
+             summ["mech_unpaired_per_frame_mean"], summ["elec_count_hist"],
+             _fmt(summ["classifier_r"]["precision"]), _fmt(summ["classifier_r"]["recall"]), wall)
+    ctx.analysis("mech", times, phase=res.mech["phase"], amplitude=res.mech["amplitude"],
+                 singularities=m, tips=res.mech["tips"], first_frame=0)
+    ctx.analysis("elec", times, phase=res.elec["phase"], amplitude=res.elec["amplitude"],
+                 singularities=res.elec["singularities"], first_frame=0)
+    return {"result": res, "xs": xs}
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
+
+
+def _probe_points(res, xs, frame):
+    """Grid indices of a point near an unpaired singularity (else near any singularity, else the
+    amplitude minimum) and of a point far from every singularity (the amplitude maximum)."""
+    amp = res.mech["amplitude"]
+    m = res.mech["singularities"]
+    mean_amp = amp.mean(axis=0)
+    rows = m[(m["frame"] == frame) & ~m["paired"]]
+    label = "near an unpaired singularity"
+    if rows.size == 0:
+        rows = m[m["frame"] == frame]
+        label = "near a paired singularity"
+    if rows.size:
+        i = int(np.argmin(np.abs(xs - rows["x"][0])))
+        j = int(np.argmin(np.abs(xs - rows["y"][0])))
+    else:
+        i, j = np.unravel_index(int(np.argmin(mean_amp)), mean_amp.shape)
+        label = "at the amplitude minimum"
+    far = np.unravel_index(int(np.argmax(mean_amp)), mean_amp.shape)
+    return (int(i), int(j), label), (int(far[0]), int(far[1]), "far (amplitude maximum)")
+
+
+def _mark(ax, table, frame, tips=None):
+    """Singularities of one frame: circles paired, crosses unpaired; red +1, blue -1; tips as stars."""
+    if table is None:
+        return
+    r = table[table["frame"] == frame]
+    names = r.dtype.names or ()
+    paired = r["paired"] if "paired" in names else np.ones(r.size, bool)
+    for sel, marker in ((paired, "o"), (~paired, "X")):
+        for q, col in ((1, "red"), (-1, "blue")):
+            k = sel & (r["charge"] == q)
+            if k.any():
+                ax.scatter(r["x"][k], r["y"][k], marker=marker, s=46, c=col, edgecolors="white",
+                           linewidths=0.8, zorder=4)
+    if tips is not None:
+        tt = tips[tips["frame"] == frame]
+        if tt.size:
+            ax.scatter(tt["x"], tt["y"], marker="*", s=40, c="black", edgecolors="white",
+                       linewidths=0.5, zorder=5)
 
 
 def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: int,
                 nodal: tuple[np.ndarray, np.ndarray] | None, signal_label: str,
                 analysis: dict[str, Any] | None = None):
-    """The scene figure: Ta and strain at ``frame``; for the plane wave also the deformed strain map."""
+    """The scene figure, as the seed's 2D figures.
+
+    Top row: Ta (singularities of Ta as black dots), the strain signal, its Hilbert phase and its
+    amplitude (normalised per frame), mechanical singularities marked by class (circle paired, cross
+    unpaired; red charge +1, blue -1) and contour tips (black stars). Bottom row: the strain time series
+    at a point near an unpaired singularity and at one far from it, their Hilbert phase portraits
+    (s, H[s]), the number of singularities per frame, and for the plane wave the strain in deformed
+    coordinates.
+    """
     import matplotlib
     import matplotlib.pyplot as plt
 
+    from emtaichi.analysis.phase import analytic_signal
+
     p = ctx.params
     deformed = p.pattern == "plane" and nodal is not None
-    ncol = 3 if deformed else 2
-    fig, axes = plt.subplots(1, ncol, figsize=(4.6 * ncol, 4.2), constrained_layout=True)
+    res = analysis["result"] if analysis else None
+    fig, axes = plt.subplots(2, 4, figsize=(19, 8.6), constrained_layout=True)
     half = 0.5 * p.L
     ext = (-half, half, -half, half)
     t = frame / p.frames
-    im = axes[0].imshow(Ta[frame].T, origin="lower", extent=ext, cmap="viridis", vmin=0.0,
-                        vmax=max(p.amplitude, 1e-12))
-    axes[0].set_title(f"active tension Ta, t = {t:.3f} T")
-    fig.colorbar(im, ax=axes[0], shrink=0.85)
+    ax = axes[0, 0]
+    im = ax.imshow(Ta[frame].T, origin="lower", extent=ext, cmap="viridis", vmin=0.0,
+                   vmax=max(p.amplitude, 1e-12))
+    ax.set_title(f"active tension Ta, t = {t:.3f} T")
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    if res is not None:
+        e = res.elec["singularities"]
+        e = e[e["frame"] == frame]
+        ax.scatter(e["x"], e["y"], marker="o", s=40, c="black", edgecolors="white", zorder=4)
     s = strain[frame]
     lim = float(np.max(np.abs(strain))) or 1e-12
     norm = matplotlib.colors.TwoSlopeNorm(vmin=-lim, vcenter=0.0, vmax=lim)
-    im = axes[1].imshow(s.T, origin="lower", extent=ext, cmap="RdBu_r", norm=norm)
-    axes[1].set_title(f"{signal_label} ({p.bc})")
-    fig.colorbar(im, ax=axes[1], shrink=0.85)
+    ax = axes[0, 1]
+    im = ax.imshow(s.T, origin="lower", extent=ext, cmap="RdBu_r", norm=norm)
+    ax.set_title(f"{signal_label} ({p.bc})")
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    probes = None
+    if res is not None:
+        m = res.mech["singularities"]
+        _mark(ax, m, frame, res.mech["tips"])
+        ph = res.mech["phase"][frame]
+        amp = res.mech["amplitude"][frame]
+        ax = axes[0, 2]
+        im = ax.imshow(ph.T, origin="lower", extent=ext, cmap="twilight", vmin=-np.pi, vmax=np.pi)
+        ax.set_title(f"phase of {signal_label}")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+        _mark(ax, m, frame)
+        ax = axes[0, 3]
+        mx = float(amp.max()) or 1.0
+        im = ax.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1)
+        ax.set_title("amplitude A / max A")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+        _mark(ax, m, frame)
+        probes = _probe_points(res, xs, frame)
+        for k, (i, j, lab) in enumerate(probes):
+            for a_ in (axes[0, 1], axes[0, 3]):
+                a_.annotate(str(k + 1), (xs[i], xs[j]), xytext=(6, 6), textcoords="offset points",
+                            color="lime", fontsize=12, fontweight="bold", zorder=6)
+                a_.plot(xs[i], xs[j], "+", color="lime", ms=9, mew=2, zorder=6)
+        # time series and phase portraits
+        tt = np.arange(p.frames) / p.frames
+        ax_ts, ax_pp, ax_ct = axes[1, 0], axes[1, 1], axes[1, 2]
+        for k, (i, j, lab) in enumerate(probes):
+            series = strain[:, i, j].astype(np.float64)
+            ax_ts.plot(tt, series, "-o", ms=2.5, label=f"{k + 1}: ({xs[i]:+.2f}, {xs[j]:+.2f}) {lab}")
+            z = analytic_signal(series)
+            z = np.append(z, z[:1])  # one period: close the loop
+            ax_pp.plot(z.real, z.imag, "-", label=f"{k + 1}")
+        ax_ts.set_xlabel("t / T")
+        ax_ts.set_ylabel(signal_label)
+        ax_ts.set_title("time series at points 1 and 2")
+        ax_ts.legend(fontsize=7, loc="best")
+        ax_pp.set_xlabel("s - <s>")
+        ax_pp.set_ylabel("H[s]")
+        ax_pp.set_aspect("equal", adjustable="datalim")
+        ax_pp.set_title("phase portraits (Hilbert)")
+        ax_pp.legend(fontsize=8)
+        from emtaichi.analysis.singularities import counts_per_frame
+        ax_ct.step(np.arange(p.frames), counts_per_frame(m, p.frames), where="mid", label="mechanical")
+        ax_ct.step(np.arange(p.frames), counts_per_frame(res.elec["singularities"], p.frames),
+                   where="mid", label="Ta")
+        ax_ct.step(np.arange(p.frames), counts_per_frame(m[m["paired"]], p.frames), where="mid",
+                   ls="--", label="mechanical, paired")
+        sm = res.summary
+        ax_ct.set_title(f"singularities per frame; circle score: precision "
+                        f"{_fmt(sm['classifier_r'].get('precision'))}, recall "
+                        f"{_fmt(sm['classifier_r'].get('recall'))}", fontsize=9)
+        ax_ct.set_xlabel("frame")
+        ax_ct.legend(fontsize=8)
+    else:
+        for a_ in list(axes[0, 2:]) + list(axes[1, :3]):
+            a_.axis("off")
+    ax = axes[1, 3]
     if deformed:
         ux, uy = nodal
         xn = np.linspace(-half, half, p.cells + 1)
@@ -147,14 +317,17 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         # magnify so the largest displacement is 4 % of the side (visible, no mesh folding)
         mag = 0.04 * p.L / umax if umax > 0 else 1.0
         mag = max(1.0, mag)
-        axes[2].pcolormesh(X + mag * ux, Y + mag * uy, s, cmap="RdBu_r", norm=norm, shading="flat")
-        axes[2].set_aspect("equal")
-        axes[2].set_title(f"{signal_label}, deformed (u x {mag:.1f})")
-    for ax in axes:
-        ax.set_xlabel("x / lambda_s")
-        ax.set_ylabel("y / lambda_s")
+        ax.pcolormesh(X + mag * ux, Y + mag * uy, s, cmap="RdBu_r", norm=norm, shading="flat")
+        ax.set_aspect("equal")
+        ax.set_title(f"{signal_label}, deformed (u x {mag:.1f})")
+    else:
+        ax.axis("off")
+    for a_ in (axes[0, 0], axes[0, 1], axes[0, 2], axes[0, 3]) + ((axes[1, 3],) if deformed else ()):
+        a_.set_xlabel("x / lambda_s")
+        a_.set_ylabel("y / lambda_s")
     fig.suptitle(f"{ctx.scene.name}: {p.pattern}, fibers {p.fibers}, bc {p.bc}, "
-                 f"{p.cells}x{p.cells} cells, nu = {p.nu:g}")
+                 f"{p.cells}x{p.cells} cells, nu = {p.nu:g}. Markers: o paired, X unpaired "
+                 f"(red +1, blue -1), * contour tips, black dots on Ta: its singularities")
     return fig
 
 

@@ -283,6 +283,18 @@ class NumpyKarma:
 # ------------------------------------------------------------------------------------------------
 # Taichi subsystem
 # ------------------------------------------------------------------------------------------------
+H_TABLE_N = 8192      #: samples of the h(U) table
+H_TABLE_LO = -1.0     #: table range (U); outside it h is evaluated exactly
+H_TABLE_HI = 9.0
+
+
+def h_table_values(U_h: float) -> np.ndarray:
+    """Rows ``(h(U_i), h(U_{i+1}) - h(U_i))`` of the h table, shape ``(H_TABLE_N, 2)`` (float64)."""
+    u = np.linspace(H_TABLE_LO, H_TABLE_HI, H_TABLE_N + 1)
+    h = u * u / (1.0 + np.exp(2.0 * (u - U_h)))
+    return np.stack([h[:-1], np.diff(h)], axis=-1)
+
+
 def _bits(m: int) -> list[int]:
     out = []
     while m:
@@ -314,6 +326,11 @@ class Excitation:
         Keep ``t_act``, the latest upward crossing time of ``U_act``.
     U_act : float
         Activation threshold for ``t_act`` (default ``U_v``).
+    kinetics : bool
+        Integrate the Karma kinetics (structural; ``False`` leaves pure diffusion of U, for tests).
+    h_table : bool
+        Evaluate ``h(U)`` from a lookup table (linear interpolation) instead of ``exp`` and a division:
+        about twice as fast a step; its cost in CV and APD is measured in ``docs/excitation.md``.
 
     Fields
     ------
@@ -325,7 +342,8 @@ class Excitation:
 
     def __init__(self, shape: Sequence[int], dx: float, params: KarmaParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", tension: bool = True,
-                 track_activation: bool = False, U_act: float | None = None) -> None:
+                 track_activation: bool = False, U_act: float | None = None,
+                 h_table: bool = True, kinetics: bool = True) -> None:
         self.p = params if params is not None else KarmaParams()
         self.fibers = fibers if fibers is not None else Fibers.uniform(0.0)
         shape = tuple(int(s) for s in shape)
@@ -347,6 +365,8 @@ class Excitation:
         self.dtype = ti.f32 if precision == "f32" else ti.f64
         self.np_dtype = np.float32 if precision == "f32" else np.float64
         self.tension = bool(tension)
+        self.h_table = bool(h_table)
+        self.kinetics = bool(kinetics)
         self.track_activation = bool(track_activation)
         self.U_act = float(self.p.U_v if U_act is None else U_act)
         self.nz = shape[2] if self.dim == 3 else 1
@@ -355,11 +375,21 @@ class Excitation:
         self._coef_np = diffusion_coefficients(self.p, self.fibers, self.nz)
         self.cross = self.dim >= 2 and bool(np.any(np.abs(self._coef_np[:, 2]) > 0.0))
         stab = stable_dt(self._coef_np, self.dx, self.dim, self.p, self.p.D_perp)
-        self.dt_max = stab["dt_max"]
         self.rho_diffusion = stab["rho_diffusion"]
         self.rate_reaction = stab["rate_reaction"]
+        if not self.kinetics:   # pure diffusion (and tension relaxation, if kept)
+            self.rate_reaction = max(self.p.chi_high, self.p.chi_low) if self.tension else 0.0
+        self.dt_max = 2.0 / (self.rho_diffusion + self.rate_reaction)
         self._dt_ok: float | None = None
 
+        try:
+            from taichi.lang import impl
+            if impl.get_runtime().default_fp != self.dtype:
+                log.warning("Excitation precision %s differs from Taichi's default_fp %s: literals "
+                            "then mix precisions; initialise Taichi with the same precision",
+                            precision, impl.get_runtime().default_fp)
+        except Exception:  # pragma: no cover - internal API moved
+            pass
         dt_ = self.dtype
         self._U = [ti.field(dt_, shape=shape), ti.field(dt_, shape=shape)]
         self.v = ti.field(dt_, shape=shape)
@@ -379,6 +409,9 @@ class Excitation:
         self._itu, self._itv, self._vmax = 1.0 / p.tau_U, 1.0 / p.tau_v, p.v_max
         self._chh, self._chl = p.chi_high, p.chi_low
         self._mbits = _bits(p.M)
+        if self.h_table:
+            self._htab = ti.Vector.field(2, dt_, shape=(H_TABLE_N,))
+            self._htab.from_numpy(h_table_values(p.U_h).astype(self.np_dtype))
         self.reset()
         log.debug("Excitation %s dx=%g fibers=%s %s: dt_max=%.4g s (diffusion %.4g 1/s, reaction "
                   "%.4g 1/s)", shape, dx, self.fibers.describe(), precision, self.dt_max,
@@ -469,10 +502,30 @@ class Excitation:
         return r
 
     @ti.func
+    def h_of_u(self, u):
+        """``h(U) = (1 - tanh(U - U_h)) U^2 / 2 = U^2 / (1 + exp(2 (U - U_h)))``.
+
+        With ``h_table`` (default) a linear interpolation in a table of ``H_TABLE_N`` samples on
+        ``[H_TABLE_LO, H_TABLE_HI]`` (error below 2e-6 of max h; the exact formula outside); else exact.
+        """
+        r = ti.cast(0.0, self.dtype)
+        if ti.static(self.h_table):
+            lo, hi = ti.static(H_TABLE_LO, H_TABLE_HI)
+            if lo <= u and u < hi:
+                t = (u - lo) * ti.static(H_TABLE_N / (H_TABLE_HI - H_TABLE_LO))
+                i = ti.min(ti.cast(t, ti.i32), H_TABLE_N - 1)
+                hd = self._htab[i]
+                r = hd[0] + (t - i) * hd[1]
+            else:
+                r = u * u / (1.0 + ti.exp(2.0 * (u - self._Uh)))
+        else:
+            r = u * u / (1.0 + ti.exp(2.0 * (u - self._Uh)))
+        return r
+
+    @ti.func
     def reaction(self, u, v):
         """Karma kinetics: returns ``(f(U, v) / tau_U, g(U, v) / tau_v)`` in 1/s."""
-        e = ti.exp(2.0 * (u - self._Uh))
-        hh = u * u / (1.0 + e)                     # (1 - tanh(u - Uh)) u^2 / 2
+        hh = self.h_of_u(u)
         fu = (-u + (self._Us - self.ipow_M(v)) * hh) * self._itu
         gv = (ti.select(u >= self._Uv, self._vmax, 0.0) - v) * self._itv
         return fu, gv
@@ -563,11 +616,13 @@ class Excitation:
                     Tad: ti.template(), I, lap, dt, t):
         """Forward-Euler update of U, v (and Ta, t_act) at node ``I`` given ``lap = div(D grad U)``."""
         u = Us[I]
-        vv = self.v[I]
-        fu, gv = self.reaction(u, vv)
-        un = u + dt * (lap + fu)
+        un = u + dt * lap
+        if ti.static(self.kinetics):
+            vv = self.v[I]
+            fu, gv = self.reaction(u, vv)
+            un += dt * fu
+            self.v[I] = vv + dt * gv
         Ud[I] = un
-        self.v[I] = vv + dt * gv
         if ti.static(self.tension):
             ta = Tas[I]
             Tad[I] = ta + dt * self.tension_rate(u, ta)

@@ -27,7 +27,7 @@ def test_recorder_entities_and_frames(tmp_path):
     rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
     frames = [_frame(t) for t in range(16)]
     for t, s in enumerate(frames):
-        rec.on_frame(0.1 * t, {"Ta": s + 1, "strain": -s})
+        rec.on_frame(0.1 * t, {"Ta": s + 1, "strain": -s, "ux": s})
     ph, amp = hilbert_phase(np.stack(frames))
     sing = find_singularities(ph, amp, coords=(XS, YS))
     rec.on_analysis("mech", 0.1 * np.arange(16), {"phase": ph, "amplitude": amp, "singularities": sing})
@@ -39,6 +39,7 @@ def test_recorder_entities_and_frames(tmp_path):
         assert ent in info, sorted(info)
         assert info[ent]["frames"] == list(range(16)), ent
     assert len(info["/fields/Ta"]["sim_time"]) == 16
+    assert "/fields/ux" not in info  # only the default fields are shown; the record keeps the rest
 
 
 def test_cadence_and_streamed_analysis(tmp_path):

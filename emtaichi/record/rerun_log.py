@@ -7,8 +7,9 @@ file sink only (no viewer is started); open the file with ``rerun fields/NAME.rr
 Entity paths (all on the ``sim_time`` timeline, seconds, or periods T for the dimensionless 2D scenes,
 and on the ``frame`` sequence timeline):
 
-- ``/fields/NAME``: every scalar field of a frame (``Ta``, ``strain``, ``U``, ...), colour-mapped RGB
-  image (``viridis``; the colour range is the field's running min/max so frames stay comparable). The
+- ``/fields/NAME``: the frame's fields among ``Ta``, ``strain``, ``U``, ``v``, ``E_f`` (the ``fields``
+  argument), colour-mapped image (``viridis``, JPEG-compressed; the colour range is the field's running
+  min/max so frames stay comparable). The
   image's columns are x, its rows y with y increasing upwards; a 3D field ``[x, y, z]`` is shown by its
   top layer (``z = -1``).
 - ``/analysis/KIND/phase``: phase map (``twilight``, cyclic, -pi..pi), ``KIND`` is ``mech`` or ``elec``.
@@ -46,7 +47,10 @@ try:  # the runner's observer base class (absent only if the runner is not impor
 except Exception:  # pragma: no cover
     _Observer = object
 
-__all__ = ["RerunRecorder", "CLASS_COLORS", "colormap_image"]
+__all__ = ["RerunRecorder", "CLASS_COLORS", "DEFAULT_FIELDS", "colormap_image", "read_rrd_summary"]
+
+#: Fields logged as images by default (others only with ``fields="all"`` or by name).
+DEFAULT_FIELDS = ("Ta", "strain", "U", "v", "E_f")
 
 #: RGB colour of a singularity point by (class, charge): class "paired"/"unpaired" from the classifier
 #: column ``pred_r`` (or ``paired`` ground truth when no prediction), "unclassified" otherwise.
@@ -102,10 +106,16 @@ class RerunRecorder(_Observer):
         singularity points on the images; default: indices.
     flush_every_s : float
         Wall-clock seconds between flushes.
+    fields : tuple of str or "all"
+        Which fields of a frame are logged as images (default :data:`DEFAULT_FIELDS`: the tension,
+        voltage and analysed strain; the rest of the record stays in the HDF5 file).
+    jpeg_quality : int or None
+        Store the colour-mapped images JPEG-compressed at this quality (about 10x smaller files for
+        320 x 320 maps); None stores raw RGB.
     """
 
     def __init__(self, path, name: str = "emtaichi", every: int = 1, coords=None,
-                 flush_every_s: float = 2.0) -> None:
+                 flush_every_s: float = 2.0, fields=None, jpeg_quality: int | None = 90) -> None:
         import rerun as rr
 
         if int(every) < 1:
@@ -116,6 +126,8 @@ class RerunRecorder(_Observer):
         self.every = int(every)
         self.flush_every_s = float(flush_every_s)
         self._coords_src = coords
+        self.fields = DEFAULT_FIELDS if fields is None else fields
+        self.jpeg_quality = jpeg_quality
         self._coords = None
         self.stream = rr.RecordingStream(name)
         self.stream.save(str(self.path))
@@ -164,6 +176,12 @@ class RerunRecorder(_Observer):
         row = (ny - 1 - np.interp(y, ys, np.arange(ny))) + 0.5
         return np.stack([col, row], axis=-1)
 
+    def _image(self, rgb: np.ndarray):
+        img = self._rr.Image(rgb)
+        if self.jpeg_quality is not None and min(rgb.shape[:2]) >= 16:
+            img = img.compress(jpeg_quality=int(self.jpeg_quality))
+        return img
+
     def _maybe_flush(self, force: bool = False) -> None:
         now = time.monotonic()
         if force or now - self._last_flush >= self.flush_every_s:
@@ -190,6 +208,8 @@ class RerunRecorder(_Observer):
         if frame % self.every == 0:
             self._set_time(frame, t)
             for name, arr in fields.items():
+                if self.fields != "all" and name not in self.fields:
+                    continue
                 plane = self._plane(arr)
                 if plane is None:
                     continue
@@ -197,7 +217,7 @@ class RerunRecorder(_Observer):
                 if name in self._ranges:
                     lo, hi = min(lo, self._ranges[name][0]), max(hi, self._ranges[name][1])
                 self._ranges[name] = (lo, hi)
-                self.stream.log(f"fields/{name}", rr.Image(colormap_image(plane, lo, hi, "viridis")))
+                self.stream.log(f"fields/{name}", self._image(colormap_image(plane, lo, hi, "viridis")))
             self.frames_logged += 1
         for kind, st in self._streams.items():
             if st["field"] in fields:
@@ -233,12 +253,12 @@ class RerunRecorder(_Observer):
             self._set_time(first + k, t)
             if phase is not None:
                 self.stream.log(f"analysis/{kind}/phase",
-                                rr.Image(colormap_image(self._plane(phase[k]), -np.pi, np.pi, "twilight")))
+                                self._image(colormap_image(self._plane(phase[k]), -np.pi, np.pi, "twilight")))
             if amp is not None:
                 a = self._plane(amp[k])
                 mx = float(np.nanmax(a)) if a.size else 1.0
                 self.stream.log(f"analysis/{kind}/amplitude",
-                                rr.Image(colormap_image(a, 0.0, mx if mx > 0 else 1.0, "magma")))
+                                self._image(colormap_image(a, 0.0, mx if mx > 0 else 1.0, "magma")))
             for table, ent, radius in ((sings, "singularities", 3.0), (tips, "tips", 1.5)):
                 if table is None:
                     continue

@@ -156,3 +156,20 @@ def test_pairing_and_precision_recall():
     c = classify(mech, np.ones((2, 3, 3)), (np.arange(3.0), np.arange(3.0)), radius=0.5, elec=elec,
                  distance=0.1)
     assert c["paired"].tolist() == truth.tolist() and np.allclose(c["score"], 4.0)
+
+
+def test_tips_at_the_temporal_mean_level_follow_the_hilbert_core():
+    # a pinwheel riding on a spatially varying baseline (0.5 x): the seed's frame level s_c (mean of
+    # the frame's min and max) cuts the baseline elsewhere and moves the tip, the temporal-mean level
+    # (the Hilbert reference) does not
+    th = np.arctan2(Y - Y0, X - X0)
+    r = np.hypot(X - X0, Y - Y0)
+    t = np.arange(32)
+    sig = np.tanh(r / 0.4)[None] * np.cos(th[None] + 2 * np.pi * t[:, None, None] / 32) + 0.5 * X[None]
+    ph, amp = hilbert_phase(sig)
+    s = find_singularities(ph, amp, coords=(XS, YS))
+    tips = find_tips(sig, coords=(XS, YS), times=t, level="mean")
+    assert np.array_equal(tips["frame"], t)
+    assert np.all(np.hypot(tips["x"] - s["x"], tips["y"] - s["y"]) < 0.1)
+    with pytest.raises(ValueError, match="level"):
+        find_tips(sig, coords=(XS, YS), level="median")

@@ -29,7 +29,7 @@ from emtaichi.lattice import Lattice, LatticeParams
 
 log = logging.getLogger(__name__)
 
-__all__ = ["bar_lattice", "bar_tension", "bar_oscillation", "complex_modulus"]
+__all__ = ["bar_lattice", "bar_tension", "bar_oscillation", "complex_modulus", "cable_modulus"]
 
 
 def complex_modulus(params: LatticeParams, omega: float) -> complex:
@@ -40,7 +40,7 @@ def complex_modulus(params: LatticeParams, omega: float) -> complex:
     return mu * (3 * lam + 2 * mu) / (lam + mu)
 
 
-def bar_lattice(params: LatticeParams, shape, *, damping=False, drag=True, fixed_end=False,
+def bar_lattice(params: LatticeParams, shape, *, damping=False, drag=True,
                 precision=None) -> Lattice:
     """A bar along x with roller ends (x clamped on the ``x-`` and ``x+`` faces)."""
     return Lattice(params, shape, precision=precision, damping=damping, penalty=True, drag=drag,
@@ -119,6 +119,15 @@ def bar_tension(lat: Lattice, strain: float, *, tol_rel: float = 1e-6, gamma: fl
     return out
 
 
+def cable_modulus(params: LatticeParams, omega: float, length: float) -> complex:
+    """Apparent complex modulus ``sigma(L) / eps0`` of a 1D Kelvin-Voigt cable of ``length`` with
+    inertia, fixed at 0 and driven at L: ``E* q cot q``, ``q = omega L sqrt(rho / E*)``, with ``E*`` of
+    :func:`complex_modulus` (tends to ``E*`` when ``omega L / C -> 0``)."""
+    Ec = complex_modulus(params, omega)
+    q = omega * length * np.sqrt(params.rho / Ec)
+    return complex(Ec * q / np.tan(q))
+
+
 def bar_oscillation(lat: Lattice, amplitude_strain: float, omega: float, *, periods: int = 2,
                     skip: int = 1, samples: int = 128, dt: float | None = None) -> dict:
     """Sinusoidal strain ``eps0 sin(omega t)`` applied at ``x+`` with ``x-`` fixed; complex modulus.
@@ -141,8 +150,12 @@ def bar_oscillation(lat: Lattice, amplitude_strain: float, omega: float, *, peri
     lat.set_boundary("x-", u0=(0, 0, 0), u1=(0, 0, 0), omega=omega)
     lat.set_boundary("x+", u0=(0, 0, 0), u1=(A, 0, 0), omega=omega)
     X = lat.reference_positions()
+    rate = amplitude_strain * omega
     v0 = np.zeros(lat.shape + (3,))
-    v0[..., 0] = amplitude_strain * omega * X[..., 0]
+    v0[..., 0] = rate * X[..., 0]
+    nu = P.nu_v
+    for d in (1, 2):  # the quasi-static lateral contraction rate, so few transverse waves start
+        v0[..., d] = -nu * rate * (X[..., d] - X[..., d].mean())
     lat.set_state(None, v0)
     T = 2 * math.pi / omega
     dt_max = lat.stability()["dt_max"]

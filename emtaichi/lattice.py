@@ -665,11 +665,6 @@ class Lattice:
             for I in ti.grouped(ti.ndrange(self.shape[0], self.shape[1], self.shape[2])):
                 self.kick_node(I, dt, ks, cs, a, gamma, omega, t_new)
 
-    @ti.kernel
-    def _k_force_only(self, out: ti.template(), ks: float, cs: float, a: float):
-        for I in ti.grouped(self.u):
-            out[I] = self.node_force(I, ks, cs, a)
-
     # -- Python API -------------------------------------------------------------------------------
     def _ta(self, ta):
         if self.active:
@@ -732,14 +727,10 @@ class Lattice:
             self.t = t_new
 
     def forces(self, ta=None) -> np.ndarray:
-        """Forces (N) of the current ``u`` and ``vp`` on every node, ``(nx, ny, nz, 3)`` (runs the cube
-        pass; does not change the state)."""
-        ks, cs, p, e, a = self._values()
-        if self.penalty or self.active:
-            self._k_cubes(self._ta(ta), p, e, a)
-        out = ti.Vector.field(3, self.dtype, shape=self.shape)
-        self._k_force_only(out, ks, cs, a)
-        return out.to_numpy()
+        """Forces (N) of the current ``u`` and ``v`` on every node, ``(nx, ny, nz, 3)``, by :meth:`prime`
+        (which sets ``vp = v`` and ``acc``; ``u`` and ``v`` are unchanged)."""
+        self.prime(ta)
+        return self.internal_force()
 
     def internal_force(self) -> np.ndarray:
         """Internal force (N) of the last force evaluation, ``m (acc + gamma vp)``, (nx, ny, nz, 3)."""

@@ -158,8 +158,8 @@ def test_bar_small_strain_matches_seed_moduli(ti_f64, p_over_E):
 
 
 def test_large_compression_stays_stable(ti_f64):
-    """15 % compression of the bar (p/E = 3), applied dynamically by a quarter-sine ramp with the
-    seed's damping and then relaxed: every field finite, no inverted cube (all 8 corner Jacobians of
+    """15 % compression of the bar (p/E = 3), applied dynamically by a quarter-sine ramp with heavy
+    damping, and then quasi-statically by relaxation: every field finite, no inverted cube (all 8 corner Jacobians of
     every cube positive), stress compressive."""
     L = _lattice_mod()
     P = L.LatticeParams.seed_bar(p_over_E=3.0)
@@ -167,7 +167,8 @@ def test_large_compression_stays_stable(ti_f64):
     lat = L.Lattice(P, shape, damping=True, penalty=True, drag=True,
                     clamp={"x-": "x", "x+": "x"})
     Lx = (shape[0] - 1) * P.a
-    ramp_t = 20 * Lx / P.C  # 20 transit times of an elastic wave
+    P = P.replace(c=P.c / 10)  # D_e / (C a) = 10: heavily damped, yet 10x the seed bar's step
+    ramp_t = 5 * Lx / P.C  # 5 transit times of an elastic wave
     omega = math.pi / (2 * ramp_t)
     lat.set_boundary("x-", u1=(0.075 * Lx, 0, 0), omega=omega)
     lat.set_boundary("x+", u1=(-0.075 * Lx, 0, 0), omega=omega)

@@ -1,0 +1,74 @@
+"""3D filaments: straight and tilted scroll waves, a scroll ring, orientation."""
+import numpy as np
+
+from emtaichi.analysis.filaments import face_windings, filaments_table, find_filaments, pair_filaments
+
+XS = np.linspace(-1.0, 1.0, 21)
+YS = np.linspace(-1.0, 1.2, 23)
+ZS = np.linspace(0.0, 0.9, 10)
+X, Y, Z = np.meshgrid(XS, YS, ZS, indexing="ij")
+
+
+def test_straight_scroll_one_filament_boundary_to_boundary_along_plus_z():
+    x0, y0 = 0.23, -0.17
+    ph = np.arctan2(Y - y0, X - x0)[None]          # charge +1 in every z-slice
+    fil = find_filaments(ph, coords=(XS, YS, ZS))
+    assert len(fil) == 1
+    f = fil[0]
+    assert not f.closed and f.ends == ("boundary", "boundary")
+    assert f.points.shape[0] == ZS.size
+    # oriented along +z (right-hand rule: phase increases counter-clockwise looking down -z)
+    assert np.all(np.diff(f.points[:, 2]) > 0)
+    assert np.allclose(f.points[:, 0], x0, atol=0.03) and np.allclose(f.points[:, 1], y0, atol=0.03)
+
+
+def test_tilted_scroll_follows_its_axis():
+    x0 = -0.27 + 0.5 * Z                             # axis drifts in x with z (off the nodes)
+    ph = np.arctan2(Y - 0.04, X - x0)[None]
+    fil = find_filaments(ph, coords=(XS, YS, ZS))
+    assert len(fil) == 1 and fil[0].ends == ("boundary", "boundary")
+    p = fil[0].points
+    # points on z-faces sit on the axis; those on x-faces too (within half a cell, 0.05)
+    assert np.all(np.abs(p[:, 0] - (-0.27 + 0.5 * p[:, 2])) < 0.05)
+
+
+def test_scroll_ring_closes_on_itself():
+    R, zc = 0.5, 0.45
+    rho = np.hypot(X, Y)
+    ph = np.arctan2(Z - zc, rho - R)[None]
+    fil = find_filaments(ph, coords=(XS, YS, ZS))
+    assert len(fil) == 1 and fil[0].closed and fil[0].ends is None
+    p = fil[0].points
+    assert np.allclose(np.hypot(p[:, 0], p[:, 1]), R, atol=0.06)
+    assert np.allclose(p[:, 2], zc, atol=0.06)
+    assert abs(fil[0].length - 2 * np.pi * R) < 0.2 * 2 * np.pi * R
+
+
+def test_windings_conserved_in_every_cube():
+    rng = np.random.default_rng(3)
+    ph = rng.uniform(-np.pi, np.pi, size=(2, 6, 7, 5))
+    Wx, Wy, Wz = (w.astype(int) for w in face_windings(ph))
+    div = (Wx[:, 1:] - Wx[:, :-1]) + (Wy[:, :, 1:] - Wy[:, :, :-1]) + (Wz[..., 1:] - Wz[..., :-1])
+    assert np.all(div == 0)
+    # every crossing of a random field is used exactly once by the tracer
+    fil = find_filaments(ph)
+    n_cross = sum(np.abs(w).sum() for w in (Wx, Wy, Wz))
+    assert sum(f.points.shape[0] for f in fil) == n_cross
+
+
+def test_table_and_pairing():
+    ph = np.arctan2(Y - 0.12, X - 0.03)[None]
+    m = find_filaments(ph, coords=(XS, YS, ZS))
+    e = find_filaments(np.arctan2(Y - 0.17, X - 0.03)[None], coords=(XS, YS, ZS))
+    assert pair_filaments(m, e, 0.1).tolist() == [True]
+    assert pair_filaments(m, e, 0.01).tolist() == [False]
+    tab = filaments_table(m)
+    assert tab.size == ZS.size and np.all(tab["filament"] == 0)
+
+
+def test_masked_slab_cuts_the_filament():
+    ph = np.arctan2(Y + 0.17, X - 0.23)[None]
+    amp = np.where(np.abs(Z - 0.45) < 0.06, 0.0, 1.0)[None] * np.ones_like(ph)  # z = 0.4, 0.5 masked
+    fil = find_filaments(ph, amp, coords=(XS, YS, ZS))
+    ends = sorted(f.ends for f in fil)
+    assert ends == [("boundary", "masked"), ("masked", "boundary")]

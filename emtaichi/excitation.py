@@ -70,7 +70,7 @@ from emtaichi.fibers import Fibers
 log = logging.getLogger(__name__)
 
 __all__ = ["KarmaParams", "Excitation", "NumpyKarma", "diffusion_coefficients", "diffusion_numpy",
-           "gershgorin_bound", "reaction_bound", "stable_dt", "point_model_rhs"]
+           "gershgorin_bound", "reaction_bound", "stable_dt", "check_time_step", "point_model_rhs"]
 
 
 @dataclass(frozen=True)
@@ -237,6 +237,29 @@ def stable_dt(coef: np.ndarray, h: float, ndim: int, p: KarmaParams, d_z: float 
     rho = gershgorin_bound(coef, h, ndim, d_z)
     r = reaction_bound(p)
     return dict(dt_max=2.0 / (rho + r), rho_diffusion=rho, rate_reaction=r)
+
+
+def check_time_step(dt: float, dx: float, ndim: int, params: KarmaParams | None = None,
+                    fibers: Fibers | None = None, nz: int = 1) -> dict:
+    """Refuse ``dt`` above the forward-Euler bound of a lattice (before anything is allocated).
+
+    Same bound and message as :meth:`Excitation.check_dt`; returns :func:`stable_dt`'s dict.
+    """
+    p = params if params is not None else KarmaParams()
+    f = fibers if fibers is not None else Fibers.uniform(0.0)
+    stab = stable_dt(diffusion_coefficients(p, f, nz if ndim == 3 else 1), dx, ndim, p, p.D_perp)
+    _refuse(dt, stab["dt_max"], stab["rho_diffusion"], stab["rate_reaction"], dx, p.tau_U)
+    return stab
+
+
+def _refuse(dt, dt_max, rho, rate, dx, tau_U):
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ConfigError(f"dt must be a number > 0 (finite), got {dt!r}")
+    if dt > dt_max:
+        raise ConfigError(
+            f"dt must be <= {dt_max:.4g} s (forward-Euler stability bound 2/(rho_D + r_f): "
+            f"diffusion Gershgorin rho_D = {rho:.4g} 1/s at dx = {dx:g} m, "
+            f"reaction r_f = {rate:.4g} 1/s from tau_U = {tau_U:g} s), got {dt:g}")
 
 
 class NumpyKarma:
@@ -478,14 +501,7 @@ class Excitation:
     # -- stability --------------------------------------------------------------------------------
     def check_dt(self, dt: float) -> None:
         """Refuse a time step above the forward-Euler stability bound (:class:`ConfigError`)."""
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ConfigError(f"dt must be a number > 0 (finite), got {dt!r}")
-        if dt > self.dt_max:
-            raise ConfigError(
-                f"dt must be <= {self.dt_max:.4g} s (forward-Euler stability bound 2/(rho_D + r_f): "
-                f"diffusion Gershgorin rho_D = {self.rho_diffusion:.4g} 1/s at dx = {self.dx:g} m, "
-                f"reaction r_f = {self.rate_reaction:.4g} 1/s from tau_U = {self.p.tau_U:g} s), "
-                f"got {dt:g}")
+        _refuse(dt, self.dt_max, self.rho_diffusion, self.rate_reaction, self.dx, self.p.tau_U)
         self._dt_ok = dt
 
     # -- per-node physics (ti.func, callable from a fused stepper) ---------------------------------

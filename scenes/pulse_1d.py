@@ -40,10 +40,11 @@ def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
     from emtaichi.cable import run_cable
-    from emtaichi.excitation import KarmaParams
+    from emtaichi.excitation import KarmaParams, check_time_step
     from emtaichi.fibers import Fibers
 
     kp = KarmaParams(Re=p.Re, D_par=p.D)
+    check_time_step(p.dt, p.dx, 1, kp)          # refuse before the record is opened
     probe = min(p.cells - 1, int(round(p.probe * (p.cells - 1))))
     every = max(1, int(round(p.output_dt / p.dt)))
     x = np.arange(p.cells) * p.dx

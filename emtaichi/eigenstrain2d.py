@@ -49,7 +49,8 @@ Solvers
 ``lu``
     ``scipy.sparse.linalg.splu`` factorized once, one back-substitution per frame.
 ``auto``
-    The rule of :func:`choose_solver`, from the benchmark ``scenes/bench_eigenstrain2d.py``.
+    The rule of :func:`choose_solver`, from the benchmark ``scenes/bench_eigenstrain2d.py``: LU up to
+    640 cells per side when its memory fits, AMG above.
 
 Either way convergence is judged on the true relative residual ``||b - A x|| / ||b||``; a solve that does
 not reach ``rtol`` raises :class:`SolverError` with the residual reached.
@@ -74,29 +75,54 @@ log = logging.getLogger(__name__)
 __all__ = [
     "PlaneStressSolver", "Strains", "SolverError", "SolveInfo", "choose_solver", "eigenstrain",
     "lame", "assemble_operator", "rigid_body_modes", "LU_MAX_CELLS", "BCS", "SOLVERS",
+    "lu_memory_estimate_mb",
 ]
 
 BCS = ("free", "fixed")
 SOLVERS = ("auto", "amg", "lu")
 
 #: ``solver="auto"`` picks LU up to this many cells per side and AMG above (see :func:`choose_solver`).
-LU_MAX_CELLS = 400
+LU_MAX_CELLS = 640
 
 
 class SolverError(RuntimeError):
     """A linear solve did not reach the requested relative residual."""
 
 
+def lu_memory_estimate_mb(cells: int) -> float:
+    """Peak memory of the LU solve (MB) fitted to the benchmark: 1014 MB at 320 cells, growing as
+    ``unknowns^1.13`` (measured 4821 MB at 640 cells; docs/eigenstrain2d_bench.md)."""
+    unknowns = 2.0 * (cells + 1) ** 2
+    return 1014.0 * (unknowns / 206082.0) ** 1.13
+
+
+def _mem_available_mb() -> float | None:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
 def choose_solver(cells: int, frames: int | None = None) -> str:
     """The method ``solver="auto"`` uses for a ``cells x cells`` grid.
 
-    Rule (from ``docs/eigenstrain2d_bench.md``, measured on the project's 2-core machine): a sparse LU
-    factorized once and back-substituted per frame is faster for a whole scene up to
-    ``LU_MAX_CELLS`` cells per side; above that its factorization time and fill-in memory grow faster
-    than AMG's cost, which stays linear in the unknowns, so AMG wins. ``frames`` is accepted for future
-    refinement (a single-frame solve favours AMG earlier) and is not used by the rule.
+    Rule, from ``docs/eigenstrain2d_bench.md`` (2-core machine): LU (factorized once, one
+    back-substitution per frame) when ``cells <= LU_MAX_CELLS`` (640) and its estimated memory
+    (:func:`lu_memory_estimate_mb`) is below half the memory available now; AMG otherwise. Up to 640
+    cells a 64-frame scene is 6-10x faster with LU; at 1280 cells the LU factors (about 22 GB
+    extrapolated) do not fit the machine, while AMG's cost stays about linear in the unknowns.
+    ``frames`` is accepted for future refinement and not used by the rule.
     """
-    return "lu" if cells <= LU_MAX_CELLS else "amg"
+    if cells > LU_MAX_CELLS:
+        return "amg"
+    avail = _mem_available_mb()
+    if avail is not None and lu_memory_estimate_mb(cells) > 0.5 * avail:
+        return "amg"
+    return "lu"
 
 
 def lame(nu: float, E: float = 1.0) -> tuple[float, float]:
@@ -285,6 +311,10 @@ class PlaneStressSolver:
     maxiter: int = 200
     warm_start: bool = True
 
+    #: Clock of :attr:`timings` and :attr:`last` (wall clock; the benchmark sets ``time.process_time``
+    #: on the class to measure CPU seconds on a shared machine).
+    clock = staticmethod(time.perf_counter)
+
     def __post_init__(self) -> None:
         if int(self.cells) != self.cells or self.cells < 4:
             raise ValueError(f"cells must be an integer >= 4, got {self.cells}")
@@ -305,7 +335,7 @@ class PlaneStressSolver:
         self.last = SolveInfo()
         self.nodal = None
         self._x = None
-        t0 = time.perf_counter()
+        t0 = self.clock()
         n1 = self.cells + 1
         full = assemble_operator(self.cells, self.L, self.nu, self.E, self.bc)
         if self.bc == "free":
@@ -328,8 +358,8 @@ class PlaneStressSolver:
             self._near_null = rigid_body_modes(self.cells, self.L, "fixed")
         self.A = A.tocsr()
         self._full = full
-        self.timings["assembly_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        self.timings["assembly_s"] = self.clock() - t0
+        t0 = self.clock()
         if self.method == "amg":
             import pyamg
             Abs = self.A.tobsr(blocksize=(2, 2))
@@ -341,7 +371,7 @@ class PlaneStressSolver:
         else:
             self._lu = spla.splu(self.A.tocsc(), permc_spec="MMD_AT_PLUS_A",
                                  options=dict(SymmetricMode=True))
-        self.timings["setup_s"] = time.perf_counter() - t0
+        self.timings["setup_s"] = self.clock() - t0
         log.info("plane stress %dx%d bc=%s %s: %d unknowns, assembly %.2fs, setup %.2fs",
                  self.cells, self.cells, self.bc, self.method, self.A.shape[0],
                  self.timings["assembly_s"], self.timings["setup_s"])
@@ -403,11 +433,11 @@ class PlaneStressSolver:
 
     def solve_linear(self, b: np.ndarray) -> np.ndarray:
         """Solve ``A x = b`` on the unknowns to the true relative residual ``rtol``."""
-        t0 = time.perf_counter()
+        t0 = self.clock()
         nb = float(np.linalg.norm(b))
         if nb == 0.0:
             x = np.zeros_like(b)
-            self.last = SolveInfo(self.method, 0, 0.0, time.perf_counter() - t0)
+            self.last = SolveInfo(self.method, 0, 0.0, self.clock() - t0)
             return x
         its = 0
         if self.method == "lu":
@@ -437,7 +467,7 @@ class PlaneStressSolver:
                 res = float(np.linalg.norm(b - self.A @ x)) / nb
                 tol *= 0.1
             its = count[0]
-        self.last = SolveInfo(self.method, its, res, time.perf_counter() - t0)
+        self.last = SolveInfo(self.method, its, res, self.clock() - t0)
         if not res <= self.rtol:
             raise SolverError(
                 f"{self.method} solve on {self.cells}x{self.cells} ({self.bc}) reached relative residual "

@@ -7,6 +7,9 @@ fibers along x, free edges, nu = 0.4, L = 3, rtol = 1e-8) it measures
 - AMG: hierarchy setup time, time and CG iterations per frame with the warm start (each frame starts
   from the previous solution, frames 1/64 of a period apart as in a scene) and without it (from zero);
 - LU: factorization time (``splu``, once) and back-substitution time per frame;
+- times are CPU seconds of the case's process (``time.process_time``; every solver step is
+  single-threaded and BLAS is pinned to one thread), because on the shared 2-core machine the wall
+  clock of a job depends on what else runs;
 - peak memory of each method: the rise of the resident set size, ``VmHWM - VmRSS`` read from
   ``/proc/self/status``, of a fresh process per (cells, method) from just before assembly to the end
   (RSS, not tracemalloc, because SuperLU and pyamg allocate in C outside Python's tracing);
@@ -64,13 +67,16 @@ def run_case(cells: int, method: str, frames: int) -> dict:
     from emtaichi.eigenstrain2d import PlaneStressSolver
     from emtaichi.fibers import Fibers
 
+    # CPU seconds: the solvers are single-threaded (BLAS pinned to 1 thread below), so on a shared
+    # machine process time tracks the idle wall time far better than the wall clock does.
+    PlaneStressSolver.clock = staticmethod(time.process_time)
     fib = Fibers.uniform(0.0)
     xs = patterns.cell_centres(cells, 3.0)
     X, Y = np.meshgrid(xs, xs, indexing="ij")
     Tas = [patterns.Ta(X, Y, f / 64, "spiral", fib) for f in range(frames + 1)]
     del X, Y
     rss0 = _status_kb("VmRSS")
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     s = PlaneStressSolver(cells, 3.0, 0.4, fib, "free", method, rtol=1e-8)
     out = {"cells": cells, "unknowns": s.unknowns, "nnz": int(s.A.nnz),
            "assembly_s": s.timings["assembly_s"], "setup_s": s.timings["setup_s"]}
@@ -93,14 +99,15 @@ def run_case(cells: int, method: str, frames: int) -> dict:
         out["frame_cold_s"] = float(np.median(ct))
         out["iterations_cold"] = float(np.mean(ci))
     out["residual"] = float(s.last.residual)
-    out["total_s"] = time.perf_counter() - t0
+    out["total_cpu_s"] = time.process_time() - t0
     out["peak_mem_MB"] = (_status_kb("VmHWM") - rss0) / 1024.0
     return out
 
 
 def _subprocess_case(cells: int, method: str, frames: int, timeout: float) -> dict | None:
     cmd = [sys.executable, __file__, "--case", str(cells), method, "--frames", str(frames)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     except subprocess.TimeoutExpired:
@@ -170,6 +177,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=str(ROOT / "fields" / "bench_eigenstrain2d.json"))
     ap.add_argument("--md", default=str(ROOT / "docs" / "eigenstrain2d_bench.md"))
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per case")
+    ap.add_argument("--update", action="store_true",
+                    help="re-measure only --cells and keep the other rows of the existing --json")
     ap.add_argument("--case", nargs=2, metavar=("CELLS", "METHOD"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.case:
@@ -179,6 +188,9 @@ def main(argv=None) -> int:
     if args.cells:
         sizes = tuple(int(c) for c in args.cells.split(","))
     rows = []
+    old = {}
+    if args.update and Path(args.json).exists():
+        old = {r["cells"]: r for r in json.loads(Path(args.json).read_text())["rows"]}
     lu_model = None          # (unknowns, MB) of the last measured LU, for extrapolation
     growth = 5.0             # MB growth per 4x unknowns before two LU sizes are measured
     for cells in sizes:
@@ -187,6 +199,7 @@ def main(argv=None) -> int:
         if "skipped" in amg:
             print(f"  amg {amg['skipped']}", file=sys.stderr)
             return 1
+        amg["frames"] = args.frames
         lu = None
         n_unk = amg["unknowns"]
         if lu_model is not None:
@@ -207,6 +220,9 @@ def main(argv=None) -> int:
         print(f"  amg setup {amg['setup_s']:.2f}s, {amg['frame_s']:.3f}s/frame warm "
               f"({amg['iterations_warm']:.1f} its), cold {amg['frame_cold_s']:.3f}s "
               f"({amg['iterations_cold']:.1f} its); lu {la}", file=sys.stderr, flush=True)
+    if old:
+        new = {r["cells"]: r for r in rows}
+        rows = [new.get(c, old.get(c)) for c in sorted(set(old) | set(new))]
     import platform
     result = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
               "frames": args.frames, "rows": rows,

@@ -169,4 +169,5 @@ def test_bad_arguments():
     s = PlaneStressSolver(8, solver="lu")
     with pytest.raises(ValueError, match="shape"):
         s.solve(np.zeros((9, 9)))
-    assert choose_solver(80) == "lu" and choose_solver(1280) == "amg"
+    assert choose_solver(1280) == "amg"          # LU factors of 1280 cells do not fit (bench)
+    assert choose_solver(80) == "lu"

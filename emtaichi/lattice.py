@@ -75,7 +75,8 @@ Fields (``nx, ny, nz`` nodes; ``dtype`` f32 or f64)
   the "-" to the "+" point (only with ``active``);
 - ``fiber_dir`` (nz-1,) vec3: reference fiber direction of each cube layer (only with fibers);
 - ``fiber_xi`` (nz-1,) vec3: cube coordinates in [0, 1]^3 of the "+" point (the "-" point is
-  ``1 - xi``); ``fiber_scale`` (nz-1,): factor on ``Ta_bar E a^2`` (1 for the seed's rule).
+  ``1 - xi``); ``fiber_scale`` (nz-1,): factor on ``Ta_bar E a^2`` (1 for the seed's rule);
+  ``fiber_w`` (nz-1,) 8-vector: ``w+ - w-`` of the 8 corners (order ``(sx, sy, sz)`` binary, x major).
 
 The tension field ``Ta`` (dimensionless, node-indexed ``[i, j, k]``, owned by the excitation subsystem)
 is passed to :meth:`Lattice.step` as a field and read by the kernels as ``ti.template()``.
@@ -255,6 +256,20 @@ def fiber_layers(fibers: Fibers | None, nz: int, rule: str = "seed"):
     return f, xi, scale
 
 
+def _corner_weight_diff(xi: np.ndarray) -> np.ndarray:
+    """``w+ - w-`` of the 8 cube corners (order :data:`_CORNERS`) per layer, ``(nz-1, 8)``: the
+    trilinear weights of the "+" point ``xi`` minus those of the "-" point ``1 - xi``."""
+    out = np.zeros((xi.shape[0], 8))
+    for n, s in enumerate(_CORNERS):
+        wp = np.ones(xi.shape[0])
+        wm = np.ones(xi.shape[0])
+        for d in range(3):
+            wp = wp * (xi[:, d] if s[d] else 1 - xi[:, d])
+            wm = wm * ((1 - xi[:, d]) if s[d] else xi[:, d])
+        out[:, n] = wp - wm
+    return out
+
+
 def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True, active=False,
                      drag: float = 0.0):
     """Gershgorin bounds ``(W, G)`` of the largest eigenfrequency (rad/s, from ``M^-1 K``) and damping
@@ -368,12 +383,14 @@ class Lattice:
         self.mass = ti.field(dt, shape=shape)
         self.pen = ti.field(dt, shape=cshape) if self.penalty else None
         self.act = ti.Vector.field(3, dt, shape=cshape) if self.active else None
-        self.fiber_dir = self.fiber_xi = self.fiber_scale = None
+        self.fiber_dir = self.fiber_xi = self.fiber_scale = self.fiber_w = None
         if self.active or (fibers is not None and fibers.kind != "iso"):
             fdir, xi, scale = fiber_layers(fibers, nz, params.active_rule)
             self.fiber_dir = ti.Vector.field(3, dt, shape=nz - 1)
             self.fiber_xi = ti.Vector.field(3, dt, shape=nz - 1)
             self.fiber_scale = ti.field(dt, shape=nz - 1)
+            self.fiber_w = ti.Vector.field(8, dt, shape=nz - 1)
+            self.fiber_w.from_numpy(_corner_weight_diff(xi).astype(self._np_dtype))
             self.fiber_dir.from_numpy(fdir.astype(self._np_dtype))
             self.fiber_xi.from_numpy(xi.astype(self._np_dtype))
             self.fiber_scale.from_numpy(scale.astype(self._np_dtype))
@@ -504,10 +521,7 @@ class Lattice:
                 f_ += (sy * sz) * uu
                 g_ += (sx * sz) * uu
             if ti.static(self.active):
-                xi = self.fiber_xi[Q[2]]
-                wp = self.corner_weight(s, xi)
-                wm = self.corner_weight(s, 1.0 - xi)
-                dvec += (wp - wm) * uu
+                dvec += self.fiber_w[Q[2]][n] * uu
                 tasum += ta[Q + ti.Vector(s)]
         inv4a = 0.25 / a
         H0 *= inv4a
@@ -556,17 +570,23 @@ class Lattice:
                     mult *= ti.select(I[d] >= 1, 1, 0)
             if mult > 0:
                 J = I + ti.Vector(o)
-                D = ti.Vector([o[0] * a, o[1] * a, o[2] * a], self.dtype)
                 L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
                 du = self.u[J] - ui
-                dd = D + du
-                l = dd.norm()
-                n = dd / l
-                ext = (2.0 * D.dot(du) + du.dot(du)) / (l + L0)   # l - L0 without cancellation
+                odu = 0.0  # o . du, zero components skipped at compile time
+                for d in ti.static(range(3)):
+                    if ti.static(o[d] != 0):
+                        odu += o[d] * du[d]
+                dd = du
+                for d in ti.static(range(3)):
+                    if ti.static(o[d] != 0):
+                        dd[d] += o[d] * a
+                l = ti.sqrt(dd.dot(dd))
+                il = 1.0 / l
+                ext = (2.0 * a * odu + du.dot(du)) / (l + L0)   # l - L0 without cancellation
                 fm = ks * ext
                 if ti.static(self.damping):
-                    fm += cs * n.dot(self.vp[J] - vi)
-                f += (share * mult) * fm * n
+                    fm += cs * il * dd.dot(self.vp[J] - vi)
+                f += ((share * mult) * fm * il) * dd
         if ti.static(self.penalty or self.active):
             for n8 in ti.static(range(8)):
                 s = ti.static(_CORNERS[n8])
@@ -584,10 +604,7 @@ class Lattice:
                             + (ui - self.u[I + ti.Vector(op)])
                         f += self.pen[Q] / r.norm() * r
                     if ti.static(self.active):
-                        xi = self.fiber_xi[Q[2]]
-                        wp = self.corner_weight(s, xi)
-                        wm = self.corner_weight(s, 1.0 - xi)
-                        f += (wm - wp) * self.act[Q]
+                        f -= self.fiber_w[Q[2]][n8] * self.act[Q]
         return f
 
     @ti.func
@@ -639,16 +656,20 @@ class Lattice:
         for I in ti.grouped(self.u):
             self.drift_node(I, dt, omega, t_new)
 
+    # the cube and kick passes run over (i, j) columns with a serial k loop (about 10 % faster)
+
     @ti.kernel
     def _k_cubes(self, ta: ti.template(), p: float, e_act: float, a: float):
-        for Q in ti.grouped(ti.ndrange(self.shape[0] - 1, self.shape[1] - 1, self.shape[2] - 1)):
-            self.cube_update(Q, ta, p, e_act, a)
+        for i, j in ti.ndrange(self.shape[0] - 1, self.shape[1] - 1):
+            for k in range(self.shape[2] - 1):
+                self.cube_update(ti.Vector([i, j, k]), ta, p, e_act, a)
 
     @ti.kernel
     def _k_kick(self, dt: float, ks: float, cs: float, a: float, gamma: float, omega: float,
                 t_new: float):
-        for I in ti.grouped(self.u):
-            self.kick_node(I, dt, ks, cs, a, gamma, omega, t_new)
+        for i, j in ti.ndrange(self.shape[0], self.shape[1]):
+            for k in range(self.shape[2]):
+                self.kick_node(ti.Vector([i, j, k]), dt, ks, cs, a, gamma, omega, t_new)
 
     @ti.kernel
     def _k_serial(self, nsteps: int, dt: float, t0: float, ta: ti.template(), ks: float, cs: float,

@@ -107,11 +107,12 @@ def diffusion_coefficients(params: KarmaParams, fibers: Fibers, nz: int) -> np.n
     """Per-layer in-plane tensor entries ``(D11, D22, D12)`` in m^2/s, shape ``(nz, 3)``.
 
     Layer ``k`` has fractional height ``zeta = k / (nz - 1)`` (0 for a single layer). For ``iso`` fibers
-    ``D = D_perp I`` (conduction without a preferred direction at the transverse speed).
+    the in-plane tensor is ``D_par I`` (isotropic conduction at the longitudinal speed, as the seed's 1D
+    pulse with D = 1.1 cm^2/s); ``D33`` is ``D_perp`` in every case.
     """
     if fibers.kind == "iso":
         out = np.zeros((nz, 3))
-        out[:, 0] = out[:, 1] = params.D_perp
+        out[:, 0] = out[:, 1] = params.D_par
         return out
     a = fibers.layer_angles(nz)
     c, s = np.cos(a), np.sin(a)

@@ -432,3 +432,46 @@ def test_spiral_re08_single_tip(ti_f32):
 def test_spiral_re08_single_tip_long(ti_f32):
     """The same over 6 s (~80 rotations)."""
     _check_single_tip(_spiral_tips(150, 6.0, every=0.1))
+
+
+# ------------------------------------------------------------------------------------------------
+# the API a fused stepper uses
+# ------------------------------------------------------------------------------------------------
+def test_external_fused_kernel_reproduces_step(ti_f64):
+    """A kernel written outside the class, calling the per-node ti.funcs and taking U/Ta as templates
+    (what the fused excitation + mechanics pass will do), reproduces Excitation.step to round-off (the
+    compiler may contract multiply-adds differently in another kernel, so not bit for bit)."""
+    import taichi as ti
+
+    shape = (10, 9, 5)
+    a = Excitation(shape, DX, fibers=Fibers.rotating(), precision="f64")
+    b = Excitation(shape, DX, fibers=Fibers.rotating(), precision="f64")
+    rng = np.random.default_rng(5)
+    st = (rng.random(shape) * 4, rng.random(shape), rng.random(shape) * 0.1)
+    a.set_state(*st)
+    b.set_state(*st)
+    ta_sum = ti.field(ti.f64, shape=())
+
+    @ti.kernel
+    def fused(exc: ti.template(), Us: ti.template(), Ud: ti.template(), Tas: ti.template(),
+              Tad: ti.template(), dt: ti.f64):
+        for i, j in ti.ndrange(shape[0], shape[1]):
+            for k in range(shape[2]):
+                lap = exc.diffusion_boundary(Us, i, j, k)
+                if 0 < i < shape[0] - 1 and 0 < j < shape[1] - 1:
+                    lap = exc.diffusion_interior(Us, i, j, k)
+                exc.update_node(Us, Ud, Tas, Tad, ti.Vector([i, j, k]), lap, dt, 0.0)
+
+    @ti.kernel
+    def read_ta(Ta: ti.template()):
+        for I in ti.grouped(Ta):
+            ta_sum[None] += Ta[I]
+
+    for _ in range(3):
+        fused(b, *b.buffers(), 1e-4)
+        b.swap()
+    a.step(1e-4, 3)
+    for k in ("U", "v", "Ta"):
+        assert np.allclose(a.state()[k], b.state()[k], rtol=1e-13, atol=1e-14)
+    read_ta(b.Ta)
+    assert abs(ta_sum[None] - b.Ta.to_numpy().sum()) < 1e-12

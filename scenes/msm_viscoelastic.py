@@ -134,6 +134,9 @@ def _figure(p, runs, omega):
         ax[1].plot([r["delta"] for r in sel],
                    [r["loss_ratio_lattice_quasistatic"] / r["delta"] if r["delta"] else np.nan
                     for r in sel], "--", lw=1, label=rf"quasi-static lattice $E^*$, $\bar p$ = {q:g}")
+        ax[1].plot([r["delta"] for r in sel],
+                   [r["loss_ratio_cable_inertia"] / r["delta"] if r["delta"] else np.nan
+                    for r in sel], ":", lw=1.5, label=rf"1D cable with inertia, $\bar p$ = {q:g}")
     ax[0].set(xlabel=r"dimensionless damping $\delta = \eta\omega/E = D_e\omega/C^2$",
               ylabel=r"$E_l / E_s$", title=f"loss / storage at {p.frequency:g} Hz")
     ax[1].set(xlabel=r"$\delta$", ylabel=r"$(E_l/E_s) / \delta$", title="relative to the seed's delta")

@@ -458,6 +458,7 @@ class Lattice:
         z = np.zeros(self.shape + (3,), self._np_dtype)
         self.u.from_numpy(z if u is None else np.asarray(u, self._np_dtype))
         self.v.from_numpy(z if v is None else np.asarray(v, self._np_dtype))
+        self.acc.fill(0)  # prime is a zero-length step: a stale non-finite acc would survive 0 * acc
         self.t = float(t)
         self.prime(ta)
 

@@ -99,12 +99,15 @@ def bench_precision(precision, sizes, steps, np_steps, np_max_nodes):
     return out
 
 
-def write_docs(path, rows, quick):
+def write_docs(path, rows, quick, load=(None, None)):
     slab = [r for r in rows if r["shape"] == [150, 150, 40]]
     lines = ["# Mass-spring lattice benchmark", "",
              "Written by `scenes/bench_lattice.py`" + (" (--quick: small sizes, not representative)" if quick else "")
              + f" on {platform.machine()} with {os.cpu_count()} CPU threads (shared machine; ratios are"
-             " measured in the same process and are what holds).", "",
+             " measured in the same process and are what holds)."
+             + (f" 1-minute load average {load[0]:.1f} at the start, {load[1]:.1f} at the end: absolute"
+                " times are inflated by the other jobs sharing the cores." if load[0] is not None else ""),
+             "",
              "The step: drift, cube pass and kick of the seed's slab (dampers, penalty, active force with"
              " rotating fibers), free boundaries. numpy: the same step vectorised per cube (without the"
              " active force). Copy: a Taichi kernel moving the step's state (read 4 vec3, write 4 vec3).", "",
@@ -138,15 +141,18 @@ def main(argv=None):
     else:
         sizes, steps, np_steps, np_max = [(40, 40, 40), (150, 150, 40)], 10, 1, 10 ** 9
     rows = []
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     for prec in ("f32", "f64"):
         rows += bench_precision(prec, sizes, steps, np_steps, np_max)
+    load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = {"quick": args.quick, "cpu_threads": os.cpu_count(), "rows": rows}
+    result = {"quick": args.quick, "cpu_threads": os.cpu_count(), "load_average_1min": [load0, load1],
+              "rows": rows}
     (out / "bench_lattice.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out / 'bench_lattice.json'}")
     if not args.no_docs and not args.quick:
-        write_docs(REPO / "docs" / "lattice_bench.md", rows, args.quick)
+        write_docs(REPO / "docs" / "lattice_bench.md", rows, args.quick, (load0, load1))
         print(f"wrote {REPO / 'docs' / 'lattice_bench.md'}")
     return 0
 

@@ -68,10 +68,10 @@ __all__ = ["plaquette_charges", "find_singularities", "masked_counts", "find_tip
 DEFAULT_FLOOR = 1e-5
 
 #: Default radius (lambda_s, the 2D scenes' unit) and threshold of the circle score: the arm thickness
-#: sigma_s; paired singularities score >= 0.155 there, unpaired <= 0.088 on the 2D scenes at 80 to 320
-#: cells (docs/analysis.md), and 0.12 is their geometric mean.
+#: sigma_s; on the 2D scenes at 80, 160 and 320 cells paired singularities score >= 0.23 there and
+#: unpaired ones <= 0.089 (docs/analysis.md); 0.14 is their geometric mean.
 DEFAULT_RADIUS = 0.15
-DEFAULT_THRESHOLD_R = 0.12
+DEFAULT_THRESHOLD_R = 0.14
 #: The seed's threshold on its 4-corner score.
 SEED_THRESHOLD = 0.15
 

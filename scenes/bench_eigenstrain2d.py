@@ -129,7 +129,7 @@ def markdown(result: dict) -> str:
     base = rows[0]
     L = []
     L.append(f"Measured {result['date']} on {result['machine']} ({result['frames']} frames per size, "
-             f"anisotropic spiral, free edges, rtol 1e-8). Memory: rise of the resident set of a fresh "
+             f"CPU seconds, anisotropic spiral, free edges, rtol 1e-8). Memory: rise of the resident set of a fresh "
              f"process per case (VmHWM - VmRSS). Relative columns: cost / cost at 80 cells, "
              f"against unknowns / unknowns at 80 cells.")
     L.append("")
@@ -179,10 +179,16 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per case")
     ap.add_argument("--update", action="store_true",
                     help="re-measure only --cells and keep the other rows of the existing --json")
+    ap.add_argument("--render", action="store_true", help="only rewrite --md from the existing --json")
     ap.add_argument("--case", nargs=2, metavar=("CELLS", "METHOD"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.case:
         print(json.dumps(run_case(int(args.case[0]), args.case[1], args.frames)))
+        return 0
+    if args.render:
+        md = markdown(json.loads(Path(args.json).read_text()))
+        Path(args.md).write_text("# 2D eigenstrain solver cost (scenes/bench_eigenstrain2d.py)\n\n" + md)
+        print(md)
         return 0
     sizes = QUICK if args.quick else FULL
     if args.cells:

@@ -105,3 +105,17 @@ def test_signal_closes_the_recording(tmp_path, sig, code):
     proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == code, proc.stderr
     assert read_rrd_summary(tmp_path / "d" / "rr_test.rrd")["/fields/strain"]["frames"] == [0, 1, 2, 3]
+
+
+def test_streamed_analysis_of_a_3d_field(tmp_path):
+    # a straight scroll wave in a [x, y, z] field: each window's singularities are logged (top layer)
+    zs = np.linspace(0, 1, 4)
+    rec = RerunRecorder(tmp_path / "v.rrd", "test", coords={"x": XS, "y": YS, "z": zs})
+    rec.stream_analysis("mech", "E_f", window=8)
+    for t in range(16):
+        rec.on_frame(float(t), {"E_f": np.repeat(_frame(t, 8)[..., None], zs.size, axis=2)})
+    rec.close(True)
+    info = read_rrd_summary(tmp_path / "v.rrd")
+    assert info["/fields/E_f"]["frames"] == list(range(16))
+    assert info["/analysis/mech/singularities"]["frames"] == list(range(16))
+    assert rec.analysis_frames_logged["mech"] == 16

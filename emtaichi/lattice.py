@@ -582,12 +582,14 @@ class Lattice:
                     if ti.static(o[d] != 0):
                         dd[d] += o[d] * a
                 l = ti.sqrt(dd.dot(dd))
-                il = 1.0 / l
-                ext = (2.0 * a * odu + du.dot(du)) / (l + L0)   # l - L0 without cancellation
-                fm = ks * ext
+                # one division: q = 1 / (l (l + L0)); (l - L0) / l = (2 a o.du + du.du) q without
+                # cancellation, and 1 / l = (l + L0) q
+                q = 1.0 / (l * (l + L0))
+                fl = ks * (2.0 * a * odu + du.dot(du)) * q          # spring force / l
                 if ti.static(self.damping):
-                    fm += cs * il * dd.dot(self.vp[J] - vi)
-                f += ((share * mult) * fm * il) * dd
+                    il = (l + L0) * q
+                    fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
+                f += ((share * mult) * fl) * dd
         if ti.static(self.penalty or self.active):
             for n8 in ti.static(range(8)):
                 s = ti.static(_CORNERS[n8])

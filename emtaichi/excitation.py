@@ -117,7 +117,9 @@ def diffusion_coefficients(params: KarmaParams, fibers: Fibers, nz: int) -> np.n
     a = fibers.layer_angles(nz)
     c, s = np.cos(a), np.sin(a)
     dp, dt_ = params.D_par, params.D_perp
-    return np.stack([dp * c * c + dt_ * s * s, dp * s * s + dt_ * c * c, (dp - dt_) * c * s], axis=-1)
+    out = np.stack([dp * c * c + dt_ * s * s, dp * s * s + dt_ * c * c, (dp - dt_) * c * s], axis=-1)
+    out[np.abs(out) < 1e-12 * dp] = 0.0          # fibers along x or y: no cross terms (cos(pi/2) != 0)
+    return out
 
 
 def _fluxdiv_plane(U: np.ndarray, c: np.ndarray, h: float) -> np.ndarray:

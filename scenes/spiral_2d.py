@@ -110,6 +110,7 @@ def run(ctx):
                              description="times of the analysis frames")
     ctx.record.write_table("analysis/elec/singularities", sing,
                            description="phase singularities of U (frame indexes analysis/elec/time)")
+    ctx.analysis("elec", t_win, phase=phase, amplitude=amp, singularities=sing)
     nf = len(t_win)
     # the Hilbert phase is unreliable in the first and last ~period of the window (edge effects)
     edge = int(math.ceil(period / (times[1] - times[0]))) if np.isfinite(period) else 0

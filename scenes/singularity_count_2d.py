@@ -6,11 +6,11 @@ clockwise spiral (CONVENTIONS section 3) in tissue with fibers along x, free edg
 period (circles whose darkness is the share of frames) and its mean (red squares).
 
 Resolution: ``cells_per_lambda`` cells per lambda_s for every L (so L = 15 has 15x the cells per side of
-L = 1 and every size resolves the arms equally: sigma_s = 0.15 lambda_s is ~4 cells at the default 26).
-The default (26 cells per lambda_s, 32 frames) keeps L = 15 at 390 cells, inside the sparse-LU range of
-the 2D solver, and sweeps L = 1..15 in about 2 minutes on the shared 2-core machine (129 s measured);
-32 cells per lambda_s gives the same counts (one frame pair differs at L = 9 and 11) but takes 14 minutes
-there because L >= 13 needs AMG. At L = 3 the counts equal those at 80 to 320 cells (docs/analysis.md).
+L = 1 and every size resolves the arms equally: sigma_s = 0.15 lambda_s is ~5 cells at the default 32).
+The default (32 cells per lambda_s, 32 frames; L = 15 is 480 cells, inside the 2D solver's sparse-LU
+range) sweeps L = 1..15 in about 2.5 minutes on the shared 2-core machine (142 s measured); 26 cells per
+lambda_s gives the same counts except one frame pair at L = 9 and 11. At L = 3 the counts equal those at
+80 to 320 cells (docs/analysis.md).
 ``--quick``: L = 1, 2, 3 at 16 cells per lambda_s and 16 frames.
 
 Outputs: ``/analysis/L_over_lambda``, ``/analysis/mech/count_per_frame`` (``[n_L, frames]``),
@@ -68,7 +68,7 @@ def _parse_ls(text: str) -> list[float]:
 class Params(Config):
     Ls: str = param("1:15", "tissue sizes L / lambda_s: start:stop[:step] or a comma list", unit="lambda_s",
                     check=_check_ls, allowed="e.g. 1:15, 1:15:2 or 1,3,5")
-    cells_per_lambda: int = param(26, "cells per lambda_s (the same for every L)", unit="1/lambda_s", ge=8)
+    cells_per_lambda: int = param(32, "cells per lambda_s (the same for every L)", unit="1/lambda_s", ge=8)
     frames: int = param(32, "frames per period", unit="-", ge=8)
     fibers: str = param("x", "fiber direction (iso, x, y or degrees)", unit="-")
     bc: str = param("free", "mechanical boundary", unit="-", choices=("free", "fixed"))

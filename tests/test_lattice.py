@@ -414,3 +414,56 @@ def test_params_constructors_match_seed_tables():
     assert slab.D_e == pytest.approx(11e-4)
     assert slab.p_bar == pytest.approx(3.0)
     assert L.youngs_modulus_v(1.0, 0.0, 1.0) == pytest.approx(2.5)
+
+
+@pytest.mark.parametrize("rule", ["seed", "stress"])
+def test_oblique_fibers_active_stress_rule(ti_f64, rule):
+    """Fibers at 30 degrees: the pair's bilinear corner forces equal the continuum traction of the
+    uniaxial active stress, so a free lattice again strains uniformly. With ``active_rule="stress"``
+    the fiber strain is -Ta E / E_v at any angle; with the seed's rule the chord a / cos(30) makes it
+    1 / cos(30) larger (model note in docs/lattice.md). Across the fiber in-plane and along z: -nu times
+    that; no shear in the fiber frame. Tolerance 1 % (O(Ta) nonlinearity at Ta = 1e-3)."""
+    L = _lattice_mod()
+    from emtaichi.strain import Strain
+
+    P = L.LatticeParams.seed_slab(active_rule=rule)
+    shape = (7, 6, 4)
+    ang = math.radians(30)
+    lat = L.Lattice(P, shape, Fibers.uniform(ang), active=True, drag=True)
+    ta_val = 1e-3
+    ta = _ta_field(ti_f64, shape, np.full(shape, ta_val))
+    lat.set_state(None, None, ta)
+    Cv = math.sqrt(P.E_v / P.rho)
+    r = lat.relax(1e-8 * ta_val * P.E * P.a ** 2, gamma=2 * Cv / ((min(shape) - 1) * P.a), ta=ta)
+    assert r["converged"]
+    st = Strain(lat)
+    st.compute()
+    E = st.tensor().reshape(-1, 3, 3).mean(0)
+    f = np.array([math.cos(ang), math.sin(ang), 0.0])
+    g = np.array([-math.sin(ang), math.cos(ang), 0.0])
+    e_f = -ta_val * P.E / P.E_v * (1.0 if rule == "stress" else 1 / math.cos(ang))
+    assert f @ E @ f == pytest.approx(e_f, rel=0.01)
+    assert g @ E @ g == pytest.approx(-P.nu_v * e_f, rel=0.01)
+    assert E[2, 2] == pytest.approx(-P.nu_v * e_f, rel=0.01)
+    assert abs(f @ E @ g) < 0.01 * abs(e_f)
+
+
+def test_serial_and_parallel_steps_agree(ti_f64):
+    """The one-launch serial path (small lattices) and the three parallel passes run the same
+    ti.funcs: after 20 damped, active steps they agree to round-off (1e-12 relative)."""
+    L = _lattice_mod()
+    P = L.LatticeParams.seed_slab()
+    shape = (6, 5, 4)
+    rng = np.random.default_rng(5)
+    ta_np = rng.uniform(0, 0.15, shape)
+    u0 = 0.05 * P.a * rng.standard_normal(shape + (3,))
+    out = []
+    for serial in (True, False):
+        lat = L.Lattice(P, shape, Fibers.rotating(), active=True, serial=serial,
+                        clamp={"x-": "xyz"})
+        lat.set_boundary("x-", u1=(0.01 * P.a, 0, 0), omega=2e3)
+        ta = _ta_field(ti_f64, shape, ta_np)
+        lat.set_state(u0, None, ta)
+        lat.step(0.5 * lat.stability()["dt_max"], ta=ta, n=20)
+        out.append(lat.u.to_numpy())
+    assert np.abs(out[0] - out[1]).max() <= 1e-12 * np.abs(out[0]).max()

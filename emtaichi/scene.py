@@ -163,6 +163,16 @@ class RunContext:
             self._record = RecordWriter(self.h5_path, self.scene.name, config)
         return self._record
 
+    def grid(self) -> dict[str, np.ndarray] | None:
+        """The record's sample coordinates (``/grid``) so far; None before the record is opened.
+
+        Observers use this to place points in field coordinates without opening the record.
+        """
+        if self._record is None or "grid" not in self._record.file:
+            return None
+        g = self._record.file["grid"]
+        return {k: np.asarray(g[k]) for k in g}
+
     def add_observer(self, observer: Observer) -> None:
         self.observers.append(observer)
 

@@ -146,13 +146,7 @@ class RerunRecorder(_Observer):
     @classmethod
     def for_context(cls, ctx) -> "RerunRecorder":
         """The recorder the runner attaches to a scene: ``ctx.rrd_path``, grid from the record."""
-        def coords():
-            rec = getattr(ctx, "_record", None)
-            if rec is None or "grid" not in rec.file:
-                return None
-            g = rec.file["grid"]
-            return {k: np.asarray(g[k]) for k in g}
-        return cls(ctx.rrd_path, name=ctx.scene.name, coords=coords)
+        return cls(ctx.rrd_path, name=ctx.scene.name, coords=ctx.grid)
 
     # -- helpers ------------------------------------------------------------------------------------
     def _grid(self):

@@ -234,27 +234,26 @@ def _trace_frame(t, ph, W, coords, ncube, cube_bad):
         w = faces[f][0]
         return "boundary" if not all(0 <= x < n for x, n in zip(cube_after(f, -w), ncube)) else "masked"
 
+    def trace(node):
+        """Follow the links from ``node`` until a dead end or a visited crossing."""
+        pts, last, cur = [], node, node
+        while cur is not None and cur not in seen:
+            seen.add(cur)
+            pts.append(faces[cur[0]][1])
+            last, cur = cur, link.get(cur)
+        return np.array(pts), last, cur
+
+    # Open filaments first (they start where nothing links in), then what is left are loops.
     for node in nodes:
         if node in targets or node in seen:
             continue
-        pts = []
-        cur = node
-        while cur is not None and cur not in seen:
-            seen.add(cur)
-            pts.append(faces[cur[0]][1])
-            last = cur
-            cur = link.get(cur)
-        result.append(Filament(t, np.array(pts), False, (start_kind(node), end_kind(last))))
+        pts, last, _ = trace(node)
+        result.append(Filament(t, pts, False, (start_kind(node), end_kind(last))))
     for node in nodes:
         if node in seen:
             continue
-        pts = []
-        cur = node
-        while cur is not None and cur not in seen:
-            seen.add(cur)
-            pts.append(faces[cur[0]][1])
-            cur = link.get(cur)
-        result.append(Filament(t, np.array(pts), cur == node, None if cur == node else ("masked", "masked")))
+        pts, _, cur = trace(node)
+        result.append(Filament(t, pts, cur == node, None if cur == node else ("masked", "masked")))
     return result
 
 

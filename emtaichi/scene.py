@@ -453,9 +453,16 @@ def scene_dirs() -> list[Path]:
 
 
 def _load_module(path: Path):
-    spec = importlib.util.spec_from_file_location(f"emtaichi_scene_{path.stem}", path)
+    name = f"emtaichi_scene_{path.stem}"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    # Registered before it runs: dataclasses resolve string annotations through sys.modules.
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
     return module
 
 

@@ -18,6 +18,7 @@ from emtaichi.scene import Scene
 
 SCENE_SOURCE = textwrap.dedent('''
     """A tiny scene for the runner tests: a decaying exponential sampled on a cadence."""
+    from __future__ import annotations  # string annotations: the loader must register the module
     import time
     from dataclasses import dataclass
     import numpy as np

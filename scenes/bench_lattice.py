@@ -105,8 +105,11 @@ def write_docs(path, rows, quick, load=(None, None)):
              "Written by `scenes/bench_lattice.py`" + (" (--quick: small sizes, not representative)" if quick else "")
              + f" on {platform.machine()} with {os.cpu_count()} CPU threads (shared machine; ratios are"
              " measured in the same process and are what holds)."
-             + (f" 1-minute load average {load[0]:.1f} at the start, {load[1]:.1f} at the end: absolute"
-                " times are inflated by the other jobs sharing the cores." if load[0] is not None else ""),
+             + (f" 1-minute load average {load[0]:.1f} at the start, {load[1]:.1f} at the end"
+                + (": absolute times are inflated by the other jobs sharing the cores."
+                   if max(load) > 0.6 * (os.cpu_count() or 1) + 0.5 else
+                   " (an otherwise idle machine).")
+                if load[0] is not None else ""),
              "",
              "The step: drift, cube pass and kick of the seed's slab (dampers, penalty, active force with"
              " rotating fibers), free boundaries. numpy: the same step vectorised per cube (without the"

@@ -133,16 +133,17 @@ def run(ctx):
     import matplotlib.pyplot as plt
 
     st = ex.state()
-    fig, axs = plt.subplots(1, 4, figsize=(16, 4))
+    fig, axs = plt.subplots(1, 4, figsize=(17, 4), layout="constrained")
     ext = [-dx / 2 * 100, (p.nx - 0.5) * dx * 100, -dx / 2 * 100, (p.ny - 0.5) * dx * 100]
-    axs[0].imshow(st["U"][:, :, -1].T, origin="lower", extent=ext, vmin=0, vmax=4)
-    axs[0].set_title(f"U top surface, t = {ex.t:.2f} s")
-    axs[1].imshow(st["U"][:, :, 0].T, origin="lower", extent=ext, vmin=0, vmax=4)
-    axs[1].set_title("U bottom surface")
-    axs[2].imshow(st["Ta"][:, :, -1].T, origin="lower", extent=ext, vmin=0, vmax=0.1)
-    axs[2].set_title("Ta top surface")
-    for ax in axs[:3]:
+    panels = [(st["U"][:, :, -1], 4.0, f"U top surface, t = {ex.t:.2f} s"),
+              (st["U"][:, :, 0], 4.0, "U bottom surface"),
+              (st["Ta"][:, :, -1], 0.1, "Ta top surface")]
+    for ax, (img, vmax, title) in zip(axs[:3], panels):
+        im = ax.imshow(img.T, origin="lower", extent=ext, vmin=0, vmax=vmax)
+        ax.set_title(title)
         ax.set_xlabel("x (cm)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    axs[0].set_ylabel("y (cm)")
     axs[3].plot(times, tips_top, label="top")
     axs[3].plot(times, tips_bottom, label="bottom", ls="--")
     axs[3].set_xlabel("t (s)")

@@ -71,6 +71,10 @@ class Observer:
     def on_analysis(self, kind: str, times: np.ndarray, data: Mapping[str, Any]) -> None:
         """An analysis window is complete (``kind`` e.g. ``"mech"`` or ``"elec"``)."""
 
+    def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
+                        floor: float | None = None) -> None:
+        """Analyse ``field`` window by window as frames arrive (observers that can; others ignore it)."""
+
     def close(self, ok: bool) -> None:
         """The run ended (``ok`` False after an exception or a signal)."""
 
@@ -186,6 +190,17 @@ class RunContext:
         """Hand a finished analysis window to the observers (the record is written by the scene)."""
         for obs in self.observers:
             obs.on_analysis(kind, times, data)
+
+    def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
+                        floor: float | None = None) -> None:
+        """Have the observers analyse ``field`` (phase, amplitude, singularities) window by window.
+
+        Each window of ``window`` frames (advancing by ``hop``) is shown as soon as its last frame is
+        written, so a long run can be reviewed while it runs (the rerun recorder logs it under
+        ``/analysis/KIND/``). The record's own analysis is still the scene's to write.
+        """
+        for obs in self.observers:
+            obs.stream_analysis(kind, field, window, hop, floor)
 
     # -- services -----------------------------------------------------------------------------------
     def init_taichi(self, precision: str = "f32", arch: str = "cpu", **kwargs: Any):

@@ -70,6 +70,9 @@ def run(ctx):
     times, U_frames, probe_U, tips_online = [], [], [], []
     prog = ctx.progress(total=p.t_end, unit="s")
     t_stim_end = sched.t_end + dt
+    # Review while it runs: the recording shows the phase of U of each 0.32 s window as it completes.
+    live_window = max(8, int(round(0.32 / (every * dt))))
+    ctx.stream_analysis("elec_live", "U", window=live_window, hop=live_window // 2)
 
     def emit():
         st = ex.state()

@@ -41,10 +41,10 @@ def test_pulse_1d_refuses_unstable_dt(tmp_path):
 
 
 def test_spiral_2d_quick(tmp_path):
-    res = find_scene("spiral_2d").execute(tmp_path, quick=True, rerun=False)
+    res = find_scene("spiral_2d").execute(tmp_path, quick=True, rerun=True)
     s = json.loads(res.json.read_text())
     assert 0.06 < s["rotation_period_s"] < 0.08
-    # one clockwise (charge -1) electrical singularity in every analysed frame
+    # one electrical singularity of charge -1 (counter-clockwise with y up) in every analysed frame
     assert s["singularities_per_frame_min"] == s["singularities_per_frame_max"] == 1
     assert s["singularity_charges"] == [-1]
     # fibers along x: the spiral is stretched along them (~ the CV ratio, 2.6 at 0.3 mm)
@@ -54,6 +54,14 @@ def test_spiral_2d_quick(tmp_path):
         assert "analysis/elec/singularities" in rec
         ph = rec["analysis/elec/phase"]
         assert ph.shape[1:] == (80, 80)
+        n_frames = rec.time.size
+    # the recording streamed the phase of U window by window while the run went on: every recorded
+    # frame got a live phase map (the windows cover the whole run, the tail when it closed)
+    from emtaichi.record.rerun_log import read_rrd_summary
+
+    info = read_rrd_summary(res.rrd)
+    assert info["/analysis/elec_live/phase"]["frames"] == list(range(n_frames))
+    assert info["/fields/U"]["frames"] == list(range(n_frames))
 
 
 def test_scroll_3d_ep_quick(tmp_path):

@@ -10,17 +10,14 @@
 """
 
 import logging
-import math
 
 import numpy as np
+
+from emtaichi.analysis.singularities import plaquette_charges
 
 log = logging.getLogger(__name__)
 
 __all__ = ["state_phase_charges", "state_phase_tips", "rotation_period", "wavelength_along"]
-
-
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def state_phase_charges(U: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -29,9 +26,8 @@ def state_phase_charges(U: np.ndarray, v: np.ndarray) -> np.ndarray:
     Charge +1: the phase increases counter-clockwise in (x, y) (CONVENTIONS section 6).
     """
     ph = np.arctan2(v - v.mean(), U - U.mean())
-    s = (_wrap(ph[1:, :-1] - ph[:-1, :-1]) + _wrap(ph[1:, 1:] - ph[1:, :-1])
-         + _wrap(ph[:-1, 1:] - ph[1:, 1:]) + _wrap(ph[:-1, :-1] - ph[:-1, 1:]))
-    return np.rint(s / (2 * np.pi)).astype(np.int8)
+    charge, _ = plaquette_charges(ph[None])   # the analysis package's line integral, one frame
+    return charge[0]
 
 
 def state_phase_tips(U: np.ndarray, v: np.ndarray, dx: float):

@@ -20,8 +20,6 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Optional, Sequence, Tuple
 
-import numpy as np
-
 from emtaichi import units
 from emtaichi.config import ConfigError
 

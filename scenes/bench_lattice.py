@@ -18,7 +18,6 @@ dt and at the largest stable dt). ``--quick``: small sizes, a smoke test.
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys

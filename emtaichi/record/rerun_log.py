@@ -198,7 +198,6 @@ class RerunRecorder(_Observer):
         frame = self._n
         self._n += 1
         self._times.append(float(t))
-        rr = self._rr
         if frame % self.every == 0:
             self._set_time(frame, t)
             for name, arr in fields.items():

@@ -154,6 +154,7 @@ class RunContext:
         self.observers: list[Observer] = []
         self._record = None
         self._taichi = None
+        self._stop_signal = None     # set by the SIGINT/SIGTERM handler during execute()
 
     # -- records ------------------------------------------------------------------------------------
     @property
@@ -182,6 +183,7 @@ class RunContext:
 
     def frame(self, t: float, **fields: np.ndarray) -> None:
         """Append one frame to the record and show it to every observer."""
+        self._raise_if_stopped()
         self.record.append(t, **fields)
         for obs in self.observers:
             obs.on_frame(t, fields)
@@ -235,6 +237,24 @@ class RunContext:
         fig.savefig(path, dpi=dpi, bbox_inches="tight")
         plt.close(fig)
         return path
+
+    # -- signals ------------------------------------------------------------------------------------
+    def _on_signal(self, signum, frame) -> None:
+        """SIGINT/SIGTERM handler: remember the signal and raise at once.
+
+        The exception can be swallowed when the signal lands inside a finaliser (``__del__``, a weakref
+        callback), so the run also checks the remembered signal at every frame and at its end.
+        """
+        self._stop_signal = signum
+        self._raise_if_stopped()
+
+    def _raise_if_stopped(self) -> None:
+        sig = self._stop_signal
+        if sig is None:
+            return
+        if sig == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise _Terminated(f"signal {sig}")
 
     # -- end of run ---------------------------------------------------------------------------------
     def _finish(self, ok: bool, wall: float, error: str | None) -> None:
@@ -368,19 +388,21 @@ class Scene:
         t0 = time.perf_counter()
         ok = False
         error = None
-        previous = None
+        previous = {}
         try:
-            if hasattr(signal, "SIGTERM") and _in_main_thread():
-                previous = signal.signal(signal.SIGTERM, _raise_terminated)
+            if _in_main_thread():
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    previous[sig] = signal.signal(sig, ctx._on_signal)
             ctx.observers.extend(default_observers(ctx))
             self.run(ctx)
+            ctx._raise_if_stopped()  # a signal whose exception was swallowed still ends the run unclean
             ok = True
         except BaseException as exc:
             error = f"{type(exc).__name__}: {exc}"
             raise
         finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
             wall = time.perf_counter() - t0
             ctx._finish(ok, wall, error)
             log.info("scene %s %s in %.1f s", self.name, "finished" if ok else "FAILED", wall)
@@ -435,10 +457,6 @@ def _in_main_thread() -> bool:
     import threading
 
     return threading.current_thread() is threading.main_thread()
-
-
-def _raise_terminated(signum, frame):
-    raise _Terminated(f"signal {signum}")
 
 
 def _setup_logging(level: str = "INFO") -> None:

@@ -1,4 +1,4 @@
-"""The HDF5 record: layout of CONVENTIONS section 7, readable prefix after a failure."""
+"""The HDF5 record: the layout of docs/model.md ("Records"), readable prefix after a failure."""
 
 import json
 import subprocess
@@ -61,3 +61,79 @@ def test_killed_writer_leaves_readable_prefix(tmp_path):
         assert f["fields/U"].shape[0] == 7
         assert f["fields/U"][6, 0, 0] == 6
         assert json.loads(f.attrs["config"]) == {}
+
+
+def test_second_grid_names_each_fields_grid(tmp_path):
+    """A coarser mechanics lattice: /grid_mech/x,y,z beside /grid, each field names its grid."""
+    path = tmp_path / "two.h5"
+    w = RecordWriter(path, "demo", {})
+    xe, xm = np.arange(6) * 0.5e-3, np.arange(3) * 1.0e-3
+    w.set_grid(x=xe, y=xe, z=xe[:4], units="m")
+    w.set_grid(x=xm, y=xm, z=xm[:2], units="m", name="grid_mech")
+    w.add_field("U", (6, 6, 4), units="1", description="voltage")
+    w.add_field("E_f", (3, 3, 2), units="1", description="fiber strain", grid="grid_mech")
+    w.append(0.0, U=np.zeros((6, 6, 4)), E_f=np.ones((3, 3, 2)))
+    w.close()
+    with h5py.File(path, "r") as f:   # plain h5py sees the layout
+        np.testing.assert_array_equal(f["grid_mech/x"][()], xm)
+        np.testing.assert_array_equal(f["grid/z"][()], xe[:4])
+        assert f["fields/U"].attrs["grid"] == "grid" and f["fields/E_f"].attrs["grid"] == "grid_mech"
+        assert f["fields/U"].attrs["axis_order"] == "t,x,y,z"
+    with open_record(path) as rec:
+        for name in ("U", "E_f"):
+            g = rec.grid_of(name)
+            assert tuple(g[k].size for k in ("x", "y", "z")) == rec.fields[name].shape[1:]
+        np.testing.assert_array_equal(rec.grids["grid_mech"]["y"], xm)
+    text = summarize(path)
+    assert "grid_mech/x: 3 points" in text and "on /grid_mech" in text
+    with pytest.raises(ValueError, match="grid"):
+        RecordWriter(tmp_path / "bad.h5", "demo", {}).add_field("U", (2,), "1", "", grid="mech")
+
+
+def test_fields_chunked_per_frame_compressed_and_labelled(tmp_path):
+    path = tmp_path / "c.h5"
+    w = RecordWriter(path, "demo", {})
+    w.set_grid(x=np.arange(64.0), units="m")
+    w.add_field("U", (64,), units="1", description="1D")
+    w.add_field("S", (32, 32), units="Pa", description="2D")
+    smooth = np.sin(np.linspace(0, 3, 32 * 32)).reshape(32, 32).astype("f4")
+    for i in range(4):
+        w.append(float(i), U=np.full(64, float(i)), S=smooth * i)
+    w.close()
+    with h5py.File(path, "r") as f:
+        for name, order in (("U", "t,x"), ("S", "t,x,y")):
+            ds = f["fields/" + name]
+            assert ds.chunks == (1,) + ds.shape[1:] and ds.compression == "gzip"
+            assert ds.attrs["axis_order"] == order
+        np.testing.assert_array_equal(f["fields/S"][3], smooth * 3)   # lossless
+        assert f["fields/S"].id.get_storage_size() < f["fields/S"].nbytes
+
+
+def test_every_dataset_has_units(tmp_path):
+    path = tmp_path / "u.h5"
+    w = RecordWriter(path, "demo", {})
+    w.set_grid(x=np.arange(3.0), y=np.arange(3.0), units="lambda_s")
+    table = np.zeros(2, dtype=[("frame", "i4"), ("x", "f8"), ("y", "f8"), ("charge", "i1"),
+                               ("E", "f8")])
+    w.write_table("analysis/t", table, units={"E": "Pa"})
+    w.write_table("analysis/unlabelled", np.zeros(1, dtype=[("q", "f8")]))
+    w.write_dataset("analysis/a", np.zeros(3), units="s")
+    w.close()
+    with h5py.File(path, "r") as f:
+        assert json.loads(f["analysis/t"].attrs["units"]) == {
+            "frame": "1", "x": "lambda_s", "y": "lambda_s", "charge": "1", "E": "Pa"}
+        # a column without units is marked, never silently unitless
+        assert json.loads(f["analysis/unlabelled"].attrs["units"]) == {"q": "unknown"}
+        names = []
+        f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert names and all("units" in f[n].attrs for n in names), names
+
+
+def test_info_refuses_foreign_hdf5(tmp_path):
+    from emtaichi.record.hdf5 import NotARecordError
+
+    path = tmp_path / "foreign.h5"
+    with h5py.File(path, "w") as f:
+        f["data"] = np.arange(3)
+    with pytest.raises(NotARecordError, match="not an emtaichi record"):
+        open_record(path)

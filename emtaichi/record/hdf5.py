@@ -1,16 +1,21 @@
-"""HDF5 record of truth (CONVENTIONS section 7).
+"""HDF5 record of truth (layout: docs/model.md, "Records").
 
 Layout::
 
     /                 attrs: emtaichi_version, scene, config (JSON), complete (bool)
     /grid/x, y, z     1D coordinates of the field samples (attr ``units``)
+    /grid_mech/x,...  a second grid where a scene has one (e.g. a coarser mechanics lattice)
     /time             sample times, shape (T,) (attr ``units``)
-    /fields/NAME      shape (T, nx[, ny[, nz]]), attrs ``units``, ``description``
-    /analysis/...     datasets and compound tables written by the analysis layer
+    /fields/NAME      shape (T, nx[, ny[, nz]]), attrs ``units``, ``description``, ``axis_order``
+                      (``"t,x,y"``), ``grid`` (the group holding its coordinates, ``"grid"`` by default)
+    /analysis/...     datasets and compound tables written by the analysis layer, each with ``units``
+                      (for a table: a JSON object, column -> unit)
 
-Fields are resizable along time and appended frame by frame; the file is flushed after every frame, so a
-run that fails or is interrupted leaves a readable prefix with ``complete = False``. ``complete`` becomes
-true only in :meth:`RecordWriter.close` after a clean run.
+Fields are resizable along time, chunked one frame per chunk and compressed (gzip level 1 with the
+byte-shuffle filter by default: standard HDF5 filters, so plain h5py and any HDF5 tool read them), and
+appended frame by frame; the file is flushed after every frame, so a run that fails or is interrupted
+leaves a readable prefix with ``complete = False``. ``complete`` becomes true only in
+:meth:`RecordWriter.close` after a clean run.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -28,7 +34,39 @@ from emtaichi import __version__
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RecordWriter", "Record", "open_record", "summarize"]
+__all__ = ["RecordWriter", "Record", "open_record", "summarize", "NotARecordError",
+           "DEFAULT_COMPRESSION", "COLUMN_UNITS"]
+
+#: Default filter of fields and large analysis arrays: ``(compression, level, shuffle)``. gzip level 1
+#: with the byte shuffle was measured on the default scene's record (docs/model.md, "Records"):
+#: higher gzip levels compress these float32 fields only a little more and write several times slower;
+#: lzf is faster but the file is larger.
+DEFAULT_COMPRESSION = ("gzip", 1, True)
+
+#: Units of the table columns every analysis table uses; ``x, y, z`` take the units of ``/grid``.
+COLUMN_UNITS = {"frame": "1", "charge": "1", "paired": "1", "score": "1", "score_r": "1",
+                "pred_seed": "1", "pred_r": "1", "filament": "1", "point": "1", "closed": "1"}
+
+_GRID_NAME = re.compile(r"^grid(_[A-Za-z0-9]+)?$")
+
+
+class NotARecordError(OSError):
+    """The file is HDF5 but was not written by emtaichi (no ``scene``/``emtaichi_version``)."""
+
+
+def _filter_kwargs(compression) -> dict[str, Any]:
+    """h5py keyword arguments of ``compression``: None, "gzip", "lzf", or ``(name, level, shuffle)``."""
+    if compression is None:
+        return {}
+    if isinstance(compression, str):
+        compression = (compression, None, True)
+    name, level, shuffle = compression
+    if name not in ("gzip", "lzf"):
+        raise ValueError(f"compression must be None, 'gzip' or 'lzf', got {name!r}")
+    kw: dict[str, Any] = {"compression": name, "shuffle": bool(shuffle)}
+    if name == "gzip":
+        kw["compression_opts"] = 4 if level is None else int(level)
+    return kw
 
 
 class RecordWriter:
@@ -44,11 +82,15 @@ class RecordWriter:
         The full resolved configuration (stored as JSON in the root attribute ``config``).
     flush_every : int
         Flush after this many frames (1: every frame).
+    compression : None, str or tuple
+        Filter of the fields and of large analysis arrays: None (uncompressed), ``"gzip"``, ``"lzf"``
+        or ``(name, gzip level, shuffle)``; default :data:`DEFAULT_COMPRESSION`.
     """
 
     def __init__(self, path: os.PathLike | str, scene: str, config: Mapping[str, Any],
-                 flush_every: int = 1) -> None:
+                 flush_every: int = 1, compression=DEFAULT_COMPRESSION) -> None:
         self.path = Path(path)
+        self._filters = _filter_kwargs(compression)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = h5py.File(self.path, "w")
         self._file.attrs["emtaichi_version"] = __version__
@@ -59,6 +101,7 @@ class RecordWriter:
         self._time = self._file.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8",
                                                chunks=(1024,))
         self._time.attrs["units"] = "s"
+        self._time.attrs["description"] = "sample time of each frame of /fields"
         self._frames = 0
         self._flush_every = max(1, int(flush_every))
         self._file.flush()
@@ -77,32 +120,58 @@ class RecordWriter:
         """Units of ``/time`` (``"s"`` by default; ``"T"`` for periods of a dimensionless scene)."""
         self._time.attrs["units"] = units
 
-    def set_grid(self, x=None, y=None, z=None, units: str = "m") -> None:
-        """Store the 1D sample coordinates of the fields (``/grid/x`` etc.)."""
-        grp = self._file.require_group("grid")
-        for name, arr in (("x", x), ("y", y), ("z", z)):
+    def set_grid(self, x=None, y=None, z=None, units: str = "m", name: str = "grid") -> None:
+        """Store the 1D sample coordinates of the fields (``/NAME/x`` etc.).
+
+        Parameters
+        ----------
+        x, y, z : array-like, optional
+            Coordinates along each axis (the field's axes after time, in order).
+        units : str
+            Units of the coordinates (``"m"``, or ``"lambda_s"`` for the dimensionless 2D scenes).
+        name : str
+            The group: ``"grid"`` (default, the grid of every field that names no other) or
+            ``"grid_SUFFIX"``, e.g. ``"grid_mech"`` for a mechanics lattice coarser than the
+            excitation lattice; a field on it says so with ``add_field(..., grid="grid_mech")``.
+        """
+        if not isinstance(name, str) or not _GRID_NAME.match(name):
+            raise ValueError(f"grid name must be 'grid' or 'grid_SUFFIX' (letters, digits), got {name!r}")
+        grp = self._file.require_group(name)
+        for axis, arr in (("x", x), ("y", y), ("z", z)):
             if arr is None:
                 continue
-            if name in grp:
-                del grp[name]
-            ds = grp.create_dataset(name, data=np.asarray(arr, dtype=np.float64))
+            if axis in grp:
+                del grp[axis]
+            ds = grp.create_dataset(axis, data=np.asarray(arr, dtype=np.float64))
             ds.attrs["units"] = units
+            ds.attrs["description"] = f"sample coordinates along {axis}"
         self._file.flush()
 
     def add_field(self, name: str, shape: tuple[int, ...], units: str, description: str,
-                  dtype: str = "f4") -> h5py.Dataset:
-        """Declare a time-dependent field ``/fields/NAME`` of spatial ``shape``."""
+                  dtype: str = "f4", grid: str = "grid") -> h5py.Dataset:
+        """Declare a time-dependent field ``/fields/NAME`` of spatial ``shape``.
+
+        The dataset has shape ``(T,) + shape`` (axis order ``t, x[, y[, z]]``, written in its
+        ``axis_order`` attribute), one chunk per frame, and names the group of its sample coordinates
+        in its ``grid`` attribute (``"grid"`` or e.g. ``"grid_mech"``, see :meth:`set_grid`).
+        """
         if name in self._fields:
             raise ValueError(f"field {name!r} already declared")
         if self._frames:
             raise ValueError(f"field {name!r} declared after {self._frames} frames were written")
+        if not isinstance(grid, str) or not _GRID_NAME.match(grid):
+            raise ValueError(f"grid must be 'grid' or 'grid_SUFFIX', got {grid!r}")
         shape = tuple(int(s) for s in shape)
+        if not 1 <= len(shape) <= 3:
+            raise ValueError(f"field {name!r}: spatial shape must have 1 to 3 axes, got {shape}")
         grp = self._file.require_group("fields")
         chunks = (1,) + shape
         ds = grp.create_dataset(name, shape=(0,) + shape, maxshape=(None,) + shape, dtype=dtype,
-                                chunks=chunks)
+                                chunks=chunks, **self._filters)
         ds.attrs["units"] = units
         ds.attrs["description"] = description
+        ds.attrs["axis_order"] = ",".join(("t", "x", "y", "z")[: 1 + len(shape)])
+        ds.attrs["grid"] = grid
         self._fields[name] = ds
         return ds
 
@@ -119,8 +188,10 @@ class RecordWriter:
             arr = np.asarray(arr)
             if arr.shape != ds.shape[1:]:
                 raise ValueError(f"field {name!r} has shape {arr.shape}, declared {ds.shape[1:]}")
+        for name, arr in fields.items():
+            ds = self._fields[name]
             ds.resize(n + 1, axis=0)
-            ds[n] = arr
+            ds[n] = np.asarray(arr)
         self._time.resize(n + 1, axis=0)
         self._time[n] = float(t)
         self._frames = n + 1
@@ -128,18 +199,27 @@ class RecordWriter:
             self._file.flush()
 
     # -- analysis and other datasets ----------------------------------------------------------------
-    def write_dataset(self, path: str, data, units: str = "", description: str = "",
+    def write_dataset(self, path: str, data, units: str | None = None, description: str = "",
                       **attrs: Any) -> h5py.Dataset:
-        """Write (or replace) a whole dataset at ``path`` (e.g. ``analysis/mech/phase``)."""
+        """Write (or replace) a whole dataset at ``path`` (e.g. ``analysis/mech/phase``).
+
+        ``units`` is required in spirit: every dataset of a record says its units (``"1"`` for a
+        dimensionless number, ``"rad"``, ``"s"``...); one written without is logged as a warning and
+        marked ``"unknown"``. Arrays of 3 or more axes are chunked one leading index per chunk and
+        compressed like the fields.
+        """
         if path in self._file:
             del self._file[path]
         data = np.asarray(data)
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         if data.ndim >= 3 and data.size > 4096:
             kwargs["chunks"] = (1,) + data.shape[1:]
+            kwargs.update(self._filters)
         ds = self._file.create_dataset(path, data=data, **kwargs)
-        if units:
-            ds.attrs["units"] = units
+        if not units:
+            log.warning("record %s: dataset %s written without units", self.path.name, path)
+            units = "unknown"
+        ds.attrs["units"] = units
         if description:
             ds.attrs["description"] = description
         for k, v in attrs.items():
@@ -147,13 +227,41 @@ class RecordWriter:
         self._file.flush()
         return ds
 
+    def _grid_units(self) -> str:
+        g = self._file.get("grid")
+        if g is not None:
+            for axis in ("x", "y", "z"):
+                if axis in g:
+                    return str(g[axis].attrs.get("units", "m"))
+        return "m"
+
     def write_table(self, path: str, table: np.ndarray, description: str = "",
-                    **attrs: Any) -> h5py.Dataset:
-        """Write a compound (structured) table, one row per item with named columns."""
+                    units: Mapping[str, str] | None = None, **attrs: Any) -> h5py.Dataset:
+        """Write a compound (structured) table, one row per item with named columns.
+
+        ``units`` maps column names to units; columns named in :data:`COLUMN_UNITS` need none, and
+        ``x, y, z`` default to the units of ``/grid``. The ``units`` attribute of the dataset is the
+        JSON object ``{column: unit}`` covering every column.
+        """
         table = np.asarray(table)
         if table.dtype.names is None:
             raise ValueError("write_table needs a structured array with named columns")
-        return self.write_dataset(path, table, description=description, **attrs)
+        given = dict(units or {})
+        grid_units = self._grid_units()
+        col_units = {}
+        for col in table.dtype.names:
+            if col in given:
+                col_units[col] = given[col]
+            elif col in COLUMN_UNITS:
+                col_units[col] = COLUMN_UNITS[col]
+            elif col in ("x", "y", "z"):
+                col_units[col] = grid_units
+            else:
+                log.warning("record %s: table %s column %r written without units", self.path.name,
+                            path, col)
+                col_units[col] = "unknown"
+        return self.write_dataset(path, table, units=json.dumps(col_units), description=description,
+                                  **attrs)
 
     def set_attrs(self, path: str = "/", **attrs: Any) -> None:
         obj = self._file[path] if path != "/" else self._file
@@ -181,22 +289,41 @@ class Record:
     ----------
     time : ndarray
     grid : dict of ndarray
+        The coordinates in ``/grid``.
+    grids : dict of dict of ndarray
+        Every grid group (``"grid"``, ``"grid_mech"``...) by name.
     fields : dict of h5py.Dataset (sliced lazily)
     config : dict
     complete : bool
     attrs : dict of the root attributes
+
+    Raises
+    ------
+    NotARecordError
+        When the file is HDF5 but has no ``scene`` and ``emtaichi_version`` root attributes.
     """
 
     def __init__(self, path: os.PathLike | str) -> None:
         self.path = Path(path)
         self.file = h5py.File(self.path, "r")
         self.attrs = dict(self.file.attrs)
+        if "scene" not in self.attrs or "emtaichi_version" not in self.attrs:
+            self.file.close()
+            raise NotARecordError(f"{self.path} is an HDF5 file but not an emtaichi record "
+                                  "(no 'scene' and 'emtaichi_version' root attributes)")
         self.config = json.loads(self.attrs.get("config", "{}"))
         self.complete = bool(self.attrs.get("complete", False))
         self.scene = str(self.attrs.get("scene", ""))
         self.time = self.file["time"][()] if "time" in self.file else np.zeros(0)
-        self.grid = {k: v[()] for k, v in self.file["grid"].items()} if "grid" in self.file else {}
+        self.grids = {name: {k: v[()] for k, v in grp.items()} for name, grp in self.file.items()
+                      if isinstance(grp, h5py.Group) and _GRID_NAME.match(name)}
+        self.grid = self.grids.get("grid", {})
         self.fields = dict(self.file["fields"].items()) if "fields" in self.file else {}
+
+    def grid_of(self, field: str) -> dict[str, np.ndarray]:
+        """The sample coordinates of a field (its ``grid`` attribute; ``/grid`` when it has none)."""
+        name = str(self.fields[field].attrs.get("grid", "grid"))
+        return self.grids.get(name, {})
 
     def __getitem__(self, path: str):
         return self.file[path]
@@ -215,13 +342,31 @@ class Record:
 
 
 def open_record(path: os.PathLike | str) -> Record:
-    """Open a record for reading."""
+    """Open a record for reading (:class:`NotARecordError` for an HDF5 file emtaichi did not write)."""
     return Record(path)
 
 
-def summarize(path: os.PathLike | str) -> str:
-    """A human-readable summary of a record (used by ``emtaichi info``)."""
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_fmt_value(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, list):
+        if len(v) > 8:
+            return "[" + ", ".join(_fmt_value(x) for x in v[:8]) + f", ... ({len(v)} values)]"
+        return "[" + ", ".join(_fmt_value(x) for x in v) + "]"
+    return str(v)
+
+
+def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
+    """A human-readable summary of a record (used by ``emtaichi info``).
+
+    Lists the root attributes, time, every grid, every dataset with shape, units and description, the
+    configuration and, when ``with_summary`` and the run's ``NAME.json`` lies beside the record, the
+    figures the scene measured.
+    """
     lines = []
+    path = Path(path)
     with open_record(path) as rec:
         lines.append(f"{rec.path}: scene {rec.scene!r}, emtaichi {rec.attrs.get('emtaichi_version')}, "
                      f"complete={rec.complete}")
@@ -229,18 +374,39 @@ def summarize(path: os.PathLike | str) -> str:
         if t.size:
             lines.append(f"  time: {t.size} samples, {t[0]:.6g} .. {t[-1]:.6g} "
                          f"{rec.file['time'].attrs.get('units', '')}")
-        for k, v in rec.grid.items():
-            if v.size:
-                lines.append(f"  grid/{k}: {v.size} points, {v[0]:.6g} .. {v[-1]:.6g} "
-                             f"{rec.file['grid'][k].attrs.get('units', '')}")
+        for gname, grid in rec.grids.items():
+            for k, v in grid.items():
+                if v.size:
+                    lines.append(f"  {gname}/{k}: {v.size} points, {v[0]:.6g} .. {v[-1]:.6g} "
+                                 f"{rec.file[gname][k].attrs.get('units', '')}")
 
         def visit(name, obj):
-            if isinstance(obj, h5py.Dataset) and not name.startswith(("grid", "time")):
-                units = obj.attrs.get("units", "")
-                desc = obj.attrs.get("description", "")
-                lines.append(f"  {name}: shape {obj.shape} {obj.dtype}"
-                             + (f" [{units}]" if units else "") + (f" - {desc}" if desc else ""))
+            if not isinstance(obj, h5py.Dataset) or name == "time" or name.split("/")[0] in rec.grids:
+                return
+            units = obj.attrs.get("units", "")
+            desc = obj.attrs.get("description", "")
+            if obj.dtype.names:
+                what = f"table, {obj.shape[0]} rows, columns {', '.join(obj.dtype.names)}"
+            else:
+                what = f"shape {obj.shape} {obj.dtype}"
+                if "axis_order" in obj.attrs:
+                    what += f" ({obj.attrs['axis_order']}"
+                    what += f" on /{obj.attrs['grid']})" if "grid" in obj.attrs else ")"
+            lines.append(f"  {name}: {what}" + (f" [{units}]" if units else "")
+                         + (f" - {desc}" if desc else ""))
         rec.file.visititems(visit)
         cfg = ", ".join(f"{k}={v}" for k, v in sorted(rec.config.items()))
         lines.append(f"  config: {cfg}")
+    summary_path = path.with_suffix(".json")
+    if with_summary and summary_path.is_file():
+        try:
+            data = json.loads(summary_path.read_text())
+        except (OSError, ValueError) as exc:
+            lines.append(f"  summary {summary_path.name}: unreadable ({exc})")
+        else:
+            lines.append(f"  summary ({summary_path.name}):")
+            for k, v in data.items():
+                if k == "config":
+                    continue
+                lines.append(f"    {k}: {_fmt_value(v)}")
     return "\n".join(lines)

@@ -340,12 +340,17 @@ class Lattice:
         (clamped). Values are ``u0 + u1 sin(omega t)``, set with :meth:`set_boundary`. Free elsewhere.
     serial : bool, optional
         Default of :meth:`step`'s ``serial``; None: True for lattices of at most 4096 nodes.
+    cube_tension : bool
+        The tension passed to :meth:`step` is cube-indexed, shape ``(nx-1, ny-1, nz-1)``, and read as
+        each cube's ``Ta_bar`` directly (a coarse mechanics lattice fed a restricted tension); default:
+        node-indexed, ``Ta_bar`` the mean of the 8 corners.
     """
 
     def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
                  precision: str | None = None, damping: bool = True, penalty: bool = True,
                  active: bool = False, drag: bool = False,
-                 clamp: Mapping[str, str] | None = None, serial: bool | None = None) -> None:
+                 clamp: Mapping[str, str] | None = None, serial: bool | None = None,
+                 cube_tension: bool = False) -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 2:
             raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
@@ -368,6 +373,7 @@ class Lattice:
         self.penalty = bool(penalty)
         self.active = bool(active)
         self.drag = bool(drag)
+        self.cube_tension = bool(cube_tension)
         self.clamp = clamp
         # static constraint table: ((axis, index, (component mask x, y, z)), ...)
         self._clamp_static = tuple(
@@ -499,7 +505,25 @@ class Lattice:
 
     @ti.func
     def cube_update(self, Q, ta: ti.template(), p, e_act, a):
-        """Per-cube penalty magnitude ``pen[Q]`` and active pair ``act[Q]`` from ``u`` and ``Ta``."""
+        """Per-cube penalty magnitude ``pen[Q]`` and active pair ``act[Q]`` from ``u`` and ``Ta``.
+
+        ``Ta_bar`` is the mean of the cube's 8 corner values of the node-indexed ``ta``, or ``ta[Q]``
+        itself when the lattice was built with ``cube_tension=True`` (a cube-indexed tension)."""
+        tbar = ti.cast(0.0, self.dtype)
+        if ti.static(self.active):
+            if ti.static(self.cube_tension):
+                tbar = ta[Q]
+            else:
+                tasum = ti.cast(0.0, self.dtype)
+                for n in ti.static(range(8)):
+                    tasum += ta[Q + ti.Vector(_CORNERS[n])]
+                tbar = tasum / 8.0
+        self.cube_forces(Q, tbar, p, e_act, a)
+
+    @ti.func
+    def cube_forces(self, Q, tbar, p, e_act, a):
+        """Per-cube ``pen[Q]`` and ``act[Q]`` from ``u`` and the cube's mean tension ``tbar`` (a value:
+        fused steppers that interpolate or restrict the tension call this directly)."""
         H0 = ti.Vector.zero(self.dtype, 3)
         H1 = ti.Vector.zero(self.dtype, 3)
         H2 = ti.Vector.zero(self.dtype, 3)
@@ -507,7 +531,6 @@ class Lattice:
         f_ = ti.Vector.zero(self.dtype, 3)
         g_ = ti.Vector.zero(self.dtype, 3)
         dvec = ti.Vector.zero(self.dtype, 3)
-        tasum = 0.0
         for n in ti.static(range(8)):
             s = ti.static(_CORNERS[n])
             uu = self.u[Q + ti.Vector(s)]
@@ -523,7 +546,6 @@ class Lattice:
                 g_ += (sx * sz) * uu
             if ti.static(self.active):
                 dvec += self.fiber_w[Q[2]][n] * uu
-                tasum += ta[Q + ti.Vector(s)]
         inv4a = 0.25 / a
         H0 *= inv4a
         H1 *= inv4a
@@ -547,7 +569,7 @@ class Lattice:
         if ti.static(self.active):
             xi = self.fiber_xi[Q[2]]
             dvec += a * (2.0 * xi - 1.0)
-            T = (tasum / 8.0) * e_act * a * a * self.fiber_scale[Q[2]]
+            T = tbar * e_act * a * a * self.fiber_scale[Q[2]]
             self.act[Q] = (T / dvec.norm()) * dvec
 
     @ti.func
@@ -694,8 +716,10 @@ class Lattice:
         if self.active:
             if ta is None:
                 raise ConfigError("an active lattice needs the tension field Ta (node-indexed)")
-            if tuple(ta.shape) != self.shape:
-                raise ConfigError(f"Ta must have the lattice's node shape {self.shape}, got {tuple(ta.shape)}")
+            want = tuple(n - 1 for n in self.shape) if self.cube_tension else self.shape
+            if tuple(ta.shape) != want:
+                kind = "cube" if self.cube_tension else "node"
+                raise ConfigError(f"Ta must have the lattice's {kind} shape {want}, got {tuple(ta.shape)}")
             return ta
         return self.mass  # placeholder, never read
 

@@ -1,4 +1,4 @@
-"""2D quasi-static plane-stress elasticity driven by an active eigenstrain (CONVENTIONS section 2).
+"""2D quasi-static plane-stress elasticity driven by an active eigenstrain (docs/model.md, section 2).
 
 Model
 -----

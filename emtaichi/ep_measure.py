@@ -23,7 +23,7 @@ __all__ = ["state_phase_charges", "state_phase_tips", "rotation_period", "wavele
 def state_phase_charges(U: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Charges of the 2 x 2 plaquettes (shape ``(nx - 1, ny - 1)``) of ``atan2(v - <v>, U - <U>)``.
 
-    Charge +1: the phase increases counter-clockwise in (x, y) (CONVENTIONS section 6).
+    Charge +1: the phase increases counter-clockwise in (x, y) (docs/model.md, section 7).
     """
     ph = np.arctan2(v - v.mean(), U - U.mean())
     charge, _ = plaquette_charges(ph[None])   # the analysis package's line integral, one frame

@@ -1,7 +1,7 @@
 """Karma two-variable excitation with active tension, on the node lattice (1D, 2D or 3D).
 
 The model (seed section "Reaction diffusion model for cardiac excitation", appendix "Reaction-Diffusion
-Model", CONVENTIONS section 4)::
+Model", docs/model.md, section 4)::
 
     dU/dt  = div(D grad U) + f(U, v) / tau_U
     dv/dt  = g(U, v) / tau_v

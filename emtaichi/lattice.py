@@ -1,7 +1,7 @@
 """Three-dimensional lattice mass-spring model (MSM) of the tissue mechanics, in Taichi.
 
 The model (seed section "Three-dimensional lattice mass-spring model", appendix "Mechanical Properties
-of the MSM", CONVENTIONS section 5) on a cubic lattice of ``nx x ny x nz`` nodes with spacing ``a``;
+of the MSM", docs/model.md, section 5) on a cubic lattice of ``nx x ny x nz`` nodes with spacing ``a``;
 node ``[i, j, k]`` sits at ``X = (i a, j a, k a)`` in the reference configuration. Every cube (between
 nodes ``q`` and ``q + (1, 1, 1)``) carries
 

@@ -1,4 +1,4 @@
-"""Analytic active-tension patterns for the 2D quasi-static problems (CONVENTIONS section 3).
+"""Analytic active-tension patterns for the 2D quasi-static problems (docs/model.md, section 3).
 
 All lengths are in units of the spiral wavelength ``lambda_s`` (default 1), time enters only as the
 phase ``t_over_T`` = t / T of the period. The domain is ``[-L/2, L/2]^2``; the pattern is centred at the
@@ -9,11 +9,11 @@ Patterns
 spiral
     ``theta = (-phi + 2 pi t/T) mod 2 pi`` with ``phi`` the polar angle of the point, arm radii
     ``r_i = lambda_s (theta / 2 pi + i)``, ``i = -1, 0, 1, ...``, and
-    ``Ta = amp * sum_i exp(-(r - r_i)^2 / sigma^2)``: a clockwise rotating Archimedean spiral whose
+    ``Ta = amp * sum_i exp(-(r - r_i)^2 / sigma^2)``: a rotating Archimedean spiral whose
     waves move outward (the seed's Eq. (spiralequation)). The term ``i = -1`` (absent in the seed's
     sum) makes Ta continuous across the wrap of theta; only the centre is singular. In the (x, y)
-    plane with y up this formula turns counter-clockwise (phi of a crest grows with t); CONVENTIONS
-    calls it clockwise, i.e. as seen in an image drawn with y down.
+    plane with y up this formula turns counter-clockwise (phi of a crest grows with t); the paper
+    calls it clockwise, as seen in its figures drawn with y down (docs/model.md, section 3).
 target
     Periodic pacing at the centre in steady state: rings ``r_k = lambda_s (t/T + k)``, ``k = 0, 1, ...``,
     ``Ta = amp * sum_k exp(-((r - r_k) / sigma)^2)``.

@@ -1,4 +1,4 @@
-"""The scene runner: every scene script and ``emtaichi run NAME`` go through here (CONVENTIONS section 7).
+"""The scene runner: every scene script and ``emtaichi run NAME`` go through here (docs/model.md, section 8).
 
 A scene is a thin script that declares its parameters and a ``run(ctx)`` function::
 

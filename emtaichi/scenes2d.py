@@ -50,7 +50,7 @@ def _check_fibers_2d(text: str) -> str | None:
 
 
 def pattern_param(default: str = "spiral"):
-    return param(default, "activation pattern (CONVENTIONS section 3)", unit="-",
+    return param(default, "activation pattern (docs/model.md, section 3)", unit="-",
                  choices=patterns.PATTERNS)
 
 

@@ -3,7 +3,7 @@
 ``F = I + H`` with ``H = du/dX`` the displacement gradient of a cube at its centre (the mean of the four
 edge differences along each axis, divided by ``a``; exact for an affine displacement), ``E = (F^T F - I)/2
 = (H + H^T + H^T H) / 2`` and the fiber strain ``E_f = f . E f`` with the cube layer's reference fiber
-direction ``f`` (CONVENTIONS section 5; the seed writes du/dX and calls it F). Computed from the stored
+direction ``f`` (docs/model.md, section 5; the seed writes du/dX and calls it F). Computed from the stored
 displacements, so f32 resolves small strains (a 1e-6 strain keeps about 6 digits).
 
 Fields (cube-indexed ``[i, j, k]`` for the cube between nodes ``[i..i+1, j..j+1, k..k+1]``, shape

@@ -1,4 +1,4 @@
-"""iso_spiral_2d: clockwise-rotating spiral of active tension in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core.
+"""iso_spiral_2d: spiral of active tension (counter-clockwise with y up) in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core.
 
 Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
 active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
@@ -17,7 +17,7 @@ class Params(scenes2d.Params2D):
 
 
 scene = Scene("iso_spiral_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              doc="clockwise-rotating spiral of active tension in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core")
+              doc="spiral of active tension (counter-clockwise with y up) in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core")
 
 if __name__ == "__main__":
     scene.main()

@@ -1,7 +1,7 @@
 """singularity_count_2d: number of mechanical phase singularities of an anisotropic spiral vs tissue size.
 
 The seed's figure "number of mechanical phase singularities ... as a function of L / lambda_s": a
-clockwise spiral (CONVENTIONS section 3) in tissue with fibers along x, free edges, for each tissue size
+spiral (counter-clockwise with y up; docs/model.md, section 3) in tissue with fibers along x, free edges, for each tissue size
 ``L / lambda_s`` in ``Ls``; per size the distribution of the number of singularities per frame over one
 period (circles whose darkness is the share of frames) and its mean (red squares).
 

@@ -43,7 +43,7 @@ def test_uniform_Ta_free_gives_eigenstrain_and_zero_stress(method, fibers):
 
 
 def test_eigenstrain_gives_uniaxial_active_stress_along_fiber():
-    # C : eps_star = -E Ta f f (CONVENTIONS section 2), checked component by component
+    # C : eps_star = -E Ta f f (docs/model.md, section 2), checked component by component
     lam, mu = lame(NU)
     a = 0.7
     f = np.array([math.cos(a), math.sin(a)])

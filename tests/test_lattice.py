@@ -264,7 +264,7 @@ def test_integrator_second_order_with_damping(ti_f64):
 @pytest.mark.parametrize("angle", [0.0, math.pi / 2])
 def test_uniform_tension_contracts_along_fibers(ti_f64, angle):
     """A small uniform Ta in a free lattice with uniform fibers: strain along the fibers -Ta E / E_v
-    (contraction, CONVENTIONS 5) and +nu Ta E / E_v across (both transverse axes).
+    (contraction, docs/model.md section 5) and +nu Ta E / E_v across (both transverse axes).
 
     The uniform uniaxial stress state is an exact equilibrium of the linear lattice; at Ta = 1e-3 the
     geometric nonlinearity and the Green-Lagrange quadratic term are O(1e-3) relative: tolerance 1 %."""

@@ -1,4 +1,4 @@
-"""Analytic Ta patterns (CONVENTIONS section 3): shape, range, periodicity, motion, anisotropy."""
+"""Analytic Ta patterns (docs/model.md, section 3): shape, range, periodicity, motion, anisotropy."""
 
 import math
 
@@ -63,7 +63,7 @@ def test_spiral_arms_and_motion():
     r_arm = lambda tt: ((-phi + 2 * math.pi * tt) % (2 * math.pi)) / (2 * math.pi) + 1
     assert r_arm(0.25) - r_arm(0.2) == pytest.approx(0.05)
     # the pattern turns with +phi in the (x, y) plane (y up): the crest on a circle advances by
-    # 2 pi dt. (CONVENTIONS calls this clockwise; see docs/eigenstrain2d.md, model notes.)
+    # 2 pi dt. (The paper calls this clockwise, drawn with y down; docs/model.md, section 3.)
     ph = np.linspace(-math.pi, math.pi, 7201)[:-1]
     crest = [ph[np.argmax(patterns.spiral(1.3 * np.cos(ph), 1.3 * np.sin(ph), tt))] for tt in (0.0, 0.05)]
     assert (crest[1] - crest[0]) == pytest.approx(2 * math.pi * 0.05, abs=2e-3)

@@ -26,7 +26,7 @@ def vortex_phase(x0=X0, y0=Y0, sign=1):
 def test_rotating_vortex_one_per_frame_charge_and_position():
     s = find_singularities(vortex_phase(), coords=(XS, YS))
     assert np.array_equal(s["frame"], T)  # exactly one per frame
-    # CONVENTIONS 6: phase increasing counter-clockwise in (x, y), x the first axis -> +1
+    # docs/model.md, section 7: phase increasing counter-clockwise in (x, y), x the first axis -> +1
     assert np.all(s["charge"] == 1)
     # within half a cell of (x0, y0) (the brief's tolerance); the bilinear zero of exp(i phi) does better
     assert np.all(np.abs(s["x"] - X0) < 0.05) and np.all(np.abs(s["y"] - Y0) < 0.05)

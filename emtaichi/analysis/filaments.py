@@ -1,4 +1,4 @@
-"""3D phase-singularity filaments (CONVENTIONS section 6), numpy only.
+"""3D phase-singularity filaments (docs/model.md, section 7), numpy only.
 
 Phase arrays index ``[t, x, y, z]`` (``indexing="ij"``). For every face of every lattice cube the
 wrapped phase differences are summed around the face, oriented by the right-hand rule about the face's

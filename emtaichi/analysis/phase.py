@@ -1,4 +1,4 @@
-"""Phase and amplitude of a signal by the Hilbert transform (CONVENTIONS section 6).
+"""Phase and amplitude of a signal by the Hilbert transform (docs/model.md, section 7).
 
 The signal is an array indexed ``[t, ...]`` (``[t, x, y]`` in 2D, ``[t, x, y, z]`` in 3D, or any other
 trailing shape). For every spatial point the temporal mean over the analysis window is subtracted and
@@ -53,7 +53,7 @@ def analytic_signal(signal: np.ndarray, subtract_mean: bool = True) -> np.ndarra
         Real samples; time is the first axis. float32 input gives complex64 output, anything else
         complex128.
     subtract_mean : bool
-        Subtract each point's temporal mean first (CONVENTIONS section 6). Default True.
+        Subtract each point's temporal mean first (docs/model.md, section 7). Default True.
 
     Returns
     -------

@@ -15,7 +15,7 @@ It returns an :class:`Analysis` whose ``summary`` is JSON-able (counts per frame
 precision/recall, score ranges) and ``timings`` (seconds per part). :func:`write_analysis` stores it in a
 record writer (anything with ``write_dataset`` and ``write_table``, e.g.
 :class:`emtaichi.record.hdf5.RecordWriter`) under ``analysis/mech/...`` and ``analysis/elec/...``
-(CONVENTIONS section 7).
+(docs/model.md, section 8).
 """
 from __future__ import annotations
 

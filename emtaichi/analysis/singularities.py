@@ -1,4 +1,4 @@
-"""Phase singularities, contour-intersection tips, classification and pairing (CONVENTIONS section 6).
+"""Phase singularities, contour-intersection tips, classification and pairing (docs/model.md, section 7).
 
 Arrays index ``[t, x, y]`` (2D) or ``[t, x, y, z]`` (3D, analysed per z-slice in the (x, y) plane),
 ``indexing="ij"``: x is the first spatial axis. Coordinates are 1D arrays (metres or lambda_s), strictly
@@ -15,7 +15,7 @@ masked plaquettes that would otherwise be singular). The position is the zero of
 interpolant of ``exp(i phi)`` over the plaquette (a winding of +-1 of the corner phasors forces exactly one
 zero inside: along each edge the interpolant is a chord between two unit phasors less than pi apart, so
 the boundary curve winds once around the origin). For an exact linear vortex ``(x - x0) + i (y - y0)``
-it is exact; the plaquette centre (CONVENTIONS' position) is the fallback.
+it is exact; the plaquette centre is the fallback.
 
 Contour-intersection tips (:func:`find_tips`)
 ---------------------------------------------

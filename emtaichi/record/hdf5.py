@@ -84,13 +84,14 @@ class RecordWriter:
         Flush after this many frames (1: every frame).
     compression : None, str or tuple
         Filter of the fields and of large analysis arrays: None (uncompressed), ``"gzip"``, ``"lzf"``
-        or ``(name, gzip level, shuffle)``; default :data:`DEFAULT_COMPRESSION`.
+        or ``(name, gzip level, shuffle)``; ``"default"``: :data:`DEFAULT_COMPRESSION` at the time of the
+        call.
     """
 
     def __init__(self, path: os.PathLike | str, scene: str, config: Mapping[str, Any],
-                 flush_every: int = 1, compression=DEFAULT_COMPRESSION) -> None:
+                 flush_every: int = 1, compression="default") -> None:
         self.path = Path(path)
-        self._filters = _filter_kwargs(compression)
+        self._filters = _filter_kwargs(DEFAULT_COMPRESSION if compression == "default" else compression)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = h5py.File(self.path, "w")
         self._file.attrs["emtaichi_version"] = __version__

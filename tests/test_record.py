@@ -44,7 +44,10 @@ def test_frame_shape_checked(tmp_path):
 
 
 def test_killed_writer_leaves_readable_prefix(tmp_path):
-    """A process killed mid-run (no close) still leaves every flushed frame readable."""
+    """A process killed mid-run (no close) still leaves every flushed frame readable.
+
+    The frame being compressed when the process dies (at most the last one) may be missing.
+    """
     path = tmp_path / "killed.h5"
     code = textwrap.dedent(f"""
         import os, numpy as np
@@ -58,8 +61,9 @@ def test_killed_writer_leaves_readable_prefix(tmp_path):
     subprocess.run([sys.executable, "-c", code], check=False)
     with h5py.File(path, "r") as f:
         assert not f.attrs["complete"]
-        assert f["fields/U"].shape[0] == 7
-        assert f["fields/U"][6, 0, 0] == 6
+        n = f["fields/U"].shape[0]
+        assert n in (6, 7) and f["time"].shape[0] == n
+        np.testing.assert_array_equal(f["fields/U"][:, 0, 0], np.arange(n))
         assert json.loads(f.attrs["config"]) == {}
 
 
@@ -107,6 +111,26 @@ def test_fields_chunked_per_frame_compressed_and_labelled(tmp_path):
             assert ds.attrs["axis_order"] == order
         np.testing.assert_array_equal(f["fields/S"][3], smooth * 3)   # lossless
         assert f["fields/S"].id.get_storage_size() < f["fields/S"].nbytes
+
+
+@pytest.mark.parametrize("compression", [None, "lzf", ("gzip", 1, True), ("gzip", 6, False)])
+def test_filters_read_back_bit_exact_by_plain_h5py(tmp_path, compression):
+    """The worker-thread deflate writes chunks HDF5's own filters decode (gzip), like HDF5's path."""
+    path = tmp_path / "f.h5"
+    rng = np.random.default_rng(1)
+    frames = [(rng.standard_normal((17, 9, 3)) * 10.0 ** rng.integers(-8, 2)).astype("f4")
+              for _ in range(5)]
+    w = RecordWriter(path, "demo", {}, compression=compression)
+    w.add_field("U", (17, 9, 3), units="1", description="")
+    w.add_field("n", (4,), units="1", description="", dtype="i8")
+    for i, f in enumerate(frames):
+        w.append(float(i), U=f, n=np.arange(4) * i)
+    w.close()
+    with h5py.File(path, "r") as f:
+        np.testing.assert_array_equal(f["fields/U"][()], np.stack(frames))
+        np.testing.assert_array_equal(f["fields/n"][4], np.arange(4) * 4)
+        assert f["fields/U"].compression == (compression if isinstance(compression, str) or
+                                             compression is None else compression[0])
 
 
 def test_every_dataset_has_units(tmp_path):

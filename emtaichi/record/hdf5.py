@@ -24,6 +24,7 @@ import json
 import logging
 import os
 import re
+import zlib
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -69,6 +70,13 @@ def _filter_kwargs(compression) -> dict[str, Any]:
     return kw
 
 
+def _deflate_chunk(arr: np.ndarray, level: int, shuffle: bool) -> bytes:
+    """One chunk through HDF5's shuffle and deflate filters, as HDF5 would apply them."""
+    data = arr.view(np.uint8).reshape(-1, arr.dtype.itemsize)
+    raw = np.ascontiguousarray(data.T).tobytes() if shuffle and arr.dtype.itemsize > 1 else arr.tobytes()
+    return zlib.compress(raw, int(level))
+
+
 class RecordWriter:
     """Writes one scene's record.
 
@@ -105,6 +113,14 @@ class RecordWriter:
         self._time.attrs["description"] = "sample time of each frame of /fields"
         self._frames = 0
         self._flush_every = max(1, int(flush_every))
+        self._pending = None
+        # gzip chunks are deflated by worker threads (see append); other filters go through HDF5
+        self._pool = None
+        if self._filters.get("compression") == "gzip":
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                                            thread_name_prefix="emtaichi-record")
         self._file.flush()
 
     # -- layout -----------------------------------------------------------------------------------
@@ -178,26 +194,55 @@ class RecordWriter:
 
     # -- frames -----------------------------------------------------------------------------------
     def append(self, t: float, **fields: np.ndarray) -> None:
-        """Append one frame: the time and every declared field (all must be given)."""
+        """Append one frame: the time and every declared field (all must be given).
+
+        With gzip compression the frame's chunks are shuffled and deflated in worker threads (zlib
+        releases the GIL) and written, already filtered, at the next append, flush or close, so
+        compression overlaps the scene's next frame instead of stalling it. The file holds a standard
+        gzip + shuffle dataset either way.
+        """
         missing = set(self._fields) - set(fields)
         unknown = set(fields) - set(self._fields)
         if missing or unknown:
             raise ValueError(f"frame fields mismatch: missing {sorted(missing)}, undeclared {sorted(unknown)}")
-        n = self._frames
+        arrays = {}
         for name, arr in fields.items():
             ds = self._fields[name]
-            arr = np.asarray(arr)
+            arr = np.ascontiguousarray(arr, dtype=ds.dtype)
             if arr.shape != ds.shape[1:]:
-                raise ValueError(f"field {name!r} has shape {arr.shape}, declared {ds.shape[1:]}")
-        for name, arr in fields.items():
+                raise ValueError(f"field {name!r} has shape {np.shape(arr)}, declared {ds.shape[1:]}")
+            arrays[name] = arr
+        n = self._frames
+        self._frames = n + 1
+        if self._pool is None:
+            self._write_frame(n, float(t), arrays)
+        else:
+            self._write_pending()
+            level = self._filters.get("compression_opts", 4)
+            shuffle = self._filters.get("shuffle", False)
+            futures = {name: self._pool.submit(_deflate_chunk, arr, level, shuffle)
+                       for name, arr in arrays.items()}
+            self._pending = (n, float(t), futures)
+
+    def _write_frame(self, n: int, t: float, chunks: Mapping[str, Any], direct: bool = False) -> None:
+        for name, data in chunks.items():
             ds = self._fields[name]
             ds.resize(n + 1, axis=0)
-            ds[n] = np.asarray(arr)
+            if direct:
+                ds.id.write_direct_chunk((n,) + (0,) * (ds.ndim - 1), data)
+            else:
+                ds[n] = data
         self._time.resize(n + 1, axis=0)
-        self._time[n] = float(t)
-        self._frames = n + 1
-        if self._frames % self._flush_every == 0:
+        self._time[n] = t
+        if (n + 1) % self._flush_every == 0:
             self._file.flush()
+
+    def _write_pending(self) -> None:
+        if self._pending is None:
+            return
+        n, t, futures = self._pending
+        self._pending = None
+        self._write_frame(n, t, {name: f.result() for name, f in futures.items()}, direct=True)
 
     # -- analysis and other datasets ----------------------------------------------------------------
     def write_dataset(self, path: str, data, units: str | None = None, description: str = "",
@@ -271,12 +316,18 @@ class RecordWriter:
 
     def flush(self) -> None:
         if self._file.id.valid:
+            self._write_pending()
             self._file.flush()
 
     def close(self, complete: bool = True) -> None:
         """Close the file; ``complete`` is set true only here, after a clean run."""
         if not self._file.id.valid:
             return
+        try:
+            self._write_pending()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
         self._file.attrs["complete"] = bool(complete)
         self._file.flush()
         self._file.close()

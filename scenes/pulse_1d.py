@@ -54,8 +54,16 @@ def run(ctx):
                              ("Ta", "1", "active tension Ta/E (strain units)")):
         ctx.record.add_field(name, (p.cells,), units=unit, description=desc)
     prog = ctx.progress(total=p.t_end, unit="s")
+    from emtaichi.watchdog import Watchdog
+
+    # checks the frame's copies every 50 steps and at the end, before they are written: 0.4 % of
+    # the step time (docs/hard_cases.md)
+    nsteps = int(round(p.t_end / p.dt))
+    watchdog = Watchdog({"U": None, "v": None, "Ta": None}, spacing=p.dx, every=50)
 
     def on_frame(t, U, v, Ta):
+        step = int(round(t / p.dt))
+        watchdog.check(t, step, force=step >= nsteps, U=U, v=v, Ta=Ta)
         ctx.frame(t, U=U, v=v, Ta=Ta)
 
     res = run_cable(p.cells, p.dx, p.dt, p.t_end, params=kp, fibers=Fibers.uniform(0.0),

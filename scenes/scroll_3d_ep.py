@@ -83,12 +83,17 @@ def run(ctx):
     prog = ctx.progress(total=p.t_end, unit="s")
     t_stim_end = sched.t_end + dt
     step_wall = 0.0
+    from emtaichi.watchdog import Watchdog
+
+    # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
+    watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
     for s in range(nsteps):
         if ex.t <= t_stim_end:
             sched.apply(ex, ex.t, dt)
         t0 = time.perf_counter()
         ex.step(dt)
         step_wall += time.perf_counter() - t0
+        watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
         if (s + 1) % every == 0:
             st = ex.state()
             top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]

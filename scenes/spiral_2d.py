@@ -84,11 +84,16 @@ def run(ctx):
         pos, q = state_phase_tips(st["U"], st["v"], dx)
         tips_online.append(len(q))
 
+    from emtaichi.watchdog import Watchdog
+
+    # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
+    watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
     emit()
     for s in range(nsteps):
         if ex.t <= t_stim_end:
             sched.apply(ex, ex.t, dt)
         ex.step(dt)
+        watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
         if (s + 1) % every == 0:
             emit()
             prog.update(ex.t)

@@ -22,9 +22,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub.add_parser("list", help="list the scenes")
     info = sub.add_parser("info", help="summarise a record: emtaichi info FILE.h5")
     info.add_argument("path")
+    sub.add_parser("analyse", help="analyse a strain movie: emtaichi analyse FILE [options] (--help)",
+                   add_help=False)
     if not argv:
         parser.print_help()
         return 2
+    if argv[0] == "analyse":  # its own parser (emtaichi.analyse_cli) takes every option after it
+        from emtaichi.analyse_cli import main as analyse_main
+
+        return analyse_main(argv[1:])
     args, rest = parser.parse_known_args(argv)
     if args.command == "run":
         from emtaichi.scene import find_scene

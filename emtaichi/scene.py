@@ -1,10 +1,10 @@
 """The scene runner: every scene script and ``emtaichi run NAME`` go through here (docs/model.md, section 8).
 
-A scene is a thin script that declares its parameters and a ``run(ctx)`` function::
+A scene is a thin module that declares its parameters and a ``run(ctx)`` function::
 
     @dataclass(frozen=True)
     class Params(Config):
-        cells: int = param(320, "cells per side", ge=8)
+        cells: int = param(320, "cells per side", ge=8, le=4096)
 
     def run(ctx):
         p = ctx.params
@@ -15,28 +15,39 @@ A scene is a thin script that declares its parameters and a ``run(ctx)`` functio
         ctx.summary["period"] = 0.2      # -> NAME.json
         ctx.save_figure(fig)             # -> NAME.png
 
-    scene = Scene("my_scene", Params, run, quick={"cells": 32}, doc="what it shows")
+    def needs(p):                        # memory and disk the run will take, checked before it starts
+        return Needs(memory=..., disk=..., what=f"cells={p.cells}")
+
+    scene = Scene("my_scene", Params, run, quick={"cells": 32}, doc="what it shows", needs=needs)
     if __name__ == "__main__":
         scene.main()
 
-Command line: ``[--quick] [--out DIR] [--set key=value ...] [--no-rerun] [--help]``. Parameters are
-validated before anything is written; a bad value exits with status 2 and one line on stderr. The
-record is opened lazily on first use of ``ctx.record``, so a check that fails before the first frame
-(a refused time step, say) leaves no partial record. A run that fails or is interrupted (exception,
-SIGINT, SIGTERM) closes its record with ``complete = False`` and its observers properly, and still
-writes ``NAME.json`` with ``"complete": false``.
+Command line: ``[--quick] [--out DIR] [--set key=value ...] [--no-rerun] [--log-level LEVEL] [--help]``.
+
+Before anything is created: the parameters are validated, ``--out`` must be a folder that exists or can
+be created and written, and the scene's estimate of the memory and disk it needs must fit what is
+available. A bad value exits with status 2 and one line on stderr. A run writes its outputs into
+``DIR/.NAME.partial/`` and, when it ends, replaces the previous run's ``NAME.h5``, ``.rrd``, ``.json``
+and ``.png`` as a set, so a folder never mixes two runs; a check that refuses a value inside ``run``
+before the first output (a time step, say) leaves the folder untouched. A run that fails or is
+interrupted (exception, SIGINT, SIGTERM) closes its record with ``complete = False`` and its observers
+properly, and still writes ``NAME.json`` with ``"complete": false``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import importlib.util
 import json
 import logging
 import math
 import os
+import re
+import shutil
 import signal
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,37 +57,107 @@ import numpy as np
 
 from emtaichi import __version__
 from emtaichi.config import Config, ConfigError
+from emtaichi.observer import Observer, StreamedAnalysis
 from emtaichi.progress import Progress
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Scene", "RunContext", "RunResult", "Observer", "find_scene", "list_scenes",
-           "DEFAULT_OUT"]
+__all__ = ["Scene", "RunContext", "RunResult", "Observer", "Needs", "find_scene", "list_scenes",
+           "DEFAULT_OUT", "LOG_LEVELS"]
 
 DEFAULT_OUT = "fields"
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+#: The output set of a run, replaced as a whole.
+OUTPUT_SUFFIXES = (".h5", ".rrd", ".json", ".png")
 # Scenes run headless (CI, batch jobs): figures are files, never windows.
 os.environ.setdefault("MPLBACKEND", "Agg")
 REPO_ROOT = Path(__file__).resolve().parents[1]
+_SCENE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 
-class Observer:
-    """Something that watches a running scene on the record's cadence (e.g. the rerun recorder).
+@dataclass(frozen=True)
+class Needs:
+    """What a run will take, estimated from its parameters before it starts.
 
-    Subclasses override what they need. Observers never change the state they are shown.
+    Attributes
+    ----------
+    memory : float
+        Peak resident memory in bytes (arrays, solver, Taichi fields; a rough upper estimate).
+    disk : float
+        Bytes of the output set (uncompressed record plus recording and figure).
+    what : str
+        The parameters that set the size, for the refusal line (e.g. ``"cells=20000, frames=64"``).
     """
 
-    def on_frame(self, t: float, fields: Mapping[str, np.ndarray]) -> None:
-        """A frame was appended to the record at time ``t``."""
+    memory: float = 0.0
+    disk: float = 0.0
+    what: str = ""
 
-    def on_analysis(self, kind: str, times: np.ndarray, data: Mapping[str, Any]) -> None:
-        """An analysis window is complete (``kind`` e.g. ``"mech"`` or ``"elec"``)."""
 
-    def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
-                        floor: float | None = None) -> None:
-        """Analyse ``field`` window by window as frames arrive (observers that can; others ignore it)."""
+def _fmt_bytes(n: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} B"
 
-    def close(self, ok: bool) -> None:
-        """The run ended (``ok`` False after an exception or a signal)."""
+
+def available_memory() -> float:
+    """Bytes of memory available to a new allocation (MemAvailable on Linux; psutil elsewhere)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        import psutil
+
+        return float(psutil.virtual_memory().available)
+    except Exception:  # unknown: do not refuse on a guess
+        return float("inf")
+
+
+def _existing_ancestor(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse (ConfigError) an ``--out`` that is a file or a folder that cannot be created or written.
+
+    Nothing is left behind: a probe folder is created in the nearest existing ancestor and removed.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out must be a folder, got {str(out)!r} (an existing file)")
+    anc = _existing_ancestor(out)
+    if not anc.is_dir():
+        raise ConfigError(f"--out must be a folder that can be created, got {str(out)!r} "
+                          f"({str(anc)!r} is a file)")
+    try:
+        probe = tempfile.mkdtemp(prefix=".emtaichi-probe-", dir=anc)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise ConfigError(f"--out must be a folder that can be created and written, got {str(out)!r} "
+                          f"({exc.strerror or exc} in {str(anc)!r})") from None
+
+
+def check_needs(needs: "Needs | None", out: Path, scene: str = "") -> None:
+    """Refuse (ConfigError) a run whose estimated memory or disk exceeds what is available."""
+    if needs is None:
+        return
+    what = f" ({needs.what})" if needs.what else ""
+    avail = available_memory()
+    if needs.memory > 0.9 * avail:
+        raise ConfigError(f"the run{what} needs about {_fmt_bytes(needs.memory)} of memory, "
+                          f"{_fmt_bytes(avail)} available; choose smaller sizes")
+    free = shutil.disk_usage(_existing_ancestor(Path(out))).free
+    if needs.disk > free:
+        raise ConfigError(f"the run{what} writes about {_fmt_bytes(needs.disk)} to {str(out)!r}, "
+                          f"{_fmt_bytes(free)} free there; choose smaller sizes or another --out")
 
 
 def default_observers(ctx: "RunContext") -> list[Observer]:
@@ -131,8 +212,13 @@ class RunContext:
     scene : Scene
     quick : bool
     out_dir : Path
+        The output folder (``--out``).
+    stage_dir : Path
+        ``DIR/.NAME.partial``: where the run writes until it ends.
     h5_path, rrd_path, json_path, png_path : Path
-        ``DIR/NAME.h5`` etc.
+        The outputs while the run goes on (in ``stage_dir``).
+    final_paths : dict
+        ``{".h5": DIR/NAME.h5, ...}``: where they are moved when the run ends.
     summary : dict
         Figures for ``NAME.json`` (SI values; say the unit in the key or in the scene's docs).
     observers : list of Observer
@@ -146,15 +232,49 @@ class RunContext:
         self.rerun = rerun
         self.out_dir = Path(out_dir)
         name = scene.name
-        self.h5_path = self.out_dir / f"{name}.h5"
-        self.rrd_path = self.out_dir / f"{name}.rrd"
-        self.json_path = self.out_dir / f"{name}.json"
-        self.png_path = self.out_dir / f"{name}.png"
+        self.stage_dir = self.out_dir / f".{name}.partial"
+        self.h5_path = self.stage_dir / f"{name}.h5"
+        self.rrd_path = self.stage_dir / f"{name}.rrd"
+        self.json_path = self.stage_dir / f"{name}.json"
+        self.png_path = self.stage_dir / f"{name}.png"
+        self.final_paths = {sfx: self.out_dir / f"{name}{sfx}" for sfx in OUTPUT_SUFFIXES}
         self.summary: dict[str, Any] = {}
         self.observers: list[Observer] = []
         self._record = None
         self._taichi = None
+        self._staged = False
+        self._streams: list[StreamedAnalysis] = []
         self._stop_signal = None     # set by the SIGINT/SIGTERM handler during execute()
+
+    # -- outputs ------------------------------------------------------------------------------------
+    def stage(self) -> Path:
+        """Create the staging folder (on the run's first output) and return it."""
+        if not self._staged:
+            if self.stage_dir.exists():   # left by a run that was killed outright
+                log.info("removing %s left by an earlier run that did not end", self.stage_dir)
+                shutil.rmtree(self.stage_dir)
+            self.stage_dir.mkdir(parents=True)
+            self._staged = True
+        return self.stage_dir
+
+    def _publish(self) -> list[Path]:
+        """Replace the previous run's output set in ``out_dir`` by this run's, as a whole."""
+        if not self._staged:
+            return []
+        old = [p for p in self.final_paths.values() if p.exists()]
+        for p in old:
+            p.unlink()
+        if old:
+            log.info("replaced the previous run's %s in %s", ", ".join(p.name for p in old), self.out_dir)
+        moved = []
+        for sfx, final in self.final_paths.items():
+            staged = self.stage_dir / final.name
+            if staged.exists():
+                os.replace(staged, final)
+                moved.append(final)
+        shutil.rmtree(self.stage_dir, ignore_errors=True)
+        self._staged = False
+        return moved
 
     # -- records ------------------------------------------------------------------------------------
     @property
@@ -164,7 +284,7 @@ class RunContext:
             from emtaichi.record.hdf5 import RecordWriter
 
             config = dict(self.params.to_dict(), quick=self.quick)
-            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.stage()
             self._record = RecordWriter(self.h5_path, self.scene.name, config)
         return self._record
 
@@ -182,27 +302,59 @@ class RunContext:
         self.observers.append(observer)
 
     def frame(self, t: float, **fields: np.ndarray) -> None:
-        """Append one frame to the record and show it to every observer."""
+        """Append one frame to the record and show it to every observer (and to streamed analyses)."""
         self._raise_if_stopped()
         self.record.append(t, **fields)
         for obs in self.observers:
             obs.on_frame(t, fields)
+        for st in self._streams:
+            st.push(t, fields)
 
     def analysis(self, kind: str, times: np.ndarray, **data: Any) -> None:
         """Hand a finished analysis window to the observers (the record is written by the scene)."""
         for obs in self.observers:
             obs.on_analysis(kind, times, data)
 
+    def result(self, t: float | None = None, **values: float) -> None:
+        """Scalar results (e.g. ``cv_m_per_s=0.29``): into ``NAME.json`` and shown to the observers as
+        series (at simulated time ``t``; at the end when None)."""
+        for k, v in values.items():
+            if t is None:
+                self.summary[k] = v
+        for obs in self.observers:
+            obs.on_results(t, values)
+
     def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
                         floor: float | None = None) -> None:
-        """Have the observers analyse ``field`` (phase, amplitude, singularities) window by window.
+        """Analyse ``field`` (phase, amplitude, singularities) window by window as frames arrive.
 
-        Each window of ``window`` frames (advancing by ``hop``) is shown as soon as its last frame is
-        written, so a long run can be reviewed while it runs (the rerun recorder logs it under
-        ``/analysis/KIND/``). The record's own analysis is still the scene's to write.
+        Each window of ``window`` frames (advancing by ``hop``) is written into the record under
+        ``/analysis/KIND/`` (``phase``, ``amplitude`` frame by frame, ``singularities`` with ``frame``
+        the run's frame index) and shown to the observers as soon as its last frame is written, so a
+        long run can be reviewed while it runs and the record holds what the recording shows.
         """
-        for obs in self.observers:
-            obs.stream_analysis(kind, field, window, hop, floor)
+        self._streams.append(StreamedAnalysis(kind, field, window, hop, floor, self.grid,
+                                              self._emit_streamed))
+
+    def _emit_streamed(self, kind: str, times: np.ndarray, data: dict) -> None:
+        first = int(data["first_frame"])
+        rec = self.record
+        units = str(rec.file[f"fields/{self._stream_field(kind)}"].attrs.get("units", "1"))
+        rec.write_frames(f"analysis/{kind}/phase", first, data["phase"].astype(np.float32), "rad",
+                         "Hilbert phase, streamed window by window while the run went on")
+        rec.write_frames(f"analysis/{kind}/amplitude", first, data["amplitude"].astype(np.float32),
+                         units, "Hilbert amplitude, streamed window by window")
+        rows = data["singularities"].copy()
+        rows["frame"] += first
+        rec.append_rows(f"analysis/{kind}/singularities", rows,
+                        description="phase singularities of the streamed windows; frame indexes /time")
+        self.analysis(kind, times, **data)
+
+    def _stream_field(self, kind: str) -> str:
+        for st in self._streams:
+            if st.kind == kind:
+                return st.field
+        return ""
 
     # -- services -----------------------------------------------------------------------------------
     def init_taichi(self, precision: str = "f32", arch: str = "cpu", **kwargs: Any):
@@ -232,7 +384,10 @@ class RunContext:
         """Save a matplotlib figure as the scene's ``NAME.png`` (or ``path``) and close it."""
         import matplotlib.pyplot as plt
 
-        path = Path(path) if path is not None else self.png_path
+        if path is None:
+            self.stage()
+            path = self.png_path
+        path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=dpi, bbox_inches="tight")
         plt.close(fig)
@@ -254,10 +409,13 @@ class RunContext:
             return
         if sig == signal.SIGINT:
             raise KeyboardInterrupt
-        raise _Terminated(f"signal {sig}")
+        raise Terminated(f"terminated by {signal.Signals(sig).name}")
 
     # -- end of run ---------------------------------------------------------------------------------
-    def _finish(self, ok: bool, wall: float, error: str | None) -> None:
+    def _finish(self, ok: bool, wall: float, error: str | None) -> list[Path]:
+        if ok:
+            for st in self._streams:
+                st.finish()
         for obs in self.observers:
             try:
                 obs.close(ok)
@@ -275,8 +433,9 @@ class RunContext:
             }
             if error:
                 meta["error"] = error
-            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.stage()
             write_json(self.json_path, {**meta, **self.summary})
+        return self._publish()
 
 
 @dataclass
@@ -293,8 +452,11 @@ class RunResult:
     wall_time_s: float = 0.0
 
 
-class _Terminated(BaseException):
+class Terminated(BaseException):
     """Raised from the SIGTERM handler so that cleanup runs as for Ctrl-C."""
+
+
+_Terminated = Terminated  # the name earlier versions used
 
 
 class Scene:
@@ -303,7 +465,7 @@ class Scene:
     Parameters
     ----------
     name : str
-        File stem of the outputs (``NAME.h5`` ...).
+        File stem of the outputs (``NAME.h5`` ...): letters, digits and underscores.
     params : type of Config
         The frozen parameter dataclass.
     run : callable
@@ -312,15 +474,26 @@ class Scene:
         Overrides applied by ``--quick`` (the small preset the tests use).
     doc : str
         One line on what the scene shows (``emtaichi list``, ``--help``).
+    needs : callable, optional
+        ``needs(params) -> Needs``: the memory and disk the run takes, checked before it starts.
+    plot : callable, optional
+        ``plot(record, summary) -> matplotlib Figure``: the scene's figure redrawn from a finished
+        record (``emtaichi plot NAME.h5``).
     """
 
     def __init__(self, name: str, params: type[Config], run: Callable[[RunContext], None],
-                 quick: Mapping[str, Any] | None = None, doc: str = "") -> None:
+                 quick: Mapping[str, Any] | None = None, doc: str = "",
+                 needs: Callable[[Config], Needs] | None = None,
+                 plot: Callable[..., Any] | None = None) -> None:
+        if not _SCENE_NAME.match(name):
+            raise ValueError(f"scene name must be letters, digits and underscores, got {name!r}")
         self.name = name
         self.params = params
         self.run = run
         self.quick = dict(quick or {})
         self.doc = doc
+        self.needs = needs
+        self.plot = plot
         # Validate the quick preset now: a broken preset is a programming error, found at import.
         params.from_overrides(self.quick)
 
@@ -335,21 +508,22 @@ class Scene:
         rows = self.params.describe()
         w = [max(len(r[i]) for r in rows) if rows else 4 for i in range(3)]
         lines = [
-            f"usage: python scenes/{self.name}.py [--quick] [--out DIR] [--set key=value ...] "
+            f"usage: emtaichi run {self.name} [--quick] [--out DIR] [--set key=value ...] "
             f"[--no-rerun] [--log-level LEVEL]",
-            f"       emtaichi run {self.name} [same options]",
+            f"       python scenes/{self.name}.py [same options]   (in a source checkout)",
             "",
             f"{self.name}: {self.doc}" if self.doc else self.name,
             "",
             "options:",
             "  --quick            the small preset used by the tests: "
             + (", ".join(f"{k}={v}" for k, v in self.quick.items()) or "(none)"),
-            f"  --out DIR          output folder (default {DEFAULT_OUT}/): NAME.h5, NAME.rrd, NAME.json, NAME.png",
+            f"  --out DIR          output folder (default {DEFAULT_OUT}/): NAME.h5, NAME.rrd, NAME.json, "
+            "NAME.png, replacing an earlier run's set",
             "  --set key=value    set a parameter (repeatable)",
             "  --no-rerun         do not write the rerun recording",
-            "  --log-level LEVEL  DEBUG, INFO (default), WARNING",
+            f"  --log-level LEVEL  {', '.join(LOG_LEVELS)} (default INFO)",
             "",
-            "parameters (name, default, unit, allowed values, meaning):",
+            "parameters (name, default, unit, allowed values, meaning); conventions: docs/model.md",
         ]
         for name, default, unit, allowed, hlp in rows:
             lines.append(f"  {name:<{w[0]}}  {default:<{w[1]}}  {unit:<{w[2]}}  {allowed}. {hlp}")
@@ -376,13 +550,27 @@ class Scene:
         return out
 
     # -- running ------------------------------------------------------------------------------------
+    def preflight(self, out_dir: os.PathLike | str = DEFAULT_OUT, quick: bool = False,
+                  overrides: Mapping[str, Any] | None = None) -> Config:
+        """Every check that runs before anything is written; returns the validated parameters.
+
+        Raises :class:`ConfigError` (one line) for a refused parameter, an unusable ``--out`` or a run
+        whose estimated memory or disk exceeds what is available.
+        """
+        params = self.resolve(quick, overrides)
+        check_out_dir(Path(out_dir))
+        if self.needs is not None:
+            check_needs(self.needs(params), Path(out_dir), self.name)
+        return params
+
     def execute(self, out_dir: os.PathLike | str = DEFAULT_OUT, quick: bool = False,
                 overrides: Mapping[str, Any] | None = None, rerun: bool = True) -> RunResult:
         """Validate, run and record the scene; returns the output paths and summary.
 
-        Raises :class:`ConfigError` before anything is written when a parameter is refused.
+        Raises :class:`ConfigError` before anything is written when a parameter is refused (see
+        :meth:`preflight`). The outputs replace an earlier run's set in ``out_dir`` when the run ends.
         """
-        params = self.resolve(quick, overrides)
+        params = self.preflight(out_dir, quick, overrides)
         ctx = RunContext(self, params, Path(out_dir), quick, rerun=rerun)
         log.info("scene %s: %s", self.name, ", ".join(f"{k}={v}" for k, v in params.to_dict().items()))
         t0 = time.perf_counter()
@@ -397,6 +585,12 @@ class Scene:
             self.run(ctx)
             ctx._raise_if_stopped()  # a signal whose exception was swallowed still ends the run unclean
             ok = True
+        except KeyboardInterrupt:
+            error = "interrupted by SIGINT (Ctrl-C)"
+            raise
+        except Terminated as exc:
+            error = str(exc)
+            raise
         except BaseException as exc:
             error = f"{type(exc).__name__}: {exc}"
             raise
@@ -406,8 +600,8 @@ class Scene:
             wall = time.perf_counter() - t0
             ctx._finish(ok, wall, error)
             log.info("scene %s %s in %.1f s", self.name, "finished" if ok else "FAILED", wall)
-        return RunResult(self.name, params, ctx.h5_path, ctx.rrd_path, ctx.json_path, ctx.png_path,
-                         ctx.summary, wall)
+        return RunResult(self.name, params, ctx.final_paths[".h5"], ctx.final_paths[".rrd"],
+                         ctx.final_paths[".json"], ctx.final_paths[".png"], ctx.summary, wall)
 
     def main(self, argv: Sequence[str] | None = None, exit: bool = True) -> int:
         """Command-line entry point; returns (or exits with) the status code."""
@@ -425,32 +619,60 @@ class Scene:
         if args.help:
             sys.stdout.write(self.help_text() + "\n")
             return 0
-        _setup_logging(args.log_level)
+        level = str(args.log_level).upper()
+        if level not in LOG_LEVELS:
+            _say(f"{self.name}: --log-level must be one of {', '.join(LOG_LEVELS)}, got {args.log_level!r}")
+            return 2
+        _setup_logging(level)
         if rest:
             _say(f"{self.name}: unrecognised arguments: {' '.join(rest)} (see --help)")
             return 2
+        out = Path(args.out)
+        where = f"in {out}/.{self.name}.partial moved to {out}"
         try:
             overrides = self._parse_sets(args.set)
-            self.resolve(args.quick, overrides)  # validate before anything else happens
-            result = self.execute(args.out, args.quick, overrides, rerun=not args.no_rerun)
+            result = self.execute(out, args.quick, overrides, rerun=not args.no_rerun)
         except ConfigError as exc:
             _say(f"{self.name}: {exc}")
             return 2
         except KeyboardInterrupt:
-            _say(f"{self.name}: interrupted; the record is kept with complete=false")
+            _say(f"{self.name}: interrupted; what was written is kept with complete=false ({where})")
             return 130
-        except _Terminated:
-            _say(f"{self.name}: terminated; the record is kept with complete=false")
+        except Terminated:
+            _say(f"{self.name}: terminated; what was written is kept with complete=false ({where})")
             return 143
+        except MemoryError:
+            _say(f"{self.name}: ran out of memory; choose smaller sizes (see --help)")
+            return 1
+        except OSError as exc:
+            log.debug("output error", exc_info=True)
+            _say(f"{self.name}: cannot write the outputs: {exc}")
+            return 1
+        except Exception as exc:
+            log.debug("the run failed", exc_info=True)
+            _say(f"{self.name}: failed: {type(exc).__name__}: {exc}{_where(exc)}; what was written is "
+                 f"kept with complete=false in {out} (the traceback: --log-level DEBUG)")
+            return 1
         for path in (result.h5, result.rrd, result.json, result.png):
             if path.exists():
                 log.info("wrote %s", path)
         return 0
 
 
+def _where(exc: BaseException) -> str:
+    """`` at file:line`` of the innermost frame of a traceback."""
+    tb = exc.__traceback__
+    if tb is None:
+        return ""
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    return f" (at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno})"
+
+
 def _say(line: str) -> None:
     """One line for the user on stderr (command-line errors are not log records)."""
     sys.stderr.write(line + "\n")
+    sys.stderr.flush()
 
 
 def _in_main_thread() -> bool:
@@ -468,14 +690,32 @@ def _setup_logging(level: str = "INFO") -> None:
 
 
 # -- scene discovery ----------------------------------------------------------------------------------
+# Scenes are found, in this order: folders in $EMTAICHI_SCENES; the package's own emtaichi/scenes/
+# (what a wheel ships); ./scenes of the working directory and the source tree's scenes/ (development:
+# a scene not yet moved into the package). A name is a name, never a path.
+
+def _source_tree() -> Path | None:
+    """The source checkout this package is imported from (an editable install), or None."""
+    pyproject = REPO_ROOT / "pyproject.toml"
+    try:
+        if pyproject.is_file() and 'name = "emtaichi"' in pyproject.read_text():
+            return REPO_ROOT
+    except OSError:
+        pass
+    return None
+
+
 def scene_dirs() -> list[Path]:
-    """Folders searched for ``NAME.py`` scene scripts: $EMTAICHI_SCENES, ./scenes, the repo's scenes/."""
+    """Folders searched for ``NAME.py`` scene scripts besides the package: $EMTAICHI_SCENES, ./scenes
+    and, in a source checkout, its scenes/."""
     dirs = []
     env = os.environ.get("EMTAICHI_SCENES")
     if env:
         dirs.extend(Path(p) for p in env.split(os.pathsep) if p)
     dirs.append(Path.cwd() / "scenes")
-    dirs.append(REPO_ROOT / "scenes")
+    tree = _source_tree()
+    if tree is not None:
+        dirs.append(tree / "scenes")
     seen, out = set(), []
     for d in dirs:
         r = d.resolve()
@@ -483,6 +723,18 @@ def scene_dirs() -> list[Path]:
             seen.add(r)
             out.append(r)
     return out
+
+
+def _package_scenes() -> list[str]:
+    """Names of the scene modules shipped in :mod:`emtaichi.scenes`."""
+    import emtaichi.scenes as pkg
+
+    names = []
+    for d in pkg.__path__:
+        for path in sorted(Path(d).glob("*.py")):
+            if not path.stem.startswith("_") and _SCENE_NAME.match(path.stem):
+                names.append(path.stem)
+    return names
 
 
 def _load_module(path: Path):
@@ -499,35 +751,58 @@ def _load_module(path: Path):
     return module
 
 
-def find_scene(name: str) -> Scene:
-    """Load ``scenes/NAME.py`` and return its ``scene`` object."""
+def _scene_of(module, where: str) -> Scene:
+    scene = getattr(module, "scene", None)
+    if not isinstance(scene, Scene):
+        raise ConfigError(f"{where} defines no Scene named 'scene'")
+    return scene
+
+
+def _candidates(name: str):
+    """Where scene ``name`` may be, in search order: ("dir", path) or ("package", module name)."""
+    env = os.environ.get("EMTAICHI_SCENES")
+    env_dirs = [Path(p).resolve() for p in env.split(os.pathsep) if p] if env else []
     for d in scene_dirs():
-        path = d / f"{name}.py"
-        if path.is_file():
-            module = _load_module(path)
-            scene = getattr(module, "scene", None)
-            if not isinstance(scene, Scene):
-                raise ConfigError(f"{path} defines no Scene named 'scene'")
-            return scene
+        if d in env_dirs:
+            yield "dir", d / f"{name}.py"
+    if name in _package_scenes():
+        yield "package", f"emtaichi.scenes.{name}"
+    for d in scene_dirs():
+        if d not in env_dirs:
+            yield "dir", d / f"{name}.py"
+
+
+def find_scene(name: str) -> Scene:
+    """The scene called ``name`` (see the search order above); ConfigError when there is none."""
+    if not isinstance(name, str) or not _SCENE_NAME.match(name):
+        raise ConfigError(f"scene must be a scene name (letters, digits, underscores; "
+                          f"`emtaichi list` shows them), got {name!r}")
+    for kind, where in _candidates(name):
+        if kind == "package":
+            return _scene_of(importlib.import_module(where), where)
+        if where.is_file():
+            return _scene_of(_load_module(where), str(where))
     available = ", ".join(s for s, _ in list_scenes()) or "(none found)"
     raise ConfigError(f"scene must be one of {available}, got {name!r}")
 
 
 def list_scenes() -> list[tuple[str, str]]:
-    """``(name, doc)`` of every scene script found (benchmark scripts without a Scene are skipped)."""
+    """``(name, doc)`` of every scene found (benchmark scripts without a Scene are skipped)."""
     found: dict[str, str] = {}
+
+    def add(loader, key):
+        try:
+            scene = loader()
+        except Exception as exc:  # a broken scene must not hide the others
+            found.setdefault(key, f"(fails to load: {type(exc).__name__}: {exc})")
+            return
+        if isinstance(scene, Scene):
+            found.setdefault(scene.name, scene.doc)
+
+    names = set(_package_scenes())
     for d in scene_dirs():
-        for path in sorted(d.glob("*.py")):
-            if path.stem.startswith("_") or path.stem in found:
-                continue
-            text = path.read_text(errors="replace")
-            if "Scene(" not in text:
-                continue
-            try:
-                scene = getattr(_load_module(path), "scene", None)
-            except Exception as exc:  # a broken scene must not hide the others
-                found[path.stem] = f"(fails to load: {type(exc).__name__}: {exc})"
-                continue
-            if isinstance(scene, Scene):
-                found[scene.name] = scene.doc
+        names.update(p.stem for p in d.glob("*.py")
+                     if _SCENE_NAME.match(p.stem) and "Scene(" in p.read_text(errors="replace"))
+    for name in sorted(names):
+        add(lambda n=name: find_scene(n), name)
     return sorted(found.items())

@@ -1,23 +1,12 @@
-"""aniso_spiral_2d: spiral in tissue with fibers along x: eps_ff breaks in the horizontal arms (unpaired mechanical singularities).
+"""aniso_spiral_2d: thin wrapper, so `python scenes/aniso_spiral_2d.py` runs in a source checkout.
 
-Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
-active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
+The scene lives in emtaichi/scenes/aniso_spiral_2d.py and ships with the package (`emtaichi run aniso_spiral_2d` works from
+any directory after installation).
 """
+import importlib
 
-from dataclasses import dataclass
-
-from emtaichi import scenes2d
-from emtaichi.scene import Scene
-
-
-@dataclass(frozen=True)
-class Params(scenes2d.Params2D):
-    pattern: str = scenes2d.pattern_param("spiral")
-    fibers: str = scenes2d.fibers_param("x")
-
-
-scene = Scene("aniso_spiral_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              doc="spiral in tissue with fibers along x: eps_ff breaks in the horizontal arms (unpaired mechanical singularities)")
+_module = importlib.import_module("emtaichi.scenes.aniso_spiral_2d")
+globals().update({k: v for k, v in vars(_module).items() if not k.startswith("__")})
 
 if __name__ == "__main__":
-    scene.main()
+    _module.scene.main()

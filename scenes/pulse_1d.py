@@ -1,110 +1,12 @@
-"""pulse_1d: the seed's pulse figure: one action potential and its delayed active tension on a 1D cable.
+"""pulse_1d: thin wrapper, so `python scenes/pulse_1d.py` runs in a source checkout.
 
-Seed appendix "Reaction-Diffusion Model" (pulse figure: D = 1.1 cm^2/s, Re = 0.8, dx = 0.3 mm,
-dt = 0.2 ms, forward Euler). The cable is stimulated at its left end; the figure shows U and v (left
-axis) and Ta (right axis) against time at the probe node; NAME.json holds the conduction velocity, the
-APD (time with U >= U_v), the delay from activation to the Ta peak and the Ta peak. Docs:
-docs/excitation.md.
+The scene lives in emtaichi/scenes/pulse_1d.py and ships with the package (`emtaichi run pulse_1d` works from
+any directory after installation).
 """
+import importlib
 
-import logging
-from dataclasses import dataclass
-
-import numpy as np
-
-from emtaichi import units
-from emtaichi.config import Config, param
-from emtaichi.scene import Scene
-
-log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Params(Config):
-    cells: int = param(200, "cable nodes", ge=10)
-    dx: float = param(0.3 * units.MM, "lattice spacing", unit="m", gt=0.0)
-    dt: float = param(0.2 * units.MS, "time step (checked against the stability bound)", unit="s",
-                      gt=0.0)
-    t_end: float = param(0.5, "simulated time", unit="s", gt=0.0)
-    Re: float = param(0.8, "restitution parameter", unit="1", gt=0.0)
-    D: float = param(1.1 * units.CM2_PER_S, "cable diffusivity (D_par, fibers along the cable)",
-                     unit="m^2/s", gt=0.0)
-    probe: float = param(0.5, "probe position as a fraction of the cable length", unit="1", ge=0.0,
-                         le=1.0)
-    output_dt: float = param(2.0 * units.MS, "record cadence", unit="s", gt=0.0)
-    h_table: bool = param(True, "tabulated h(U) (false: exact exp)")
-    precision: str = param("f32", "float precision", choices=("f32", "f64"))
-
-
-def run(ctx):
-    p = ctx.params
-    ctx.init_taichi(p.precision)
-    from emtaichi.cable import run_cable
-    from emtaichi.excitation import KarmaParams, check_time_step
-    from emtaichi.fibers import Fibers
-
-    kp = KarmaParams(Re=p.Re, D_par=p.D)
-    check_time_step(p.dt, p.dx, 1, kp)          # refuse before the record is opened
-    probe = min(p.cells - 1, int(round(p.probe * (p.cells - 1))))
-    every = max(1, int(round(p.output_dt / p.dt)))
-    x = np.arange(p.cells) * p.dx
-    ctx.record.set_grid(x=x)
-    for name, unit, desc in (("U", "1", "transmembrane voltage (Karma, dimensionless)"),
-                             ("v", "1", "slow gate variable (Karma, dimensionless)"),
-                             ("Ta", "1", "active tension Ta/E (strain units)")):
-        ctx.record.add_field(name, (p.cells,), units=unit, description=desc)
-    prog = ctx.progress(total=p.t_end, unit="s")
-    from emtaichi.watchdog import Watchdog
-
-    # checks the frame's copies every 50 steps and at the end, before they are written: 0.4 % of
-    # the step time (docs/hard_cases.md)
-    nsteps = int(round(p.t_end / p.dt))
-    watchdog = Watchdog({"U": None, "v": None, "Ta": None}, spacing=p.dx, every=50)
-
-    def on_frame(t, U, v, Ta):
-        step = int(round(t / p.dt))
-        watchdog.check(t, step, force=step >= nsteps, U=U, v=v, Ta=Ta)
-        ctx.frame(t, U=U, v=v, Ta=Ta)
-
-    res = run_cable(p.cells, p.dx, p.dt, p.t_end, params=kp, fibers=Fibers.uniform(0.0),
-                    precision=p.precision, probe=probe, h_table=p.h_table, frame_every=every,
-                    on_frame=on_frame, progress=prog.update)
-    prog.update(p.t_end)
-    ctx.summary.update({
-        "conduction_velocity_m_per_s": res.cv,
-        "apd_s": res.apd,
-        "ta_peak": res.ta_peak,
-        "ta_delay_s": res.ta_delay,
-        "u_peak": res.u_peak,
-        "v_peak": res.v_peak,
-        "probe_x_m": float(x[probe]),
-        "activation_time_at_probe_s": float(res.t_act[probe]),
-    })
-    log.info("pulse_1d: CV %.4f m/s, APD %.1f ms, Ta peak %.4f at %.1f ms after activation",
-             res.cv, res.apd * 1e3, res.ta_peak, res.ta_delay * 1e3)
-
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    tm = res.times * 1e3
-    ax.plot(tm, res.U, label="U", color="tab:blue")
-    ax.plot(tm, res.v, label="v", color="tab:green")
-    ax.axhline(kp.U_v, color="0.7", lw=0.8, ls=":")
-    ax.set_xlabel("time (ms)")
-    ax.set_ylabel("U, v (n.u.)")
-    ax2 = ax.twinx()
-    ax2.plot(tm, res.Ta, label="Ta", color="tab:red")
-    ax2.set_ylabel("Ta (n.u.)", color="tab:red")
-    lines = ax.get_lines()[:2] + ax2.get_lines()
-    ax.legend(lines, [l.get_label() for l in lines], loc="upper right")
-    ax.set_title(f"pulse at x = {x[probe] * 100:.2f} cm: CV {res.cv * 100:.1f} cm/s, "
-                 f"APD {res.apd * 1e3:.0f} ms, Ta peak {res.ta_peak:.3f} (+{res.ta_delay * 1e3:.0f} ms)",
-                 fontsize=9)
-    ctx.save_figure(fig)
-
-
-scene = Scene("pulse_1d", Params, run, quick={"cells": 60, "t_end": 0.3},
-              doc="the seed's pulse figure: U, v and the delayed active tension Ta at a point of a 1D cable")
+_module = importlib.import_module("emtaichi.scenes.pulse_1d")
+globals().update({k: v for k, v in vars(_module).items() if not k.startswith("__")})
 
 if __name__ == "__main__":
-    scene.main()
+    _module.scene.main()

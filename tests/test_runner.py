@@ -130,7 +130,7 @@ def test_signal_closes_record_cleanly(scene_file, tmp_path, sig, code):
                              "--set", "sleep=0.05"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
-    while time.time() < deadline and not (out / "tiny.h5").exists():
+    while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
         time.sleep(0.1)
     time.sleep(1.0)
     proc.send_signal(sig)

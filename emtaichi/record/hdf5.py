@@ -292,6 +292,10 @@ class RecordWriter:
         table = np.asarray(table)
         if table.dtype.names is None:
             raise ValueError("write_table needs a structured array with named columns")
+        return self.write_dataset(path, table, units=self._table_units(path, table, units),
+                                  description=description, **attrs)
+
+    def _table_units(self, path: str, table: np.ndarray, units: Mapping[str, str] | None) -> str:
         given = dict(units or {})
         grid_units = self._grid_units()
         col_units = {}
@@ -306,8 +310,49 @@ class RecordWriter:
                 log.warning("record %s: table %s column %r written without units", self.path.name,
                             path, col)
                 col_units[col] = "unknown"
-        return self.write_dataset(path, table, units=json.dumps(col_units), description=description,
-                                  **attrs)
+        return json.dumps(col_units)
+
+    def write_frames(self, path: str, first: int, data, units: str, description: str = "") -> h5py.Dataset:
+        """Write frames ``first, first + 1, ...`` of a growing array at ``path`` (streamed analysis).
+
+        The dataset is created on first use, resizable along its first axis (time), chunked per frame
+        and compressed like the fields; frames may arrive in any order and several times.
+        """
+        data = np.asarray(data)
+        if path not in self._file:
+            ds = self._file.create_dataset(path, shape=(0,) + data.shape[1:], maxshape=(None,) + data.shape[1:],
+                                           dtype=data.dtype, chunks=(1,) + data.shape[1:], **self._filters)
+            ds.attrs["units"] = units or "unknown"
+            if description:
+                ds.attrs["description"] = description
+            ds.attrs["axis_order"] = ",".join(("t", "x", "y", "z")[: data.ndim])
+        ds = self._file[path]
+        stop = int(first) + data.shape[0]
+        if stop > ds.shape[0]:
+            ds.resize(stop, axis=0)
+        ds[int(first):stop] = data
+        self._file.flush()
+        return ds
+
+    def append_rows(self, path: str, table: np.ndarray, description: str = "",
+                    units: Mapping[str, str] | None = None) -> h5py.Dataset:
+        """Append rows to a growing compound table at ``path`` (created on first use, units as in
+        :meth:`write_table`)."""
+        table = np.asarray(table)
+        if table.dtype.names is None:
+            raise ValueError("append_rows needs a structured array with named columns")
+        if path not in self._file:
+            ds = self._file.create_dataset(path, shape=(0,), maxshape=(None,), dtype=table.dtype,
+                                           chunks=(max(1, min(4096, 65536 // max(1, table.dtype.itemsize))),))
+            ds.attrs["units"] = self._table_units(path, table, units)
+            if description:
+                ds.attrs["description"] = description
+        ds = self._file[path]
+        n = ds.shape[0]
+        ds.resize(n + table.shape[0], axis=0)
+        ds[n:] = table
+        self._file.flush()
+        return ds
 
     def set_attrs(self, path: str = "/", **attrs: Any) -> None:
         obj = self._file[path] if path != "/" else self._file

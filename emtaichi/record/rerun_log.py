@@ -1,8 +1,9 @@
 """Streaming rerun recording of a running scene (``NAME.rrd``), for review while it runs and after.
 
-The :class:`RerunRecorder` is an :class:`emtaichi.scene.Observer`: the runner creates one for every
-scene (unless ``--no-rerun``) and shows it each frame and each finished analysis window. It writes to a
-file sink only (no viewer is started); open the file with ``rerun fields/NAME.rrd``.
+The :class:`RerunRecorder` is an :class:`emtaichi.observer.Observer`: the runner creates one for every
+scene (unless ``--no-rerun``) and shows it each frame, each finished analysis window and each scalar
+result. It writes to a file sink only (no viewer is started), opened at the first thing it logs (a run
+refused before its first frame leaves no file); open it with ``rerun fields/NAME.rrd``.
 
 Entity paths (all on the ``sim_time`` timeline, seconds, or periods T for the dimensionless 2D scenes,
 and on the ``frame`` sequence timeline):
@@ -12,6 +13,11 @@ and on the ``frame`` sequence timeline):
   min/max so frames stay comparable). The
   image's columns are x, its rows y with y increasing upwards; a 3D field ``[x, y, z]`` is shown by its
   top layer (``z = -1``).
+- ``/fields/NAME/profile`` and ``/fields/NAME/probe/K``: a 1D field ``[x]`` as a bar chart of the field
+  along x per frame, and its value at the probe points (a quarter, half and three quarters of the
+  length) as time series.
+- ``/results/KEY``: scalar results of the scene (``ctx.result``) as series on ``sim_time`` (or, for
+  end-of-run results, a single point at the last time).
 - ``/analysis/KIND/phase``: phase map (``twilight``, cyclic, -pi..pi), ``KIND`` is ``mech`` or ``elec``.
 - ``/analysis/KIND/amplitude``: amplitude normalised to [0, 1] per frame (``magma``).
 - ``/analysis/KIND/singularities``: points in the image's pixel coordinates, coloured by class and
@@ -21,8 +27,9 @@ and on the ``frame`` sequence timeline):
 
 Analysis entities are logged when an analysis window is complete: either when the scene hands one to
 the runner (``ctx.analysis(kind, times, phase=..., amplitude=..., singularities=..., tips=...)``) or,
-when :meth:`RerunRecorder.stream_analysis` is enabled, from the recorder's own windowed Hilbert analysis
-of a field (:class:`emtaichi.analysis.phase.StreamingHilbert`), so a long run can be reviewed while it runs.
+from the runner's streamed analysis (``ctx.stream_analysis``, written into the record as well), so a long
+run can be reviewed while it runs. :meth:`RerunRecorder.stream_analysis` does the same for a recorder
+used on its own, outside the runner.
 
 The recording is flushed every ``flush_every_s`` seconds of wall time and closed (flushed and
 disconnected) by :meth:`close`, which the runner calls on normal exit, after an exception and after
@@ -42,10 +49,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-try:  # the runner's observer base class (absent only if the runner is not importable)
-    from emtaichi.scene import Observer as _Observer
-except Exception:  # pragma: no cover
-    _Observer = object
+from emtaichi.observer import Observer, StreamedAnalysis
 
 __all__ = ["RerunRecorder", "CLASS_COLORS", "DEFAULT_FIELDS", "colormap_image", "read_rrd_summary"]
 
@@ -90,7 +94,7 @@ def _classes(table) -> list[str]:
     return ["unclassified"] * table.size
 
 
-class RerunRecorder(_Observer):
+class RerunRecorder(Observer):
     """Observer streaming a scene to ``path`` (a ``.rrd`` file).
 
     Parameters
@@ -112,10 +116,13 @@ class RerunRecorder(_Observer):
     jpeg_quality : int or None
         Store the colour-mapped images JPEG-compressed at this quality (about 10x smaller files for
         320 x 320 maps); None stores raw RGB.
+    prepare : callable, optional
+        Called once before the file is created (the runner creates its staging folder there).
     """
 
     def __init__(self, path, name: str = "emtaichi", every: int = 1, coords=None,
-                 flush_every_s: float = 2.0, fields=None, jpeg_quality: int | None = 90) -> None:
+                 flush_every_s: float = 2.0, fields=None, jpeg_quality: int | None = 90,
+                 prepare=None) -> None:
         import rerun as rr
 
         if int(every) < 1:
@@ -129,14 +136,16 @@ class RerunRecorder(_Observer):
         self.fields = DEFAULT_FIELDS if fields is None else fields
         self.jpeg_quality = jpeg_quality
         self._coords = None
-        self.stream = rr.RecordingStream(name)
-        self.stream.save(str(self.path))
+        self._name = name
+        self._prepare = prepare
+        self._stream = None          # opened at the first log call
         self._closed = False
         self._n = 0                  # frames seen
         self._times: list[float] = []
         self._ranges: dict[str, tuple[float, float]] = {}
         self._last_flush = time.monotonic()
-        self._streams: dict[str, dict] = {}
+        self._streams: dict[str, StreamedAnalysis] = {}
+        self._last_t = 0.0
         self.frames_logged = 0
         self.analysis_frames_logged: dict[str, int] = {}
         ref = weakref.ref(self)
@@ -146,7 +155,18 @@ class RerunRecorder(_Observer):
     @classmethod
     def for_context(cls, ctx) -> "RerunRecorder":
         """The recorder the runner attaches to a scene: ``ctx.rrd_path``, grid from the record."""
-        return cls(ctx.rrd_path, name=ctx.scene.name, coords=ctx.grid)
+        return cls(ctx.rrd_path, name=ctx.scene.name, coords=ctx.grid, prepare=ctx.stage)
+
+    @property
+    def stream(self):
+        """The rerun recording stream; the file is created on first use."""
+        if self._stream is None:
+            if self._prepare is not None:
+                self._prepare()
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = self._rr.RecordingStream(self._name)
+            self._stream.save(str(self.path))
+        return self._stream
 
     # -- helpers ------------------------------------------------------------------------------------
     def _grid(self):
@@ -198,10 +218,15 @@ class RerunRecorder(_Observer):
         frame = self._n
         self._n += 1
         self._times.append(float(t))
+        self._last_t = float(t)
         if frame % self.every == 0:
             self._set_time(frame, t)
             for name, arr in fields.items():
                 if self.fields != "all" and name not in self.fields:
+                    continue
+                arr = np.asarray(arr)
+                if arr.ndim == 1:
+                    self._log_profile(name, arr)
                     continue
                 plane = self._plane(arr)
                 if plane is None:
@@ -212,10 +237,35 @@ class RerunRecorder(_Observer):
                 self._ranges[name] = (lo, hi)
                 self.stream.log(f"fields/{name}", self._image(colormap_image(plane, lo, hi, "viridis")))
             self.frames_logged += 1
-        for kind, st in self._streams.items():
-            if st["field"] in fields:
-                for res in st["hilbert"].push(np.asarray(fields[st["field"]])):
-                    self._stream_result(kind, st, res)
+        for st in self._streams.values():
+            st.push(t, fields)
+        self._maybe_flush()
+
+    def _log_profile(self, name: str, arr: np.ndarray) -> None:
+        """A 1D field: the profile along x (bar chart) and the probe points as time series."""
+        rr = self._rr
+        self.stream.log(f"fields/{name}/profile", rr.BarChart(arr.astype(np.float64)))
+        n = arr.size
+        for k, frac in enumerate((0.25, 0.5, 0.75)):
+            i = min(n - 1, int(round(frac * (n - 1))))
+            self.stream.log(f"fields/{name}/probe/{k}", rr.Scalars(float(arr[i])))
+
+    def on_results(self, t: float | None, values: Mapping[str, float]) -> None:
+        """Scalar results as series under ``/results/KEY`` (end-of-run results at the last time)."""
+        if self._closed:
+            return
+        rr = self._rr
+        tt = self._last_t if t is None else float(t)
+        self.stream.set_time("sim_time", duration=tt)
+        if self._times:
+            self.stream.set_time("frame", sequence=self._frame_of(tt))
+        for key, v in values.items():
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                continue
+            if np.isfinite(x):
+                self.stream.log(f"results/{key}", rr.Scalars(x))
         self._maybe_flush()
 
     def on_analysis(self, kind: str, times: np.ndarray, data: Mapping[str, Any]) -> None:
@@ -277,31 +327,17 @@ class RerunRecorder(_Observer):
             return 0
         return int(np.argmin(np.abs(np.asarray(self._times) - t)))
 
-    # -- own streaming analysis -------------------------------------------------------------------
+    # -- streamed analysis when used on its own ------------------------------------------------------
     def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
                         floor: float | None = None) -> None:
         """Analyse ``field`` window by window as frames arrive and log phase, amplitude and
-        singularities of each window as soon as it is complete (and the tail at :meth:`close`)."""
-        from emtaichi.analysis.phase import StreamingHilbert
-        from emtaichi.analysis.singularities import DEFAULT_FLOOR
+        singularities of each window as soon as it is complete (and the tail at :meth:`close`).
 
-        self._streams[kind] = {"field": field, "hilbert": StreamingHilbert(window, hop),
-                               "floor": DEFAULT_FLOOR if floor is None else floor}
-
-    def _stream_result(self, kind, st, res) -> None:
-        from emtaichi.analysis.singularities import find_singularities
-
-        g = self._grid()
-        coords = None
-        ph = res.phase
-        if g is not None and g["x"].size == ph.shape[1] and g["y"].size == ph.shape[2]:
-            coords = (g["x"], g["y"]) + ((g["z"],) if ph.ndim == 4 and "z" in g else ())
-        if ph.ndim == 4 and coords is not None and len(coords) == 2:
-            coords = coords + (np.arange(ph.shape[3], dtype=float),)
-        sing = find_singularities(ph, res.amplitude, coords=coords, floor=st["floor"])
-        self.on_analysis(kind, np.asarray(self._times[res.lo:res.hi]),
-                         {"phase": ph, "amplitude": res.amplitude, "singularities": sing,
-                          "first_frame": res.lo})
+        For a recorder used outside the runner; in a scene use ``ctx.stream_analysis``, which also
+        writes the windows into the record.
+        """
+        self._streams[kind] = StreamedAnalysis(kind, field, window, hop, floor, self._grid,
+                                               lambda k, times, data: self.on_analysis(k, times, data))
 
     # -- end ----------------------------------------------------------------------------------------
     def close(self, ok: bool = True) -> None:
@@ -310,17 +346,18 @@ class RerunRecorder(_Observer):
             return
         try:
             if ok:
-                for kind, st in self._streams.items():
-                    for res in st["hilbert"].finish():
-                        self._stream_result(kind, st, res)
-            if not ok:
+                for st in self._streams.values():
+                    st.finish()
+            if not ok and self._stream is not None:
                 log.info("rerun recording %s closed after an interrupted run", self.path)
         finally:
             self._closed = True
             try:
-                self.stream.flush(timeout_sec=30.0)
+                if self._stream is not None:
+                    self._stream.flush(timeout_sec=30.0)
             finally:
-                self.stream.disconnect()
+                if self._stream is not None:
+                    self._stream.disconnect()
                 try:
                     atexit.unregister(self._atexit)
                 except Exception:  # pragma: no cover

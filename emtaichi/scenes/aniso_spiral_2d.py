@@ -1,0 +1,23 @@
+"""aniso_spiral_2d: spiral in tissue with fibers along x: eps_ff breaks in the horizontal arms (unpaired mechanical singularities).
+
+Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
+active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
+"""
+
+from dataclasses import dataclass
+
+from emtaichi import scenes2d
+from emtaichi.scene import Scene
+
+
+@dataclass(frozen=True)
+class Params(scenes2d.Params2D):
+    pattern: str = scenes2d.pattern_param("spiral")
+    fibers: str = scenes2d.fibers_param("x")
+
+
+scene = Scene("aniso_spiral_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
+              doc="spiral in tissue with fibers along x: eps_ff breaks in the horizontal arms (unpaired mechanical singularities)")
+
+if __name__ == "__main__":
+    scene.main()

@@ -1,0 +1,23 @@
+"""aniso_target_2d: elliptical target waves with fibers along x: the fiber strain breaks in the thin arms (four unpaired singularities).
+
+Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
+active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
+"""
+
+from dataclasses import dataclass
+
+from emtaichi import scenes2d
+from emtaichi.scene import Scene
+
+
+@dataclass(frozen=True)
+class Params(scenes2d.Params2D):
+    pattern: str = scenes2d.pattern_param("target")
+    fibers: str = scenes2d.fibers_param("x")
+
+
+scene = Scene("aniso_target_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
+              doc="elliptical target waves with fibers along x: the fiber strain breaks in the thin arms (four unpaired singularities)")
+
+if __name__ == "__main__":
+    scene.main()

@@ -1,0 +1,23 @@
+"""iso_spiral_2d: spiral of active tension (counter-clockwise with y up) in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core.
+
+Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
+active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
+"""
+
+from dataclasses import dataclass
+
+from emtaichi import scenes2d
+from emtaichi.scene import Scene
+
+
+@dataclass(frozen=True)
+class Params(scenes2d.Params2D):
+    pattern: str = scenes2d.pattern_param("spiral")
+    fibers: str = scenes2d.fibers_param("iso")
+
+
+scene = Scene("iso_spiral_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
+              doc="spiral of active tension (counter-clockwise with y up) in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core")
+
+if __name__ == "__main__":
+    scene.main()

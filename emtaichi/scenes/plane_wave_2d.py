@@ -1,0 +1,23 @@
+"""plane_wave_2d: plane wave in +y with fibers along x: free edges break the eps_ff wave; with bc=fixed the strain vanishes.
+
+Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
+active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
+"""
+
+from dataclasses import dataclass
+
+from emtaichi import scenes2d
+from emtaichi.scene import Scene
+
+
+@dataclass(frozen=True)
+class Params(scenes2d.Params2D):
+    pattern: str = scenes2d.pattern_param("plane")
+    fibers: str = scenes2d.fibers_param("x")
+
+
+scene = Scene("plane_wave_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
+              doc="plane wave in +y with fibers along x: free edges break the eps_ff wave; with bc=fixed the strain vanishes")
+
+if __name__ == "__main__":
+    scene.main()

@@ -1,0 +1,167 @@
+"""scroll_3d_ep: the seed's 3D slab (150 x 150 x 40 nodes, a = 0.3 mm), excitation and tension only.
+
+Seed sections "Three-dimensional lattice mass-spring model" (slab, S1-S2 protocol) and "Three-dimensional
+Dynamics": one scroll wave at Re = 0.8, breakup at Re = 1.0 with rotating fibers. Fibers are uniform
+(``x``) or rotating about z (``rotating``: x at the bottom, y at the top). The record holds U and Ta
+(optionally v) on the output cadence from ``t_record``; NAME.json gives the rotation period on the top
+surface and the number of phase singularities on the top and bottom surfaces over time (state-space
+phase), one each for a single scroll. No mechanics here (that is the coupled scene). Docs:
+docs/excitation.md.
+"""
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from emtaichi import units
+from emtaichi.config import Config, ConfigError, param
+from emtaichi.fibers import Fibers
+from emtaichi.scene import Scene
+
+log = logging.getLogger(__name__)
+
+_FIELDS = ("U", "v", "Ta")
+
+
+def _check_fields(text):
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    if not items or any(s not in _FIELDS for s in items):
+        return f"choose from {', '.join(_FIELDS)}"
+    return None
+
+
+@dataclass(frozen=True)
+class Params(Config):
+    nx: int = param(150, "nodes along x", ge=10)
+    ny: int = param(150, "nodes along y", ge=10)
+    nz: int = param(40, "nodes through the thickness (z)", ge=3)
+    dx: float = param(0.3 * units.MM, "lattice spacing a", unit="m", gt=0.0)
+    dt: float = param(0.1 * units.MS, "time step (checked against the stability bound)", unit="s",
+                      gt=0.0)
+    t_end: float = param(1.5, "simulated time", unit="s", gt=0.0)
+    t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
+    Re: float = param(0.8, "restitution parameter (0.8 one scroll, 1.0 breakup)", unit="1", gt=0.0)
+    fibers: str = param("x", "fibers: x, y, degrees, iso, rotating or rotating:B:T",
+                        check=Fibers.check_text, allowed="iso, x, y, degrees, rotating[:B:T]")
+    output_dt: float = param(10.0 * units.MS, "record cadence", unit="s", gt=0.0)
+    t_record: float = param(1.0, "first recorded time", unit="s", ge=0.0)
+    record_fields: str = param("U,Ta", "fields to record (comma-separated from U, v, Ta)",
+                               check=_check_fields, allowed="a comma-separated subset of U, v, Ta")
+    precision: str = param("f32", "float precision", choices=("f32", "f64"))
+
+    def check(self):
+        if self.t_s2 >= self.t_end:
+            raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
+
+
+def run(ctx):
+    p = ctx.params
+    ctx.init_taichi(p.precision)
+    from emtaichi.ep_measure import rotation_period, state_phase_tips
+    from emtaichi.excitation import Excitation, KarmaParams
+    from emtaichi.stimulus import s1s2
+
+    shape = (p.nx, p.ny, p.nz)
+    dx, dt = p.dx, p.dt
+    fib = Fibers.parse(p.fibers)
+    ex = Excitation(shape, dx, params=KarmaParams(Re=p.Re), fibers=fib, precision=p.precision)
+    ex.check_dt(dt)
+    sched = s1s2(shape, dx, t_s2=p.t_s2)
+    rec_fields = [s.strip() for s in p.record_fields.split(",") if s.strip()]
+    ctx.record.set_grid(x=np.arange(p.nx) * dx, y=np.arange(p.ny) * dx, z=np.arange(p.nz) * dx)
+    desc = {"U": "transmembrane voltage (Karma, dimensionless)",
+            "v": "slow gate variable (Karma, dimensionless)", "Ta": "active tension Ta/E (strain units)"}
+    for name in rec_fields:
+        ctx.record.add_field(name, shape, units="1", description=desc[name])
+    every = max(1, int(round(p.output_dt / dt)))
+    nsteps = int(round(p.t_end / dt))
+    probes = [(p.nx // 4, p.ny // 4), (3 * p.nx // 4, p.ny // 4), (p.nx // 4, 3 * p.ny // 4),
+              (3 * p.nx // 4, 3 * p.ny // 4)]
+    times, probe_U, tips_top, tips_bottom = [], [], [], []
+    prog = ctx.progress(total=p.t_end, unit="s")
+    t_stim_end = sched.t_end + dt
+    step_wall = 0.0
+    from emtaichi.watchdog import Watchdog
+
+    # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
+    watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
+    for s in range(nsteps):
+        if ex.t <= t_stim_end:
+            sched.apply(ex, ex.t, dt)
+        t0 = time.perf_counter()
+        ex.step(dt)
+        step_wall += time.perf_counter() - t0
+        watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
+        if (s + 1) % every == 0:
+            st = ex.state()
+            top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]
+            times.append(ex.t)
+            probe_U.append([top_U[i, j] for i, j in probes])
+            tips_top.append(len(state_phase_tips(top_U, top_v, dx)[1]))
+            tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx)[1]))
+            if ex.t >= p.t_record - 1e-12:
+                ctx.frame(ex.t, **{k: st[k] for k in rec_fields})
+            prog.update(ex.t)
+    import taichi as ti
+
+    ti.sync()
+    times = np.array(times)
+    tips_top, tips_bottom = np.array(tips_top), np.array(tips_bottom)
+    t_settle = min(p.t_s2 + 0.4, 0.5 * (p.t_s2 + p.t_end))
+    late = times >= t_settle
+    period = rotation_period(times, np.array(probe_U), level=ex.p.U_v, t_min=t_settle)
+    ctx.record.write_dataset("analysis/elec/tips_top", tips_top, units="1",
+                             description="state-space phase singularities on the top surface per sample")
+    ctx.record.write_dataset("analysis/elec/tips_bottom", tips_bottom, units="1",
+                             description="state-space phase singularities on the bottom surface")
+    ctx.record.write_dataset("analysis/elec/tips_time", times, units="s",
+                             description="sample times of tips_top / tips_bottom")
+    ncell = float(np.prod(shape))
+    ctx.summary.update({
+        "rotation_period_top_s": period,
+        "tips_top_min": int(tips_top[late].min()) if late.any() else None,
+        "tips_top_max": int(tips_top[late].max()) if late.any() else None,
+        "tips_bottom_min": int(tips_bottom[late].min()) if late.any() else None,
+        "tips_bottom_max": int(tips_bottom[late].max()) if late.any() else None,
+        "tips_counted_from_s": t_settle,
+        "fibers": fib.describe(),
+        "dt_max_s": ex.dt_max,
+        "step_wall_s": step_wall / max(nsteps, 1),
+        "cell_updates_per_s": ncell * nsteps / step_wall if step_wall > 0 else None,
+    })
+    log.info("scroll_3d_ep: period %.1f ms; tips top %s-%s, bottom %s-%s; %.2f ms per step",
+             period * 1e3, ctx.summary["tips_top_min"], ctx.summary["tips_top_max"],
+             ctx.summary["tips_bottom_min"], ctx.summary["tips_bottom_max"], step_wall / nsteps * 1e3)
+
+    import matplotlib.pyplot as plt
+
+    st = ex.state()
+    fig, axs = plt.subplots(1, 4, figsize=(17, 4), layout="constrained")
+    ext = [-dx / 2 * 100, (p.nx - 0.5) * dx * 100, -dx / 2 * 100, (p.ny - 0.5) * dx * 100]
+    panels = [(st["U"][:, :, -1], 4.0, f"U top surface, t = {ex.t:.2f} s"),
+              (st["U"][:, :, 0], 4.0, "U bottom surface"),
+              (st["Ta"][:, :, -1], 0.1, "Ta top surface")]
+    for ax, (img, vmax, title) in zip(axs[:3], panels):
+        im = ax.imshow(img.T, origin="lower", extent=ext, vmin=0, vmax=vmax)
+        ax.set_title(title)
+        ax.set_xlabel("x (cm)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    axs[0].set_ylabel("y (cm)")
+    axs[3].plot(times, tips_top, label="top")
+    axs[3].plot(times, tips_bottom, label="bottom", ls="--")
+    axs[3].set_xlabel("t (s)")
+    axs[3].set_ylabel("phase singularities")
+    axs[3].legend()
+    axs[3].set_title(f"{fib.describe()}, Re = {p.Re:g}")
+    ctx.save_figure(fig)
+
+
+scene = Scene("scroll_3d_ep", Params, run,
+              quick={"nx": 50, "ny": 50, "nz": 6, "t_end": 0.8, "t_s2": 0.28, "t_record": 0.6,
+                     "output_dt": 0.02},
+              doc="the seed's 3D slab, excitation and tension only: one scroll (Re 0.8) or breakup (Re 1.0)")
+
+if __name__ == "__main__":
+    scene.main()

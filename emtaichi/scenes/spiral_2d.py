@@ -1,0 +1,183 @@
+"""spiral_2d: an S1-S2 spiral of the Karma model in the seed's 4.5 cm square with fibers along x.
+
+Seed section "Reaction diffusion model for cardiac excitation" and the S1-S2 protocol of section
+"Three-dimensional lattice mass-spring model" (a plane wave from y = 0, then x < L/2 depolarised at
+t = 0.35 s), here in 2D. The record holds U, v and Ta on the output cadence and the electrical phase
+(Hilbert transform of U over the analysis window) with its singularities; NAME.json gives the rotation
+period, the wavelength along and across the fibers and the singularity statistics. Docs:
+docs/excitation.md.
+"""
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from emtaichi import units
+from emtaichi.config import Config, ConfigError, param
+from emtaichi.fibers import Fibers
+from emtaichi.scene import Scene
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Params(Config):
+    cells: int = param(150, "nodes per side", ge=20)
+    dx: float = param(0.3 * units.MM, "lattice spacing", unit="m", gt=0.0)
+    dt: float = param(0.2 * units.MS, "time step (checked against the stability bound)", unit="s",
+                      gt=0.0)
+    t_end: float = param(2.0, "simulated time", unit="s", gt=0.0)
+    t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
+    Re: float = param(0.8, "restitution parameter (0.8 stable, 1.0 breakup)", unit="1", gt=0.0)
+    fibers: str = param("x", "fiber direction: iso, x, y or degrees", check=Fibers.check_text,
+                        allowed="iso, x, y or an angle in degrees")
+    output_dt: float = param(5.0 * units.MS, "record cadence", unit="s", gt=0.0)
+    t_analysis: float = param(1.0, "start of the analysis window (Hilbert phase, period)", unit="s",
+                              ge=0.0)
+    precision: str = param("f32", "float precision", choices=("f32", "f64"))
+
+    def check(self):
+        if Fibers.parse(self.fibers).kind == "rotating":
+            raise ConfigError(f"fibers must be iso, x, y or an angle in 2D, got {self.fibers!r}")
+        if self.t_analysis >= self.t_end:
+            raise ConfigError(f"t_analysis must be < t_end = {self.t_end:g} s, got {self.t_analysis:g}")
+
+
+def run(ctx):
+    p = ctx.params
+    ctx.init_taichi(p.precision)
+    from emtaichi.ep_measure import rotation_period, state_phase_tips, wavelength_along
+    from emtaichi.excitation import Excitation, KarmaParams
+    from emtaichi.stimulus import s1s2
+
+    n, dx, dt = p.cells, p.dx, p.dt
+    fib = Fibers.parse(p.fibers)
+    ex = Excitation((n, n), dx, params=KarmaParams(Re=p.Re), fibers=fib, precision=p.precision,
+                    track_activation=True)
+    ex.check_dt(dt)
+    sched = s1s2((n, n), dx, t_s2=p.t_s2)
+    xs = np.arange(n) * dx
+    ctx.record.set_grid(x=xs, y=xs)
+    for name, desc in (("U", "transmembrane voltage (Karma, dimensionless)"),
+                       ("v", "slow gate variable (Karma, dimensionless)"),
+                       ("Ta", "active tension Ta/E (strain units)")):
+        ctx.record.add_field(name, (n, n), units="1", description=desc)
+    every = max(1, int(round(p.output_dt / dt)))
+    nsteps = int(round(p.t_end / dt))
+    probes = [(n // 4, n // 4), (3 * n // 4, n // 4), (n // 4, 3 * n // 4), (3 * n // 4, 3 * n // 4)]
+    times, U_frames, probe_U, tips_online = [], [], [], []
+    prog = ctx.progress(total=p.t_end, unit="s")
+    t_stim_end = sched.t_end + dt
+    # Review while it runs: the recording shows the phase of U of each 0.32 s window as it completes.
+    live_window = max(8, int(round(0.32 / (every * dt))))
+    ctx.stream_analysis("elec_live", "U", window=live_window, hop=live_window // 2)
+
+    def emit():
+        st = ex.state()
+        ctx.frame(ex.t, **st)
+        times.append(ex.t)
+        probe_U.append([st["U"][i, j] for i, j in probes])
+        if ex.t >= p.t_analysis - 1e-12:
+            U_frames.append(st["U"].astype(np.float32))
+        pos, q = state_phase_tips(st["U"], st["v"], dx)
+        tips_online.append(len(q))
+
+    from emtaichi.watchdog import Watchdog
+
+    # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
+    watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
+    emit()
+    for s in range(nsteps):
+        if ex.t <= t_stim_end:
+            sched.apply(ex, ex.t, dt)
+        ex.step(dt)
+        watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
+        if (s + 1) % every == 0:
+            emit()
+            prog.update(ex.t)
+    times = np.array(times)
+    probe_U = np.array(probe_U)
+    period = rotation_period(times, probe_U, level=ex.p.U_v, t_min=p.t_analysis)
+
+    # electrical phase singularities over the analysis window (analysis package)
+    from emtaichi.analysis.phase import hilbert_phase
+    from emtaichi.analysis.singularities import find_singularities
+
+    sig = np.stack(U_frames)
+    phase, amp = hilbert_phase(sig)
+    sing = find_singularities(phase, amp, coords=(xs, xs))
+    t_win = times[times >= p.t_analysis - 1e-12]
+    ctx.record.write_dataset("analysis/elec/phase", phase.astype(np.float32), units="rad",
+                             description="Hilbert phase of U over the analysis window",
+                             t_start=float(t_win[0]))
+    ctx.record.write_dataset("analysis/elec/amplitude", amp.astype(np.float32), units="1",
+                             description="Hilbert amplitude of U over the analysis window")
+    ctx.record.write_dataset("analysis/elec/time", t_win, units="s",
+                             description="times of the analysis frames")
+    ctx.record.write_table("analysis/elec/singularities", sing,
+                           description="phase singularities of U (frame indexes analysis/elec/time)")
+    ctx.analysis("elec", t_win, phase=phase, amplitude=amp, singularities=sing)
+    nf = len(t_win)
+    # the Hilbert phase is unreliable in the first and last ~period of the window (edge effects)
+    edge = int(math.ceil(period / (times[1] - times[0]))) if np.isfinite(period) else 0
+    inner = (sing["frame"] >= edge) & (sing["frame"] < nf - edge)
+    counts = np.bincount(sing["frame"][inner], minlength=nf)[edge:nf - edge] if nf > 2 * edge else \
+        np.zeros(0, int)
+    tip = (np.array([np.mean(sing["x"][inner]), np.mean(sing["y"][inner])]) if inner.any()
+           else np.array([0.5 * (n - 1) * dx] * 2))
+
+    # wavelength along and across the fibers from the activation map, rays from the mean tip
+    fa = fib.angle_at(0.0) if fib.kind != "iso" else 0.0
+    t_act = ex.t_act.to_numpy().astype(np.float64)
+    along = (math.cos(fa), math.sin(fa))
+    across = (-math.sin(fa), math.cos(fa))
+    lam = {}
+    for key, d in (("along", along), ("across", across)):
+        vals = [wavelength_along(t_act, dx, tip, sgn * np.array(d), period, 0.2 * units.CM,
+                                 2.0 * units.CM) for sgn in (1, -1)]
+        vals = [v for v in vals if np.isfinite(v)]
+        lam[key] = float(np.median(vals)) if vals else float("nan")
+
+    ctx.summary.update({
+        "rotation_period_s": period,
+        "wavelength_along_fibers_m": lam["along"],
+        "wavelength_across_fibers_m": lam["across"],
+        "wavelength_ratio": lam["along"] / lam["across"] if lam["across"] else float("nan"),
+        "singularities_per_frame_min": int(counts.min()) if counts.size else None,
+        "singularities_per_frame_max": int(counts.max()) if counts.size else None,
+        "singularities_per_frame_mean": float(counts.mean()) if counts.size else None,
+        "singularity_charges": sorted(set(int(c) for c in sing["charge"][inner])),
+        "tip_mean_xy_m": tip.tolist(),
+        "state_phase_tips_last_frame": int(tips_online[-1]),
+        "dt_max_s": ex.dt_max,
+    })
+    log.info("spiral_2d: period %.1f ms, wavelength along %.2f cm, across %.2f cm, singularities "
+             "per frame %s", period * 1e3, lam["along"] * 100, lam["across"] * 100,
+             ctx.summary["singularities_per_frame_mean"])
+
+    import matplotlib.pyplot as plt
+
+    st = ex.state()
+    fig, axs = plt.subplots(1, 4, figsize=(16, 4))
+    ext = [-dx / 2 * 100, (n - 0.5) * dx * 100] * 2
+    for ax, key, vmax in zip(axs[:3], ("U", "v", "Ta"), (4.0, 1.1, 0.1)):
+        im = ax.imshow(st[key].T, origin="lower", extent=ext, vmin=0, vmax=vmax, cmap="viridis")
+        ax.set_title(f"{key} at t = {ex.t:.2f} s")
+        ax.set_xlabel("x (cm)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    axs[0].set_ylabel("y (cm)")
+    last = sing[sing["frame"] == max(nf - 1 - edge, 0)]
+    axs[3].imshow(phase[max(nf - 1 - edge, 0)].T, origin="lower", extent=ext, cmap="twilight")
+    axs[3].scatter(last["x"] * 100, last["y"] * 100, c=["w" if c > 0 else "k" for c in last["charge"]],
+                   s=30, edgecolors="r")
+    axs[3].set_title(f"phase of U, T = {period * 1e3:.0f} ms")
+    ctx.save_figure(fig)
+
+
+scene = Scene("spiral_2d", Params, run, quick={"cells": 80, "t_end": 1.0, "t_analysis": 0.6},
+              doc="S1-S2 Karma spiral in a 4.5 cm square, fibers along x: period, wavelengths, phase singularities")
+
+if __name__ == "__main__":
+    scene.main()

@@ -206,6 +206,10 @@ class Config:
         if meta.get("check") is not None:
             reason = meta["check"](value)
             if reason:
+                # a reason that is itself a full "NAME must be ..." line would say the rule twice
+                # (and may offer values this parameter does not allow): the rule alone is the message
+                if str(reason).startswith(f"{name} must be"):
+                    raise ConfigError(f"{name} must be {rule}, got {value!r}")
                 raise ConfigError(f"{name} must be {rule}, got {value!r} ({reason})")
 
     def check(self) -> None:

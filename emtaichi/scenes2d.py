@@ -6,9 +6,10 @@ and hands :func:`run` to its :class:`~emtaichi.scene.Scene`. A run
 1. evaluates the analytic active tension ``Ta`` (:mod:`emtaichi.patterns`) at the cell centres for
    ``frames`` frames over one period, frame ``f`` at ``t = f / frames`` periods;
 2. solves the plane-stress equilibrium of each frame (:class:`~emtaichi.eigenstrain2d.PlaneStressSolver`);
-3. writes per frame ``/fields/Ta``, ``/fields/strain`` (``tr eps`` for iso tissue, the fiber strain
-   ``eps_ff`` otherwise), ``eps_xx``, ``eps_yy``, ``eps_xy``, ``ux``, ``uy``, all at the cell centres in
-   ``/grid/x``, ``/grid/y`` (lambda_s units); ``/time`` is in periods (units ``T``);
+3. writes per frame ``/fields/Ta`` and ``/fields/strain`` (``tr eps`` for iso tissue, the fiber strain
+   ``eps_ff`` otherwise) and, when ``record_fields`` asks for them, ``eps_xx``, ``eps_yy``,
+   ``eps_xy``, ``ux``, ``uy``, all at the cell centres in ``/grid/x``, ``/grid/y`` (lambda_s units);
+   ``/time`` is in periods (units ``T``);
 4. calls :func:`analyse` with the in-memory ``Ta`` and ``strain`` arrays: Hilbert phase and amplitude,
    singularities of the strain (mech) and of Ta (elec), contour tips, classification and pairing,
    written to ``/analysis/mech/...`` and ``/analysis/elec/...`` and to ``NAME.json`` (``analysis``);
@@ -32,7 +33,7 @@ from emtaichi import patterns
 from emtaichi.analysis.singularities import (DEFAULT_FLOOR, DEFAULT_RADIUS, DEFAULT_THRESHOLD_R,
                                              SEED_THRESHOLD)
 from emtaichi.config import Config, ConfigError, param
-from emtaichi.eigenstrain2d import SOLVERS, PlaneStressSolver, choose_solver
+from emtaichi.eigenstrain2d import SOLVERS, PlaneStressSolver, choose_solver, lu_memory_estimate_mb
 from emtaichi.fibers import Fibers
 
 log = logging.getLogger(__name__)
@@ -52,6 +53,23 @@ def _check_fibers_2d(text: str) -> str | None:
 def pattern_param(default: str = "spiral"):
     return param(default, "activation pattern (docs/model.md, section 3)", unit="-",
                  choices=patterns.PATTERNS)
+
+
+#: Fields a 2D scene can record; the first two are always recorded (what the analysis reads).
+RECORD_FIELDS = ("Ta", "strain", "eps_xx", "eps_yy", "eps_xy", "ux", "uy")
+
+
+def _check_record_fields(text: str) -> str | None:
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    if text.strip() == "all" or (items and all(s in RECORD_FIELDS for s in items)):
+        return None
+    return f"choose from {', '.join(RECORD_FIELDS)}"
+
+
+def record_fields(text: str) -> list[str]:
+    """The recorded fields of ``record_fields`` (Ta and strain always, in the order of RECORD_FIELDS)."""
+    items = set(RECORD_FIELDS) if text.strip() == "all" else {s.strip() for s in text.split(",")}
+    return [f for f in RECORD_FIELDS if f in items or f in ("Ta", "strain")]
 
 
 def fibers_param(default: str = "x"):
@@ -75,8 +93,8 @@ class Params2D(Config):
     sigma: float = param(0.15, "arm / ring thickness sigma_s", unit="lambda_s", gt=0.0)
     amplitude: float = param(0.15, "peak active tension Ta / E", unit="1", ge=0.0, le=1.0)
     nu: float = param(0.4, "Poisson's ratio (plane stress)", unit="1", ge=0.0, lt=0.5)
-    cells: int = param(320, "cells per side", unit="-", ge=8)
-    frames: int = param(64, "frames per period", unit="-", ge=4)
+    cells: int = param(320, "cells per side", unit="-", ge=8, le=4096)
+    frames: int = param(64, "frames per period", unit="-", ge=4, le=4096)
     rtol: float = param(1e-8, "required true relative residual of each solve", unit="1",
                         gt=0.0, lt=1.0)
     solver: str = param("auto", "linear solver: auto (by grid size), amg (pyamg CG) or lu (sparse LU)",
@@ -91,6 +109,10 @@ class Params2D(Config):
                                   gt=0.0, lt=4.0)
     pair_distance: float = param(0.3, "ground truth: paired when a singularity of Ta is this close",
                                  unit="lambda_s", gt=0.0)
+    record_fields: str = param("Ta,strain", "fields in the record besides the analysis: Ta and strain "
+                               "always; add eps_xx, eps_yy, eps_xy, ux, uy, or all (each field adds "
+                               "about a sixth to the record)", check=_check_record_fields,
+                               allowed="all or a comma-separated subset of " + ", ".join(RECORD_FIELDS))
 
     def check(self) -> None:
         h = self.L / self.cells
@@ -98,6 +120,26 @@ class Params2D(Config):
             raise ConfigError(
                 f"sigma must be >= 1.5 cell widths (L/cells = {h:.4g} lambda_s) to be resolved, "
                 f"got {self.sigma!r}")
+
+
+def needs(p) -> "Needs":
+    """Memory and disk of a 2D scene run, estimated before it starts (refused when they do not fit).
+
+    Memory: the solver (LU: the fit of :func:`lu_memory_estimate_mb`; AMG: 1.1 kB per unknown, both
+    measured in docs/eigenstrain2d_bench.md), Ta and the strain signal of every frame (float32), and
+    the phase analysis of both (per signal and sample a float64 copy, the complex analytic signal, phase
+    and amplitude: 48 B). Disk: the recorded fields and 4 analysis arrays in float32, uncompressed.
+    """
+    from emtaichi.scene import Needs
+
+    n, F = p.cells, p.frames
+    method = choose_solver(n, F) if p.solver == "auto" else p.solver
+    unknowns = 2.0 * (n + 1) ** 2
+    solver = lu_memory_estimate_mb(n) * 1e6 if method == "lu" else 1.1e3 * unknowns
+    samples = float(F) * n * n
+    memory = solver + 2 * 4.0 * samples + 2 * 48.0 * samples + 200e6
+    nfields = len(record_fields(p.record_fields))
+    return Needs(memory=memory, disk=(nfields + 4) * 4.0 * samples, what=f"cells={n}, frames={F}, solver={method}")
 
 
 def _signal_description(fibers: Fibers) -> str:
@@ -346,13 +388,18 @@ def run(ctx) -> None:
     rec.set_grid(x=xs, y=xs, units="lambda_s")
     rec.set_time_units("T")
     shape = (n, n)
-    rec.add_field("Ta", shape, units="1", description="active tension Ta / E (analytic pattern)")
-    rec.add_field("strain", shape, units="1", description=_signal_description(fibers))
-    rec.add_field("eps_xx", shape, units="1", description="linear strain eps_xx at cell centres")
-    rec.add_field("eps_yy", shape, units="1", description="linear strain eps_yy at cell centres")
-    rec.add_field("eps_xy", shape, units="1", description="linear strain eps_xy (tensor shear)")
-    rec.add_field("ux", shape, units="lambda_s", description="displacement x (cell-centre mean)")
-    rec.add_field("uy", shape, units="lambda_s", description="displacement y (cell-centre mean)")
+    described = {
+        "Ta": ("1", "active tension Ta / E (analytic pattern)"),
+        "strain": ("1", _signal_description(fibers)),
+        "eps_xx": ("1", "linear strain eps_xx at cell centres"),
+        "eps_yy": ("1", "linear strain eps_yy at cell centres"),
+        "eps_xy": ("1", "linear strain eps_xy (tensor shear)"),
+        "ux": ("lambda_s", "displacement x (cell-centre mean)"),
+        "uy": ("lambda_s", "displacement y (cell-centre mean)"),
+    }
+    recorded = record_fields(p.record_fields)
+    for name in recorded:
+        rec.add_field(name, shape, units=described[name][0], description=described[name][1])
 
     F = p.frames
     times = np.arange(F) / F
@@ -375,8 +422,9 @@ def run(ctx) -> None:
         strain_all[f] = sig
         if f == fig_frame:
             nodal_fig = solver.nodal
-        ctx.frame(times[f], Ta=Ta_all[f], strain=strain_all[f], eps_xx=s.eps_xx, eps_yy=s.eps_yy,
-                  eps_xy=s.eps_xy, ux=s.ux, uy=s.uy)
+        frame = dict(Ta=Ta_all[f], strain=strain_all[f], eps_xx=s.eps_xx, eps_yy=s.eps_yy,
+                     eps_xy=s.eps_xy, ux=s.ux, uy=s.uy)
+        ctx.frame(times[f], **{k: frame[k] for k in recorded})
         prog.update(f + 1)
     loop_s = time.perf_counter() - t_loop
     if hasattr(prog, "close"):

@@ -125,9 +125,11 @@ def test_filters_read_back_bit_exact_by_plain_h5py(tmp_path, compression):
     w.add_field("n", (4,), units="1", description="", dtype="i8")
     for i, f in enumerate(frames):
         w.append(float(i), U=f, n=np.arange(4) * i)
+    w.write_dataset("analysis/phase", np.stack(frames), units="rad")   # a whole array, same filter
     w.close()
     with h5py.File(path, "r") as f:
         np.testing.assert_array_equal(f["fields/U"][()], np.stack(frames))
+        np.testing.assert_array_equal(f["analysis/phase"][()], np.stack(frames))
         np.testing.assert_array_equal(f["fields/n"][4], np.arange(4) * 4)
         assert f["fields/U"].compression == (compression if isinstance(compression, str) or
                                              compression is None else compression[0])

@@ -28,7 +28,7 @@ def load(name):
 @pytest.mark.parametrize("name", SCENES)
 def test_scene_quick_record_layout(name, tmp_path):
     scene = load(name)
-    res = scene.execute(out_dir=tmp_path, quick=True, rerun=False)
+    res = scene.execute(out_dir=tmp_path, quick=True, rerun=False, overrides={"record_fields": "all"})
     p = res.params
     assert (p.cells, p.frames) == (64, 16)
     assert res.png.exists() and res.json.exists()
@@ -72,7 +72,7 @@ def test_plane_wave_fixed_strain_vanishes(tmp_path):
 
 
 @pytest.mark.parametrize("overrides, msg", [
-    ({"cells": "3"}, "cells must be an integer >= 8, got 3"),
+    ({"cells": "3"}, "cells must be an integer >= 8 and <= 4096, got 3"),
     ({"fibers": "rotating"}, "fibers must be"),
     ({"nu": "0.5"}, "nu must be"),
     ({"sigma": "0.01"}, "sigma must be >= 1.5 cell widths"),

@@ -257,11 +257,20 @@ class RecordWriter:
         if path in self._file:
             del self._file[path]
         data = np.asarray(data)
-        kwargs: dict[str, Any] = {}
-        if data.ndim >= 3 and data.size > 4096:
-            kwargs["chunks"] = (1,) + data.shape[1:]
-            kwargs.update(self._filters)
-        ds = self._file.create_dataset(path, data=data, **kwargs)
+        if data.ndim >= 3 and data.size > 4096 and data.dtype.names is None:
+            ds = self._file.create_dataset(path, shape=data.shape, dtype=data.dtype,
+                                           chunks=(1,) + data.shape[1:], **self._filters)
+            if self._pool is not None:   # deflate the chunks in the worker threads, as for frames
+                level = self._filters.get("compression_opts", 4)
+                shuffle = self._filters.get("shuffle", False)
+                chunks = self._pool.map(lambda a: _deflate_chunk(np.ascontiguousarray(a), level, shuffle),
+                                        data)
+                for i, chunk in enumerate(chunks):
+                    ds.id.write_direct_chunk((i,) + (0,) * (data.ndim - 1), chunk)
+            else:
+                ds[...] = data
+        else:
+            ds = self._file.create_dataset(path, data=data)
         if not units:
             log.warning("record %s: dataset %s written without units", self.path.name, path)
             units = "unknown"

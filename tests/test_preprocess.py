@@ -134,3 +134,46 @@ def test_decimate_and_refusals():
     p = Preprocess(spatial_sigma=1.0, downsample=3)
     out, c, t2, _ = p.apply(np.ones((5, 9, 9)), (np.arange(9.0), np.arange(9.0)), np.arange(5.0))
     assert out.shape == (5, 3, 3) and np.allclose(out, 1.0) and p.active
+
+
+def test_noise_robustness_quick(tmp_path):
+    """The scene's claims on its quick preset (48 cells = 0.5 mm at lambda_s = 8 mm, 16 frames, SNR 20 and
+    0 dB, one noise seed): the noise-free anisotropic spiral is classified perfectly (the seed's 2D result)
+    and the target pattern has no false positive; noise adds spurious singularities that destroy the
+    precision of the raw analysis; the preprocessing removes most of them at 0 dB and never adds any."""
+    import json
+
+    import h5py
+
+    from emtaichi.scene import find_scene
+
+    res = find_scene("noise_robustness").execute(tmp_path, quick=True, rerun=False)
+    s = json.loads(res.json.read_text())
+    rows = s["conditions"]
+
+    def row(scene, res_mm, snr, pre, sweep="noise"):
+        (r,) = [r for r in rows if r["scene"] == scene and r["resolution_mm"] == res_mm
+                and r["snr_db"] == snr and r["preprocess"] == pre and r["sweep"] == sweep
+                and r["frames_per_rotation"] == 16]
+        return r
+
+    clean = row("aniso_spiral", 0.5, None, False)
+    assert clean["mech_per_frame"] == 5.0 and clean["elec_per_frame"] == 1.0
+    assert clean["r_precision"] == 1.0 and clean["r_recall"] == 1.0
+    assert row("aniso_target", 0.5, None, False)["r_fp_per_frame"] == 0.0
+    for res_mm in (0.5, 1.0):
+        raw, pre = row("aniso_spiral", res_mm, 0.0, False), row("aniso_spiral", res_mm, 0.0, True)
+        assert pre["spurious_per_frame"] < 0.5 * raw["spurious_per_frame"]
+        assert raw["r_precision"] < 0.5 and pre["r_precision"] > 2 * raw["r_precision"]
+    noisy = [r for r in rows if r["snr_db"] is not None and not r["preprocess"]]
+    for r in noisy:
+        p = row(r["scene"], r["resolution_mm"], r["snr_db"], True, r["sweep"]) \
+            if r["frames_per_rotation"] == 16 else None
+        if p is not None:
+            assert p["spurious_per_frame"] <= r["spurious_per_frame"]
+    assert {t["scene"] for t in s["thresholds"]} == {"aniso_spiral"}
+    md = (tmp_path / "noise_robustness.md").read_text()
+    assert "| aniso_spiral | 0.5 mm | yes |" in md
+    with h5py.File(res.h5) as f:
+        assert f["analysis/noise/rows"].shape[0] == sum(r["seeds"] for r in rows)
+    assert res.png.exists()

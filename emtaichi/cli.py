@@ -1,4 +1,4 @@
-"""``emtaichi run NAME | list | info FILE.h5``."""
+"""``emtaichi run NAME | list | info FILE.h5 | plot FILE.h5 | analyse FILE``."""
 
 from __future__ import annotations
 
@@ -20,8 +20,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                          add_help=False)
     run.add_argument("name", nargs="?")
     sub.add_parser("list", help="list the scenes")
-    info = sub.add_parser("info", help="summarise a record: emtaichi info FILE.h5")
+    info = sub.add_parser("info", help="summarise a record and its run: emtaichi info FILE.h5")
     info.add_argument("path")
+    plot = sub.add_parser("plot", help="redraw a scene's figure from its record: emtaichi plot FILE.h5 "
+                                       "[--out PNG]")
+    plot.add_argument("path")
+    plot.add_argument("--out", default=None, help="figure file (default: FILE.png beside the record)")
     sub.add_parser("analyse", help="analyse a strain movie: emtaichi analyse FILE [options] (--help)",
                    add_help=False)
     if not argv:
@@ -64,14 +68,79 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not path.is_file():
             print(f"emtaichi: FILE.h5 must be an existing record, got {args.path!r}", file=sys.stderr)
             return 2
+        from emtaichi.record.hdf5 import NotARecordError
+
         try:
             print(summarize(path))
+        except NotARecordError:
+            print(f"emtaichi: {args.path} is not an emtaichi record (an HDF5 file without the 'scene' "
+                  "and 'emtaichi_version' attributes emtaichi writes)", file=sys.stderr)
+            return 2
         except OSError as exc:
             print(f"emtaichi: {args.path} is not a readable HDF5 record ({exc})", file=sys.stderr)
             return 2
         return 0
+    if args.command == "plot":
+        return _plot(args.path, args.out)
     parser.print_help()
     return 2
+
+
+def _plot(path_text: str, out_text: str | None) -> int:
+    """``emtaichi plot FILE.h5``: the scene's figure from its record and summary, without rerunning."""
+    import json
+    import logging
+    from pathlib import Path
+
+    from emtaichi.record.hdf5 import NotARecordError, open_record
+    from emtaichi.scene import find_scene
+
+    logging.basicConfig(level=logging.WARNING)
+    path = Path(path_text)
+    if not path.is_file():
+        print(f"emtaichi: FILE.h5 must be an existing record, got {path_text!r}", file=sys.stderr)
+        return 2
+    try:
+        rec = open_record(path)
+    except NotARecordError:
+        print(f"emtaichi: {path_text} is not an emtaichi record", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"emtaichi: {path_text} is not a readable HDF5 record ({exc})", file=sys.stderr)
+        return 2
+    with rec:
+        try:
+            scene = find_scene(rec.scene)
+        except ConfigError as exc:
+            print(f"emtaichi: the record's scene {rec.scene!r} is not available here ({exc})",
+                  file=sys.stderr)
+            return 2
+        if scene.plot is None:
+            print(f"emtaichi: scene {rec.scene} cannot redraw its figure from a record; its figure is "
+                  f"{path.with_suffix('.png')} (written by the run)", file=sys.stderr)
+            return 2
+        if not rec.complete:
+            print(f"emtaichi: {path_text} is incomplete (complete=false): the figure needs a finished run",
+                  file=sys.stderr)
+            return 2
+        summary_path = path.with_suffix(".json")
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig = scene.plot(rec, summary)
+        out = Path(out_text) if out_text else path.with_suffix(".png")
+        try:
+            fig.savefig(out, dpi=110, bbox_inches="tight")
+        except OSError as exc:
+            print(f"emtaichi: cannot write {out} ({exc.strerror or exc})", file=sys.stderr)
+            return 1
+        finally:
+            plt.close(fig)
+    print(f"wrote {out}")
+    return 0
 
 
 if __name__ == "__main__":

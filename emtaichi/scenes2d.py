@@ -282,7 +282,7 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
     im = ax.imshow(Ta[frame].T, origin="lower", extent=ext, cmap="viridis", vmin=0.0,
                    vmax=max(p.amplitude, 1e-12))
     ax.set_title(f"active tension Ta, t = {t:.3f} T")
-    fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="Ta / E (1)")
     if res is not None:
         e = res.elec["singularities"]
         e = e[e["frame"] == frame]
@@ -293,7 +293,7 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
     ax = axes[0, 1]
     im = ax.imshow(s.T, origin="lower", extent=ext, cmap="RdBu_r", norm=norm)
     ax.set_title(f"{signal_label} ({p.bc})")
-    fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.colorbar(im, ax=ax, shrink=0.8, label=f"{signal_label} (1)")
     probes = None
     if res is not None:
         m = res.mech["singularities"]
@@ -303,13 +303,13 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         ax = axes[0, 2]
         im = ax.imshow(ph.T, origin="lower", extent=ext, cmap="twilight", vmin=-np.pi, vmax=np.pi)
         ax.set_title(f"phase of {signal_label}")
-        fig.colorbar(im, ax=ax, shrink=0.8)
+        fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
         _mark(ax, m, frame)
         ax = axes[0, 3]
         mx = float(amp.max()) or 1.0
         im = ax.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1)
         ax.set_title("amplitude A / max A")
-        fig.colorbar(im, ax=ax, shrink=0.8)
+        fig.colorbar(im, ax=ax, shrink=0.8, label="A / max A (1)")
         _mark(ax, m, frame)
         probes = _probe_points(res, xs, frame)
         for k, (i, j, lab) in enumerate(probes):
@@ -336,11 +336,14 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         ax_pp.set_title("phase portraits (Hilbert)")
         ax_pp.legend(fontsize=8)
         from emtaichi.analysis.singularities import counts_per_frame
-        ax_ct.step(np.arange(p.frames), counts_per_frame(m, p.frames), where="mid", label="mechanical")
+        # Ta and the paired count often coincide: Ta drawn wide and pale underneath, paired on top
         ax_ct.step(np.arange(p.frames), counts_per_frame(res.elec["singularities"], p.frames),
-                   where="mid", label="Ta")
+                   where="mid", lw=5, alpha=0.35, color="tab:orange", label="Ta (electrical)", zorder=2)
+        ax_ct.step(np.arange(p.frames), counts_per_frame(m, p.frames), where="mid", color="tab:blue",
+                   label="mechanical, all", zorder=3)
         ax_ct.step(np.arange(p.frames), counts_per_frame(m[m["paired"]], p.frames), where="mid",
-                   ls="--", label="mechanical, paired")
+                   ls="--", marker=".", color="black", label="mechanical, paired", zorder=4)
+        ax_ct.set_ylabel("singularities per frame")
         sm = res.summary
         ax_ct.set_title(f"singularities per frame; circle score: precision "
                         f"{_fmt(sm['classifier_r'].get('precision'))}, recall "
@@ -362,6 +365,23 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         ax.pcolormesh(X + mag * ux, Y + mag * uy, s, cmap="RdBu_r", norm=norm, shading="flat")
         ax.set_aspect("equal")
         ax.set_title(f"{signal_label}, deformed (u x {mag:.1f})")
+    elif res is not None and m.size:
+        # the classification: each singularity's circle score against the threshold, by ground truth
+        sc = m["score_r"] if "score_r" in (m.dtype.names or ()) else None
+        if sc is not None:
+            for sel, lab, col in ((m["paired"], "paired (Ta singularity within "
+                                   f"{p.pair_distance:g} lambda_s)", "tab:blue"),
+                                  (~m["paired"], "unpaired", "tab:red")):
+                ax.plot(m["frame"][sel], sc[sel], "o", ms=3, color=col, label=lab)
+            ax.axhline(p.score_threshold, color="k", ls=":", lw=1,
+                       label=f"threshold {p.score_threshold:g}")
+            ax.set_xlabel("frame")
+            ax.set_ylabel("circle score (1)")
+            ax.set_title(f"classification: mean A / max A on a circle of radius {p.score_radius:g} lambda_s",
+                         fontsize=9)
+            ax.legend(fontsize=7)
+        else:
+            ax.axis("off")
     else:
         ax.axis("off")
     for a_ in (axes[0, 0], axes[0, 1], axes[0, 2], axes[0, 3]) + ((axes[1, 3],) if deformed else ()):
@@ -371,6 +391,33 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
                  f"{p.cells}x{p.cells} cells, nu = {p.nu:g}. Markers: o paired, X unpaired "
                  f"(red +1, blue -1), * contour tips, black dots on Ta: its singularities")
     return fig
+
+
+def plot(rec, summary: dict, params_cls=None, scene_name: str | None = None):
+    """The scene figure redrawn from a finished record (``emtaichi plot NAME.h5``), without rerunning.
+
+    Reads Ta, the strain signal, the mechanical phase, amplitude, singularities and tips and the
+    electrical singularities from the record and the classifier figures from the summary. The plane
+    wave's deformed-coordinates panel needs the nodal displacement, which the record does not keep; the
+    classification panel takes its place.
+    """
+    from types import SimpleNamespace
+
+    cfg = {k: v for k, v in rec.config.items() if k != "quick"}
+    params = params_cls.from_overrides(cfg) if params_cls is not None else SimpleNamespace(**cfg)
+    fibers = Fibers.parse(params.fibers)
+    a = rec["analysis"]
+    mech = {"singularities": a["mech/singularities"][()], "phase": a["mech/phase"][()],
+            "amplitude": a["mech/amplitude"][()]}
+    mech["tips"] = a["mech/tips"][()] if "mech/tips" in a else None
+    elec = {"singularities": a["elec/singularities"][()]}
+    res = SimpleNamespace(mech=mech, elec=elec, summary=(summary or {}).get("analysis", {
+        "classifier_r": {"precision": None, "recall": None}}))
+    ctx = SimpleNamespace(params=params, scene=SimpleNamespace(name=scene_name or rec.scene))
+    xs = np.asarray(rec.grid["x"])
+    signal_label = "tr(eps)" if fibers.kind == "iso" else "eps_ff"
+    return make_figure(ctx, xs, rec.fields["Ta"][()], rec.fields["strain"][()], 0, None, signal_label,
+                       {"result": res, "xs": xs})
 
 
 def run(ctx) -> None:

@@ -498,6 +498,8 @@ def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
                 if "axis_order" in obj.attrs:
                     what += f" ({obj.attrs['axis_order']}"
                     what += f" on /{obj.attrs['grid']})" if "grid" in obj.attrs else ")"
+            if obj.dtype.names:   # the per-column units are in the attribute; the line stays short
+                units = ""
             lines.append(f"  {name}: {what}" + (f" [{units}]" if units else "")
                          + (f" - {desc}" if desc else ""))
         rec.file.visititems(visit)
@@ -511,8 +513,15 @@ def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
             lines.append(f"  summary {summary_path.name}: unreadable ({exc})")
         else:
             lines.append(f"  summary ({summary_path.name}):")
-            for k, v in data.items():
-                if k == "config":
-                    continue
-                lines.append(f"    {k}: {_fmt_value(v)}")
+
+            def put(d, indent):
+                for k, v in d.items():
+                    if k == "config":
+                        continue
+                    if isinstance(v, dict) and v and any(isinstance(x, (dict, list)) for x in v.values()):
+                        lines.append(" " * indent + f"{k}:")
+                        put(v, indent + 2)
+                    else:
+                        lines.append(" " * indent + f"{k}: {_fmt_value(v)}")
+            put(data, 4)
     return "\n".join(lines)

@@ -17,7 +17,7 @@ class Params(scenes2d.Params2D):
 
 
 scene = Scene("aniso_spiral_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              needs=scenes2d.needs,
+              needs=scenes2d.needs, plot=lambda rec, summary: scenes2d.plot(rec, summary, Params),
               doc="spiral in tissue with fibers along x: eps_ff breaks in the horizontal arms (unpaired mechanical singularities)")
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ class Params(scenes2d.Params2D):
 
 
 scene = Scene("aniso_target_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              needs=scenes2d.needs,
+              needs=scenes2d.needs, plot=lambda rec, summary: scenes2d.plot(rec, summary, Params),
               doc="elliptical target waves with fibers along x: the fiber strain breaks in the thin arms (four unpaired singularities)")
 
 if __name__ == "__main__":

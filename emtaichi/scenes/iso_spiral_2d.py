@@ -17,7 +17,7 @@ class Params(scenes2d.Params2D):
 
 
 scene = Scene("iso_spiral_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              needs=scenes2d.needs,
+              needs=scenes2d.needs, plot=lambda rec, summary: scenes2d.plot(rec, summary, Params),
               doc="spiral of active tension (counter-clockwise with y up) in isotropic tissue: tr(eps) follows Ta, one mechanical singularity at the core")
 
 if __name__ == "__main__":

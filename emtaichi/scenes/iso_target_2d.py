@@ -17,7 +17,7 @@ class Params(scenes2d.Params2D):
 
 
 scene = Scene("iso_target_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              needs=scenes2d.needs,
+              needs=scenes2d.needs, plot=lambda rec, summary: scenes2d.plot(rec, summary, Params),
               doc="target (focal pacing) waves in isotropic tissue: circular strain rings, no mechanical singularity")
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ class Params(scenes2d.Params2D):
 
 
 scene = Scene("plane_wave_2d", Params, scenes2d.run, quick={"cells": 64, "frames": 16},
-              needs=scenes2d.needs,
+              needs=scenes2d.needs, plot=lambda rec, summary: scenes2d.plot(rec, summary, Params),
               doc="plane wave in +y with fibers along x: free edges break the eps_ff wave; with bc=fixed the strain vanishes")
 
 if __name__ == "__main__":

@@ -14,18 +14,18 @@ import numpy as np
 
 from emtaichi import units
 from emtaichi.config import Config, param
-from emtaichi.scene import Scene
+from emtaichi.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class Params(Config):
-    cells: int = param(200, "cable nodes", ge=10)
+    cells: int = param(200, "cable nodes", ge=10, le=10_000_000)
     dx: float = param(0.3 * units.MM, "lattice spacing", unit="m", gt=0.0)
     dt: float = param(0.2 * units.MS, "time step (checked against the stability bound)", unit="s",
                       gt=0.0)
-    t_end: float = param(0.5, "simulated time", unit="s", gt=0.0)
+    t_end: float = param(0.5, "simulated time", unit="s", gt=0.0, le=100.0)
     Re: float = param(0.8, "restitution parameter", unit="1", gt=0.0)
     D: float = param(1.1 * units.CM2_PER_S, "cable diffusivity (D_par, fibers along the cable)",
                      unit="m^2/s", gt=0.0)
@@ -103,7 +103,16 @@ def run(ctx):
     ctx.save_figure(fig)
 
 
-scene = Scene("pulse_1d", Params, run, quick={"cells": 60, "t_end": 0.3},
+def needs(p) -> Needs:
+    """Memory and disk before the run: ~160 B per node of Taichi state and scratch (f64 worst case), the
+    three recorded fields per frame in float32, kept in memory by the cable runner and written to disk."""
+    frames = int(p.t_end / p.output_dt) + 2
+    recorded = 3 * 4.0 * p.cells * frames
+    return Needs(memory=160.0 * p.cells + 2 * recorded + 100e6, disk=recorded,
+                 what=f"cells={p.cells}, t_end={p.t_end:g} s, output_dt={p.output_dt:g} s")
+
+
+scene = Scene("pulse_1d", Params, run, quick={"cells": 60, "t_end": 0.3}, needs=needs,
               doc="the seed's pulse figure: U, v and the delayed active tension Ta at a point of a 1D cable")
 
 if __name__ == "__main__":

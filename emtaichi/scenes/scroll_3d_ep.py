@@ -18,7 +18,7 @@ import numpy as np
 from emtaichi import units
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.fibers import Fibers
-from emtaichi.scene import Scene
+from emtaichi.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -34,13 +34,13 @@ def _check_fields(text):
 
 @dataclass(frozen=True)
 class Params(Config):
-    nx: int = param(150, "nodes along x", ge=10)
-    ny: int = param(150, "nodes along y", ge=10)
-    nz: int = param(40, "nodes through the thickness (z)", ge=3)
+    nx: int = param(150, "nodes along x", ge=10, le=2048)
+    ny: int = param(150, "nodes along y", ge=10, le=2048)
+    nz: int = param(40, "nodes through the thickness (z)", ge=3, le=1024)
     dx: float = param(0.3 * units.MM, "lattice spacing a", unit="m", gt=0.0)
     dt: float = param(0.1 * units.MS, "time step (checked against the stability bound)", unit="s",
                       gt=0.0)
-    t_end: float = param(1.5, "simulated time", unit="s", gt=0.0)
+    t_end: float = param(1.5, "simulated time", unit="s", gt=0.0, le=100.0)
     t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
     Re: float = param(0.8, "restitution parameter (0.8 one scroll, 1.0 breakup)", unit="1", gt=0.0)
     fibers: str = param("x", "fibers: x, y, degrees, iso, rotating or rotating:B:T",
@@ -158,7 +158,18 @@ def run(ctx):
     ctx.save_figure(fig)
 
 
-scene = Scene("scroll_3d_ep", Params, run,
+def needs(p) -> Needs:
+    """Memory and disk before the run: ~160 B per node of Taichi state, scratch and the fiber
+    diffusion tensor (f64 worst case) plus the state copies of one frame; on disk the recorded fields
+    of every frame after t_record, float32, uncompressed."""
+    nodes = float(p.nx) * p.ny * p.nz
+    nrec = len([s for s in p.record_fields.split(",") if s.strip()])
+    frames = int(max(0.0, p.t_end - p.t_record) / p.output_dt) + 2
+    return Needs(memory=160.0 * nodes + 3 * 8.0 * nodes + 200e6, disk=nrec * 4.0 * nodes * frames,
+                 what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
+
+
+scene = Scene("scroll_3d_ep", Params, run, needs=needs,
               quick={"nx": 50, "ny": 50, "nz": 6, "t_end": 0.8, "t_s2": 0.28, "t_record": 0.6,
                      "output_dt": 0.02},
               doc="the seed's 3D slab, excitation and tension only: one scroll (Re 0.8) or breakup (Re 1.0)")

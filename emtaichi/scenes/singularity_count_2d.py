@@ -31,7 +31,7 @@ from emtaichi.analysis.singularities import DEFAULT_FLOOR, counts_per_frame
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.eigenstrain2d import PlaneStressSolver
 from emtaichi.fibers import Fibers
-from emtaichi.scene import Scene
+from emtaichi.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +68,9 @@ def _parse_ls(text: str) -> list[float]:
 class Params(Config):
     Ls: str = param("1:15", "tissue sizes L / lambda_s: start:stop[:step] or a comma list", unit="lambda_s",
                     check=_check_ls, allowed="e.g. 1:15, 1:15:2 or 1,3,5")
-    cells_per_lambda: int = param(32, "cells per lambda_s (the same for every L)", unit="1/lambda_s", ge=8)
-    frames: int = param(32, "frames per period", unit="-", ge=8)
+    cells_per_lambda: int = param(32, "cells per lambda_s (the same for every L)", unit="1/lambda_s", ge=8,
+                                  le=512)
+    frames: int = param(32, "frames per period", unit="-", ge=8, le=1024)
     fibers: str = param("x", "fiber direction (iso, x, y or degrees)", unit="-")
     bc: str = param("free", "mechanical boundary", unit="-", choices=("free", "fixed"))
     sigma: float = param(0.15, "arm thickness sigma_s", unit="lambda_s", gt=0.0)
@@ -184,7 +185,20 @@ def _figure(Ls, C, p):
     return fig
 
 
-scene = Scene("singularity_count_2d", Params, run,
+def needs(p) -> Needs:
+    """Memory before the run: the largest size's 2D problem (see :func:`emtaichi.scenes2d.needs`: the
+    solver, the frames and their phase analysis); the record holds tables and counts only."""
+    from emtaichi.eigenstrain2d import choose_solver, lu_memory_estimate_mb
+
+    n = max(max(8, int(round(L * p.cells_per_lambda))) for L in _parse_ls(p.Ls))
+    method = choose_solver(n, p.frames)
+    solver = lu_memory_estimate_mb(n) * 1e6 if method == "lu" else 1.1e3 * 2.0 * (n + 1) ** 2
+    samples = float(p.frames) * n * n
+    return Needs(memory=solver + 104.0 * samples + 200e6, disk=64e6,
+                 what=f"largest grid {n} x {n} cells, frames={p.frames}")
+
+
+scene = Scene("singularity_count_2d", Params, run, needs=needs,
               quick={"Ls": "1,2,3", "cells_per_lambda": 16, "frames": 16},
               doc="number of mechanical phase singularities vs tissue size L/lambda_s (anisotropic spiral)")
 

@@ -17,18 +17,18 @@ import numpy as np
 from emtaichi import units
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.fibers import Fibers
-from emtaichi.scene import Scene
+from emtaichi.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class Params(Config):
-    cells: int = param(150, "nodes per side", ge=20)
+    cells: int = param(150, "nodes per side", ge=20, le=8192)
     dx: float = param(0.3 * units.MM, "lattice spacing", unit="m", gt=0.0)
     dt: float = param(0.2 * units.MS, "time step (checked against the stability bound)", unit="s",
                       gt=0.0)
-    t_end: float = param(2.0, "simulated time", unit="s", gt=0.0)
+    t_end: float = param(2.0, "simulated time", unit="s", gt=0.0, le=100.0)
     t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
     Re: float = param(0.8, "restitution parameter (0.8 stable, 1.0 breakup)", unit="1", gt=0.0)
     fibers: str = param("x", "fiber direction: iso, x, y or degrees", check=Fibers.check_text,
@@ -176,7 +176,20 @@ def run(ctx):
     ctx.save_figure(fig)
 
 
-scene = Scene("spiral_2d", Params, run, quick={"cells": 80, "t_end": 1.0, "t_analysis": 0.6},
+def needs(p) -> Needs:
+    """Memory and disk before the run: ~160 B per node of Taichi state and scratch (f64 worst case);
+    U of every frame of the analysis window (float32) and its Hilbert analysis (48 B per sample); on
+    disk U, v, Ta per frame, the analysis window's phase and amplitude and the streamed ones."""
+    n2 = float(p.cells) ** 2
+    frames = int(p.t_end / p.output_dt) + 2
+    window = int((p.t_end - p.t_analysis) / p.output_dt) + 2
+    memory = 160.0 * n2 + 52.0 * window * n2 + 200e6
+    disk = 4.0 * n2 * (3 * frames + 2 * window + 2 * frames)
+    return Needs(memory=memory, disk=disk, what=f"cells={p.cells}, t_end={p.t_end:g} s, "
+                 f"output_dt={p.output_dt:g} s")
+
+
+scene = Scene("spiral_2d", Params, run, needs=needs, quick={"cells": 80, "t_end": 1.0, "t_analysis": 0.6},
               doc="S1-S2 Karma spiral in a 4.5 cm square, fibers along x: period, wavelengths, phase singularities")
 
 if __name__ == "__main__":

@@ -1,0 +1,764 @@
+"""Quasi-static mechanics of the mass-spring lattice: static equilibrium by Newton-Krylov with AMG.
+
+The coupling of excitation to mechanics is one-way, so the strain at an output frame can be computed as
+the static equilibrium of :class:`emtaichi.lattice.Lattice` under that frame's tension, skipping the
+dynamic substeps in between. :class:`QuasiStatic` finds ``F_int(u; Ta) = 0`` for the lattice's exact
+internal forces (the model of :mod:`emtaichi.lattice`: springs ``k/4``, ``k/2`` per cube, the
+volumetric penalty on the 4 body diagonals with the exact trilinear volume, the active fiber pair of
+magnitude ``Ta_bar E a^2 fiber_scale`` between the two material points with bilinear corner weights;
+dampers and drag do not act at rest). numpy/scipy/pyamg only, no Taichi.
+
+Method
+------
+Newton's method on ``F(u) = 0`` with the assembled tangent stiffness ``K = -dF/du`` (exact, including
+the geometric stiffness of springs, penalty and active pairs). Each step solves ``K du = F`` with a Krylov
+method preconditioned by pyamg smoothed aggregation (the 6 rigid-body modes at the current positions as
+near-null space, nodal 3x3 blocks). The Krylov method follows the tangent's symmetry:
+
+- springs: ``K_s = k_s [(1 - L/l) I + (L/l) n n^T]`` per pair, symmetric;
+- active pair (a fixed force ``T`` along the current chord ``d``, the gradient of ``T |d|``):
+  ``K_nm = w_n w_m (T / |d|)(I - d d^T / |d|^2)``, symmetric positive semi-definite (a taut string);
+- penalty: ``K_nm = (sqrt 3 p / 4 a) rho_n (dV/dx_m)^T - f_v G_n (delta_nm - delta_opp(n),m)`` with
+  ``rho_n`` the unit body diagonal at corner ``n``: the rank-one part pairs ``rho_n`` with ``dV/dx_m``,
+  which are parallel only in the undeformed cube, so the tangent is *not* symmetric at finite strain
+  (the seed's penalty force has no potential there).
+
+Hence GMRES (restarted) when the penalty is on, CG when it is off (then ``K`` is symmetric, positive
+definite on the constrained space away from buckling). The AMG hierarchy is built from the symmetric
+part ``(K + K^T) / 2`` and reused, across Newton steps and across solves (frames), while the relative
+Frobenius change of the tangent stays below ``amg_reuse_tol``, or rebuilt when a Krylov solve with the
+old one fails. The Krylov tolerance follows the residual (``eta_k = max(r_k, 0.1 tol / r_k)``, capped at
+1e-2), which keeps Newton's quadratic convergence. A backtracking line search on ``|F|_2`` guards the
+first steps of a cold start.
+
+Rigid modes and boundaries
+--------------------------
+Free boundaries: the tangent is singular along the 6 rigid-body modes. They are removed by pinning 6
+degrees of freedom (3 at one node, 2 at a second, 1 at a third, chosen so that the rigid modes restricted
+to them are invertible), a statically determinate support: internal forces have zero resultant and
+moment, so at equilibrium the pins carry no reaction (tested). After convergence the rigid motion is
+removed (mass-weighted centre of mass back to the reference, best-fit rotation by the Kabsch method), so
+the returned ``u`` has zero mean translation and rotation. With clamped faces (``clamp``, as in
+:class:`~emtaichi.lattice.Lattice`, prescribed static values ``set_boundary``) only the rigid modes the
+clamps leave free are pinned (for rollers ``x-: x, x+: x``: y, z translation and the rotation about x).
+
+Convergence is on the true force residual: the largest force on a free degree of freedom below ``tol``
+times the force scale (the largest active pair force ``max Ta_bar fiber_scale E a^2``; with no tension
+``E a^2`` times the largest prescribed displacement over the lattice's extent). A solve that does not
+converge raises :class:`ConvergenceError` saying by how much.
+
+Tension input
+-------------
+:meth:`QuasiStatic.solve` accepts either a node-indexed ``Ta`` ``(nx, ny, nz)`` (``Ta_bar`` the mean of
+each cube's 8 corners, as the Lattice does) or a cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)`` (read
+directly, for coarse mechanics lattices), as an ndarray or anything with ``to_numpy()``.
+
+Assembly
+--------
+Structured: the tangent's nonzero pattern is the 27-point nodal stencil, stored as a block array
+``(nx, ny, nz, 27, 3, 3)`` filled by slice additions (9 spring directions with their cube multiplicities,
+64 corner pairs of the per-cube penalty and active terms), then compressed to a BSR matrix (blocksize 3)
+whose column order is the stencil order. No Python loop runs per cube or per node.
+
+Free vibration
+--------------
+:meth:`QuasiStatic.modes` computes the lowest eigenpairs of ``K phi = omega^2 M phi`` (lumped masses) at
+the reference configuration by ``scipy.sparse.linalg.eigsh`` in shift-invert mode, the inverse applied by
+AMG-preconditioned CG with the rigid modes projected out, and each mode's Kelvin-Voigt damping rate
+``gamma = phi^T C phi / phi^T M phi`` (``C`` the springs' pattern with ``c`` for ``k``; the penalty has no
+damper).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from emtaichi.config import ConfigError
+from emtaichi.fibers import Fibers
+from emtaichi.lattice import FACES, LatticeParams, fiber_layers
+
+log = logging.getLogger(__name__)
+
+__all__ = ["QuasiStatic", "SolveInfo", "ConvergenceError", "corner_weight_diff", "coarse_shape"]
+
+_CORNERS = list(itertools.product((0, 1), repeat=3))
+#: the 27-point stencil, lexicographic (this is also the BSR column order of every block row)
+_STENCIL = list(itertools.product((-1, 0, 1), repeat=3))
+_SIDX = {o: n for n, o in enumerate(_STENCIL)}
+_CENTRE = _SIDX[(0, 0, 0)]
+#: the 9 spring directions (each node pair once) with their per-cube share of k
+_SPRINGS = [((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25),
+            ((1, 1, 0), 0.5), ((1, -1, 0), 0.5), ((1, 0, 1), 0.5), ((1, 0, -1), 0.5),
+            ((0, 1, 1), 0.5), ((0, 1, -1), 0.5)]
+
+# point symmetric Gauss-Seidel: pyamg's block smoothers rebuild their 3x3 inverses at every call (a V-cycle
+# 6x slower at 40^3), and the candidate improvement sweeps cost more than the rest of the setup
+_AMG_OPTS = dict(symmetry="hermitian", max_coarse=500, improve_candidates=None,
+                 presmoother=("gauss_seidel", {"sweep": "symmetric"}),
+                 postsmoother=("gauss_seidel", {"sweep": "symmetric"}))
+
+
+class ConvergenceError(RuntimeError):
+    """A quasi-static solve did not reach its tolerance (the message says by how much)."""
+
+
+def corner_weight_diff(xi: np.ndarray) -> np.ndarray:
+    """``w+ - w-`` of the 8 cube corners per layer, ``(nz-1, 8)``, corner order ``(sx, sy, sz)``
+    binary x major: trilinear weights of the "+" point ``xi`` minus those of the "-" point ``1 - xi``
+    (the Lattice's ``fiber_w``)."""
+    out = np.zeros((xi.shape[0], 8))
+    for n, s in enumerate(_CORNERS):
+        wp = np.ones(xi.shape[0])
+        wm = np.ones(xi.shape[0])
+        for d in range(3):
+            wp = wp * (xi[:, d] if s[d] else 1 - xi[:, d])
+            wm = wm * ((1 - xi[:, d]) if s[d] else xi[:, d])
+        out[:, n] = wp - wm
+    return out
+
+
+def coarse_shape(shape, m: int) -> tuple:
+    """Node counts of a lattice of spacing ``m a`` covering (at most) the extent of ``shape`` at ``a``."""
+    return tuple((int(n) - 1) // int(m) + 1 for n in shape)
+
+
+@dataclass(frozen=True)
+class SolveInfo:
+    """What one :meth:`QuasiStatic.solve` did.
+
+    Attributes
+    ----------
+    converged : bool
+    residual : float
+        Largest force on a free degree of freedom over the force scale (dimensionless).
+    force_scale : float
+        N; the scale the residual is relative to.
+    newton_iterations : int
+    krylov_iterations : list of int
+        Inner iterations per Newton step.
+    residuals : list of float
+        Relative residual before each Newton step and at the end.
+    amg_setups : int
+        AMG hierarchies built in this solve (0: the previous one was reused throughout).
+    time_s : float
+        Wall time of the solve.
+    """
+
+    converged: bool
+    residual: float
+    force_scale: float
+    newton_iterations: int
+    krylov_iterations: list = field(default_factory=list)
+    residuals: list = field(default_factory=list)
+    amg_setups: int = 0
+    time_s: float = 0.0
+
+
+class QuasiStatic:
+    """Static equilibrium of the mass-spring lattice under a given tension (set up once, solve many).
+
+    Parameters
+    ----------
+    params : LatticeParams
+    shape : (nx, ny, nz)
+        Nodes per axis, each >= 2.
+    fibers : Fibers, optional
+        Fiber architecture (needed with ``active``), sampled per cube layer as in the Lattice.
+    penalty, active : bool
+        The volumetric penalty and the active fiber force (as the Lattice's switches).
+    clamp : mapping face -> components, optional
+        Prescribed displacement components on faces (``{"x-": "x", "x+": "x"}``: rollers; ``"xyz"``:
+        clamped); values from :meth:`set_boundary` (default zero). Free elsewhere.
+    tol : float
+        Convergence: largest free force below ``tol`` times the force scale.
+    max_newton : int
+        Newton iterations allowed per solve.
+    amg_reuse_tol : float
+        Rebuild the AMG hierarchy when the tangent's relative Frobenius change since the last build
+        exceeds this.
+    krylov : {"auto", "gmres", "cg"}
+        ``auto``: GMRES with penalty (non-symmetric tangent), CG without.
+    krylov_maxiter : int
+        Inner iterations allowed per linear solve.
+    """
+
+    def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
+                 penalty: bool = True, active: bool = True,
+                 clamp: Mapping[str, str] | None = None, tol: float = 1e-8, max_newton: int = 30,
+                 amg_reuse_tol: float = 0.05, krylov: str = "auto", krylov_maxiter: int = 400) -> None:
+        shape = tuple(int(s) for s in shape)
+        if len(shape) != 3 or min(shape) < 2:
+            raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
+        clamp = dict(clamp or {})
+        for face, comps in clamp.items():
+            if face not in FACES:
+                raise ConfigError(f"clamp face must be one of {', '.join(FACES)}, got {face!r}")
+            if not comps or any(ch not in "xyz" for ch in comps):
+                raise ConfigError(f"clamp components of {face} must be letters of 'xyz', got {comps!r}")
+        if not (isinstance(tol, (int, float)) and 0 < tol < 1):
+            raise ConfigError(f"tol must be in (0, 1), got {tol!r}")
+        if not (isinstance(max_newton, int) and max_newton >= 1):
+            raise ConfigError(f"max_newton must be an integer >= 1, got {max_newton!r}")
+        if not (isinstance(amg_reuse_tol, (int, float)) and amg_reuse_tol >= 0):
+            raise ConfigError(f"amg_reuse_tol must be >= 0, got {amg_reuse_tol!r}")
+        if krylov not in ("auto", "gmres", "cg"):
+            raise ConfigError(f"krylov must be one of auto, gmres, cg, got {krylov!r}")
+        self.params = params
+        self.shape = shape
+        self.fibers = fibers
+        self.penalty = bool(penalty)
+        self.active = bool(active)
+        self.clamp = clamp
+        self.tol = float(tol)
+        self.max_newton = int(max_newton)
+        self.amg_reuse_tol = float(amg_reuse_tol)
+        self.krylov = ("gmres" if self.penalty else "cg") if krylov == "auto" else krylov
+        self.krylov_maxiter = int(krylov_maxiter)
+        nx, ny, nz = shape
+        self.cshape = (nx - 1, ny - 1, nz - 1)
+        self.n_nodes = nx * ny * nz
+        self.ndof = 3 * self.n_nodes
+        if self.active:
+            _, xi, scale = fiber_layers(fibers, nz, params.active_rule)
+            self.fiber_xi = xi
+            self.fiber_scale = scale
+            self.fiber_w = corner_weight_diff(xi)
+        cnt = [((np.arange(n) >= 1).astype(float) + (np.arange(n) <= n - 2)) for n in shape]
+        self._cnt = cnt
+        self.mass = (params.rho * params.a ** 3 * cnt[0][:, None, None] * cnt[1][None, :, None]
+                     * cnt[2][None, None, :])
+        self._build_pattern()
+        self._bc = {f: np.zeros(3) for f in clamp}
+        self._clamped = np.zeros(shape + (3,), bool)
+        for face, comps in clamp.items():
+            for ch in comps:
+                self._clamped[self._face_slice(face) + ("xyz".index(ch),)] = True
+        self._pins = self._choose_pins()
+        self.constrained = self._clamped.copy()
+        for dof in self._pins:
+            self.constrained.reshape(-1)[dof] = True
+        self._free = ~self.constrained.reshape(-1)
+        self.u = np.zeros(shape + (3,))
+        self._ml = None
+        self._ml_data = None
+        log.debug("quasistatic %s: penalty=%s active=%s clamp=%s pins=%s krylov=%s", shape,
+                  penalty, active, clamp, self._pins, self.krylov)
+
+    @classmethod
+    def from_lattice(cls, lattice, **kw) -> "QuasiStatic":
+        """The quasi-static solver of a :class:`~emtaichi.lattice.Lattice` (its params, shape, fibers,
+        penalty, active and clamp switches; dampers and drag do not act at rest)."""
+        return cls(lattice.params, lattice.shape, lattice.fibers, penalty=lattice.penalty,
+                   active=lattice.active, clamp=lattice.clamp, **kw)
+
+    # -- structure ----------------------------------------------------------------------------------
+    def _face_slice(self, face):
+        axis, side = FACES[face]
+        sl = [slice(None)] * 3
+        sl[axis] = 0 if side == 0 else self.shape[axis] - 1
+        return tuple(sl)
+
+    def _pair_slices(self, o):
+        """Slices of the nodes ``i`` and ``j = i + o`` over all pairs that exist."""
+        si = tuple(slice(max(0, -d), n - max(0, d)) for d, n in zip(o, self.shape))
+        sj = tuple(slice(max(0, -d) + d, n - max(0, d) + d) for d, n in zip(o, self.shape))
+        return si, sj
+
+    def _build_pattern(self):
+        """BSR pattern of the 27-point stencil, the transpose permutation, and spring multiplicities."""
+        nx, ny, nz = self.shape
+        idx = np.arange(self.n_nodes).reshape(self.shape)
+        valid = np.zeros(self.shape + (27,), bool)
+        cols = np.zeros(self.shape + (27,), np.int64)
+        for n, o in enumerate(_STENCIL):
+            si, sj = self._pair_slices(o)
+            valid[si + (n,)] = True
+            cols[si + (n,)] = idx[sj]
+        self._valid = valid.reshape(-1)
+        self._indices = cols.reshape(-1)[self._valid].astype(np.int32)
+        self._indptr = np.concatenate([[0], np.cumsum(valid.reshape(self.n_nodes, 27).sum(1))]
+                                      ).astype(np.int32)
+        # position of each block in the compressed data, and of its transpose (block (m, n))
+        pos = np.full(self.n_nodes * 27, -1, np.int64)
+        pos[self._valid] = np.arange(self._valid.sum())
+        pos = pos.reshape(self.shape + (27,))
+        tperm = np.zeros(self.shape + (27,), np.int64)
+        for n, o in enumerate(_STENCIL):
+            si, sj = self._pair_slices(o)
+            tperm[si + (n,)] = pos[sj + (_SIDX[tuple(-d for d in o)],)]
+        self._tperm = tperm.reshape(-1)[self._valid]
+        self._rownode = np.repeat(np.arange(self.n_nodes), np.diff(self._indptr))
+        self._diagpos = pos[..., _CENTRE].reshape(-1)
+        self._mult = {}
+        for o, share in _SPRINGS:
+            si, _ = self._pair_slices(o)
+            m = np.ones(tuple(s.stop - s.start for s in si))
+            for d in range(3):
+                if o[d] == 0:
+                    m = m * self._cnt[d][si[d]].reshape([-1 if e == d else 1 for e in range(3)])
+            self._mult[o] = share * m
+
+    def _rigid_modes(self, x: np.ndarray) -> np.ndarray:
+        """The 6 rigid-body modes (translations, rotations about the centroid) at positions ``x``,
+        ``(ndof, 6)``."""
+        xc = (x - x.reshape(-1, 3).mean(0)).reshape(-1, 3)
+        R = np.zeros((self.n_nodes, 3, 6))
+        for d in range(3):
+            R[:, d, d] = 1.0
+            e = np.zeros(3)
+            e[d] = 1.0
+            R[:, :, 3 + d] = np.cross(e, xc)
+        return R.reshape(self.ndof, 6)
+
+    def _choose_pins(self) -> list:
+        """Degrees of freedom to pin so that, with the clamps, no rigid mode is left free."""
+        R = self._rigid_modes(self.reference_positions())
+        c = self._clamped.reshape(-1)
+        Rc = R[c]
+        # rigid modes the clamps leave free: null space of the clamped rows
+        _, s, vt = np.linalg.svd(Rc, full_matrices=True) if Rc.shape[0] else (None, np.zeros(0), np.eye(6))
+        rank = int(np.sum(s > 1e-9 * max(s.max() if s.size else 1.0, 1e-300)))
+        N = vt[rank:].T                       # (6, r)
+        r = N.shape[1]
+        if r == 0:
+            return []
+        RN = R @ N                            # free rigid modes, (ndof, r)
+        nx, ny, nz = self.shape
+        cands = [(nx // 2, ny // 2, nz // 2), (0, 0, 0), (nx - 1, 0, 0), (0, ny - 1, 0), (0, 0, nz - 1),
+                 (nx - 1, ny - 1, 0), (nx - 1, 0, nz - 1), (0, ny - 1, nz - 1), (nx - 1, ny - 1, nz - 1)]
+        pins, rows = [], []
+        for node in cands:
+            for d in range(3):
+                dof = 3 * ((node[0] * ny + node[1]) * nz + node[2]) + d
+                if c[dof] or dof in pins:
+                    continue
+                trial = np.array(rows + [RN[dof]])
+                if np.linalg.matrix_rank(trial, tol=1e-9 * np.abs(RN).max()) > len(rows):
+                    pins.append(dof)
+                    rows.append(RN[dof])
+                if len(pins) == r:
+                    return pins
+        raise ConfigError(f"could not fix the {r} rigid modes left free by clamp {self.clamp}")
+
+    # -- public helpers -----------------------------------------------------------------------------
+    def reference_positions(self) -> np.ndarray:
+        """Reference node positions ``(nx, ny, nz, 3)``, m."""
+        g = np.meshgrid(*[np.arange(n) * self.params.a for n in self.shape], indexing="ij")
+        return np.stack(g, axis=-1)
+
+    def set_boundary(self, face: str, u0=(0.0, 0.0, 0.0)) -> None:
+        """Prescribed displacement ``u0`` (m) on a clamped face (only its clamped components are used)."""
+        if face not in self.clamp:
+            raise ConfigError(f"face {face!r} is not clamped; clamped faces: {', '.join(self.clamp) or 'none'}")
+        u0 = np.asarray(u0, float)
+        if u0.shape != (3,) or not np.all(np.isfinite(u0)):
+            raise ConfigError(f"u0 of face {face} must be 3 finite numbers (m), got {u0!r}")
+        self._bc[face] = u0
+
+    def reset(self) -> None:
+        """Forget the warm start (the next solve starts from the reference configuration)."""
+        self.u = np.zeros(self.shape + (3,))
+
+    def tension(self, ta) -> np.ndarray:
+        """Cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)`` from a node-indexed ``Ta`` (mean of 8 corners)
+        or a cube-indexed ``Ta_bar`` (returned as is)."""
+        if not self.active:
+            if ta is not None:
+                raise ConfigError("Ta given to a quasi-static lattice built with active=False")
+            return None
+        if ta is None:
+            raise ConfigError("an active lattice needs the tension Ta (node- or cube-indexed)")
+        if hasattr(ta, "to_numpy"):
+            ta = ta.to_numpy()
+        ta = np.asarray(ta, np.float64)
+        if ta.shape == self.shape:
+            tab = sum(ta[tuple(slice(s, n - 1 + s) for s, n in zip(c, self.shape))]
+                      for c in _CORNERS) / 8.0
+        elif ta.shape == self.cshape:
+            tab = ta
+        else:
+            raise ConfigError(f"Ta must be node-indexed {self.shape} or cube-indexed {self.cshape}, "
+                              f"got {ta.shape}")
+        if not np.all(np.isfinite(tab)):
+            raise ConfigError("Ta must be finite everywhere")
+        return tab
+
+    # -- forces and tangent -------------------------------------------------------------------------
+    def _cube_corner(self, arr, s):
+        return arr[tuple(slice(si, n - 1 + si) for si, n in zip(s, self.shape))]
+
+    def evaluate(self, u: np.ndarray, tabar=None, tangent: bool = False):
+        """Internal forces (N) ``(nx, ny, nz, 3)`` at displacement ``u`` (m) and, with ``tangent``,
+        the tangent stiffness ``K = -dF/du`` as a BSR matrix (blocksize 3, unconstrained).
+
+        ``tabar`` is cube-indexed (see :meth:`tension`)."""
+        P = self.params
+        a = P.a
+        u = np.asarray(u, np.float64)
+        F = np.zeros(self.shape + (3,))
+        B = np.zeros(self.shape + (27, 3, 3)) if tangent else None
+        eye = np.eye(3)
+        for o, _share in _SPRINGS:
+            si, sj = self._pair_slices(o)
+            D = np.array(o, float) * a
+            L = float(np.linalg.norm(D))
+            du = u[sj] - u[si]
+            dd = du + D
+            l = np.sqrt(np.einsum("...i,...i->...", dd, dd))
+            q = 1.0 / (l * (l + L))
+            ext = (2.0 * (du @ D) + np.einsum("...i,...i->...", du, du)) * q    # (l - L) / l
+            ksm = P.k * self._mult[o]
+            fv = (ksm * ext)[..., None] * dd
+            F[si] += fv
+            F[sj] -= fv
+            if tangent:
+                S = (ksm * ext)[..., None, None] * eye + (ksm * L / l ** 3)[..., None, None] * (
+                    dd[..., :, None] * dd[..., None, :])
+                B[si + (_CENTRE,)] += S
+                B[sj + (_CENTRE,)] += S
+                B[si + (_SIDX[o],)] -= S
+                B[sj + (_SIDX[tuple(-d for d in o)],)] -= S
+        if not (self.penalty or self.active):
+            return (F, self._to_bsr(B)) if tangent else F
+        uc = [self._cube_corner(u, s) for s in _CORNERS]
+        Fc = [np.zeros(uc[0].shape) for _ in range(8)]
+        sig = [np.array([2 * s[0] - 1, 2 * s[1] - 1, 2 * s[2] - 1], float) for s in _CORNERS]
+        opp = [_CORNERS.index(tuple(1 - x for x in s)) for s in _CORNERS]
+        if self.penalty:
+            H = [sum(sg[d] * uu for sg, uu in zip(sig, uc)) * (0.25 / a) for d in range(3)]
+            tr = H[0][..., 0] + H[1][..., 1] + H[2][..., 2]
+            tr2 = (H[0][..., 0] ** 2 + H[1][..., 1] ** 2 + H[2][..., 2] ** 2
+                   + 2.0 * (H[1][..., 0] * H[0][..., 1] + H[2][..., 0] * H[0][..., 2]
+                            + H[2][..., 1] * H[1][..., 2]))
+
+            def trip(p_, q_, r_):
+                return np.einsum("...i,...i->...", p_, np.cross(q_, r_))
+
+            det = trip(H[0], H[1], H[2])
+            j1 = tr + 0.5 * (tr * tr - tr2) + det
+            b, c, d = (H[i] + eye[i] for i in range(3))
+            e = sum(sg[0] * sg[1] * uu for sg, uu in zip(sig, uc)) * (0.5 / a)
+            f = sum(sg[1] * sg[2] * uu for sg, uu in zip(sig, uc)) * (0.5 / a)
+            g = sum(sg[0] * sg[2] * uu for sg, uu in zip(sig, uc)) * (0.5 / a)
+            corr = (trip(b, e, g) + trip(e, c, f) + trip(g, f, d)) / 12.0
+            pen = math.sqrt(3.0) / 4.0 * P.p * a * a * (-(j1 + corr))
+            rho, rlen = [], []
+            for n, s in enumerate(_CORNERS):
+                r = sig[n] * a + (uc[n] - uc[opp[n]])          # x_n - x_opp(n)
+                rl = np.sqrt(np.einsum("...i,...i->...", r, r))
+                rho.append(r / rl[..., None])
+                rlen.append(rl)
+                Fc[n] += pen[..., None] * rho[n]
+            if tangent:
+                # dV/dx_n = a^2 sum_v alpha_v(n) dV/dv (dimensionless b..g, V / a^3)
+                cr = np.cross
+                gb = cr(c, d) + cr(e, g) / 12.0
+                gc = cr(d, b) + cr(f, e) / 12.0
+                gd = cr(b, c) + cr(g, f) / 12.0
+                ge = (cr(g, b) + cr(c, f)) / 12.0
+                gf = (cr(d, g) + cr(e, c)) / 12.0
+                gg = (cr(b, e) + cr(f, d)) / 12.0
+                gV = [a * a * (sg[0] / 4 * gb + sg[1] / 4 * gc + sg[2] / 4 * gd + sg[0] * sg[1] / 2 * ge
+                               + sg[1] * sg[2] / 2 * gf + sg[0] * sg[2] / 2 * gg) for sg in sig]
+                cpen = math.sqrt(3.0) / 4.0 * P.p / a
+                Gp = [(pen / rlen[n])[..., None, None] * (eye - rho[n][..., :, None] * rho[n][..., None, :])
+                      for n in range(8)]
+        if self.active:
+            tab = np.asarray(tabar, np.float64)
+            w = self.fiber_w                                # (nz-1, 8)
+            xi = self.fiber_xi
+            dvec = a * (2.0 * xi - 1.0)[None, None, :, :] + sum(
+                w[None, None, :, n, None] * uc[n] for n in range(8))
+            T = tab * P.E * a * a * self.fiber_scale[None, None, :]
+            dl = np.sqrt(np.einsum("...i,...i->...", dvec, dvec))
+            act = (T / dl)[..., None] * dvec
+            for n in range(8):
+                Fc[n] -= w[None, None, :, n, None] * act
+            if tangent:
+                dh = dvec / dl[..., None]
+                Pact = (T / dl)[..., None, None] * (eye - dh[..., :, None] * dh[..., None, :])
+        for n, s in enumerate(_CORNERS):
+            F[tuple(slice(si, nn - 1 + si) for si, nn in zip(s, self.shape))] += Fc[n]
+        if tangent:
+            for n, s in enumerate(_CORNERS):
+                sln = tuple(slice(si, nn - 1 + si) for si, nn in zip(s, self.shape))
+                for m, t in enumerate(_CORNERS):
+                    Kc = 0.0
+                    if self.penalty:
+                        Kc = cpen * (rho[n][..., :, None] * gV[m][..., None, :])
+                        if m == n:
+                            Kc = Kc - Gp[n]
+                        elif m == opp[n]:
+                            Kc = Kc + Gp[n]
+                    if self.active:
+                        Kc = Kc + (w[:, n] * w[:, m])[None, None, :, None, None] * Pact
+                    B[sln + (_SIDX[tuple(tt - ss for tt, ss in zip(t, s))],)] += Kc
+            return F, self._to_bsr(B)
+        return F
+
+    def _to_bsr(self, B) -> sp.bsr_matrix:
+        data = B.reshape(-1, 3, 3)[self._valid]
+        return sp.bsr_matrix((data, self._indices, self._indptr), shape=(self.ndof, self.ndof))
+
+    def forces(self, u: np.ndarray, ta=None) -> np.ndarray:
+        """Internal forces (N) at displacement ``u`` under the tension ``ta`` (node- or cube-indexed)."""
+        return self.evaluate(u, self.tension(ta))
+
+    def damping_matrix(self) -> sp.bsr_matrix:
+        """Kelvin-Voigt damping matrix at the reference (the springs' pattern with ``c`` for ``k``)."""
+        a = self.params.a
+        B = np.zeros(self.shape + (27, 3, 3))
+        for o, _share in _SPRINGS:
+            si, sj = self._pair_slices(o)
+            n = np.array(o, float) / np.linalg.norm(o)
+            S = self.params.c * self._mult[o][..., None, None] * np.outer(n, n)
+            B[si + (_CENTRE,)] += S
+            B[sj + (_CENTRE,)] += S
+            B[si + (_SIDX[o],)] -= S
+            B[sj + (_SIDX[tuple(-d for d in o)],)] -= S
+        del a
+        return self._to_bsr(B)
+
+    # -- the linear algebra -------------------------------------------------------------------------
+    def _constrain(self, K: sp.bsr_matrix) -> sp.bsr_matrix:
+        """Zero the rows and columns of constrained dofs, unit-scaled diagonal there."""
+        free = self._free.reshape(-1, 3).astype(float)
+        data = K.data * free[self._rownode][:, :, None] * free[K.indices][:, None, :]
+        dscale = float(np.mean(K.diagonal()))
+        con = 1.0 - free
+        for r in range(3):
+            data[self._diagpos, r, r] += dscale * con[:, r]
+        return sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
+
+    def _amg(self, K: sp.bsr_matrix, x: np.ndarray):
+        import pyamg
+
+        data = 0.5 * (K.data + K.data[self._tperm].transpose(0, 2, 1))
+        Ks = sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
+        Bn = self._rigid_modes(x)
+        Bn[~self._free] = 0.0
+        ml = pyamg.smoothed_aggregation_solver(Ks, B=Bn, **_AMG_OPTS)
+        log.debug("AMG hierarchy: %s", ml)
+        return ml
+
+    def _krylov(self, K, b, M, rtol):
+        its = [0]
+
+        def cb(_):
+            its[0] += 1
+
+        if self.krylov == "cg":
+            x, info = spla.cg(K, b, rtol=rtol, atol=0.0, maxiter=self.krylov_maxiter, M=M, callback=cb)
+        else:
+            restart = 40
+            x, info = spla.gmres(K, b, rtol=rtol, atol=0.0, restart=restart,
+                                 maxiter=max(1, self.krylov_maxiter // restart), M=M, callback=cb,
+                                 callback_type="pr_norm")
+        return x, info == 0, its[0]
+
+    # -- the solve ----------------------------------------------------------------------------------
+    def _apply_bc(self, u):
+        for face, comps in self.clamp.items():
+            sl = self._face_slice(face)
+            for ch in comps:
+                d = "xyz".index(ch)
+                u[sl + (d,)] = self._bc[face][d]
+        return u
+
+    def force_scale(self, tabar) -> float:
+        """Force (N) the residual is relative to: the largest active pair force; without tension
+        ``E a^2`` times the largest prescribed displacement over the lattice's largest extent."""
+        P = self.params
+        s = 0.0
+        if self.active and tabar is not None:
+            s = float(np.max(np.abs(tabar) * self.fiber_scale[None, None, :])) * P.E * P.a ** 2
+        if s == 0.0 and self.clamp:
+            umax = max(float(np.max(np.abs(v))) for v in self._bc.values())
+            s = P.E * P.a ** 2 * umax / ((max(self.shape) - 1) * P.a)
+        return s
+
+    def residual(self, F) -> float:
+        """Largest force (N) on a free degree of freedom."""
+        return float(np.max(np.abs(F.reshape(-1)[self._free])))
+
+    def solve(self, ta=None, u0: np.ndarray | None = None, tol: float | None = None) -> SolveInfo:
+        """Static equilibrium under ``ta``; the solution is left in :attr:`u`.
+
+        Parameters
+        ----------
+        ta : array or field, optional
+            Node-indexed ``Ta`` ``(nx, ny, nz)`` or cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)``
+            (needed with ``active``).
+        u0 : ndarray (nx, ny, nz, 3), optional
+            Start (m); default: the previous solution (warm start), the reference on the first solve.
+        tol : float, optional
+            Overrides the solver's ``tol`` for this solve.
+
+        Returns
+        -------
+        SolveInfo
+
+        Raises
+        ------
+        ConvergenceError
+            When the residual is still above ``tol`` after ``max_newton`` iterations.
+        """
+        t0 = time.perf_counter()
+        tol = self.tol if tol is None else float(tol)
+        tabar = self.tension(ta)
+        u = self._apply_bc(np.array(self.u if u0 is None else u0, np.float64))
+        if u.shape != self.shape + (3,):
+            raise ConfigError(f"u0 must have shape {self.shape + (3,)}, got {u.shape}")
+        scale = self.force_scale(tabar)
+        X = self.reference_positions()
+        if scale == 0.0:                    # no load: the reference is the equilibrium
+            self.u = self._apply_bc(np.zeros(self.shape + (3,)))
+            return SolveInfo(True, 0.0, 0.0, 0, [], [0.0], 0, time.perf_counter() - t0)
+        F, K = self.evaluate(u, tabar, tangent=True)
+        r = self.residual(F) / scale
+        residuals, kits, setups = [r], [], 0
+        it = 0
+        while r > tol and it < self.max_newton:
+            Kc = self._constrain(K)
+            change = (math.inf if self._ml is None or self._ml_data.shape != Kc.data.shape else
+                      float(np.linalg.norm(Kc.data - self._ml_data) / np.linalg.norm(self._ml_data)))
+            if change > self.amg_reuse_tol:
+                self._ml = self._amg(Kc, X + u)
+                self._ml_data = Kc.data.copy()
+                setups += 1
+                fresh = True
+            else:
+                fresh = False
+            b = F.reshape(-1) * self._free
+            eta = min(1e-2, max(r, 0.1 * tol / r))
+            du, ok, nk = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
+            if not ok and not fresh:        # stale hierarchy: rebuild and retry once
+                self._ml = self._amg(Kc, X + u)
+                self._ml_data = Kc.data.copy()
+                setups += 1
+                du, ok, nk2 = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
+                nk += nk2
+            if not ok:
+                log.debug("linear solve missed rtol %g after %d iterations", eta, nk)
+            kits.append(nk)
+            du = du.reshape(u.shape)
+            # backtracking on |F|_2 (a full step is taken whenever it lowers the residual)
+            n0 = np.linalg.norm(b)
+            step = 1.0
+            for _ in range(8):
+                u_try = u + step * du
+                F_try, K_try = self.evaluate(u_try, tabar, tangent=True)
+                if np.linalg.norm(F_try.reshape(-1) * self._free) < n0 or step < 0.01:
+                    break
+                step *= 0.5
+            u, F, K = u_try, F_try, K_try
+            r = self.residual(F) / scale
+            residuals.append(r)
+            it += 1
+            log.debug("newton %d: residual %.3e (krylov %d, step %g, amg change %.3g)", it, r, nk, step,
+                      change)
+        elapsed = time.perf_counter() - t0
+        if r > tol:
+            raise ConvergenceError(
+                f"quasi-static solve did not converge in {it} Newton iterations: largest free force "
+                f"{r * scale:.3e} N = {r:.3e} of the force scale {scale:.3e} N, {r / tol:.3g} times the "
+                f"tolerance {tol:g}")
+        if not self.clamp:
+            u = self._remove_rigid(u)
+        self.u = u
+        return SolveInfo(True, r, scale, it, kits, residuals, setups, elapsed)
+
+    def _remove_rigid(self, u):
+        """``u`` with the rigid motion removed: centre of mass at the reference one, best-fit
+        (mass-weighted Kabsch) rotation undone. Internal forces are objective, so equilibrium holds."""
+        X = self.reference_positions().reshape(-1, 3)
+        x = X + u.reshape(-1, 3)
+        m = self.mass.reshape(-1, 1)
+        cX = (m * X).sum(0) / m.sum()
+        cx = (m * x).sum(0) / m.sum()
+        Hm = ((x - cx) * m).T @ (X - cX)
+        U, _, Vt = np.linalg.svd(Hm)
+        dsign = np.sign(np.linalg.det(Vt.T @ U.T))
+        R = Vt.T @ np.diag([1.0, 1.0, dsign]) @ U.T       # rotation taking x - cx onto X - cX
+        return ((x - cx) @ R.T + cX - X).reshape(u.shape)
+
+    def reactions(self, ta=None, u: np.ndarray | None = None) -> np.ndarray:
+        """Forces (N) the supports exert on the constrained dofs at ``u`` (default: the solution),
+        ``(nx, ny, nz, 3)``, zero elsewhere: minus the internal force there."""
+        F = self.forces(self.u if u is None else u, ta)
+        return np.where(self.constrained, -F, 0.0)
+
+    # -- free vibration -----------------------------------------------------------------------------
+    def modes(self, n: int = 8, rtol: float = 1e-9) -> dict:
+        """Lowest ``n`` elastic free-vibration modes at the reference configuration (free boundaries;
+        clamped dofs held), with their Kelvin-Voigt damping.
+
+        ``K phi = omega^2 M phi`` by eigsh in shift-invert mode about ``sigma = -omega_g^2`` (``omega_g``
+        a guess well below the lowest mode, so ``K - sigma M`` is positive definite); the inverse is
+        AMG-preconditioned CG to ``rtol``, with the rigid modes projected out M-orthogonally so that
+        they do not appear.
+
+        Returns
+        -------
+        dict
+            ``freq_hz`` (n,), ``omega`` (rad/s), ``gamma`` (damping rate phi^T C phi / phi^T M phi,
+            1/s), ``zeta`` (damping ratio gamma / (2 omega)), ``vectors`` (ndof, n), ``applies`` (inverse
+            applications), ``cg_iterations`` (total), ``time_s``.
+        """
+        import pyamg
+
+        t0 = time.perf_counter()
+        _, K = self.evaluate(np.zeros(self.shape + (3,)),
+                             np.zeros(self.cshape) if self.active else None, tangent=True)
+        K = self._constrain(K) if self.clamp else K
+        free = self._clamped.reshape(-1) == 0
+        mdiag = np.repeat(self.mass.reshape(-1), 3) * free + (~free) * 1.0
+        M = sp.diags(mdiag)
+        C = self.damping_matrix()
+        P = self.params
+        # sigma: well below the lowest mode (a guess from the longest wave along the largest extent)
+        Lmax = (max(self.shape) - 1) * P.a
+        wg = 0.05 * math.pi * math.sqrt(P.E / P.rho) / Lmax
+        sigma = -wg * wg
+        A = (K - sigma * M).tobsr(blocksize=(3, 3))
+        R = self._rigid_modes(self.reference_positions()) if not self.clamp else np.zeros((self.ndof, 0))
+        if R.shape[1]:
+            MR = mdiag[:, None] * R
+            G = np.linalg.inv(R.T @ MR)
+        ml = pyamg.smoothed_aggregation_solver(A, B=self._rigid_modes(self.reference_positions()),
+                                               **_AMG_OPTS)
+        Mp = ml.aspreconditioner(cycle="V")
+        stats = {"applies": 0, "cg": 0}
+
+        def proj(y):              # remove the M-orthogonal rigid component (y - R G R^T M y)
+            return y - R @ (G @ (MR.T @ y)) if R.shape[1] else y
+
+        def op(x):
+            x = np.asarray(x).ravel()
+            b = x - MR @ (G @ (R.T @ x)) if R.shape[1] else x      # P^T x
+            its = [0]
+            y, info = spla.cg(A, b, rtol=rtol, atol=0.0, maxiter=2000, M=Mp,
+                              callback=lambda _: its.__setitem__(0, its[0] + 1))
+            stats["applies"] += 1
+            stats["cg"] += its[0]
+            return proj(y)
+
+        Op = spla.LinearOperator(A.shape, matvec=op, dtype=float)
+        vals, vecs = spla.eigsh(K, k=n, M=M, sigma=sigma, OPinv=Op, which="LM", tol=1e-8)
+        order = np.argsort(vals)
+        vals, vecs = vals[order], vecs[:, order]
+        omega = np.sqrt(np.maximum(vals, 0.0))
+        mm = np.einsum("ij,i,ij->j", vecs, mdiag, vecs)
+        gamma = np.einsum("ij,ij->j", vecs, C @ vecs) / mm
+        return {"freq_hz": omega / (2 * math.pi), "omega": omega, "gamma": gamma,
+                "zeta": gamma / (2 * omega), "vectors": vecs, "applies": stats["applies"],
+                "cg_iterations": stats["cg"], "time_s": time.perf_counter() - t0}

@@ -15,6 +15,7 @@ and the relaxation's convergence figures.
 
 from dataclasses import dataclass
 import logging
+import re
 import time
 
 import numpy as np
@@ -60,12 +61,26 @@ class Params(Config):
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.characterize import bar_lattice, bar_tension
+    from emtaichi.characterize import bar_lattice, bar_tension as _bar_tension
+    from emtaichi.watchdog import Watchdog
     from emtaichi.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
 
     base = LatticeParams.from_moduli(p.E, 0.0, p.rho, p.a, p_over_E=0.0)
     shape = (p.nx, p.ny, p.nz)
     lat = bar_lattice(base, shape, precision=p.precision)
+    watchdog = Watchdog({"u": lat.u, "v": lat.v, "acc": lat.acc}, spacing=p.a)
+
+    def bar_tension(lat, s, **kw):
+        """The relaxation, its fields checked at the end; a divergence is named by the watchdog."""
+        try:
+            r = _bar_tension(lat, s, **kw)
+        except FloatingPointError as exc:  # relax saw a non-finite residual: name field and node
+            m = re.search(r"after (\d+) steps", str(exc))
+            watchdog.check_now(lat.t, int(m.group(1)) if m else None)
+            raise
+        watchdog.check_now(lat.t, r["steps"])
+        return r
+
     runs = []
     t0 = time.perf_counter()
     total = len(p.p_over_E) * len(p.strains) + len(p.curve_p_over_E) * 2 * p.curve_points

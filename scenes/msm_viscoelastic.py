@@ -58,6 +58,7 @@ def run(ctx):
     ctx.init_taichi(p.precision)
     from emtaichi.characterize import bar_lattice, bar_oscillation, cable_modulus, complex_modulus
     from emtaichi.lattice import LatticeParams
+    from emtaichi.watchdog import Watchdog
 
     shape = (p.nx, p.ny, p.nz)
     L = (p.nx - 1) * p.a
@@ -77,6 +78,8 @@ def run(ctx):
             else:
                 lat.set_params(P)
             r = bar_oscillation(lat, p.strain, omega, periods=1, skip=1, samples=p.samples)
+            # one check per run (a run is seconds): no non-finite modulus reaches the record
+            Watchdog({"u": lat.u, "v": lat.v}, spacing=p.a).check_now(lat.t, r["steps"])
             Eq = complex_modulus(P, omega)
             Ec = cable_modulus(P, omega, L)
             runs.append({

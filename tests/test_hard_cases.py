@@ -1,0 +1,361 @@
+"""Hard cases stay numerically stable, and the physics that must hold there still holds.
+
+- near-incompressible material: nu = 0.49 in the 2D solver (Eshelby inclusion, grid convergence with no
+  checkerboard) and the lattice at the largest penalty the characterization scene allows (p/E = 10);
+- large deformation: 15 % compression and extension of the lattice, no inverted cube, energy bounded;
+- steps at 0.95 of the true stability limit (found by bisection and checked against the eigenvalues of
+  the linearised scheme) for the lattice and the excitation, over many periods: stable; at 1.05 the
+  growth is detected and has the predicted rate;
+- scroll-wave breakup (Re = 1.0) in f32 on a small box, f32 against f64;
+- the heavy damping of the seed's bar (D_e / (C a) = 100) at the step the bound allows;
+- analysis of a signal at the amplitude noise floor and of pure round-off: no singularities, no error.
+
+Each runs long enough to fail if it were unstable. The default run keeps each case short; the longer
+versions are marked ``slow`` (``pytest -m slow``). docs/hard_cases.md lists what each asserts and why.
+"""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from emtaichi.fibers import Fibers
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+# ------------------------------------------------------------------------------------------------
+# helpers
+# ------------------------------------------------------------------------------------------------
+def _cube_volumes(lat) -> np.ndarray:
+    """Exact volumes of the trilinear cubes of the current state (m^3)."""
+    from emtaichi.lattice_numpy import cube_corners, hex_volume
+
+    x = lat.reference_positions() + lat.u.to_numpy().astype(np.float64)
+    return hex_volume(cube_corners(x))
+
+
+def _corner_jacobians(lat) -> np.ndarray:
+    """Signed volumes of the 8 corner tetrahedra of every cube: all > 0 unless a cube is inverted
+    (a positive hexahedral volume alone can hide a folded corner)."""
+    from emtaichi.lattice_numpy import CORNERS, cube_corners
+
+    x = lat.reference_positions() + lat.u.to_numpy().astype(np.float64)
+    xc = cube_corners(x)
+    idx = {s: n for n, s in enumerate(CORNERS)}
+    out = []
+    for s in CORNERS:
+        e = []
+        for d in range(3):
+            t = list(s)
+            t[d] = 1 - t[d]
+            e.append((xc[idx[tuple(t)]] - xc[idx[s]]) * (1 if s[d] == 0 else -1))
+        out.append(np.einsum("...i,...i->...", e[0], np.cross(e[1], e[2])))
+    return np.stack(out, axis=-1)
+
+
+def _linear_operators(lat):
+    """``M^-1 K``, ``M^-1 C`` and the diagonal of ``M`` of the lattice linearised at the reference state (numerical Jacobian
+    of the independent per-cube numpy forces, central differences: exact to round-off for the
+    quadratic-free linear part at this amplitude)."""
+    from emtaichi.lattice_numpy import forces
+
+    P = lat.params
+    shape = lat.shape
+    n = lat.n_nodes * 3
+    m = np.repeat(lat.mass.to_numpy().astype(np.float64).reshape(-1), 3)
+    h = 1e-7 * P.a
+    z = np.zeros(shape + (3,))
+    K = np.zeros((n, n))
+    C = np.zeros((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        e = e.reshape(shape + (3,))
+        K[:, j] = -(forces(e, z, P.k, 0.0, P.p, P.a, penalty=lat.penalty)
+                    - forces(-e, z, P.k, 0.0, P.p, P.a, penalty=lat.penalty)).reshape(-1) / (2 * h)
+        if lat.damping:
+            # dampers are linear in v: one evaluation at the reference state suffices
+            C[:, j] = -forces(z, e / h, 0.0, P.c, 0.0, P.a, penalty=False).reshape(-1)
+    return K / m[:, None], C / m[:, None], m
+
+
+def _amplification(A, B, dt):
+    """Amplification matrix of the predicted-velocity Verlet step on ``(u, v, acc)`` for
+    ``acc = -A u - B v`` (A = M^-1 K, B = M^-1 C): the scheme of emtaichi.lattice, written out."""
+    n = A.shape[0]
+    I = np.eye(n)
+    Z = np.zeros((n, n))
+    # u' = u + dt v + dt^2/2 a ; v* = v + dt a ; a' = -A u' - B v* ; v' = v + dt/2 (a + a')
+    Ut = np.hstack([I, dt * I, 0.5 * dt * dt * I])
+    Vs = np.hstack([Z, I, dt * I])
+    At = -A @ Ut - B @ Vs
+    Vt = np.hstack([Z, I, 0.5 * dt * I]) + 0.5 * dt * At
+    return np.vstack([Ut, Vt, At])
+
+
+def _spectral_radius(A, B, dt):
+    return float(np.max(np.abs(np.linalg.eigvals(_amplification(A, B, dt)))))
+
+
+def _bisect(unstable, lo, hi, rel=1e-3):
+    """The boundary between ``lo`` (stable) and ``hi`` (unstable) of a monotone predicate."""
+    assert not unstable(lo) and unstable(hi), (lo, hi)
+    while hi - lo > rel * lo:
+        mid = 0.5 * (lo + hi)
+        if unstable(mid):
+            hi = mid
+        else:
+            lo = mid
+    return lo, hi
+
+
+# ------------------------------------------------------------------------------------------------
+# near-incompressible material
+# ------------------------------------------------------------------------------------------------
+NU_HARD = 0.49
+
+
+def test_2d_nu_049_eshelby_inclusion():
+    """nu = 0.49: a circular inclusion with eigenstrain -Ta I in a plate strains uniformly by
+    -Ta (1 + nu) / 2 per axis (plane-stress Eshelby; the finite free square adds about
+    (1 - nu)/(1 + nu) (2 R / L)^2 = 1.4 %, under the 3 % tolerance), with no checkerboard inside: the
+    (pi, pi) grid mode of the strain is below 0.1 % of it."""
+    from emtaichi import patterns
+    from emtaichi.eigenstrain2d import PlaneStressSolver
+
+    n, L, Ta0 = 160, 3.0, 0.1
+    x = patterns.cell_centres(n, L)
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    r = np.hypot(X, Y)
+    R = L / 10
+    s = PlaneStressSolver(n, L, NU_HARD, Fibers.iso(), "free", "lu").solve(np.where(r < R, Ta0, 0.0))
+    want = -Ta0 * (1 + NU_HARD) / 2
+    inside = r < R / 2
+    checker = (-1.0) ** np.add.outer(np.arange(n), np.arange(n))
+    for comp in (s.eps_xx, s.eps_yy):
+        assert comp[inside].mean() == pytest.approx(want, rel=0.03)
+        assert comp[inside].std() < 0.01 * abs(want)
+        assert abs((comp * checker)[inside].mean()) < 1e-3 * abs(want)
+    assert np.max(np.abs(s.eps_xy[inside])) < 0.01 * abs(want)
+
+
+def test_2d_nu_049_grid_convergence_no_locking():
+    """nu = 0.49, the anisotropic spiral (fibers along x, free edges): the strain on 40, 80 and 160
+    cells converges at second order (successive differences, 2 x 2 cell averages against the coarser
+    grid, fall by about 4: more than 3), as at nu = 0.4; a locking or checkerboarding discretisation
+    would not converge (ratio near 1)."""
+    from emtaichi import patterns
+    from emtaichi.eigenstrain2d import PlaneStressSolver
+
+    fib = Fibers.uniform(0.0)
+    sols = {}
+    for n in (40, 80, 160):
+        x = patterns.cell_centres(n, 3.0)
+        X, Y = np.meshgrid(x, x, indexing="ij")
+        Ta = patterns.Ta(X, Y, 0.1, "spiral", fib)
+        sols[n] = PlaneStressSolver(n, 3.0, NU_HARD, fib, "free", "lu", rtol=1e-12).solve(Ta)
+
+    def coarsen(a):
+        return 0.25 * (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2])
+
+    def diff(fine, coarse):
+        return math.sqrt(sum(np.mean((coarsen(getattr(fine, c)) - getattr(coarse, c)) ** 2)
+                             for c in ("eps_xx", "eps_yy", "eps_xy")))
+
+    d1 = diff(sols[80], sols[40])
+    d2 = diff(sols[160], sols[80])
+    scale = math.sqrt(np.mean(sols[160].eps_xx ** 2))
+    assert d2 < 0.05 * scale
+    assert d1 / d2 > 3.0, (d1, d2)
+
+
+@pytest.mark.parametrize("strain", [1e-3, -1e-3])
+def test_lattice_largest_penalty_matches_seed_moduli(ti_f64, strain):
+    """p/E = 10, the largest penalty msm_bar allows: the bar's E and nu at 0.1 % strain (tension and
+    compression) within 2 % of Eqs. (youngvol) and (nuvol), nu = 0.4828 (near-incompressible), and the
+    relaxation converges to 1e-6 of the load."""
+    from emtaichi.characterize import bar_lattice, bar_tension
+    from emtaichi.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
+
+    P = LatticeParams.seed_bar(p_over_E=10.0).replace(c=0.0)
+    # Eq. (nuvol) at p = 10 E = 25 k / a: (25 + 1) / (50 + 4) = 13/27
+    assert poisson_ratio_v(P.k, P.p, P.a) == pytest.approx(13 / 27, rel=1e-12)
+    r = bar_tension(bar_lattice(P, (8, 4, 4)), strain)
+    assert r["converged"] and r["residual_rel"] < 1e-6
+    assert r["youngs_modulus"] == pytest.approx(youngs_modulus_v(P.k, P.p, P.a), rel=0.02)
+    assert r["poisson_ratio"] == pytest.approx(13 / 27, rel=0.02)
+    assert r["poisson_ratio_z"] == pytest.approx(13 / 27, rel=0.02)
+
+
+# ------------------------------------------------------------------------------------------------
+# large deformation
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("strain", [-0.15, 0.15])
+def test_lattice_15_percent_dynamic_no_inverted_cube_energy_bounded(ti_f64, strain):
+    """The bar (p/E = 3, D_e / (C a) = 10) is pulled or pushed to +-15 % by its roller ends over five
+    elastic transit times (quarter sine) and held for five more. At every sample: all fields finite,
+    every cube's exact (trilinear) volume and all its corner Jacobians positive, and the stored energy
+    below 1.2x the quasi-static energy at 15 % (a ramp this slow puts little kinetic energy in). At the
+    end the dynamic state has settled onto the quasi-static one found independently by dynamic
+    relaxation: the same reaction stress within 2 % and the same energy within 5 %; in compression the
+    cubes lost volume, in extension they gained it (nu < 1/2)."""
+    from emtaichi.characterize import bar_lattice, bar_tension
+    from emtaichi.lattice import Lattice, LatticeParams
+
+    P = LatticeParams.seed_bar(p_over_E=3.0)
+    P = P.replace(c=P.c / 10)
+    shape = (10, 4, 4)
+    # the quasi-static reference: dynamic relaxation with drag, no dampers
+    qs = bar_lattice(P.replace(c=0.0), shape)
+    ref = bar_tension(qs, strain, tol_rel=1e-4)   # residual 1e-4 of the load: 50x below the 2 % compared
+    assert ref["converged"]
+    e_qs = qs.energy()["total"]
+
+    lat = Lattice(P, shape, damping=True, penalty=True, clamp={"x-": "x", "x+": "x"})
+    Lx = (shape[0] - 1) * P.a
+    ramp_t = 5 * Lx / P.C
+    omega = math.pi / (2 * ramp_t)
+    A = 0.5 * strain * Lx
+    lat.set_boundary("x-", u1=(-A, 0, 0), omega=omega)
+    lat.set_boundary("x+", u1=(A, 0, 0), omega=omega)
+    lat.set_state()
+    dt = 0.9 * lat.stability()["dt_max"]
+    n_ramp = int(ramp_t / dt)
+    chunk = max(1, n_ramp // 40)
+    v0 = _cube_volumes(lat)
+    energies, vmin, jmin = [], [], []
+
+    def sample():
+        u = lat.u.to_numpy()
+        assert np.isfinite(u).all() and np.isfinite(lat.v.to_numpy()).all()
+        vmin.append(float((_cube_volumes(lat) / v0).min()))
+        jmin.append(float(_corner_jacobians(lat).min()))
+        energies.append(lat.energy()["total"])
+
+    for _ in range(n_ramp // chunk):
+        lat.step(dt, n=chunk)
+        sample()
+    # hold at the final strain (velocity zero from the sine's top on)
+    lat.set_boundary("x-", u0=(-A * math.sin(omega * lat.t), 0, 0), u1=(0, 0, 0))
+    lat.set_boundary("x+", u0=(A * math.sin(omega * lat.t), 0, 0), u1=(0, 0, 0))
+    for _ in range(n_ramp // chunk):
+        lat.step(dt, n=chunk)
+        sample()
+    assert min(vmin) > 0 and min(jmin) > 0
+    assert max(energies) < 1.2 * e_qs
+    lat.prime()
+    area = (shape[1] - 1) * (shape[2] - 1) * P.a ** 2
+    stress = -lat.face_force("x+")[0] / area
+    assert stress == pytest.approx(ref["stress"], rel=0.02)
+    assert energies[-1] == pytest.approx(e_qs, rel=0.05)
+    vol = _cube_volumes(lat) / v0
+    if strain < 0:
+        assert vol.max() < 1.0 and stress < 0
+    else:
+        assert vol.min() > 1.0 and stress > 0
+
+
+# ------------------------------------------------------------------------------------------------
+# the true stability limit
+# ------------------------------------------------------------------------------------------------
+def _state_size(lat, dt):
+    """``max|u| + dt max|v| + dt^2 max|acc|`` (m): the size of the whole state of the scheme. With
+    damping the mode that turns unstable first is almost pure acceleration (the predictor's), which
+    the energy (u and v only) sees ~1e-14 times weaker."""
+    return (np.abs(lat.u.to_numpy()).max() + dt * np.abs(lat.v.to_numpy()).max()
+            + dt * dt * np.abs(lat.acc.to_numpy()).max())
+
+
+def _lattice_unstable(lat, nsteps, amp=1e-6, seed=4):
+    """Predicate: the state started at ``amp * a`` in every component (u, v and acc random: acc is
+    part of the scheme's state, and a random one excites the acceleration mode at O(1)) grows past
+    1e-2 a within ``nsteps`` (a growth of 1e4: rho^10000 > 1e4 once rho > 1.0009)."""
+    P = lat.params
+    rng = np.random.default_rng(seed)
+    shape = lat.shape + (3,)
+
+    def unstable(dt):
+        lat.set_state(amp * P.a * rng.standard_normal(shape),
+                      amp * P.a / dt * rng.standard_normal(shape))
+        lat.acc.from_numpy(amp * P.a / dt ** 2 * rng.standard_normal(shape))
+        lat.step(dt, n=nsteps)
+        # dt^2 acc: the elastic part of the state (rigid drift from the random v does not count)
+        s = dt * dt * np.abs(lat.acc.to_numpy()).max()
+        return not math.isfinite(s) or s > 1e-2 * P.a
+
+    return unstable
+
+
+@pytest.mark.parametrize("damping", [False, True])
+def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping):
+    """The true limit of the lattice step, found by bisection on runs of 10 000 steps, equals within
+    0.2 % the step at which the amplification matrix of the linearised scheme (eigenvalues of
+    M^-1 K and M^-1 C from the independent numpy forces) reaches spectral radius 1, and lies above the
+    Gershgorin bound. At 0.95 of it, 20 000 steps (over 100 periods of the slowest mode) stay within
+    the energy bound of the scheme, E <= E0 / (1 - (dt w_max)^2 / 4) undamped, with damping the
+    energy decays; at 1.05 the state grows by the predicted factor rho per step (within 5 %)."""
+    from emtaichi.lattice import Lattice, LatticeParams
+
+    P = LatticeParams.seed_slab()
+    shape = (4, 3, 3)
+    lat = Lattice(P, shape, damping=damping, penalty=True)
+    lat.check_dt = lambda dt, gamma=None: None  # this test steps past the bound on purpose
+    bound = lat.stability()["dt_max"]
+    A, B, m = _linear_operators(lat)
+    # eigenvalues of M^-1 K are those of the symmetric M^-1/2 K M^-1/2
+    sq = np.sqrt(m)
+    Ks = (A * m[:, None]) / sq[:, None] / sq[None, :]
+    w2 = np.linalg.eigvalsh(0.5 * (Ks + Ks.T))
+    w_max = math.sqrt(w2.max())
+    w_min = math.sqrt(w2[w2 > 1e-6 * w2.max()].min())   # the slowest non-rigid mode
+    rng = np.random.default_rng(4)
+    u0 = 1e-4 * P.a * rng.standard_normal(shape + (3,))
+    lo, hi = _bisect(_lattice_unstable(lat, 10000), bound, 3 * bound)
+    limit = 0.5 * (lo + hi)
+    # the linearised scheme's spectral radius crosses 1 inside the bisection's bracket widened by
+    # 0.2 %. (The 6 rigid modes are double eigenvalues 1 that round-off splits by ~1e-8: the threshold
+    # 1 + 1e-6 lies above that, far below the radius 1 + O(sqrt(2e-3)) 0.2 % past the limit.)
+    assert _spectral_radius(A, B, lo * (1 - 2e-3)) < 1 + 1e-6
+    assert _spectral_radius(A, B, hi * (1 + 2e-3)) > 1 + 1e-6
+    if not damping:  # velocity Verlet: dt w_max = 2 exactly
+        assert limit == pytest.approx(2 / w_max, rel=2e-3)
+    assert limit > bound
+
+    # 0.95: stable over many periods
+    dt = 0.95 * limit
+    nsteps = 20000
+    assert nsteps * dt * w_min / (2 * math.pi) > 100
+    lat.set_state(u0, None)
+    e0 = lat.energy()["total"]
+    hw = dt * w_max
+    bound_e = e0 / (1 - hw * hw / 4)
+    es = []
+    for _ in range(100):
+        lat.step(dt, n=nsteps // 100)
+        es.append(lat.energy()["total"])
+    es = np.array(es)
+    assert np.isfinite(es).all()
+    assert es.max() <= bound_e * (1 + 1e-6)
+    if damping:
+        assert es[-1] < 0.5 * e0
+    else:
+        assert es[50:].mean() == pytest.approx(es[:50].mean(), rel=0.1)  # no drift
+
+    # 1.05: growth at the rate of the linear scheme (from an amplitude of 1e-10 a, so that the
+    # state grows by 1e6 before the lattice's nonlinearity matters)
+    dt = 1.05 * limit
+    rho = _spectral_radius(A, B, dt)
+    lat.set_state(1e-6 * u0, None)
+    s0 = _state_size(lat, dt)
+    ss = []
+    while len(ss) < 2000 and (not ss or ss[-1] < 1e6 * s0):
+        lat.step(dt, n=1)
+        ss.append(_state_size(lat, dt))
+    ss = np.array(ss)
+    assert np.isfinite(ss).all() and ss[-1] > 1e6 * s0
+    late = ss > 1e3 * s0  # the fastest-growing mode dominates by then
+    assert late.sum() >= 5
+    rate = np.polyfit(np.flatnonzero(late), np.log(ss[late]), 1)[0]
+    assert rate == pytest.approx(math.log(rho), rel=0.05)

@@ -1,0 +1,255 @@
+"""Quasi-static lattice mechanics (emtaichi.quasistatic): forces and tangent against the Taichi lattice
+and finite differences, equilibrium against the dynamic lattice relaxed to rest, the analytic uniform
+contraction and bar moduli, Newton's quadratic convergence, vanishing reactions of the rigid-mode
+supports, and the free-vibration modes against a dense eigensolver and the Kelvin-Voigt relation.
+
+Lattices are small (at most a few hundred nodes); the AMG hierarchy then has one or two levels, which
+changes the speed, not what is tested.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from emtaichi.config import ConfigError
+from emtaichi.fibers import Fibers
+from emtaichi.lattice import LatticeParams
+from emtaichi.lattice_numpy import green_lagrange
+from emtaichi.quasistatic import ConvergenceError, QuasiStatic
+
+RNG = np.random.default_rng(4321)
+
+
+def _ta_field(ti, values):
+    f = ti.field(ti.f64, shape=values.shape)
+    f.from_numpy(np.asarray(values, np.float64))
+    return f
+
+
+def _smooth_ta(shape, tmax, phase=0.0):
+    """A smooth, non-uniform tension pattern (a spiral-like arm across the box), node-indexed."""
+    X = np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij"), -1)
+    cx, cy = (shape[0] - 1) / 2, (shape[1] - 1) / 2
+    th = np.arctan2(X[..., 1] - cy, X[..., 0] - cx)
+    r = np.hypot(X[..., 0] - cx, X[..., 1] - cy)
+    return tmax * 0.5 * (1 + np.cos(th - 2 * math.pi * r / max(shape) - phase)) * (1 + 0.1 * X[..., 2])
+
+
+def _gauge(u, X, m):
+    """``u`` with the mass-weighted rigid motion removed (centre of mass, Kabsch rotation)."""
+    x = (X + u).reshape(-1, 3)
+    X = X.reshape(-1, 3)
+    m = m.reshape(-1, 1)
+    cx, cX = (m * x).sum(0) / m.sum(), (m * X).sum(0) / m.sum()
+    U, _, Vt = np.linalg.svd(((x - cx) * m).T @ (X - cX))
+    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    return ((x - cx) @ R.T + cX - X).reshape(u.shape)
+
+
+def test_forces_match_taichi_lattice_and_tangent_matches_finite_differences(ti_f64):
+    """Forces == Lattice.forces() (f64, dampers at rest) on a random state with random Ta and rotating
+    fibers, for node- and cube-indexed tension; the assembled tangent == central differences of the
+    forces (step 1e-7 a: truncation ~1e-14, round-off ~1e-9 relative); the tangent is symmetric at the
+    reference and not at finite strain (why the penalty needs GMRES)."""
+    from emtaichi.lattice import Lattice
+
+    P = LatticeParams.seed_slab()
+    shape = (5, 4, 3)
+    lat = Lattice(P, shape, Fibers.rotating(), active=True)
+    ta_np = RNG.uniform(0, 0.15, shape)
+    ta = _ta_field(ti_f64, ta_np)
+    u = 0.1 * P.a * RNG.standard_normal(shape + (3,))
+    lat.set_state(u, None, ta)
+    F = lat.forces(ta)
+    qs = QuasiStatic.from_lattice(lat)
+    fmax = np.abs(F).max()
+    # same arithmetic in another order: a few ulps of the largest force
+    assert np.abs(qs.forces(u, ta_np) - F).max() < 1e-14 * fmax
+    tab = qs.tension(ta_np)
+    assert tab.shape == (4, 3, 2)
+    assert np.array_equal(qs.forces(u, tab), qs.forces(u, ta_np))
+    # tangent against central differences
+    Fq, K = qs.evaluate(u, tab, tangent=True)
+    Kd = K.toarray()
+    h = 1e-7 * P.a
+    J = np.zeros_like(Kd)
+    for j in range(qs.ndof):
+        e = np.zeros(qs.ndof)
+        e[j] = h
+        e = e.reshape(u.shape)
+        J[:, j] = -(qs.evaluate(u + e, tab) - qs.evaluate(u - e, tab)).reshape(-1) / (2 * h)
+    assert np.abs(J - Kd).max() < 1e-7 * np.abs(Kd).max()
+    assert np.abs(Kd - Kd.T).max() > 1e-3 * np.abs(Kd).max()
+    _, K0 = qs.evaluate(np.zeros_like(u), np.zeros_like(tab), tangent=True)
+    K0 = K0.toarray()
+    assert np.abs(K0 - K0.T).max() < 1e-13 * np.abs(K0).max()
+
+
+def test_equals_dynamic_lattice_relaxed_to_rest(ti_f64):
+    """A free box with rotating fibers and a non-uniform Ta (max 0.05): the Newton solution equals the
+    dynamic lattice relaxed with drag to a residual of 1e-9 of the active force, up to a rigid motion.
+    The relaxed state's residual bounds its displacement error by about 1e-9 scale / k ~ 1e-10 a, far
+    below the 1e-6 of max |u| allowed."""
+    from emtaichi.lattice import Lattice
+
+    P = LatticeParams.seed_slab().replace(c=0.0)
+    shape = (7, 6, 4)
+    ta_np = _smooth_ta(shape, 0.05)
+    lat = Lattice(P, shape, Fibers.rotating(), active=True, damping=False, drag=True)
+    ta = _ta_field(ti_f64, ta_np)
+    lat.set_state(None, None, ta)
+    qs = QuasiStatic.from_lattice(lat, tol=1e-11)
+    info = qs.solve(ta)
+    assert info.converged and info.residual < 1e-11
+    scale = info.force_scale
+    Cv = math.sqrt(P.E_v / P.rho)
+    r = lat.relax(1e-9 * scale, gamma=2 * Cv / ((min(shape) - 1) * P.a), ta=ta)
+    assert r["converged"]
+    X = qs.reference_positions()
+    u_dyn = _gauge(lat.u.to_numpy(), X, qs.mass)
+    umax = np.abs(qs.u).max()
+    assert umax > 0.01 * P.a  # a real deformation, not the reference
+    assert np.abs(qs.u - u_dyn).max() < 1e-6 * umax
+    # and the Newton solution is an equilibrium of the Taichi lattice's forces
+    lat.set_state(qs.u, None, ta)
+    assert lat.residual() < 1e-10 * scale
+
+
+@pytest.mark.parametrize("angle,rule", [(0.0, "seed"), (math.pi / 2, "seed"), (math.radians(30), "stress")])
+def test_uniform_tension_contracts_along_fibers(angle, rule):
+    """Uniform Ta = 1e-3 in a free box with uniform fibers: fiber strain -Ta E / E_v, across the fiber
+    in plane and along z +nu_v Ta E / E_v, no shear in the fiber frame, every cube alike (the uniform
+    uniaxial stress state is an exact equilibrium of the linear lattice; O(Ta) nonlinearity: 1 %).
+    Cube-indexed Ta_bar gives the same solution."""
+    P = LatticeParams.seed_slab(active_rule=rule)
+    shape = (7, 6, 4)
+    ta_val = 1e-3
+    qs = QuasiStatic(P, shape, Fibers.uniform(angle), active=True, tol=1e-10)
+    qs.solve(np.full(shape, ta_val))
+    E = green_lagrange(qs.u, P.a)
+    f = np.array([math.cos(angle), math.sin(angle), 0.0])
+    g = np.array([-math.sin(angle), math.cos(angle), 0.0])
+    Ef = np.einsum("i,...ij,j->...", f, E, f)
+    e_f = -ta_val * P.E / P.E_v
+    assert Ef.mean() == pytest.approx(e_f, rel=0.01)
+    assert np.ptp(Ef) < 1e-3 * abs(e_f)
+    assert np.einsum("i,...ij,j->...", g, E, g).mean() == pytest.approx(-P.nu_v * e_f, rel=0.01)
+    assert E[..., 2, 2].mean() == pytest.approx(-P.nu_v * e_f, rel=0.01)
+    assert abs(np.einsum("i,...ij,j->...", f, E, g).mean()) < 0.01 * abs(e_f)
+    u_node = qs.u.copy()
+    qs.reset()
+    qs.solve(np.full((6, 5, 3), ta_val))
+    assert np.abs(qs.u - u_node).max() < 1e-8 * np.abs(u_node).max()
+
+
+@pytest.mark.parametrize("p_over_E", [0.0, 3.0])
+def test_bar_moduli_of_the_characterization(p_over_E):
+    """The characterization's bar (emtaichi.characterize: roller ends x-: x, x+: x pulled apart by
+    -+ eps L / 2): E from the x+ reaction over the cross-section and nu from the middle section's width
+    change equal Eqs. (youngvol), (nuvol) within 2 % at eps = 1e-3 (the roller bar's linear state is
+    affine, so exact up to the O(eps) geometric nonlinearity); the reactions balance."""
+    from emtaichi.characterize import _width_strain
+
+    P = LatticeParams.seed_bar(p_over_E=p_over_E).replace(c=0.0)
+    shape = (8, 4, 4)
+    qs = QuasiStatic(P, shape, penalty=True, active=False, clamp={"x-": "x", "x+": "x"}, tol=1e-10)
+    eps = 1e-3
+    L = (shape[0] - 1) * P.a
+    qs.set_boundary("x-", (-eps * L / 2, 0, 0))
+    qs.set_boundary("x+", (eps * L / 2, 0, 0))
+    info = qs.solve()
+    assert info.converged
+    R = qs.reactions()
+    area = (shape[1] - 1) * (shape[2] - 1) * P.a ** 2
+    sigma = R[-1, ..., 0].sum() / area
+    assert sigma / eps == pytest.approx(P.E_v, rel=0.02)
+    assert -_width_strain(qs.u, P.a, 1, shape[0] // 2) / eps == pytest.approx(P.nu_v, rel=0.02)
+    assert -_width_strain(qs.u, P.a, 2, shape[0] // 2) / eps == pytest.approx(P.nu_v, rel=0.02)
+    assert abs(R[..., 0].sum()) < 1e-8 * abs(R[-1, ..., 0].sum())
+
+
+def test_newton_converges_quadratically():
+    """Near the solution the residual is squared each step: the convergence order estimated from the last
+    three residuals above round-off, log(r_k+1 / r_k) / log(r_k / r_k-1), exceeds 1.6 (2 for Newton,
+    1 for any linearly convergent method such as a modified Newton or a relaxation)."""
+    P = LatticeParams.seed_slab()
+    shape = (7, 6, 4)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-14)
+    info = qs.solve(_smooth_ta(shape, 0.1))
+    r = [x for x in info.residuals if x > 1e-13]
+    assert info.converged and len(r) >= 3
+    order = math.log(r[-1] / r[-2]) / math.log(r[-2] / r[-3])
+    assert r[-3] < 0.1
+    assert order > 1.6, info.residuals
+
+
+def test_rigid_modes_removed_and_reactions_vanish():
+    """Free box: the 6 pinned dofs carry no reaction at equilibrium (internal forces have zero resultant
+    and moment), the returned u has no rigid part (mass-weighted mean displacement and mean rotation
+    zero), and a warm start from the solution converges at once. A box clamped on x- (xyz): the
+    clamp's reactions are non-zero locally but their net force and torque vanish (no external load)."""
+    P = LatticeParams.seed_slab()
+    shape = (6, 5, 4)
+    ta = _smooth_ta(shape, 0.08)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10)
+    info = qs.solve(ta)
+    scale = info.force_scale
+    assert qs.constrained.sum() == 6
+    R = qs.reactions(ta)
+    assert np.abs(R).max() < 1e-9 * scale
+    X = qs.reference_positions()
+    m = qs.mass[..., None]
+    assert np.abs((m * qs.u).sum((0, 1, 2))).max() < 1e-12 * np.abs(qs.u).max() * m.sum()
+    Xc = X - (m * X).sum((0, 1, 2)) / m.sum()
+    rot = np.cross(Xc, m * qs.u).sum((0, 1, 2))
+    assert np.abs(rot).max() < 1e-10 * np.abs(qs.u).max() * np.abs(Xc).max() * m.sum()
+    again = qs.solve(ta)
+    assert again.newton_iterations == 0
+    # clamped face
+    qc = QuasiStatic(P, shape, Fibers.rotating(), active=True, clamp={"x-": "xyz"}, tol=1e-10)
+    assert qc.constrained.sum() == 3 * shape[1] * shape[2]
+    qc.solve(ta)
+    Rc = qc.reactions(ta)
+    x = X + qc.u
+    assert np.abs(Rc).max() > 0.01 * scale
+    assert np.abs(Rc.reshape(-1, 3).sum(0)).max() < 1e-9 * scale
+    assert np.abs(np.cross(x, Rc).reshape(-1, 3).sum(0)).max() < 1e-9 * scale * np.abs(x).max()
+
+
+def test_unconverged_solve_says_by_how_much_and_bad_input_is_refused():
+    P = LatticeParams.seed_slab()
+    shape = (5, 4, 3)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-12, max_newton=1)
+    with pytest.raises(ConvergenceError, match="times the tolerance"):
+        qs.solve(np.full(shape, 0.1))
+    with pytest.raises(ConfigError, match=r"node-indexed \(5, 4, 3\) or cube-indexed \(4, 3, 2\)"):
+        qs.solve(np.zeros((5, 4, 4)))
+    with pytest.raises(ConfigError, match="needs the tension"):
+        qs.solve()
+    with pytest.raises(ConfigError, match="tol must be"):
+        QuasiStatic(P, shape, Fibers.rotating(), tol=0.0)
+    with pytest.raises(ConfigError, match="clamp face"):
+        QuasiStatic(P, shape, Fibers.rotating(), clamp={"w+": "x"})
+    with pytest.raises(ConfigError, match="active fiber force needs fibers"):
+        QuasiStatic(P, shape, None, active=True)
+
+
+@pytest.mark.parametrize("penalty", [False, True])
+def test_modes_match_dense_eigensolver_and_kelvin_voigt_rates(penalty):
+    """Lowest elastic modes of a free box by shift-invert eigsh with the AMG-CG inverse == scipy's dense
+    generalized eigensolver (its first 6 eigenvalues are the rigid modes, ~0); without penalty the
+    dampers are c/k times the springs, so each mode decays at gamma = (c/k) omega^2 exactly."""
+    import scipy.linalg as sla
+
+    P = LatticeParams.seed_slab()
+    shape = (6, 5, 4)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=False, penalty=penalty)
+    res = qs.modes(n=5, rtol=1e-12)
+    _, K = qs.evaluate(np.zeros(shape + (3,)), None, tangent=True)
+    w2 = sla.eigh(K.toarray(), np.diag(np.repeat(qs.mass.reshape(-1), 3)), eigvals_only=True)
+    assert np.abs(w2[:6]).max() < 1e-8 * w2[6]
+    assert res["omega"] ** 2 == pytest.approx(w2[6:11], rel=1e-7)
+    if not penalty:
+        assert res["gamma"] == pytest.approx(P.c / P.k * res["omega"] ** 2, rel=1e-7)
+    assert np.all(res["zeta"] > 0)

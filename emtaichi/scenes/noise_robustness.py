@@ -260,10 +260,13 @@ def thresholds(agg: list[dict], scenes, resolutions, fpr_full: int) -> list[dict
                                      ("usable", lambda r: r[f"{key}_core_classified"] >= FOUND
                                       and r[f"{key}_fp_per_frame"] <= USABLE_FP)):
                         last = None
+                        nxt = None
                         for r in rows:
                             if not ok(r):
+                                nxt = r
                                 break
                             last = r
+                        d[f"{key}_{crit}_fp_next"] = None if nxt is None else nxt[f"{key}_fp_per_frame"]
                         d[f"{key}_{crit}_min_snr_db"] = None if last is None else _snr_key(last["snr_db"])
                         d[f"{key}_{crit}_fp_per_frame"] = None if last is None else last[f"{key}_fp_per_frame"]
                         d[f"{key}_{crit}_precision"] = None if last is None else last[f"{key}_precision"]
@@ -382,6 +385,16 @@ def _f(v, fmt="{:.2f}"):
     return fmt.format(v)
 
 
+def _usable(r, key) -> str:
+    v = r[f"{key}_usable_min_snr_db"]
+    if v is None:
+        return "-"
+    if math.isinf(v):
+        return "inf"
+    # nothing failed below it: the sweep ended, the limit lies lower
+    return f"{'<= ' if r[f'{key}_usable_fp_next'] is None else ''}{v:g} dB"
+
+
 def _snr_text(v):
     return "clean" if v is None else f"{v:g} dB"
 
@@ -394,23 +407,25 @@ def markdown(agg, thr, p, scenes, resolutions, fprs, fpr_snrs) -> str:
              f"noise seeds per condition: {p.seeds}; preprocessing: Gaussian sigma {p.smooth_mm:g} mm and "
              f"periodic low-pass at {p.lowpass_harmonics:g} x the rotation frequency.")
     L.append("")
-    L.append(f"Lowest SNR at which the paired (electrical) core is still found and classified paired in "
-             f">= {FOUND:.0%} of frames ({p.frames} frames per rotation; *found*), and at which that holds "
-             f"with <= {USABLE_FP:g} false positives (unpaired singularities classified paired) per frame "
-             f"(*usable*); the false positives per frame and the precision there. inf: only without noise; "
-             f"-: not even without noise.")
+    L.append(f"Lowest SNR (going down from the noise-free movie, {p.frames} frames per rotation) at which "
+             f"the analysis is *usable*: the paired (electrical) core found and classified paired in "
+             f">= {FOUND:.0%} of frames with <= {USABLE_FP:g} false positives (unpaired singularities "
+             f"classified paired) per frame; the false positives per frame and the precision there, and the "
+             f"false positives per frame at the next SNR down (where it fails). inf: only without noise; "
+             f"-: not even without noise. (The core alone is 'found' down to the lowest SNR everywhere: "
+             f"noise puts high-scoring singularities next to it, so what fails is the false-positive rate.)")
     L.append("")
-    for key, lab in (("r", "circle score > 0.14 (radius 0.15 lambda_s)"), ("seed", "seed's 4-corner score > 0.15")):
+    for key, lab in (("r", "circle score > 0.14 (radius 0.15 lambda_s)"),
+                     ("seed", "seed's 4-corner score > 0.15")):
         L.append(f"{lab}:")
         L.append("")
-        L.append("| scene | resolution | preprocessing | found: min SNR | FP/frame | precision | "
-                 "usable: min SNR | FP/frame | precision |")
-        L.append("|---|---|---|---|---|---|---|---|---|")
+        L.append("| scene | resolution | preprocessing | usable down to | FP/frame | precision | "
+                 "FP/frame one step lower |")
+        L.append("|---|---|---|---|---|---|---|")
         for r in thr:
             L.append(f"| {r['scene']} | {r['resolution_mm']:g} mm | {'yes' if r['preprocess'] else 'no'} | "
-                     + " | ".join(f"{_f(r[f'{key}_{c}_min_snr_db'], '{:g} dB')} | "
-                                  f"{_f(r[f'{key}_{c}_fp_per_frame'])} | {_f(r[f'{key}_{c}_precision'])}"
-                                  for c in ("found", "usable")) + " |")
+                     f"{_usable(r, key)} | {_f(r[f'{key}_usable_fp_per_frame'])} | "
+                     f"{_f(r[f'{key}_usable_precision'])} | {_f(r[f'{key}_usable_fp_next'])} |")
         L.append("")
     L.append("Per condition (mean over seeds): singularities per frame, spurious per frame, core found, "
              "core found and classified (circle), circle precision / recall, circle FP per frame, "
@@ -431,69 +446,76 @@ def markdown(agg, thr, p, scenes, resolutions, fprs, fpr_snrs) -> str:
 
 
 def _figure(agg, p, scenes, resolutions, fprs, fpr_snrs):
+    """Curves: per spiral scene, against SNR (one line per resolution, dashed raw, solid preprocessed)
+    the precision of both classifiers, the circle score's false positives and the spurious
+    singularities per frame, and against the frame rate the circle score's precision and the spurious
+    count; for the target (no rotor) the false positives of both classifiers and the count."""
     import matplotlib.pyplot as plt
 
     spirals = [s for s in scenes if SCENES[s][0] == "spiral"]
-    ncol = max(1, len(spirals)) + (1 if "aniso_target" in scenes else 0)
-    fig, axes = plt.subplots(4, ncol, figsize=(5.2 * ncol, 15), squeeze=False, constrained_layout=True)
-    snr_pos = lambda v: 50.0 if v is None else v  # noqa: E731  clean plotted at 50 dB
+    target = "aniso_target" in scenes
+    ncol = max(1, len(spirals)) + (1 if target else 0)
+    fig, axes = plt.subplots(6, ncol, figsize=(5.2 * ncol, 23), squeeze=False, constrained_layout=True)
+    snr_pos = lambda v: 50.0 if v is None else v  # noqa: E731  noise-free plotted at 50 dB
+    floor = 1e-2
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(resolutions)))
-    for j, sc in enumerate(spirals):
+
+    def sweep(ax, sc, key, log=False, title=""):
         for res, col in zip(resolutions, colors):
             for pre, ls in ((False, "--"), (True, "-")):
                 rows = sorted([r for r in agg if r["scene"] == sc and r["sweep"] == "noise"
                                and r["resolution_mm"] == res and r["preprocess"] == pre],
                               key=lambda r: snr_pos(r["snr_db"]))
                 x = [snr_pos(r["snr_db"]) for r in rows]
-                lab = f"{res:g} mm{' + preprocessing' if pre else ''}"
-                axes[0, j].plot(x, [r["r_core_classified"] for r in rows], ls, color=col, marker="o", ms=3, label=lab)
-                axes[1, j].plot(x, [r["r_precision"] for r in rows], ls, color=col, marker="o", ms=3, label=lab)
-                axes[2, j].semilogy(x, [max(r["spurious_per_frame"], 1e-2) for r in rows], ls, color=col,
-                                    marker="o", ms=3, label=lab)
-        axes[0, j].set_title(f"{sc}: core found and classified (circle score)", fontsize=10)
-        axes[1, j].set_title(f"{sc}: circle-score precision", fontsize=10)
-        axes[2, j].set_title(f"{sc}: spurious singularities per frame (0 at 0.01)", fontsize=10)
-        ax = axes[3, j]
-        for snr, mk in zip(fpr_snrs, ("o", "s", "^", "v", "D")):
-            for pre, ls in ((False, "--"), (True, "-")):
-                rows = sorted([r for r in agg if r["scene"] == sc and r["sweep"] == "frame_rate"
-                               and r["snr_db"] == snr and r["preprocess"] == pre],
-                              key=lambda r: r["frames_per_rotation"])
-                ax.plot([r["frames_per_rotation"] for r in rows], [r["r_core_classified"] for r in rows],
-                        ls, marker=mk, ms=4, label=f"{_snr_text(snr)}{' + pre' if pre else ''}")
-        ax.set_xscale("log", base=2)
-        ax.set_xlabel("frames per rotation")
-        ax.set_title(f"{sc}, {p.fpr_resolution_mm:g} mm: core found and classified vs frame rate", fontsize=10)
-        ax.legend(fontsize=7)
-        for i in range(3):
-            axes[i, j].set_xlabel("SNR (dB); 50: noise-free")
-            axes[i, j].invert_xaxis()
-            axes[i, j].grid(alpha=0.3)
+                y = [r[key] for r in rows]
+                if log:
+                    y = [max(v, floor) for v in y]
+                ax.plot(x, y, ls, color=col, marker="o", ms=3,
+                        label=f"{res:g} mm{' + preprocessing' if pre else ''}")
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel("SNR (dB); 50: noise-free")
+        ax.invert_xaxis()
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{sc}: {title}" + (f" ({floor:g}: none)" if log else ""), fontsize=10)
+
+    for j, sc in enumerate(spirals):
+        sweep(axes[0, j], sc, "r_precision", title="circle-score precision")
+        sweep(axes[1, j], sc, "seed_precision", title="4-corner-score precision")
+        sweep(axes[2, j], sc, "r_fp_per_frame", log=True, title="circle-score false positives / frame")
+        sweep(axes[3, j], sc, "spurious_per_frame", log=True, title="spurious singularities / frame")
         axes[0, j].legend(fontsize=7)
-    if "aniso_target" in scenes:
+        for row, key, log, lab in ((4, "r_precision", False, "circle-score precision"),
+                                   (5, "spurious_per_frame", True, "spurious singularities / frame")):
+            ax = axes[row, j]
+            for k, snr in enumerate(fpr_snrs):
+                for pre, ls in ((False, "--"), (True, "-")):
+                    rows = sorted([r for r in agg if r["scene"] == sc and r["sweep"] == "frame_rate"
+                                   and r["snr_db"] == snr and r["preprocess"] == pre],
+                                  key=lambda r: r["frames_per_rotation"])
+                    y = [max(r[key], floor) if log else r[key] for r in rows]
+                    ax.plot([r["frames_per_rotation"] for r in rows], y, ls, color=f"C{k}", marker="o",
+                            ms=4, label=f"{_snr_text(snr)}{' + preprocessing' if pre else ''}")
+            ax.set_xscale("log", base=2)
+            if log:
+                ax.set_yscale("log")
+            ax.set_xlabel("frames per rotation")
+            ax.grid(alpha=0.3)
+            ax.set_title(f"{sc}, {p.fpr_resolution_mm:g} mm: {lab} vs frame rate"
+                         + (f" ({floor:g}: none)" if log else ""), fontsize=10)
+            ax.legend(fontsize=7)
+    if target:
         j = ncol - 1
-        for res, col in zip(resolutions, colors):
-            for pre, ls in ((False, "--"), (True, "-")):
-                rows = sorted([r for r in agg if r["scene"] == "aniso_target" and r["sweep"] == "noise"
-                               and r["resolution_mm"] == res and r["preprocess"] == pre],
-                              key=lambda r: snr_pos(r["snr_db"]))
-                x = [snr_pos(r["snr_db"]) for r in rows]
-                lab = f"{res:g} mm{' + pre' if pre else ''}"
-                axes[0, j].plot(x, [r["r_fp_per_frame"] for r in rows], ls, color=col, marker="o", ms=3, label=lab)
-                axes[1, j].plot(x, [r["seed_fp_per_frame"] for r in rows], ls, color=col, marker="o", ms=3, label=lab)
-                axes[2, j].semilogy(x, [max(r["mech_per_frame"], 1e-2) for r in rows], ls, color=col,
-                                    marker="o", ms=3, label=lab)
-        axes[0, j].set_title("aniso_target (no rotor): circle-score false positives per frame", fontsize=10)
-        axes[1, j].set_title("aniso_target: 4-corner-score false positives per frame", fontsize=10)
-        axes[2, j].set_title("aniso_target: singularities per frame", fontsize=10)
-        for i in range(3):
-            axes[i, j].set_xlabel("SNR (dB); 50: noise-free")
-            axes[i, j].invert_xaxis()
-            axes[i, j].grid(alpha=0.3)
+        sweep(axes[0, j], "aniso_target", "r_fp_per_frame", log=True,
+              title="circle-score false positives / frame")
+        sweep(axes[1, j], "aniso_target", "seed_fp_per_frame", log=True,
+              title="4-corner false positives / frame")
+        sweep(axes[2, j], "aniso_target", "mech_per_frame", log=True, title="singularities / frame")
         axes[0, j].legend(fontsize=7)
-        axes[3, j].axis("off")
+        for row in (3, 4, 5):
+            axes[row, j].axis("off")
     fig.suptitle(f"noise_robustness: lambda_s = {p.lambda_mm:g} mm; dashed: raw, solid: smoothing sigma "
-                 f"{p.smooth_mm:g} mm + low-pass {p.lowpass_harmonics:g} f_rot")
+                 f"{p.smooth_mm:g} mm + periodic low-pass at {p.lowpass_harmonics:g} f_rot")
     return fig
 
 

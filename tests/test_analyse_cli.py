@@ -300,3 +300,17 @@ def test_emtaichi_cli_delegates(tmp_path, capsys):
 
     assert cli_main(["analyse", str(tmp_path / "missing.npy")]) == 2
     assert "emtaichi analyse: FILE must be an existing" in capsys.readouterr().err
+
+
+def test_npz_with_its_own_axes_and_spacing(tmp_path):
+    s = _movie(_vortex(0.3, -0.2))
+    np.savez(tmp_path / "m.npz", movie=np.transpose(s, (1, 2, 0)), axes="x,y,t", dx=H,
+             origin=np.array([-1.0, -1.0]))
+    rc = main([str(tmp_path / "m.npz"), "--out", str(tmp_path), "--no-rerun", "--no-figure",
+               "--radius", "0.1", "--pair-distance", "0.2", "--log-level", "WARNING"])
+    assert rc == 0
+    with h5py.File(tmp_path / "m_analysis.h5") as f:
+        m = f["analysis/mech/singularities"][()]
+        np.testing.assert_allclose(f["grid/x"][()], XS, atol=1e-12)
+    assert m.size == T and np.all(m["charge"] == 1)
+    assert np.all(np.hypot(m["x"] - 0.3, m["y"] + 0.2) < 0.5 * H)

@@ -152,6 +152,8 @@ def split_spec(spec: str, what: str = "FILE") -> tuple[Path, str | None]:
 
 def parse_axes(text, ndim: int | None = None, what: str = "--axes") -> tuple[str, ...]:
     """``"t,x,y"`` (or a sequence) -> ``("t", "x", "y")``, checked: t once, then x, y (and z), each once."""
+    if isinstance(text, np.ndarray):   # an npz entry or an HDF5 array attribute
+        text = text.tolist()
     if isinstance(text, bytes):
         text = text.decode()
     if isinstance(text, str):
@@ -740,6 +742,11 @@ def analyse_movie(movie: Movie, elec: Movie | None = None, window: int | None = 
                                   "of the largest amplitude); give --wavelength or --radius and "
                                   "--pair-distance")
             params["wavelength_estimated"] = True
+            span = max(float(c[-1] - c[0]) for c in coords[:2])
+            if wavelength > span:
+                log.warning("estimated wavelength %.4g exceeds the field of view %.4g (no clear wave in the "
+                            "movie?): the default radius and pairing distance follow it; give --wavelength "
+                            "or --radius and --pair-distance", wavelength, span)
         radius = RADIUS_PER_WAVELENGTH * wavelength if radius is None else radius
         distance = DISTANCE_PER_WAVELENGTH * wavelength if distance is None else distance
     params.update({"wavelength": wavelength, "radius": radius, "pair_distance": distance})

@@ -1,4 +1,9 @@
-"""Progress of long runs: simulated time, wall time and an ETA, on stderr."""
+"""Progress of long runs: simulated time, wall time and an ETA, on stderr.
+
+On a terminal the bar is drawn by ``rich`` (a dependency of emtaichi): it redraws one line in place,
+log records printed meanwhile appear above it, and closing it leaves the final line with a newline. In
+a log file or CI (no terminal) a line is logged at most every ``log_every`` seconds and once at the end.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,12 @@ import time
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Progress"]
+__all__ = ["Progress", "eta_text"]
+
+#: No ETA before this fraction of the work and this many wall seconds: the first steps include
+#: compilation and warm-up, so an extrapolation from them is far off.
+ETA_MIN_FRACTION = 0.02
+ETA_MIN_SECONDS = 2.0
 
 
 def _fmt_seconds(s: float) -> str:
@@ -20,11 +30,19 @@ def _fmt_seconds(s: float) -> str:
     return f"{h:d}:{m:02d}:{sec:02d}" if h else f"{m:d}:{sec:02d}"
 
 
+def eta_text(fraction: float, since_first: float, fraction_first: float) -> str:
+    """The ETA as text, extrapolated from the rate since the first update (not since the start, which
+    includes set-up), or ``"?"`` while too little has been done to say."""
+    done = fraction - fraction_first
+    if fraction >= 1.0:
+        return "0:00"
+    if fraction < ETA_MIN_FRACTION or since_first < ETA_MIN_SECONDS or done <= 0:
+        return "?"
+    return _fmt_seconds(since_first * (1.0 - fraction) / done)
+
+
 class Progress:
     """A progress bar over a simulated-time (or frame) interval.
-
-    On a terminal it redraws one line; otherwise (CI, logs) it logs at most every ``log_every``
-    seconds of wall time. The ETA extrapolates the wall time per unit of progress so far.
 
     Parameters
     ----------
@@ -36,6 +54,10 @@ class Progress:
         Name shown in front of the bar (usually the scene name).
     start : float
         Start value of the quantity.
+    log_every : float
+        Wall seconds between log lines when stderr is not a terminal.
+    stream : file, optional
+        Where the bar goes (stderr by default).
     """
 
     def __init__(self, total: float, unit: str = "s", label: str = "", start: float = 0.0,
@@ -48,18 +70,42 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.t0 = time.perf_counter()
-        self._last = -float("inf")
+        self._first: tuple[float, float] | None = None   # (wall time, fraction) of the first update
+        self._last = time.perf_counter()
         self.value = self.start
+        self.closed = False
+        self._rich = None
+        if self.tty:
+            self._start_rich()
+
+    def _start_rich(self) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress as RichProgress, TextColumn, TimeElapsedColumn
+
+        console = Console(file=self.stream)
+        self._rich = RichProgress(
+            TextColumn("{task.description}"), BarColumn(),
+            TextColumn("{task.percentage:>5.1f}%"),
+            TextColumn("{task.fields[value]}"), TextColumn("elapsed"), TimeElapsedColumn(),
+            TextColumn("ETA {task.fields[eta]}"), console=console, transient=False,
+            refresh_per_second=5)
+        self._rich.start()
+        self._task = self._rich.add_task(self.label, total=max(self.total - self.start, 1e-300),
+                                         value=self._value_text(), eta="?")
 
     @property
     def fraction(self) -> float:
         span = self.total - self.start
         return 1.0 if span <= 0 else min(1.0, max(0.0, (self.value - self.start) / span))
 
-    def eta(self) -> float:
-        f = self.fraction
-        elapsed = time.perf_counter() - self.t0
-        return float("inf") if f <= 0 else elapsed * (1.0 - f) / f
+    def _value_text(self) -> str:
+        return f"{self.value:.4g}/{self.total:.4g} {self.unit}"
+
+    def eta(self) -> str:
+        """The ETA as text (``"?"`` until enough is done to extrapolate)."""
+        if self._first is None:
+            return "?"
+        return eta_text(self.fraction, time.perf_counter() - self._first[0], self._first[1])
 
     def line(self) -> str:
         f = self.fraction
@@ -67,26 +113,33 @@ class Progress:
         filled = int(round(f * width))
         bar = "#" * filled + "-" * (width - filled)
         elapsed = time.perf_counter() - self.t0
-        return (f"{self.label} [{bar}] {100 * f:5.1f}%  {self.value:.4g}/{self.total:.4g} {self.unit}"
-                f"  elapsed {_fmt_seconds(elapsed)}  ETA {_fmt_seconds(self.eta())}")
+        return (f"{self.label} [{bar}] {100 * f:5.1f}%  {self._value_text()}"
+                f"  elapsed {_fmt_seconds(elapsed)}  ETA {self.eta()}")
 
     def update(self, value: float) -> None:
         """Report that the run has reached ``value``."""
+        if self.closed:
+            return
         self.value = float(value)
         now = time.perf_counter()
-        if self.tty:
-            if now - self._last > 0.2 or self.fraction >= 1.0:
-                self.stream.write("\r" + self.line())
-                self.stream.flush()
-                self._last = now
+        if self._first is None:
+            self._first = (now, self.fraction)
+        if self._rich is not None:
+            self._rich.update(self._task, completed=self.value - self.start, value=self._value_text(),
+                              eta=self.eta())
         elif now - self._last >= self.log_every:
             log.info("%s", self.line())
             self._last = now
 
     def close(self) -> None:
-        if self.tty:
-            self.stream.write("\r" + self.line() + "\n")
-            self.stream.flush()
+        """Draw the final state and end the line (idempotent; the runner closes what a scene left open)."""
+        if self.closed:
+            return
+        self.closed = True
+        if self._rich is not None:
+            self._rich.update(self._task, completed=self.value - self.start, value=self._value_text(),
+                              eta=self.eta() if self.fraction < 1.0 else "0:00")
+            self._rich.stop()
         else:
             log.info("%s", self.line())
 

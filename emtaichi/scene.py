@@ -244,6 +244,7 @@ class RunContext:
         self._taichi = None
         self._staged = False
         self._streams: list[StreamedAnalysis] = []
+        self._progress: list[Progress] = []
         self._stop_signal = None     # set by the SIGINT/SIGTERM handler during execute()
 
     # -- outputs ------------------------------------------------------------------------------------
@@ -378,7 +379,9 @@ class RunContext:
 
     def progress(self, total: float, unit: str = "s", start: float = 0.0) -> Progress:
         """A progress bar over simulated time (or frames) with an ETA, labelled with the scene."""
-        return Progress(total, unit=unit, label=self.scene.name, start=start)
+        prog = Progress(total, unit=unit, label=self.scene.name, start=start)
+        self._progress.append(prog)
+        return prog
 
     def save_figure(self, fig, path: Path | None = None, dpi: int = 110) -> Path:
         """Save a matplotlib figure as the scene's ``NAME.png`` (or ``path``) and close it."""
@@ -413,6 +416,8 @@ class RunContext:
 
     # -- end of run ---------------------------------------------------------------------------------
     def _finish(self, ok: bool, wall: float, error: str | None) -> list[Path]:
+        for prog in self._progress:   # end the bar's line before anything else is printed
+            prog.close()
         if ok:
             for st in self._streams:
                 st.finish()
@@ -598,8 +603,10 @@ class Scene:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             wall = time.perf_counter() - t0
+            wrote = ctx._staged or ctx._record is not None
             ctx._finish(ok, wall, error)
-            log.info("scene %s %s in %.1f s", self.name, "finished" if ok else "FAILED", wall)
+            if ok or wrote:
+                log.info("scene %s %s in %.1f s", self.name, "finished" if ok else "FAILED", wall)
         return RunResult(self.name, params, ctx.final_paths[".h5"], ctx.final_paths[".rrd"],
                          ctx.final_paths[".json"], ctx.final_paths[".png"], ctx.summary, wall)
 

@@ -129,7 +129,6 @@ class RerunRecorder(Observer):
             raise ValueError(f"every must be an integer >= 1, got {every}")
         self._rr = rr
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.every = int(every)
         self.flush_every_s = float(flush_every_s)
         self._coords_src = coords

@@ -1,0 +1,352 @@
+"""What a new user meets in the first hour: a self-contained repository, one-line errors that destroy
+nothing, scenes found by name after installation, records that say their units and grids."""
+
+import io
+import json
+import os
+import re
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from emtaichi.progress import Progress, eta_text
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = textwrap.dedent('''
+    """A tiny scene for these tests: a rotating vortex sampled frame by frame."""
+    from dataclasses import dataclass
+    import numpy as np
+    from emtaichi.config import Config, param
+    from emtaichi.scene import Needs, Scene
+
+    @dataclass(frozen=True)
+    class Params(Config):
+        cells: int = param(20, "cells per side (even: the vortex centre lies inside a plaquette)", ge=8, le=100000)
+        frames: int = param(16, "frames", ge=1)
+        figure: bool = param(True, "draw the figure")
+        fail_at: int = param(-1, "raise at this frame (-1: never)", ge=-1)
+        stream: bool = param(False, "stream the phase analysis of U")
+
+    def run(ctx):
+        p = ctx.params
+        x = np.linspace(-1, 1, p.cells)
+        X, Y = np.meshgrid(x, x, indexing="ij")
+        ctx.record.set_grid(x=x, y=x, units="m")
+        ctx.record.add_field("U", (p.cells, p.cells), units="1", description="rotating vortex")
+        if p.stream:
+            ctx.stream_analysis("live", "U", window=8, hop=4)
+        for i in range(p.frames):
+            if i == p.fail_at:
+                raise RuntimeError("planned failure")
+            ctx.frame(0.1 * i, U=np.cos(np.arctan2(Y, X) - 2 * np.pi * i / 8))
+        ctx.result(final=1.0)
+        if p.figure:
+            import matplotlib.pyplot as plt
+            fig, ax = plt.subplots()
+            ax.plot(x, x)
+            ctx.save_figure(fig)
+
+    def needs(p):
+        return Needs(memory=8.0 * p.cells ** 2 * p.frames, disk=4.0 * p.cells ** 2 * p.frames,
+                     what=f"cells={p.cells}")
+
+    scene = Scene("tiny", Params, run, quick={"frames": 8}, doc="first-hour test scene", needs=needs)
+
+    if __name__ == "__main__":
+        scene.main()
+''')
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    d = tmp_path / "scenes"
+    d.mkdir()
+    (d / "tiny.py").write_text(TINY)
+    return d / "tiny.py"
+
+
+def _run(args, cwd, env=None, timeout=240):
+    e = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg", **(env or {}))
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, env=e,
+                          timeout=timeout)
+
+
+_LOG = re.compile(r"^\d\d:\d\d:\d\d (DEBUG|INFO) ")
+
+
+def _user_lines(stderr: str) -> list[str]:
+    """What stderr says to the user besides the run's INFO log records."""
+    return [ln for ln in stderr.strip().splitlines() if ln.strip() and not _LOG.match(ln)]
+
+
+def _snapshot(folder: Path):
+    return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(folder.iterdir())}
+
+
+# -- the repository stands alone ------------------------------------------------------------------------
+def test_no_pointer_outside_the_repository():
+    """README, docs, docstrings and --help name the paper and docs/model.md, never files a clone lacks."""
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    if not files:
+        pytest.skip("not a git checkout")
+    bad = re.compile(r"\.\./shared|/work/shared|CONVENTIONS|seed/0")
+    hits = []
+    for name in files:
+        path = ROOT / name
+        if path.suffix not in (".py", ".md", ".toml", ".txt", ".cfg") or not path.is_file():
+            continue
+        for k, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if bad.search(line) and name != "tests/test_first_hour.py":
+                hits.append(f"{name}:{k}: {line.strip()}")
+    assert not hits, "\n".join(hits)
+    model = (ROOT / "docs" / "model.md").read_text()
+    assert "Spatiotemporal Organization of Electromechanical Phase Singularities" in model
+    assert "Karma" in model and "arXiv:2107.09223" in model
+
+
+# -- errors are one line and destroy nothing --------------------------------------------------------------
+def test_refused_time_step_touches_nothing(tmp_path):
+    """A dt the stability bound refuses, in a folder holding a finished run: one line, exit 2, and the
+    earlier run's four files are untouched (before: its .rrd was replaced by an empty one)."""
+    out = tmp_path / "D"
+    r = _run([str(ROOT / "scenes" / "pulse_1d.py"), "--quick", "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stderr
+    before = _snapshot(out)
+    assert set(before) == {"pulse_1d.h5", "pulse_1d.rrd", "pulse_1d.json", "pulse_1d.png"}
+    r = _run([str(ROOT / "scenes" / "pulse_1d.py"), "--quick", "--out", str(out), "--set", "dt=0.01"],
+             tmp_path)
+    assert r.returncode == 2
+    lines = _user_lines(r.stderr)
+    assert len(lines) == 1 and "dt must be <=" in lines[0] and "Traceback" not in r.stderr, r.stderr
+    assert _snapshot(out) == before
+
+
+def test_new_run_replaces_the_old_set_as_a_whole(tiny, tmp_path):
+    out = tmp_path / "o"
+    r = _run([str(tiny), "--out", str(out)], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.rrd", "tiny.json", "tiny.png"}
+    # a run that fails before its figure: the earlier figure must not stay beside the new record
+    r = _run([str(tiny), "--out", str(out), "--set", "fail_at=3"], tmp_path)
+    assert r.returncode == 1
+    lines = _user_lines(r.stderr)
+    assert len(lines) == 1 and "planned failure" in lines[0] and "Traceback" not in r.stderr
+    assert {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.rrd", "tiny.json"}
+    with h5py.File(out / "tiny.h5") as f:
+        assert not f.attrs["complete"] and f["fields/U"].shape[0] == 3
+    assert json.loads((out / "tiny.json").read_text())["complete"] is False
+    # a run without a recording leaves no recording of an earlier run either
+    r = _run([str(tiny), "--out", str(out), "--no-rerun"], tmp_path)
+    assert r.returncode == 0 and {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.json", "tiny.png"}
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["--out", "FILE"], "--out must be a folder, got"),
+    (["--out", "/proc/x/y"], "--out must be a folder that can be created"),
+    (["--set", "cells=90000"], "needs about"),
+    (["--log-level", "LOUD"], "--log-level must be one of DEBUG, INFO, WARNING, ERROR, got 'LOUD'"),
+    (["--set", "cells=1e9"], "cells must be an integer >= 8 and <= 100000, got 1000000000"),
+])
+def test_bad_command_lines_are_one_line(tiny, tmp_path, args, expect):
+    (tmp_path / "FILE").write_text("not a folder")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    args = [str(tmp_path / "FILE") if a == "FILE" else a for a in args]
+    r = _run([str(tiny), *args], tmp_path)
+    assert r.returncode == 2, r.stderr
+    lines = _user_lines(r.stderr)
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == before   # nothing created (no fields/)
+
+
+def test_memory_refusal_gives_estimate_and_available():
+    from emtaichi.config import ConfigError
+    from emtaichi.scene import find_scene
+
+    with pytest.raises(ConfigError, match=r"needs about .* of memory, .* available"):
+        find_scene("aniso_spiral_2d").preflight("fields", overrides={"cells": "4096", "frames": "4096"})
+
+
+def test_scene_names_not_paths(tmp_path):
+    r = _run(["-m", "emtaichi", "run", "../tests/conftest"], tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "scene must be a scene name" in r.stderr
+
+
+def test_info_on_a_foreign_hdf5_file(tmp_path):
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["x"] = np.arange(3)
+    r = _run(["-m", "emtaichi", "info", str(path)], tmp_path)
+    assert r.returncode == 2 and "not an emtaichi record" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_fibers_message_once_and_only_2d_choices(tmp_path):
+    r = _run(["-m", "emtaichi", "run", "aniso_spiral_2d", "--quick", "--set", "fibers=diagonal"], tmp_path)
+    assert r.returncode == 2
+    line = r.stderr.strip()
+    assert line == "aniso_spiral_2d: fibers must be iso, x, y or an angle in degrees, got 'diagonal'"
+    assert not (tmp_path / "fields").exists()
+
+
+def test_sigterm_summary_names_the_signal(tiny, tmp_path):
+    import signal
+
+    out = tmp_path / "o"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
+    slow = TINY.replace("ctx.frame(0.1 * i,", "__import__('time').sleep(0.05); ctx.frame(0.1 * i,")
+    tiny.write_text(slow)
+    proc = subprocess.Popen([sys.executable, str(tiny), "--out", str(out), "--set", "frames=2000"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    summary = json.loads((out / "tiny.json").read_text())
+    assert summary["complete"] is False and summary["error"] == "terminated by SIGTERM"
+
+
+# -- records and recordings -----------------------------------------------------------------------------
+def test_streamed_analysis_reaches_the_record(tiny, tmp_path):
+    """The windows the recording shows are in the record: one vortex at the centre in every frame."""
+    from emtaichi.record.rerun_log import read_rrd_summary
+    from emtaichi.scene import _load_module
+
+    scene = _load_module(tiny).scene
+    res = scene.execute(tmp_path / "o", overrides={"stream": "true", "frames": "24"})
+    with h5py.File(res.h5) as f:
+        sing = f["analysis/live/singularities"][()]
+        assert f["analysis/live/phase"].shape == (24, 20, 20)
+        assert f["analysis/live/phase"].attrs["units"] == "rad"
+    assert sorted(set(sing["frame"])) == list(range(24))
+    # U = cos(theta - w t): the Hilbert phase in time is w t - theta, decreasing counter-clockwise
+    assert np.all(sing["charge"] == -1) and sing.size == 24
+    np.testing.assert_allclose(sing["x"], 0.0, atol=0.1 * 2 / 19)
+    np.testing.assert_allclose(sing["y"], 0.0, atol=0.1 * 2 / 19)
+    info = read_rrd_summary(res.rrd)
+    assert info["/analysis/live/singularities"]["frames"] == list(range(24))
+    assert "/results/final" in info
+
+
+def test_1d_scene_recording_shows_data(tmp_path):
+    from emtaichi.record.rerun_log import read_rrd_summary
+    from emtaichi.scene import find_scene
+
+    res = find_scene("pulse_1d").execute(tmp_path, quick=True)
+    info = read_rrd_summary(res.rrd)
+    with h5py.File(res.h5) as f:
+        n = f["time"].shape[0]
+        assert f["fields/U"].attrs["axis_order"] == "t,x"
+    for name in ("U", "v", "Ta"):
+        assert info[f"/fields/{name}/profile"]["frames"] == list(range(n))
+        assert len(info[f"/fields/{name}/probe/1"]["sim_time"]) == n
+
+
+def test_every_dataset_of_a_scene_record_has_units(tmp_path):
+    from emtaichi.scene import find_scene
+
+    res = find_scene("aniso_spiral_2d").execute(tmp_path, quick=True, rerun=False)
+    with h5py.File(res.h5) as f:
+        names = []
+        f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        for n in names:
+            u = f[n].attrs.get("units")
+            assert u and "unknown" not in str(u), n
+        for n in f["fields"]:
+            assert f["fields"][n].attrs["axis_order"] == "t,x,y" and f["fields"][n].attrs["grid"] == "grid"
+            assert f["fields"][n].chunks == (1, 64, 64) and f["fields"][n].compression == "gzip"
+
+
+def test_plot_redraws_the_figure_from_the_record(tmp_path):
+    from emtaichi.scene import find_scene
+
+    res = find_scene("iso_spiral_2d").execute(tmp_path, quick=True, rerun=False)
+    r = _run(["-m", "emtaichi", "plot", str(res.h5), "--out", str(tmp_path / "again.png")], tmp_path)
+    assert r.returncode == 0, r.stderr
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(tmp_path / "again.png")
+    assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 0.05
+    r = _run(["-m", "emtaichi", "info", str(res.h5)], tmp_path)
+    assert r.returncode == 0 and "summary (iso_spiral_2d.json)" in r.stdout and "solver:" in r.stdout
+
+
+def test_observer_module_below_runner_and_recorder():
+    code = ("import sys, emtaichi.record.rerun_log, emtaichi.observer; "
+            "assert 'emtaichi.scene' not in sys.modules, 'rerun_log imports the runner'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+# -- the terminal -----------------------------------------------------------------------------------------
+def test_progress_eta_waits_then_extrapolates():
+    assert eta_text(0.01, 10.0, 0.0) == "?"           # too little done: no wild first ETA
+    assert eta_text(0.5, 1.0, 0.0) == "?"             # too little wall time
+    assert eta_text(0.5, 10.0, 0.0) == "0:10"         # half done in 10 s: 10 s to go
+    assert eta_text(0.6, 10.0, 0.2) == "0:10"         # rate from the first update, not the start
+    assert eta_text(1.0, 10.0, 0.0) == "0:00"
+
+
+def test_progress_ends_its_line_on_a_terminal():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = Tty()
+    p = Progress(10.0, unit="s", label="demo", stream=out)
+    for v in (1.0, 5.0, 10.0):
+        p.update(v)
+    p.close()
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", out.getvalue())   # drop colours and cursor codes
+    assert text.endswith("\n") and "100.0%" in text and "10/10 s" in text
+
+
+# -- installed from a wheel -----------------------------------------------------------------------------
+@pytest.mark.slow
+def test_wheel_in_a_fresh_venv_lists_and_runs_scenes(tmp_path):
+    """Build a wheel, install it (no network: --no-deps into a venv that sees the system packages) and
+    run `emtaichi list` and a --quick scene from a folder that has no scenes/."""
+    import setuptools
+
+    if tuple(int(x) for x in setuptools.__version__.split(".")[:2]) < (70, 1):
+        pytest.importorskip("wheel", reason="building a wheel offline needs the wheel package")
+    dist = tmp_path / "dist"
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                        "-w", str(dist), str(ROOT)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    wheel = next(dist.glob("emtaichi-*.whl"))
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True,
+                   timeout=300)
+    py = venv / "bin" / "python"
+    r = subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "--no-build-isolation",
+                        str(wheel)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "EMTAICHI_SCENES"}
+    env["MPLBACKEND"] = "Agg"
+    where = subprocess.run([str(py), "-c", "import emtaichi; print(emtaichi.__file__)"], cwd=work,
+                           capture_output=True, text=True, env=env, timeout=120).stdout
+    assert str(venv) in where, where              # the wheel, not the source tree
+    emt = venv / "bin" / "emtaichi"
+    r = subprocess.run([str(emt), "list"], cwd=work, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    for name in ("aniso_spiral_2d", "pulse_1d", "spiral_2d", "scroll_3d_ep"):
+        assert name in r.stdout
+    r = subprocess.run([str(emt), "run", "pulse_1d", "--quick", "--out", "o"], cwd=work,
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert {p.name for p in (work / "o").iterdir()} == {"pulse_1d.h5", "pulse_1d.rrd", "pulse_1d.json",
+                                                         "pulse_1d.png"}

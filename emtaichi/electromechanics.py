@@ -1,0 +1,561 @@
+"""Coupled 3D electromechanics: Karma excitation and tension driving the mass-spring lattice, one way.
+
+:class:`ElectroMechanics` owns an :class:`~emtaichi.excitation.Excitation`, a
+:class:`~emtaichi.lattice.Lattice` (with its :class:`~emtaichi.strain.Strain`) and the coupling between
+them, and advances them together. Which of them exist is decided by :class:`Effects`: a field of an
+absent effect is never allocated and its code is never compiled.
+
+Time stepping (multirate)
+-------------------------
+The excitation advances by ``dt`` (forward Euler, stable up to about 40 times the mechanics' step);
+the lattice by ``n`` substeps of ``dt_mech = dt / n`` inside each excitation step. The excitation
+runs one step ahead: at the first substep of the interval ``[t, t + dt]`` it writes ``U`` and ``Ta`` at
+``t + dt`` into its next buffers, and the tension the lattice sees at substep time ``t + s dt_mech`` is
+interpolated linearly in time between the two buffers. (A tension held constant over the interval and
+then jumping would kick the lattice once per excitation step.)
+
+One kernel launch per mechanics substep. Its passes share what they can:
+
+1. nodes: the excitation's node update (only in the first substep of an interval, a compile-time
+   variant of the kernel) fused with the lattice's drift at the same node (``mech_coarsen = 1``;
+   on a coarser mechanics lattice the two index spaces differ and run as two loops);
+2. cubes: the restriction of the new tension onto the mechanics cubes (first substep only), the
+   interpolated ``Ta_bar`` and the cube's penalty and active force;
+3. nodes: the lattice's force gather and kick.
+
+Coarser mechanics lattice
+-------------------------
+With ``mech_coarsen = m`` the mechanics lattice has spacing ``m a`` and ``Mc = max(1, round((N - 1) /
+m))`` cubes per axis, centred on the excitation lattice's ``N - 1`` node cubes (its first node at
+``x0 = ((N - 1) - m Mc) a / 2``; exact cover when ``N - 1`` is a multiple of ``m``). The tension of an
+excitation cube is the mean of its 8 corner nodes (the seed's rule); a mechanics cube's ``Ta_bar`` is
+the overlap-weighted mean of the excitation cubes it covers, where the slivers of excitation cubes
+outside the mechanics lattice (less than one mechanics cell in all) are added to the nearest mechanics
+cube. So the restriction is conservative: ``sum(Ta_bar) (m a)^3 = sum(Ta_cube) a^3`` exactly, and at
+``m = 1`` it is the identity on cubes (bit for bit the lattice's own 8-corner mean).
+
+Fields (beyond those of the parts)
+----------------------------------
+- ``ta_cube``: two ``ti.field`` of shape ``(Mc_x, Mc_y, Mc_z)`` (the mechanics lattice's cubes), the
+  precision's dtype, dimensionless (``Ta / E``): ``Ta_bar`` at the start and at the end of the current
+  excitation interval (only with ``mechanics``);
+- ``rw_idx`` / ``rw_w``: per axis, the restriction's excitation-cube indices (i32) and weights
+  (fraction of the mechanics cube's length), shape ``(Mc_d, K)`` with ``K`` the most excitation cubes
+  any mechanics cube overlaps along that axis.
+"""
+
+
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import taichi as ti
+
+from emtaichi.config import ConfigError
+from emtaichi.excitation import Excitation, KarmaParams
+from emtaichi.fibers import Fibers
+from emtaichi.lattice import Lattice, LatticeParams
+from emtaichi.strain import Strain
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Effects", "ElectroMechanics", "restriction_weights", "EFFECTS"]
+
+EFFECTS = ("excitation", "tension", "mechanics")
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Which physical effects a run simulates (structural: resolved at compile time).
+
+    ``excitation``: Karma U and v; ``tension``: the active tension Ta driven by U; ``mechanics``: the
+    mass-spring lattice driven by Ta. ``tension`` needs ``excitation``; ``mechanics`` needs
+    ``tension`` or a tension the caller prescribes (:meth:`ElectroMechanics.set_tension`).
+    """
+
+    excitation: bool = True
+    tension: bool = True
+    mechanics: bool = True
+    prescribed_tension: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.excitation or self.tension or self.mechanics):
+            raise ConfigError("effects must name at least one of excitation, tension, mechanics, got none")
+        if self.tension and not self.excitation:
+            raise ConfigError("effects: tension needs excitation (the tension is driven by the voltage U), "
+                              "got tension without excitation")
+        if self.mechanics and not (self.tension or self.prescribed_tension):
+            raise ConfigError("effects: mechanics needs tension (or a prescribed tension field), got "
+                              "mechanics without tension")
+        if self.prescribed_tension and (self.tension or not self.mechanics):
+            raise ConfigError("effects: a prescribed tension replaces the tension effect and drives "
+                              "mechanics; use it with mechanics and without tension")
+
+    @classmethod
+    def parse(cls, text: str, prescribed_tension: bool = False) -> "Effects":
+        """From a comma-separated subset of ``excitation, tension, mechanics``."""
+        items = [s.strip() for s in str(text).split(",") if s.strip()]
+        bad = [s for s in items if s not in EFFECTS]
+        if bad or not items:
+            raise ConfigError(f"effects must be a comma-separated subset of {', '.join(EFFECTS)}, "
+                              f"got {text!r}")
+        return cls(*(name in items for name in EFFECTS), prescribed_tension=prescribed_tension)
+
+    @staticmethod
+    def check_text(text: str):
+        """Validator for a scene parameter (None when ``text`` is a valid effect list)."""
+        try:
+            Effects.parse(text)
+        except ConfigError as exc:
+            return str(exc).split(", got")[0].replace("effects: ", "").replace("effects must be ", "")
+        return None
+
+    def describe(self) -> str:
+        names = [n for n in EFFECTS if getattr(self, n)]
+        if self.prescribed_tension:
+            names.append("prescribed tension")
+        return ", ".join(names)
+
+
+def restriction_weights(n_fine_cubes: int, m: int):
+    """1D restriction from ``n_fine_cubes`` excitation cubes onto mechanics cubes of ``m`` of them.
+
+    Returns
+    -------
+    n_coarse : int
+        Mechanics cubes along the axis, ``max(1, round(n_fine_cubes / m))``.
+    offset : float
+        Position of the first mechanics node in excitation spacings (``(n_fine - m n_coarse) / 2``).
+    W : ndarray (n_coarse, n_fine_cubes)
+        ``W[Q, i]``: the share of excitation cube ``i`` in mechanics cube ``Q``, as a fraction of the
+        mechanics cube's length (the part of ``i`` outside the mechanics lattice goes to the nearest end
+        cube). Each column sums to ``1 / m`` (so the restriction conserves ``sum Ta V``), each row to 1
+        when the cover is exact.
+    """
+    if m < 1:
+        raise ConfigError(f"mech_coarsen must be an integer >= 1, got {m}")
+    nc = max(1, int(round(n_fine_cubes / m)))
+    off = 0.5 * (n_fine_cubes - m * nc)
+    W = np.zeros((nc, n_fine_cubes))
+    for i in range(n_fine_cubes):
+        lo, hi = float(i), float(i + 1)
+        for Q in range(nc):
+            clo, chi = off + m * Q, off + m * (Q + 1)
+            if Q == 0:
+                clo = -math.inf
+            if Q == nc - 1:
+                chi = math.inf
+            ov = min(hi, chi) - max(lo, clo)
+            if ov > 0:
+                W[Q, i] = ov / m
+    return nc, off, W
+
+
+def _packed(W: np.ndarray):
+    """Rows of ``W`` as (index, weight) pairs padded to the longest row: ``(idx (n, K), w (n, K))``."""
+    rows = [np.nonzero(r)[0] for r in W]
+    K = max(len(r) for r in rows)
+    idx = np.zeros((W.shape[0], K), np.int32)
+    w = np.zeros((W.shape[0], K))
+    for Q, r in enumerate(rows):
+        idx[Q, :len(r)] = r
+        w[Q, :len(r)] = W[Q, r]
+    return idx, w
+
+
+@ti.data_oriented
+class ElectroMechanics:
+    """Excitation, tension and mass-spring mechanics on a 3D lattice, coupled one way.
+
+    Parameters
+    ----------
+    shape : (nx, ny, nz)
+        Excitation nodes per axis (the tissue's lattice, spacing ``dx``).
+    dx : float
+        Excitation lattice spacing ``a`` (m).
+    dt : float
+        Excitation time step (s), checked against the forward-Euler bound.
+    effects : Effects
+    karma : KarmaParams, optional
+    lattice : LatticeParams, optional
+        Material of the mechanics (its spacing ``a`` is replaced by ``mech_coarsen * dx``; the material
+        moduli ``E = 5 k / (2 a)`` and ``eta`` are kept). Default: the seed's slab material.
+    fibers : Fibers, optional
+        One fiber architecture for the diffusion tensor and the active force (default along x).
+    precision : {"f32", "f64"}
+        One precision for the whole state.
+    mech_coarsen : int
+        ``m``: mechanics lattice spacing ``m dx`` (1: both on one lattice, as the seed).
+    dt_mech : float, optional
+        Largest mechanics substep wanted (s); the substep is ``dt / n`` with the smallest ``n`` that
+        meets it. Default: 0.9 of the lattice's stability bound.
+    track_activation : bool
+        Keep the excitation's activation times.
+    h_table : bool
+        The excitation's h(U) lookup table (see :class:`~emtaichi.excitation.Excitation`).
+    """
+
+    def __init__(self, shape: Sequence[int], dx: float, dt: float, effects: Effects | None = None,
+                 karma: KarmaParams | None = None, lattice: LatticeParams | None = None,
+                 fibers: Fibers | None = None, precision: str = "f32", mech_coarsen: int = 1,
+                 dt_mech: float | None = None, track_activation: bool = False,
+                 h_table: bool = True) -> None:
+        self.effects = effects if effects is not None else Effects()
+        shape = tuple(int(s) for s in shape)
+        if len(shape) != 3 or min(shape) < 3:
+            raise ConfigError(f"shape must be three node counts >= 3, got {shape}")
+        if not isinstance(mech_coarsen, int) or not 1 <= mech_coarsen <= 8:
+            raise ConfigError(f"mech_coarsen must be an integer in [1, 8], got {mech_coarsen!r}")
+        if precision not in ("f32", "f64"):
+            raise ConfigError(f"precision must be one of f32, f64, got {precision!r}")
+        self.shape = shape
+        self.dx = float(dx)
+        self.precision = precision
+        self.dtype = ti.f32 if precision == "f32" else ti.f64
+        self.np_dtype = np.float32 if precision == "f32" else np.float64
+        self.fibers = fibers if fibers is not None else Fibers.uniform(0.0)
+        self.karma = karma if karma is not None else KarmaParams()
+        self.m = int(mech_coarsen)
+        self.t = 0.0
+        self.steps = 0
+        self.mech_on = False
+        self.mech_substeps_done = 0
+        #: interpolate the tension linearly in time between excitation steps (False: hold it over the
+        #: interval, then jump; kept only to show what interpolation removes)
+        self.interpolate_tension = True
+        E = self.effects
+        if E.mechanics and self.fibers.kind == "iso":
+            raise ConfigError("fibers must be uniform or rotating when mechanics is simulated (the active "
+                              "force acts along the fibers), got iso")
+
+        # -- excitation ---------------------------------------------------------------------------
+        self.ex = None
+        if E.excitation:
+            self.ex = Excitation(shape, dx, params=self.karma, fibers=self.fibers, precision=precision,
+                                 tension=E.tension, track_activation=track_activation, h_table=h_table)
+            self.ex.check_dt(dt)
+        self.dt = float(dt)
+
+        # -- mechanics ----------------------------------------------------------------------------
+        self.lat = self.strain = None
+        self.n_sub = 0
+        self.dt_mech = None
+        if E.mechanics:
+            base = lattice if lattice is not None else LatticeParams.seed_slab()
+            am = self.m * self.dx
+            lp = LatticeParams.from_moduli(base.E, base.eta, base.rho, am, base.p_bar, ta_max=base.ta_max,
+                                           active_rule=base.active_rule)
+            self.mech_params = lp
+            geo = [restriction_weights(n - 1, self.m) for n in shape]
+            self.mech_cubes = tuple(g[0] for g in geo)
+            self.mech_offset = tuple(g[1] * self.dx for g in geo)    # m, first mechanics node
+            self._W = [g[2] for g in geo]
+            mshape = tuple(c + 1 for c in self.mech_cubes)
+            if min(mshape) < 2:
+                raise ConfigError(f"mech_coarsen {self.m} leaves fewer than 2 mechanics nodes on an axis "
+                                  f"of {shape}")
+            self.lat = Lattice(lp, mshape, self.fibers, precision=precision, active=True, drag=True,
+                               cube_tension=True, serial=False)
+            self.strain = Strain(self.lat)
+            self._set_substeps(dt_mech)
+            cs = self.mech_cubes
+            self._tc = [ti.field(self.dtype, shape=cs), ti.field(self.dtype, shape=cs)]
+            self._tc_cur = 0
+            self._rw_idx, self._rw_w = [], []
+            for d in range(3):
+                idx, w = _packed(self._W[d])
+                fi = ti.field(ti.i32, shape=idx.shape)
+                fw = ti.field(self.dtype, shape=w.shape)
+                fi.from_numpy(idx)
+                fw.from_numpy(w.astype(self.np_dtype))
+                self._rw_idx.append(fi)
+                self._rw_w.append(fw)
+            self._K = tuple(int(self._W[d].astype(bool).sum(axis=1).max()) for d in range(3))
+            if E.prescribed_tension:
+                self.ta_prescribed = ti.field(self.dtype, shape=shape)
+        log.info("electromechanics %s dx=%g m, effects: %s, fibers %s, %s%s", shape, self.dx,
+                 E.describe(), self.fibers.describe(), precision,
+                 f", mechanics {self.lat.shape} at {self.m} dx, {self.n_sub} substeps of "
+                 f"{self.dt_mech:.4g} s" if self.lat is not None else "")
+
+    def _set_substeps(self, dt_mech):
+        bound = self.lat.stability(0.0)["dt_max"]
+        want = 0.9 * bound if dt_mech is None else dt_mech
+        if not (isinstance(want, (int, float)) and math.isfinite(want) and want > 0):
+            raise ConfigError(f"dt_mech must be a number > 0 s, got {dt_mech!r}")
+        self.n_sub = max(1, int(math.ceil(self.dt / want - 1e-9)))
+        self.dt_mech = self.dt / self.n_sub
+        self.lat.check_dt(self.dt_mech)
+
+    def set_time_step(self, dt: float, dt_mech: float | None = None) -> None:
+        """Change the excitation step (and the mechanics substep wanted) without recompiling."""
+        if self.ex is not None:
+            self.ex.check_dt(dt)
+        elif not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"dt must be a number > 0 s, got {dt!r}")
+        self.dt = float(dt)
+        if self.lat is not None:
+            self._set_substeps(dt_mech)
+
+    def reset(self) -> None:
+        """Back to rest at t = 0: excitation at rest, lattice undeformed and still, no tension."""
+        if self.ex is not None:
+            self.ex.reset()
+        if self.lat is not None:
+            for f in self._tc:
+                f.fill(0)
+            self.lat.gamma = 0.0
+            self.lat.t = 0.0
+            self.lat.set_state(None, None, self.ta_cube)
+        self.t = 0.0
+        self.steps = 0
+        self.mech_on = False
+        self.mech_substeps_done = 0
+
+    # -- geometry -----------------------------------------------------------------------------------
+    def coords(self):
+        """Excitation node coordinates ``(x, y, z)`` (m)."""
+        return tuple(np.arange(n) * self.dx for n in self.shape)
+
+    def mech_coords(self):
+        """Mechanics node coordinates ``(x, y, z)`` (m), in the excitation lattice's frame."""
+        if self.lat is None:
+            raise ConfigError("mechanics is not among the effects of this run")
+        return tuple(self.mech_offset[d] + np.arange(self.lat.shape[d]) * self.m * self.dx
+                     for d in range(3))
+
+    @property
+    def ta_cube(self):
+        """Current ``Ta_bar`` per mechanics cube (the start of the current excitation interval)."""
+        return self._tc[self._tc_cur]
+
+    # -- kernels ------------------------------------------------------------------------------------
+    @ti.func
+    def _exc_node(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
+                  i, j, k, dt, t):
+        ex = self.ex
+        nx, ny = ti.static(self.shape[0], self.shape[1])
+        lap = ti.cast(0.0, self.dtype)
+        if 0 < i < nx - 1 and 0 < j < ny - 1:
+            lap = ex.diffusion_interior(Us, i, j, k)
+        else:
+            lap = ex.diffusion_boundary(Us, i, j, k)
+        ex.update_node(Us, Ud, Tas, Tad, ti.Vector([i, j, k]), lap, dt, t)
+
+    @ti.func
+    def _restrict_cube(self, ta: ti.template(), Q):
+        """Overlap-weighted mean of the excitation cubes' 8-corner tension over mechanics cube ``Q``."""
+        r = ti.cast(0.0, self.dtype)
+        for a in ti.static(range(self._K[0])):
+            wa = self._rw_w[0][Q[0], a]
+            ia = self._rw_idx[0][Q[0], a]
+            for b in ti.static(range(self._K[1])):
+                wb = wa * self._rw_w[1][Q[1], b]
+                ib = self._rw_idx[1][Q[1], b]
+                for c in ti.static(range(self._K[2])):
+                    w = wb * self._rw_w[2][Q[2], c]
+                    if w != 0.0:
+                        F = ti.Vector([ia, ib, self._rw_idx[2][Q[2], c]])
+                        s = ti.cast(0.0, self.dtype)
+                        for n in ti.static(range(8)):
+                            cn = ti.static(((n >> 2) & 1, (n >> 1) & 1, n & 1))
+                            s += ta[F + ti.Vector(cn)]
+                        r += w * (s / 8.0)
+        return r
+
+    @ti.kernel
+    def _restrict(self, ta: ti.template(), out: ti.template()):
+        for Q in ti.grouped(out):
+            out[Q] = self._restrict_cube(ta, Q)
+
+    @ti.kernel
+    def _copy_cube(self, src: ti.template(), dst: ti.template()):
+        for Q in ti.grouped(src):
+            dst[Q] = src[Q]
+
+    @ti.kernel
+    def _substep(self, with_exc: ti.template(), Us: ti.template(), Ud: ti.template(),
+                 Tas: ti.template(), Tad: ti.template(), tc0: ti.template(), tc1: ti.template(),
+                 dt_e_: ti.f64, t_e_: ti.f64, w_: ti.f64, dt_m_: ti.f64, t_new_: ti.f64,
+                 ks_: ti.f64, cs_: ti.f64, p_: ti.f64, e_act_: ti.f64, a_: ti.f64):
+        lat = self.lat
+        dt_e = ti.cast(dt_e_, self.dtype)
+        t_e = ti.cast(t_e_, self.dtype)
+        w = ti.cast(w_, self.dtype)
+        dt_m = ti.cast(dt_m_, self.dtype)
+        t_new = ti.cast(t_new_, self.dtype)
+        ks = ti.cast(ks_, self.dtype)
+        cs = ti.cast(cs_, self.dtype)
+        p = ti.cast(p_, self.dtype)
+        e_act = ti.cast(e_act_, self.dtype)
+        a = ti.cast(a_, self.dtype)
+        zero = ti.cast(0.0, self.dtype)
+        N = ti.static(self.shape)
+        M = ti.static(lat.shape)
+        # pass 1: excitation (first substep of an interval) and drift
+        if ti.static(with_exc and self.m == 1):
+            for i, j in ti.ndrange(N[0], N[1]):
+                for k in range(N[2]):
+                    self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+                    lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        else:
+            if ti.static(with_exc):
+                for i, j in ti.ndrange(N[0], N[1]):
+                    for k in range(N[2]):
+                        self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+            for i, j in ti.ndrange(M[0], M[1]):
+                for k in range(M[2]):
+                    lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        # pass 2: tension restriction (first substep), interpolation in time, cube forces
+        for i, j in ti.ndrange(M[0] - 1, M[1] - 1):
+            for k in range(M[2] - 1):
+                Q = ti.Vector([i, j, k])
+                if ti.static(with_exc):
+                    tc1[Q] = self._restrict_cube(Tad, Q)
+                t0 = tc0[Q]
+                lat.cube_forces(Q, t0 + w * (tc1[Q] - t0), p, e_act, a)
+        # pass 3: force gather and kick
+        for i, j in ti.ndrange(M[0], M[1]):
+            for k in range(M[2]):
+                lat.kick_node(ti.Vector([i, j, k]), dt_m, ks, cs, a, zero, zero, t_new)
+
+    # -- Python API ---------------------------------------------------------------------------------
+    def set_tension(self, ta: np.ndarray, ta_end: np.ndarray | None = None) -> None:
+        """Prescribe the node-indexed tension (``Ta / E``, shape ``shape``; effects with
+        ``prescribed_tension``).
+
+        Without ``ta_end`` it is held until set again; with ``ta_end`` the next :meth:`step` goes
+        linearly from ``ta`` to ``ta_end`` over its interval and then holds ``ta_end``.
+        """
+        if not self.effects.prescribed_tension:
+            raise ConfigError("set_tension needs effects with a prescribed tension (no tension effect)")
+        cur, nxt = self._tc[self._tc_cur], self._tc[1 - self._tc_cur]
+        for arr, dst in ((ta, cur), (ta if ta_end is None else ta_end, nxt)):
+            arr = np.asarray(arr, self.np_dtype)
+            if arr.shape != self.shape:
+                raise ConfigError(f"Ta must have the excitation lattice's shape {self.shape}, got {arr.shape}")
+            self.ta_prescribed.from_numpy(arr)
+            self._restrict(self.ta_prescribed, dst)
+
+    def _tension_src(self):
+        if self.effects.prescribed_tension:
+            return self.ta_prescribed
+        return self.ex.Ta
+
+    def start_mechanics(self, relax: bool = True, tol: float = 1e-4, max_steps: int = 200_000) -> dict:
+        """Switch the mechanics on at the current time.
+
+        The lattice is set to rest and, with ``relax``, relaxed to its quasi-static state under the
+        current tension (dynamic relaxation with a drag near the lowest mode's critical value, until
+        the largest nodal force is below ``tol`` times the active force scale ``Ta_max E a_m^2``), so the
+        dynamic run starts without a jolt. Returns the relaxation's ``steps``, ``residual`` (N),
+        ``converged``, ``wall_s``.
+        """
+        import time
+
+        if self.lat is None:
+            raise ConfigError("mechanics is not among the effects of this run")
+        if self.effects.tension:
+            self._restrict(self.ex.Ta, self._tc[self._tc_cur])
+        lat = self.lat
+        lat.t = self.t
+        lat.gamma = 0.0
+        lat.set_state(None, None, self.ta_cube)
+        info = {"steps": 0, "residual": float(lat.residual()), "converged": True, "wall_s": 0.0}
+        if relax:
+            t0 = time.perf_counter()
+            P = lat.params
+            ta_max = max(float(np.abs(self.ta_cube.to_numpy()).max()), 1e-6)
+            scale = ta_max * P.E * P.a ** 2
+            Cv = math.sqrt(P.E_v / P.rho)
+            # about the critical drag 2 w of the lowest stretching mode of a free block, w = pi C / L_max
+            # (a drag far above a mode's critical value relaxes it only at w^2 / gamma)
+            gamma = 2.0 * math.pi * Cv / ((max(lat.shape) - 1) * P.a)
+            r = lat.relax(tol * scale, gamma=gamma, ta=self.ta_cube, max_steps=max_steps, chunk=500)
+            lat.gamma = 0.0
+            lat.set_state(lat.u.to_numpy(), None, self.ta_cube, t=self.t)
+            info = dict(r, wall_s=time.perf_counter() - t0, force_scale_N=scale)
+            if not r["converged"]:
+                log.warning("mechanics start: relaxation reached residual %.3g N (%.3g of the active "
+                            "force scale) after %d steps, not %.3g", r["residual"],
+                            r["residual"] / scale, r["steps"], tol)
+        lat.t = self.t
+        self.mech_on = True
+        return info
+
+    def step(self, n: int = 1, substep_hook=None) -> None:
+        """Advance ``n`` excitation steps of ``dt`` (each with its mechanics substeps when mechanics is on).
+
+        ``substep_hook(t)``, if given, is called after every mechanics substep with its time (a
+        diagnostic for looking inside an excitation step; it costs a Python call per substep).
+        """
+        for _ in range(int(n)):
+            self._step_one(substep_hook)
+
+    def _step_one(self, hook=None) -> None:
+        ex, lat = self.ex, self.lat
+        mech = lat is not None and self.mech_on
+        if not mech:
+            if ex is not None:
+                ex.step(self.dt)
+            self.t += self.dt
+            self.steps += 1
+            if lat is not None:
+                lat.t = self.t
+            return
+        P = lat.params
+        ks, cs, p, e_act, a = P.k, P.c, P.p, P.E, P.a
+        tc0 = self._tc[self._tc_cur]
+        tc1 = self._tc[1 - self._tc_cur]
+        fused = self.effects.tension
+        if fused:
+            Us, Ud, Tas, Tad = ex.buffers()
+        else:       # prescribed tension: both interval ends hold the same restriction
+            Us = Ud = Tas = Tad = self.ta_prescribed
+            if ex is not None:
+                ex.step(self.dt)
+        t_e = self.t
+        n = self.n_sub
+        for s in range(n):
+            t_new = t_e + (s + 1) * self.dt_mech
+            # the tension at the substep's end time; held at the interval's start without interpolation
+            w = (s + 1) / n if self.interpolate_tension else 0.0
+            self._substep(fused and s == 0, Us, Ud, Tas, Tad, tc0, tc1, self.dt, t_e, w, self.dt_mech,
+                          t_new, ks, cs, p, e_act, a)
+            if hook is not None:
+                hook(t_new)
+        if fused:
+            ex.swap()
+            ex.t += self.dt
+            self._tc_cur = 1 - self._tc_cur
+        else:       # a prescribed tension holds its end value until set again
+            self._copy_cube(tc1, tc0)
+        self.t = t_e + self.dt
+        lat.t = self.t
+        self.steps += 1
+        self.mech_substeps_done += n
+
+    # -- observations ---------------------------------------------------------------------------------
+    def fiber_strain_nodes(self) -> np.ndarray:
+        """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes)."""
+        self.strain.compute()
+        return Strain.node_average(self.strain.fiber_strain()).astype(self.np_dtype)
+
+    def fiber_strain_cubes(self) -> np.ndarray:
+        self.strain.compute()
+        return self.strain.fiber_strain()
+
+    def net_force_torque(self):
+        """Sum of the internal forces (N) and their torque about the centroid (N m), f64 (free body: 0)."""
+        f = self.lat.internal_force()
+        x = self.lat.reference_positions() + self.lat.u.to_numpy().astype(np.float64)
+        xc = x.reshape(-1, 3).mean(axis=0)
+        F = f.reshape(-1, 3).sum(axis=0)
+        T = np.cross(x.reshape(-1, 3) - xc, f.reshape(-1, 3)).sum(axis=0)
+        return F, T
+
+    def node_substeps_per_step(self) -> int:
+        return self.lat.n_nodes * self.n_sub if self.lat is not None else 0

@@ -359,3 +359,107 @@ def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping):
     assert late.sum() >= 5
     rate = np.polyfit(np.flatnonzero(late), np.log(ss[late]), 1)[0]
     assert rate == pytest.approx(math.log(rho), rel=0.05)
+
+
+def _diffusion_matrix(coef, shape, dx):
+    from emtaichi.excitation import diffusion_numpy
+
+    N = int(np.prod(shape))
+    A = np.empty((N, N))
+    for col in range(N):
+        e = np.zeros(N)
+        e[col] = 1.0
+        A[:, col] = diffusion_numpy(e.reshape(shape), coef, dx).ravel()
+    return A
+
+
+@pytest.mark.parametrize("beats", [4, pytest.param(25, marks=pytest.mark.slow)])
+def test_excitation_true_limit_095_stable_105_grows(ti_f64, beats):
+    """Pure diffusion (fibers at 30 degrees, cross terms): the limit found by bisection is 2 / rho,
+    rho the spectral radius of the discrete operator (numpy reference stencil), within 0.5 %, and above
+    the Gershgorin bound. The full Karma model in resting tissue: the bisected limit is
+    2 / (rho + 1/tau_U) within 0.5 % (df/dU = -1/tau_U at rest). At 0.95 of it and paced every 0.4 s
+    from the x = 0 edge for 4 beats (25 in the slow run): every stimulus fires one action potential at the far corner, the
+    tissue is back at rest before the next, v stays in its range (the upstroke's steeper reaction is transient and does not
+    destabilise); at 1.05 the growth is detected in the first rest phase (U past 10 or non-finite)."""
+    from emtaichi.excitation import Excitation, KarmaParams, diffusion_coefficients
+    from emtaichi.stimulus import Stimulus, StimulusSchedule
+
+    dx = 3e-4
+    shape = (16, 16)
+    fib = Fibers.uniform(math.radians(30))
+    kp = KarmaParams()
+    rho = -np.linalg.eigvalsh(_diffusion_matrix(diffusion_coefficients(kp, fib, 1), shape, dx)).min()
+    rng = np.random.default_rng(9)
+
+    diff = Excitation(shape, dx, fibers=fib, precision="f64", kinetics=False, tension=False)
+    diff.check_dt = lambda dt: None
+    bound = diff.dt_max
+
+    def diffusion_unstable(dt):
+        # a growth of 1e3 in 1500 steps: |1 - dt rho| > 1.0046, i.e. dt 0.23 % past 2 / rho
+        diff.set_state(U=1e-6 * rng.standard_normal(shape))
+        diff.step(dt, 1500)
+        U = diff.U.to_numpy()
+        return not np.isfinite(U).all() or np.abs(U).max() > 1e-3
+
+    lo, hi = _bisect(diffusion_unstable, bound, 1.7 * bound, rel=2e-3)
+    assert 0.5 * (lo + hi) == pytest.approx(2 / rho, rel=5e-3)
+    assert lo > bound
+
+    ex = Excitation(shape, dx, params=kp, fibers=fib, precision="f64", track_activation=True)
+    ex.check_dt = lambda dt: None
+    period = 0.4
+    paced = StimulusSchedule([Stimulus(0.0, (None, None), (0.9e-3, None), period=period, count=100)])
+
+    def run(dt, t_end, sched=None, probe=None, rest_at=()):
+        """Run from rest plus a 1e-6 perturbation. Returns None if U turns non-finite or leaves
+        [-10, 10] (checked every 50 steps), else (final state, the number of ``rest_at`` intervals in
+        which ``probe`` activated, max |U| at each time of ``rest_at``)."""
+        ex.reset()
+        ex.set_state(U=1e-6 * rng.standard_normal(shape))
+        fired, s, rest, last = 0, 0, [], 0.0
+        marks = list(rest_at)
+        while ex.t < t_end:
+            if sched is not None:
+                sched.apply(ex, ex.t, dt)
+            ex.step(dt)
+            s += 1
+            if marks and ex.t >= marks[0]:
+                marks.pop(0)
+                rest.append(float(np.abs(ex.U.to_numpy()).max()))
+                if probe is not None:
+                    ta = float(ex.t_act[probe])   # latest upward crossing of U_v there
+                    fired += ta > last
+                    last = ex.t
+            if s % 50 == 0:
+                U = ex.U.to_numpy()
+                if not np.isfinite(U).all() or np.abs(U).max() > 10:
+                    return None
+        return ex.state(), fired, rest
+
+    # Resting tissue, 0.5 s (about 1600 steps). Past the limit the grid-scale mode flips sign every
+    # step and grows until the reaction's nonlinearity holds it at |U| ~ 0.5 (a bounded but wrong
+    # state): "unstable" is |U| past 1e-3 from the 1e-6 start (a growth of 1e3, reached when
+    # |1 - dt (rho + 1/tau_U)| > 1.0045, 0.22 % past the limit).
+    def rest_unstable(dt):
+        r = run(dt, 0.5, rest_at=(0.5 - 1e-9,))
+        return r is None or r[2][-1] > 1e-3
+
+    r_lo, r_hi = _bisect(rest_unstable, bound, 1.7 * bound, rel=2e-3)
+    limit = 0.5 * (r_lo + r_hi)
+    assert limit == pytest.approx(2 / (rho + 1 / kp.tau_U), rel=5e-3)
+    assert limit > bound
+    # paced: the tissue fires at every stimulus and is back at rest (|U| < 1e-2, the resting tissue
+    # outside its action potential) just before the next one
+    ends = [k * period - 0.005 for k in range(1, beats + 1)]
+    res = run(0.95 * limit, beats * period - 0.004, paced, probe=(shape[0] - 1, shape[1] - 1),
+              rest_at=ends)
+    assert res is not None
+    st, fired, rest = res
+    assert fired == beats
+    assert max(rest) < 1e-2, rest
+    assert st["v"].min() > -1e-9 and st["v"].max() < kp.v_max
+    # 1.05: by the end of the first beat the grid-scale mode has taken over (or overflowed)
+    res = run(1.05 * limit, period - 0.004, paced, rest_at=(period - 0.005,))
+    assert res is None or res[2][-1] > 0.1

@@ -34,8 +34,9 @@ class Observer:
         ``times[0]``.
         """
 
-    def on_results(self, t: float | None, values: Mapping[str, float]) -> None:
-        """Scalar results of the scene (``ctx.result``), at simulated time ``t`` or at the end."""
+    def on_results(self, t: float | None, values: Mapping[str, float], step: int | None = None) -> None:
+        """Scalar results of the scene (``ctx.result``): at simulated time ``t``, at run ``step`` of a
+        scene made of separate runs, or (both None) at the end."""
 
     def close(self, ok: bool) -> None:
         """The run ended (``ok`` False after an exception or a signal)."""

@@ -316,14 +316,16 @@ class RunContext:
         for obs in self.observers:
             obs.on_analysis(kind, times, data)
 
-    def result(self, t: float | None = None, **values: float) -> None:
-        """Scalar results (e.g. ``cv_m_per_s=0.29``): into ``NAME.json`` and shown to the observers as
-        series (at simulated time ``t``; at the end when None)."""
-        for k, v in values.items():
-            if t is None:
-                self.summary[k] = v
+    def result(self, t: float | None = None, step: int | None = None, **values: float) -> None:
+        """Scalar results shown to the observers as series (the rerun recording's ``/results/KEY``).
+
+        ``t``: at simulated time ``t``; ``step``: at run ``step`` of a scene made of separate runs (the
+        ``run`` timeline); neither: an end-of-run result, also put into ``NAME.json``.
+        """
+        if t is None and step is None:
+            self.summary.update(values)
         for obs in self.observers:
-            obs.on_results(t, values)
+            obs.on_results(t, values, step=step)
 
     def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
                         floor: float | None = None) -> None:

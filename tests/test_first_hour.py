@@ -46,6 +46,7 @@ TINY = textwrap.dedent('''
             if i == p.fail_at:
                 raise RuntimeError("planned failure")
             ctx.frame(0.1 * i, U=np.cos(np.arctan2(Y, X) - 2 * np.pi * i / 8))
+            ctx.result(step=i, frame_value=float(i))
         ctx.result(final=1.0)
         if p.figure:
             import matplotlib.pyplot as plt
@@ -236,7 +237,7 @@ def test_streamed_analysis_reaches_the_record(tiny, tmp_path):
     np.testing.assert_allclose(sing["y"], 0.0, atol=0.1 * 2 / 19)
     info = read_rrd_summary(res.rrd)
     assert info["/analysis/live/singularities"]["frames"] == list(range(24))
-    assert "/results/final" in info
+    assert "/results/final" in info and info["/results/frame_value"]["rows"] == 24
 
 
 def test_1d_scene_recording_shows_data(tmp_path):

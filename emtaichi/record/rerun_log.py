@@ -16,8 +16,9 @@ and on the ``frame`` sequence timeline):
 - ``/fields/NAME/profile`` and ``/fields/NAME/probe/K``: a 1D field ``[x]`` as a bar chart of the field
   along x per frame, and its value at the probe points (a quarter, half and three quarters of the
   length) as time series.
-- ``/results/KEY``: scalar results of the scene (``ctx.result``) as series on ``sim_time`` (or, for
-  end-of-run results, a single point at the last time).
+- ``/results/KEY``: scalar results of the scene (``ctx.result``) as series on ``sim_time`` (end-of-run
+  results: a point at the last time) or, for scenes made of separate runs (``msm_bar``,
+  ``msm_viscoelastic``), on the ``run`` sequence timeline.
 - ``/analysis/KIND/phase``: phase map (``twilight``, cyclic, -pi..pi), ``KIND`` is ``mech`` or ``elec``.
 - ``/analysis/KIND/amplitude``: amplitude normalised to [0, 1] per frame (``magma``).
 - ``/analysis/KIND/singularities``: points in the image's pixel coordinates, coloured by class and
@@ -249,15 +250,20 @@ class RerunRecorder(Observer):
             i = min(n - 1, int(round(frac * (n - 1))))
             self.stream.log(f"fields/{name}/probe/{k}", rr.Scalars(float(arr[i])))
 
-    def on_results(self, t: float | None, values: Mapping[str, float]) -> None:
-        """Scalar results as series under ``/results/KEY`` (end-of-run results at the last time)."""
+    def on_results(self, t: float | None, values: Mapping[str, float], step: int | None = None) -> None:
+        """Scalar results as series under ``/results/KEY``: on ``sim_time`` (end-of-run results at the
+        last time), or on the ``run`` sequence timeline for a scene made of separate runs."""
         if self._closed:
             return
         rr = self._rr
-        tt = self._last_t if t is None else float(t)
-        self.stream.set_time("sim_time", duration=tt)
-        if self._times:
-            self.stream.set_time("frame", sequence=self._frame_of(tt))
+        if step is not None:
+            self.stream.reset_time()
+            self.stream.set_time("run", sequence=int(step))
+        else:
+            tt = self._last_t if t is None else float(t)
+            self.stream.set_time("sim_time", duration=tt)
+            if self._times:
+                self.stream.set_time("frame", sequence=self._frame_of(tt))
         for key, v in values.items():
             try:
                 x = float(v)

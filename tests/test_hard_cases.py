@@ -463,3 +463,123 @@ def test_excitation_true_limit_095_stable_105_grows(ti_f64, beats):
     # 1.05: by the end of the first beat the grid-scale mode has taken over (or overflowed)
     res = run(1.05 * limit, period - 0.004, paced, rest_at=(period - 0.005,))
     assert res is None or res[2][-1] > 0.1
+
+
+# ------------------------------------------------------------------------------------------------
+# heavy damping
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("t_end_tau", [0.5, pytest.param(3.0, marks=pytest.mark.slow)])
+def test_heavy_damping_creep_at_the_bound(ti_f64, t_end_tau):
+    """The seed's bar damping, D_e / (C a) = 100 (k 5e5 N/m, c 1414.212 N s/m), without penalty, at
+    dt = the bound itself (the damping-limited regime dt g ~ 1): a step of uniform active tension
+    Ta = 1e-3 (fibers along x, free lattice) makes the Kelvin-Voigt solid creep as
+    eps_xx(t) = -Ta (1 - exp(-t / tau)), eps_yy = eps_zz = -nu eps_xx, nu = 1/4, tau = eta / E = c / k
+    (at p = 0 the dampers are the springs times c/k, so every quasi-static mode creeps with the same
+    tau). Inertia enters at (L C / (pi D_e))^2 ~ 3e-4 and the geometric nonlinearity at O(Ta): 0.5 %
+    tolerance of the final strain."""
+    from emtaichi.lattice import Lattice, LatticeParams
+
+    P = LatticeParams.seed_bar(p_over_E=0.0)
+    assert P.D_e / (P.C * P.a) == pytest.approx(100, rel=1e-5)
+    shape = (6, 4, 4)
+    lat = Lattice(P, shape, Fibers.uniform(0.0), active=True, penalty=False)
+    ti = ti_f64
+    ta_val = 1e-3
+    ta = ti.field(ti.f64, shape=shape)
+    ta.fill(ta_val)
+    lat.set_state(None, None, ta)
+    dt = lat.stability()["dt_max"]
+    lat.check_dt(dt)  # the bound itself is allowed
+    tau = P.c / P.k
+    L = [(n - 1) * P.a for n in shape]
+
+    def strains():
+        u = lat.u.to_numpy()
+        return [float((u.take(-1, axis=d)[..., d].mean() - u.take(0, axis=d)[..., d].mean()) / L[d])
+                for d in range(3)]
+
+    marks = np.linspace(0, t_end_tau, 6)[1:] * tau
+    for tm in marks:
+        n = int(round((tm - lat.t) / dt))
+        lat.step(dt, ta=ta, n=n)
+        ex, ey, ez = strains()
+        want = -ta_val * (1 - math.exp(-lat.t / tau))
+        assert ex == pytest.approx(want, abs=0.005 * ta_val)
+        assert ey == pytest.approx(-0.25 * want, abs=0.005 * ta_val)
+        assert ez == pytest.approx(-0.25 * want, abs=0.005 * ta_val)
+        assert np.isfinite(lat.u.to_numpy()).all()
+
+
+# ------------------------------------------------------------------------------------------------
+# analysis at the noise floor and on pure round-off
+# ------------------------------------------------------------------------------------------------
+_XS = np.linspace(-1.5, 1.5, 48)   # the core at a plaquette centre, not on a node
+_NT = 16
+
+
+def _rotor(amp, nt=_NT, three_d=False):
+    """A rotating wave (one singularity at the origin, counter-clockwise) of amplitude ``amp``."""
+    X, Y = np.meshgrid(_XS, _XS, indexing="ij")
+    th = np.arctan2(Y, X)
+    w = 2 * np.pi * np.arange(nt)[:, None, None] / nt
+    s = amp * np.tanh(np.hypot(X, Y) / 0.3)[None] * np.cos(th[None] + w)  # Hilbert phase th + w
+    if three_d:
+        s = np.repeat(s[..., None], 4, axis=-1)
+    return s
+
+
+def _analyse_strict(sig, elec=None, **kw):
+    """pipeline.analyse with numpy's division-by-zero, invalid and overflow turned into errors, and
+    every warning (underflow of denormals is exact enough and allowed)."""
+    from emtaichi.analysis.pipeline import analyse
+
+    coords = (_XS, _XS) if sig.ndim == 3 else (_XS, _XS, np.arange(sig.shape[-1]) * 0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with np.errstate(divide="raise", invalid="raise", over="raise", under="ignore"):
+            return analyse(sig, coords, np.arange(sig.shape[0]) / sig.shape[0], elec_signal=elec,
+                           **kw)
+
+
+@pytest.mark.parametrize("three_d", [False, True])
+def test_analysis_signal_at_the_noise_floor(three_d):
+    """The 2D scenes' absolute floor (1e-6 of the tension scale, here 1e-7): a rotor at 0.8x the
+    floor plus noise at 0.1x reports no singularity, no tip and raises nothing; the same rotor at
+    50x the floor is found in every frame with charge +1 at the origin (the test can fail)."""
+    floor = 1e-7
+    rng = np.random.default_rng(5)
+    weak = _rotor(0.8 * floor, three_d=three_d)
+    weak = weak + 0.1 * floor * rng.standard_normal(weak.shape)
+    a = _analyse_strict(weak, elec=weak, abs_floor=floor, elec_abs_floor=floor)
+    assert a.mech["singularities"].size == 0 and a.elec["singularities"].size == 0
+    assert a.mech["tips"].size == 0
+    assert a.summary["mech_count_mean"] == 0.0
+    strong = _rotor(50 * floor, three_d=three_d)
+    a = _analyse_strict(strong, abs_floor=floor)
+    sing = a.mech["singularities"]
+    per_frame = _NT * (4 if three_d else 1)
+    assert sing.size == per_frame and np.all(sing["charge"] == 1)
+    assert np.all(np.hypot(sing["x"], sing["y"]) < 0.1)
+
+
+@pytest.mark.parametrize("kind", ["zero", "roundoff", "denormal"])
+def test_analysis_pure_roundoff_reports_nothing(kind):
+    """A strain that is zero up to round-off, as the fixed-edge plane wave of the 2D solver gives
+    (|eps| ~ 1e-16), exactly zero, or denormal (5e-324 .. 1e-310): with the scenes' absolute floor no
+    singularity, tip or masked-but-reported point, and no floating-point error or warning (no division
+    by a zero amplitude); exactly zero is masked even with no absolute floor."""
+    rng = np.random.default_rng(6)
+    shape = (_NT, _XS.size, _XS.size)
+    if kind == "zero":
+        sig = np.zeros(shape)
+    elif kind == "roundoff":
+        x = rng.uniform(-1, 1, shape)
+        sig = ((x + 0.1) - 0.1) - x         # pure rounding residue, ~1e-17
+        assert 0 < np.abs(sig).max() < 1e-15
+    else:
+        sig = rng.integers(-10 ** 6, 10 ** 6, shape) * 5e-324
+    for abs_floor in ((1e-7, 0.0) if kind == "zero" else (1e-7,)):
+        a = _analyse_strict(sig, elec=sig, abs_floor=abs_floor, elec_abs_floor=abs_floor)
+        assert a.mech["singularities"].size == 0 and a.elec["singularities"].size == 0
+        assert a.mech["tips"].size == 0 and a.mech["tips_mean"].size == 0
+        assert a.summary["mech_count_mean"] == 0.0

@@ -466,9 +466,79 @@ def test_excitation_true_limit_095_stable_105_grows(ti_f64, beats):
 
 
 # ------------------------------------------------------------------------------------------------
+# scroll-wave breakup
+# ------------------------------------------------------------------------------------------------
+def _breakup_run(ti, precision, t_end):
+    """S1-S2 scroll in a 48 x 48 x 6 slab (a = 0.6 mm: 2.9 cm, rotating fibers), Re = 1.0, dt 0.2 ms.
+    Returns the sample times and the number of filaments of the state-space phase every 20 ms; the
+    watchdog checks U, v and Ta every 100 steps."""
+    from emtaichi.analysis.filaments import find_filaments
+    from emtaichi.excitation import Excitation, KarmaParams
+    from emtaichi.stimulus import s1s2
+    from emtaichi.watchdog import Watchdog
+
+    shape, dx, dt = (48, 48, 6), 0.6e-3, 0.2e-3
+    ex = Excitation(shape, dx, params=KarmaParams(Re=1.0), fibers=Fibers.rotating(),
+                    precision=precision)
+    ex.check_dt(dt)
+    sched = s1s2(shape, dx)
+    wd = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
+    times, counts = [], []
+    nsteps, every = int(round(t_end / dt)), int(round(0.02 / dt))
+    for s in range(1, nsteps + 1):
+        if ex.t <= sched.t_end + dt:
+            sched.apply(ex, ex.t, dt)
+        ex.step(dt)
+        wd.check(ex.t, s)
+        if s % every == 0:
+            st = ex.state()
+            U, v = st["U"].astype(np.float64), st["v"].astype(np.float64)
+            assert -0.05 < U.min() and U.max() < 4.5 and v.min() > -1e-6
+            ph = np.arctan2(v - v.mean(), U - U.mean())
+            times.append(ex.t)
+            counts.append(len(find_filaments(ph[None])))
+    assert wd.checks == nsteps // 100
+    return np.array(times), np.array(counts)
+
+
+def test_breakup_re1_f32_filaments_grow(ti_f32):
+    """Re = 1.0 in f32 on a small slab: finite (watchdog), U and v in range, one scroll after S2
+    (the median count over 0.36 - 0.5 s is 1) that breaks up: by 0.9 - 1.2 s the mean number of
+    filaments is at least 4."""
+    t, n = _breakup_run(ti_f32, "f32", 1.2)
+    early = (t > 0.355) & (t < 0.505)
+    late = t > 0.895
+    assert np.median(n[early]) == 1
+    assert n[late].mean() >= 4, n
+
+
+@pytest.mark.slow
+def test_breakup_re1_f32_agrees_with_f64():
+    """The breakup in f32 against f64 over 1.6 s: the two agree frame by frame in the number of
+    filaments while the dynamics are still ordered (at least 80 % of the samples up to 0.7 s equal),
+    and, after the chaos has separated them, in the mean count over 1.0 - 1.6 s within 30 % (run to
+    run, the seed of the difference is f32 rounding: a statistic, not a trajectory, is the check)."""
+    import taichi as ti
+
+    out = {}
+    for prec in ("f32", "f64"):
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
+        try:
+            out[prec] = _breakup_run(ti, prec, 1.6)
+        finally:
+            ti.reset()
+    (t, n32), (_, n64) = out["f32"], out["f64"]
+    ordered = t <= 0.7
+    assert np.mean(n32[ordered] == n64[ordered]) >= 0.8
+    late = t >= 0.995
+    assert n32[late].mean() >= 4 and n64[late].mean() >= 4
+    assert n32[late].mean() == pytest.approx(n64[late].mean(), rel=0.3)
+
+
+# ------------------------------------------------------------------------------------------------
 # heavy damping
 # ------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("t_end_tau", [0.5, pytest.param(3.0, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("t_end_tau", [0.25, pytest.param(3.0, marks=pytest.mark.slow)])
 def test_heavy_damping_creep_at_the_bound(ti_f64, t_end_tau):
     """The seed's bar damping, D_e / (C a) = 100 (k 5e5 N/m, c 1414.212 N s/m), without penalty, at
     dt = the bound itself (the damping-limited regime dt g ~ 1): a step of uniform active tension

@@ -445,28 +445,70 @@ class ElectroMechanics:
             return self.ta_prescribed
         return self.ex.Ta
 
-    def start_mechanics(self, relax: bool = True, tol: float = 1e-4, max_steps: int = 200_000) -> dict:
-        """Switch the mechanics on at the current time.
+    def _restrict_now(self) -> None:
+        if self.effects.tension:
+            self._restrict(self.ex.Ta, self._tc[self._tc_cur])
 
-        The lattice is set to rest and, with ``relax``, relaxed to its quasi-static state under the
-        current tension (dynamic relaxation with a drag near the lowest mode's critical value, until
-        the largest nodal force is below ``tol`` times the active force scale ``Ta_max E a_m^2``), so the
-        dynamic run starts without a jolt. Returns the relaxation's ``steps``, ``residual`` (N),
-        ``converged``, ``wall_s``.
+    def quasistatic_solver(self, tol: float = 1e-6):
+        """The lattice's :class:`~emtaichi.quasistatic.QuasiStatic` solver (built on first use)."""
+        from emtaichi.quasistatic import QuasiStatic
+
+        if self.lat is None:
+            raise ConfigError("mechanics is not among the effects of this run")
+        if getattr(self, "_qs", None) is None:
+            self._qs = QuasiStatic.from_lattice(self.lat, tol=tol)
+        return self._qs
+
+    def equilibrium(self, tol: float = 1e-6):
+        """Static equilibrium displacement (m, ``(nx, ny, nz, 3)`` of the mechanics lattice) under the
+        current tension, by Newton-Krylov (:class:`~emtaichi.quasistatic.QuasiStatic`, warm-started
+        from its previous solve). Returns ``(u, info)``; the lattice itself is not changed."""
+        self._restrict_now()
+        qs = self.quasistatic_solver(tol)
+        info = qs.solve(self.ta_cube.to_numpy().astype(np.float64), tol=tol)
+        return qs.u.copy(), info
+
+    def start_mechanics(self, mode: str = "quasistatic", tol: float = 1e-6, previous=None,
+                        max_steps: int = 200_000) -> dict:
+        """Switch the mechanics on at the current time, without a jolt.
+
+        Parameters
+        ----------
+        mode : {"quasistatic", "relax", "rest"}
+            ``quasistatic``: start from the static equilibrium under the current tension (Newton-Krylov,
+            :meth:`equilibrium`); ``relax``: reach it by dynamic relaxation with a drag (the lattice's
+            :meth:`~emtaichi.lattice.Lattice.relax`, slower on large lattices); ``rest``: undeformed.
+        tol : float
+            Largest nodal force left, relative to the active force scale ``Ta_max E a_m^2``.
+        previous : (u, t), optional
+            An equilibrium displacement at an earlier time ``t`` (from :meth:`equilibrium`): the start
+            velocity is then the quasi-static one, ``(u_now - u) / (t_now - t)``, so the lattice does
+            not start at rest while its quasi-static state moves (which would ring at its lowest modes).
+
+        Returns
+        -------
+        dict
+            What the start did: ``mode``, ``converged``, ``residual``, iterations or steps, ``wall_s``.
         """
         import time
 
         if self.lat is None:
             raise ConfigError("mechanics is not among the effects of this run")
-        if self.effects.tension:
-            self._restrict(self.ex.Ta, self._tc[self._tc_cur])
+        if mode not in ("quasistatic", "relax", "rest"):
+            raise ConfigError(f"mode must be one of quasistatic, relax, rest, got {mode!r}")
+        self._restrict_now()
         lat = self.lat
         lat.t = self.t
         lat.gamma = 0.0
-        lat.set_state(None, None, self.ta_cube)
-        info = {"steps": 0, "residual": float(lat.residual()), "converged": True, "wall_s": 0.0}
-        if relax:
-            t0 = time.perf_counter()
+        t0 = time.perf_counter()
+        info: dict = {"mode": mode, "converged": True}
+        u = None
+        if mode == "quasistatic":
+            u, qi = self.equilibrium(tol)
+            info.update(residual=qi.residual, newton_iterations=qi.newton_iterations,
+                        krylov_iterations=list(qi.krylov_iterations), force_scale_N=qi.force_scale)
+        elif mode == "relax":
+            lat.set_state(None, None, self.ta_cube)
             P = lat.params
             ta_max = max(float(np.abs(self.ta_cube.to_numpy()).max()), 1e-6)
             scale = ta_max * P.E * P.a ** 2
@@ -476,14 +518,22 @@ class ElectroMechanics:
             gamma = 2.0 * math.pi * Cv / ((max(lat.shape) - 1) * P.a)
             r = lat.relax(tol * scale, gamma=gamma, ta=self.ta_cube, max_steps=max_steps, chunk=500)
             lat.gamma = 0.0
-            lat.set_state(lat.u.to_numpy(), None, self.ta_cube, t=self.t)
-            info = dict(r, wall_s=time.perf_counter() - t0, force_scale_N=scale)
+            u = lat.u.to_numpy()
+            info.update(r, force_scale_N=scale, residual=r["residual"] / scale)
             if not r["converged"]:
-                log.warning("mechanics start: relaxation reached residual %.3g N (%.3g of the active "
-                            "force scale) after %d steps, not %.3g", r["residual"],
-                            r["residual"] / scale, r["steps"], tol)
-        lat.t = self.t
+                log.warning("mechanics start: relaxation reached %.3g of the active force scale after "
+                            "%d steps, not %.3g", r["residual"] / scale, r["steps"], tol)
+        v = None
+        if previous is not None and u is not None:
+            u_prev, t_prev = previous
+            if not self.t > t_prev:
+                raise ConfigError(f"previous equilibrium must be earlier than t = {self.t:g} s, got {t_prev!r}")
+            v = (u - np.asarray(u_prev)) / (self.t - t_prev)
+            info["start_speed_max_m_per_s"] = float(np.abs(v).max())
+        lat.set_state(u, v, self.ta_cube, t=self.t)
+        info["wall_s"] = time.perf_counter() - t0
         self.mech_on = True
+        log.info("mechanics on at t = %.4g s (%s start, %.2f s)", self.t, mode, info["wall_s"])
         return info
 
     def step(self, n: int = 1, substep_hook=None) -> None:

@@ -38,7 +38,7 @@ def test_fused_step_equals_excitation_then_lattice_substeps(ti_f64, fibers):
     assert em.n_sub > 1 and em.lat.shape == shape
     U0, v0, Ta0 = _initial_state(shape, np.random.default_rng(1))
     em.ex.set_state(U0, v0, Ta0)
-    em.start_mechanics(relax=False)
+    em.start_mechanics("rest")
 
     ex = Excitation(shape, dx, params=em.karma, fibers=fib, precision="f64")
     ex.set_state(U0, v0, Ta0)
@@ -99,9 +99,9 @@ def test_effects_are_validated(text, message):
     assert m.Effects.check_text("excitation,tension,mechanics") is None
 
 
-@pytest.mark.parametrize("angle", [0.0, math.pi / 2])
-def test_free_cube_uniform_tension_through_the_coupled_stepper(ti_f64, angle):
-    """A prescribed uniform Ta, relaxed by start_mechanics: shortening -Ta E / E_v along the fibers and
+@pytest.mark.parametrize("angle, mode", [(0.0, "relax"), (math.pi / 2, "quasistatic")])
+def test_free_cube_uniform_tension_through_the_coupled_stepper(ti_f64, angle, mode):
+    """A prescribed uniform Ta, brought to equilibrium by start_mechanics (dynamic relaxation or Newton): shortening -Ta E / E_v along the fibers and
     widening nu_v Ta E / E_v across (the lattice's exact uniform-stress equilibrium; Ta = 1e-3 makes the
     geometric nonlinearity O(1e-3): tolerance 1 %)."""
     m = _em()
@@ -111,7 +111,7 @@ def test_free_cube_uniform_tension_through_the_coupled_stepper(ti_f64, angle):
     assert em.ex is None
     ta = 1e-3
     em.set_tension(np.full(shape, ta))
-    info = em.start_mechanics(relax=True, tol=1e-9)
+    info = em.start_mechanics(mode, tol=1e-9)
     assert info["converged"]
     em.strain.compute()
     E = em.strain.tensor()
@@ -135,7 +135,7 @@ def test_rotating_fibers_free_cube_has_zero_net_force_and_torque(ti_f64):
     em = m.ElectroMechanics(shape, 3e-4, 1e-4, fibers=Fibers.rotating(), precision="f64")
     U0, v0, Ta0 = _initial_state(shape, np.random.default_rng(3))
     em.ex.set_state(U0, v0, Ta0)
-    em.start_mechanics(relax=False)
+    em.start_mechanics("rest")
     em.step(5)
     F, T = em.net_force_torque()
     f = em.lat.internal_force()
@@ -197,7 +197,7 @@ def test_coarse_mechanics_smooth_tension_matches_fine(ti_f64):
         out = []
         for em in ems:
             em.set_tension(ta)
-            assert em.start_mechanics(relax=True, tol=1e-8)["converged"]
+            assert em.start_mechanics(tol=1e-8)["converged"]
             out.append((em.fiber_strain_nodes(), em.fiber_strain_cubes()))
         fine_n, coarse_c = out[0][0], out[1][1]
         ref = fine_n[1::2, 1::2, 1::2]
@@ -234,7 +234,7 @@ def test_tension_interpolation_removes_the_step_kicks(ti_f64):
         assert em.dt_mech == pytest.approx(6.25e-6)
         em.interpolate_tension = interp
         em.set_tension(ta_at(0.0))
-        em.start_mechanics(relax=False)
+        em.start_mechanics("rest")
         out = {}
         every = int(round(0.2e-3 / dt))
         for s in range(int(round(t_end / dt))):

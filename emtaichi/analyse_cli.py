@@ -59,6 +59,19 @@ def _number(text: str) -> float:
     return v
 
 
+def _lowpass(text: str):
+    if text.strip().lower() == "auto":
+        return "auto"
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 or auto, got {text!r}")
+    return v
+
+
+#: ``--lowpass auto``: the cutoff in units of the dominant (rotation) frequency, the noise study's.
+AUTO_LOWPASS_HARMONICS = 2.5
+
+
 def build_parser() -> argparse.ArgumentParser:
     from emtaichi.analysis.singularities import DEFAULT_FLOOR, DEFAULT_THRESHOLD_R, SEED_THRESHOLD
     from emtaichi.scene import DEFAULT_OUT
@@ -90,9 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("preprocessing (docs/analyse.md; off by default)")
     g.add_argument("--smooth", type=_number, default=0.0, metavar="SIGMA",
                    help="Gaussian smoothing in space, standard deviation in coordinate units")
-    g.add_argument("--lowpass", type=_number, default=0.0, metavar="F",
+    g.add_argument("--lowpass", type=_lowpass, default=0.0, metavar="F",
                    help="low-pass in time, cutoff frequency in 1/time units (about 2-3x the rotation "
-                        "frequency)")
+                        "frequency), or auto: 2.5x the dominant frequency of the movie")
     g.add_argument("--lowpass-mode", choices=("butter", "periodic"), default="butter",
                    help="butter: zero-phase Butterworth; periodic: FFT, for a movie of whole periods")
     g.add_argument("--lowpass-order", type=_positive_int, default=4, help="Butterworth order (default 4)")
@@ -133,6 +146,8 @@ def _prepare(args):
 
     from emtaichi.analysis.movie import (check_finite, check_same_grid, check_window, fill_nonfinite,
                                          load_mask, load_movie, split_spec)
+    import numpy as np
+
     from emtaichi.analysis.preprocess import Preprocess
 
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
@@ -154,7 +169,21 @@ def _prepare(args):
     check_finite(movie, "the movie")
     if elec is not None:
         check_finite(elec, "the electrical movie")
-    pre = Preprocess.from_overrides(dict(spatial_sigma=args.smooth, temporal_cutoff=args.lowpass,
+    cutoff = args.lowpass
+    if cutoff == "auto":
+        from emtaichi.analysis.preprocess import dominant_frequency
+
+        f_dom = dominant_frequency(movie.signal, movie.times, movie.tissue)
+        cutoff = AUTO_LOWPASS_HARMONICS * f_dom
+        nyq = 0.5 / float(np.mean(np.diff(movie.times)))
+        if cutoff >= nyq:
+            log.info("--lowpass auto: %g x the dominant frequency %.4g is above Nyquist %.4g: no "
+                     "low-pass", AUTO_LOWPASS_HARMONICS, f_dom, nyq)
+            cutoff = 0.0
+        else:
+            log.info("--lowpass auto: dominant frequency %.4g, cutoff %.4g 1/%s", f_dom, cutoff,
+                     movie.time_units)
+    pre = Preprocess.from_overrides(dict(spatial_sigma=args.smooth, temporal_cutoff=cutoff,
                                          temporal_mode=args.lowpass_mode,
                                          temporal_order=args.lowpass_order, downsample=args.downsample,
                                          frame_step=args.frame_step))
@@ -176,10 +205,13 @@ def _prepare(args):
 def _report(a, paths) -> str:
     s = a.summary
     wl = a.params.get("wavelength")
-    lines = [f"{a.movie.source}: {s['shape_t_x_y_z']} (t, x, y{', z' if a.movie.ndim == 3 else ''}), "
-             + (f"wavelength {wl:.4g} {a.movie.length_units}" if wl is not None else "")
-             + (" (estimated)" if a.params.get("wavelength_estimated") else "")
-             + f", radius {a.params['radius']:.4g}, pairing distance {a.params['pair_distance']:.4g}"]
+    parts = [f"{a.movie.source}: {s['shape_t_x_y_z']} (t, x, y{', z' if a.movie.ndim == 3 else ''})"]
+    if wl is not None:
+        parts.append(f"wavelength {wl:.4g} {a.movie.length_units}"
+                     + (" (estimated)" if a.params.get("wavelength_estimated") else ""))
+    parts.append(f"radius {a.params['radius']:.4g}, pairing distance {a.params['pair_distance']:.4g} "
+                 f"{a.movie.length_units}")
+    lines = [", ".join(parts)]
     lines.append(f"  mechanical singularities per frame: mean {s['mech_count_mean']:.2f}, histogram "
                  f"{s['mech_count_hist']}")
     if "elec_count_mean" in s:

@@ -314,3 +314,30 @@ def test_npz_with_its_own_axes_and_spacing(tmp_path):
         np.testing.assert_allclose(f["grid/x"][()], XS, atol=1e-12)
     assert m.size == T and np.all(m["charge"] == 1)
     assert np.all(np.hypot(m["x"] - 0.3, m["y"] + 0.2) < 0.5 * H)
+
+
+def test_preprocessing_recovers_the_core_of_a_noisy_movie(scene_run, tmp_path):
+    """White noise at 0 dB (docs/analyse.md: raw precision ~0.04) on the scene's strain; smoothing and the
+    automatic periodic low-pass bring back the noise-free result: one singularity per frame, paired, at
+    the scene's own core."""
+    from emtaichi.analysis.preprocess import white_noise
+
+    _, ref, strain, Ta, x, t = scene_run
+    np.save(tmp_path / "noisy.npy", white_noise(strain, 0.0, np.random.default_rng(5)))
+    np.save(tmp_path / "Ta.npy", Ta)
+    common = [str(tmp_path / "noisy.npy"), "--dx", repr(float(x[1] - x[0])),
+              f"--origin={float(x[0])!r},{float(x[0])!r}", "--dt", repr(float(t[1] - t[0])),
+              "--electrical", str(tmp_path / "Ta.npy")] + SCENE_OPTS
+    assert main(common + ["--out", str(tmp_path / "raw")]) == 0
+    raw = json.loads((tmp_path / "raw" / "noisy_analysis.json").read_text())
+    assert raw["mech_count_mean"] > 50 and raw["classifier_r"]["precision"] < 0.2
+    assert main(common + ["--out", str(tmp_path / "pre"), "--smooth", "0.0625", "--lowpass", "auto",
+                          "--lowpass-mode", "periodic"]) == 0
+    pre = json.loads((tmp_path / "pre" / "noisy_analysis.json").read_text())
+    assert pre["mech_count_hist"] == {"1": 16}
+    assert pre["classifier_r"]["precision"] == 1.0 and pre["classifier_r"]["recall"] == 1.0
+    assert pre["preprocess"]["temporal_cutoff"] == pytest.approx(2.5)   # 2.5 x one rotation per T
+    with h5py.File(ref) as a, h5py.File(tmp_path / "pre" / "noisy_analysis.h5") as b:
+        m0, m1 = a["analysis/mech/singularities"][()], b["analysis/mech/singularities"][()]
+    assert np.all(m1["charge"] == m0["charge"])
+    assert np.all(np.hypot(m1["x"] - m0["x"], m1["y"] - m0["y"]) < 2 * (x[1] - x[0]))

@@ -177,3 +177,13 @@ def test_noise_robustness_quick(tmp_path):
     with h5py.File(res.h5) as f:
         assert f["analysis/noise/rows"].shape[0] == sum(r["seeds"] for r in rows)
     assert res.png.exists()
+
+
+def test_dominant_frequency():
+    from emtaichi.analysis.preprocess import dominant_frequency
+
+    t = np.arange(200) * 0.01                     # 2 s: 0.5 Hz resolution
+    s = (np.cos(2 * np.pi * 3.0 * t) + 0.6 * np.cos(2 * np.pi * 7.5 * t))[:, None, None] * np.ones((1, 3, 2))
+    assert dominant_frequency(s + 4.0, t) == pytest.approx(3.0, abs=1e-12)
+    with pytest.raises(ConfigError, match="no temporal variation"):
+        dominant_frequency(np.ones((10, 2, 2)), np.arange(10.0))

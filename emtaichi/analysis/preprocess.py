@@ -54,7 +54,8 @@ from emtaichi.config import Config, ConfigError, param
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Preprocess", "spatial_filter", "temporal_filter", "downsample", "decimate_frames",
+__all__ = ["Preprocess", "spatial_filter", "temporal_filter", "dominant_frequency", "downsample",
+           "decimate_frames",
            "white_noise", "signal_power", "degrade_resolution", "FWHM_PER_SIGMA"]
 
 #: Full width at half maximum of a Gaussian in units of its standard deviation, 2 sqrt(2 ln 2).
@@ -147,6 +148,23 @@ def temporal_filter(signal, times, cutoff: float, mode: str = "butter", order: i
     padlen = min(3 * (2 * sos.shape[0] + 1), n - 1)
     out = sosfiltfilt(sos, s.astype(np.float64), axis=0, padtype="odd", padlen=padlen)
     return out.astype(s.dtype, copy=False)
+
+
+def dominant_frequency(signal, times, tissue=None) -> float:
+    """The frequency (1 / time units) of the largest peak of the power spectrum in time, summed over
+    the (tissue) points, the mean removed: the rotation frequency of a movie with one rotor (the
+    resolution is one over the movie's duration)."""
+    s = np.asarray(signal, dtype=np.float64)
+    if tissue is not None:
+        s = s[:, np.asarray(tissue, bool)]
+    s = s.reshape(s.shape[0], -1)
+    s = s - s.mean(axis=0, keepdims=True)
+    dt = float(np.mean(np.diff(np.asarray(times, dtype=np.float64))))
+    power = (np.abs(np.fft.rfft(s, axis=0)) ** 2).sum(axis=1)
+    freqs = np.fft.rfftfreq(s.shape[0], d=dt)
+    if power.size < 2 or not np.any(power[1:] > 0):
+        raise ConfigError("the movie has no temporal variation: no dominant frequency")
+    return float(freqs[1 + int(np.argmax(power[1:]))])
 
 
 def downsample(signal, coords, factor: int, tissue=None):

@@ -340,10 +340,12 @@ def run(ctx) -> None:
         "thresholds": thr,
         "conditions": agg,
     })
+    ctx.save_figure(_figure(agg, p, scenes, resolutions, fprs, fpr_snrs))
+    # the tables last: NAME.md is written beside the output set (the runner publishes .h5, .rrd, .json,
+    # .png as a set; the same tables are in NAME.json)
     ctx.out_dir.mkdir(parents=True, exist_ok=True)
     md = markdown(agg, thr, p, scenes, resolutions, fprs, fpr_snrs)
     (ctx.out_dir / f"{ctx.scene.name}.md").write_text(md)
-    ctx.save_figure(_figure(agg, p, scenes, resolutions, fprs, fpr_snrs))
 
 
 def _show(ctx, a, c, t, kind):

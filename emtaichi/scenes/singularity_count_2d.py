@@ -165,6 +165,10 @@ def run(ctx) -> None:
     ctx.save_figure(_figure(Ls, C, p))
 
 
+#: ``(L / lambda_s, count)`` stated in the seed's text for its count figure.
+SEED_COUNTS = ((1.0, 1), (2.0, 1), (3.0, 5), (15.0, 17))
+
+
 def _figure(Ls, C, p):
     import matplotlib.pyplot as plt
 
@@ -176,10 +180,18 @@ def _figure(Ls, C, p):
         ax.scatter(np.full(vals.size, L), vals, s=70, c=np.clip(share, 0.08, 1.0), cmap="Blues",
                    vmin=0.0, vmax=1.0, edgecolors="k", linewidths=0.6, zorder=2)
     ax.plot(Ls, C.mean(axis=1), "s", color="red", ms=6, label="mean per period", zorder=3)
+    # the counts the paper's text states: 1 at L = 1, 2; 5 at L = 3; mostly 17 (15 to 19) at L = 15
+    seed = [(L, n) for L, n in SEED_COUNTS if min(Ls) - 0.5 <= L <= max(Ls) + 0.5]
+    if seed:
+        ax.plot([L for L, _ in seed], [n for _, n in seed], "D", mfc="none", mec="green", mew=1.8,
+                ms=11, label="seed (text): most frequent count", zorder=4)
+    if any(L == 15 for L in Ls):
+        ax.vlines(15, 15, 19, color="green", lw=1.2, label="seed at L = 15: 15 to 19", zorder=1)
     ax.set_xlabel("L / lambda_s")
     ax.set_ylabel("mechanical phase singularities per frame")
-    ax.set_title(f"anisotropic spiral (fibers {p.fibers}, {p.bc}): {p.cells_per_lambda} cells per "
-                 f"lambda_s, {F} frames\ncircle darkness: share of frames with that count")
+    ax.set_title(f"singularity_count_2d: spiral, fibers {p.fibers}, {p.bc} edges, nu = {p.nu:g}, "
+                 f"{p.cells_per_lambda} cells per lambda_s, {F} frames\ncircle darkness: share of frames "
+                 "with that count", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left")
     return fig

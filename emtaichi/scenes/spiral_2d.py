@@ -160,19 +160,32 @@ def run(ctx):
     import matplotlib.pyplot as plt
 
     st = ex.state()
-    fig, axs = plt.subplots(1, 4, figsize=(16, 4))
+    fig, axs = plt.subplots(1, 4, figsize=(17, 4.4), constrained_layout=True)
     ext = [-dx / 2 * 100, (n - 0.5) * dx * 100] * 2
-    for ax, key, vmax in zip(axs[:3], ("U", "v", "Ta"), (4.0, 1.1, 0.1)):
+    for ax, key, vmax, lab in zip(axs[:3], ("U", "v", "Ta"), (4.0, 1.1, 0.1),
+                                  ("U (1)", "v (1)", "Ta / E (1)")):
         im = ax.imshow(st[key].T, origin="lower", extent=ext, vmin=0, vmax=vmax, cmap="viridis")
         ax.set_title(f"{key} at t = {ex.t:.2f} s")
+        fig.colorbar(im, ax=ax, shrink=0.8, label=lab)
+    k_last = max(nf - 1 - edge, 0)
+    last = sing[sing["frame"] == k_last]
+    im = axs[3].imshow(phase[k_last].T, origin="lower", extent=ext, cmap="twilight", vmin=-np.pi,
+                       vmax=np.pi)
+    fig.colorbar(im, ax=axs[3], shrink=0.8, label="phase (rad)")
+    for q, col, lab in ((1, "white", "+1"), (-1, "black", "-1")):
+        k = last["charge"] == q
+        if k.any():
+            axs[3].scatter(last["x"][k] * 100, last["y"][k] * 100, c=col, s=36, edgecolors="red",
+                           label=f"singularity {lab}")
+    if last.size:
+        axs[3].legend(fontsize=7, loc="upper right")
+    axs[3].set_title(f"Hilbert phase of U at t = {t_win[k_last]:.2f} s")
+    for ax in axs:
         ax.set_xlabel("x (cm)")
-        fig.colorbar(im, ax=ax, shrink=0.8)
-    axs[0].set_ylabel("y (cm)")
-    last = sing[sing["frame"] == max(nf - 1 - edge, 0)]
-    axs[3].imshow(phase[max(nf - 1 - edge, 0)].T, origin="lower", extent=ext, cmap="twilight")
-    axs[3].scatter(last["x"] * 100, last["y"] * 100, c=["w" if c > 0 else "k" for c in last["charge"]],
-                   s=30, edgecolors="r")
-    axs[3].set_title(f"phase of U, T = {period * 1e3:.0f} ms")
+        ax.set_ylabel("y (cm)")
+    fig.suptitle(f"spiral_2d: S1-S2 spiral, {n} x {n} nodes at {dx * 1e3:g} mm, Re {p.Re:g}, fibers "
+                 f"{p.fibers}; period {period * 1e3:.0f} ms, wavelength along / across fibers "
+                 f"{lam['along'] * 100:.2f} / {lam['across'] * 100:.2f} cm")
     ctx.save_figure(fig)
 
 

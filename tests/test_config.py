@@ -1,5 +1,6 @@
 """Parameter validation: every refusal names the parameter, the value and what is allowed."""
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -68,14 +69,19 @@ def test_python_values_and_cross_field_check():
     p = P.from_overrides({"cells": "64", "flag": "yes", "sizes": "1, 2.5"})
     assert (p.cells, p.flag, p.sizes) == (64, True, (1.0, 2.5))
     assert p.replace(cells=16).cells == 16
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="cells must be an integer >= 8, got 2"):
         p.replace(cells=2)
 
 
 def test_frozen():
+    """A validated parameter set cannot be changed behind the validation: assignment raises the
+    dataclass error and leaves the value as it was; replace() is the validated way."""
     p = P()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError, match="cannot assign to field 'cells'"):
         p.cells = 10
+    assert p.cells == 320
+    with pytest.raises(ConfigError, match="cells must be an integer >= 8, got 2"):
+        p.replace(cells=2)
 
 
 def test_describe_rows_have_default_unit_rule():

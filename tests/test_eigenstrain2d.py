@@ -138,19 +138,36 @@ def test_amg_agrees_with_direct(bc):
     assert amg.last.iterations > 0 and amg.last.residual <= 1e-12
 
 
-def test_warm_start_reuses_hierarchy_and_saves_iterations():
+def test_warm_start_reuses_hierarchy_and_saves_iterations(monkeypatch):
+    """The AMG hierarchy is built once per solver (pyamg's setup runs once for three frames, the
+    preconditioner object is the same), and starting from the previous frame's solution takes fewer
+    CG iterations than a cold start of the same frame, to the same residual."""
+    import pyamg
+
+    built = []
+    real = pyamg.smoothed_aggregation_solver
+
+    def counting(*args, **kw):
+        built.append(1)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(pyamg, "smoothed_aggregation_solver", counting)
     n = 48
     X, Y = centres(n, 3.0)
     fib = Fibers.uniform(0.0)
     s = PlaneStressSolver(n, 3.0, NU, fib, "free", "amg")
+    ml = s._ml
     its = []
     for f in range(3):
         s.solve(patterns.Ta(X, Y, f / 64, "spiral", fib))
         its.append(s.last.iterations)
         assert s.last.residual <= 1e-8
+    assert len(built) == 1 and s._ml is ml
     cold = PlaneStressSolver(n, 3.0, NU, fib, "free", "amg", warm_start=False)
     cold.solve(patterns.Ta(X, Y, 2 / 64, "spiral", fib))
-    assert its[-1] <= cold.last.iterations
+    assert len(built) == 2
+    assert cold.last.residual <= 1e-8
+    assert its[-1] < cold.last.iterations, (its, cold.last.iterations)
 
 
 def test_unreached_tolerance_raises_with_the_residual():

@@ -30,13 +30,16 @@ def test_pure_diffusion_conserves_integral(ti_f64, shape, fibers):
     so only round-off changes it: 300 steps of ~1e-16 relative error each stay below 1e-12."""
     ex = Excitation(shape, DX, fibers=fibers, precision="f64", kinetics=False, tension=False)
     rng = np.random.default_rng(0)
-    ex.set_state(U=rng.random(shape))
+    U0 = rng.random(shape)
+    ex.set_state(U=U0)
     m0 = ex.total()
     ex.step(0.95 * ex.dt_max, 300)
     U = ex.U.to_numpy()
     assert abs(ex.total() - m0) <= 1e-12 * abs(m0)
-    # and it did diffuse (the check is not vacuous): the variance fell by orders of magnitude
-    assert U.std() < 0.2 * rng.random(shape).std()
+    # and it did diffuse (the check is not vacuous): the spread about the conserved mean fell by
+    # more than 5x from the initial one, and the mean itself is the initial mean
+    assert U.std() < 0.2 * U0.std()
+    assert U.mean() == pytest.approx(U0.mean(), rel=1e-12)
 
 
 def test_pure_diffusion_conserves_integral_f32(ti_f32):
@@ -193,8 +196,9 @@ def test_dt_above_bound_refused_with_bound_in_message(ti_f32):
 
 
 def test_bound_is_meaningful_for_pure_diffusion(ti_f64):
-    """Just below the bound, pure diffusion stays bounded (max principle of a stable scheme); the bound
-    is within 25 % of the true limit 2/rho(A): 1.3x the bound blows the checkerboard mode up."""
+    """Just below the bound, pure diffusion stays bounded (max principle of a stable scheme). The bound
+    is safe and the true limit is 2/rho(A) (rho from the numpy reference operator): at 0.995 of it
+    2000 steps stay bounded, at 1.005 of it the fastest mode grows from 1e-6 past 1e-2."""
     shape = (16, 16)
     fib = Fibers.uniform(math.radians(30))
     ex = Excitation(shape, DX, fibers=fib, precision="f64", kinetics=False, tension=False)
@@ -204,7 +208,13 @@ def test_bound_is_meaningful_for_pure_diffusion(ti_f64):
     assert np.all(np.isfinite(ex.U.to_numpy()))
     assert np.abs(ex.U.to_numpy()).max() <= np.abs(U0).max() * (1 + 1e-9)
     rho = -np.linalg.eigvalsh(_matrix(diffusion_coefficients(P, fib, 1), shape)).min()
-    assert 2 / rho < 1.25 * ex.dt_max and 2 / rho >= ex.dt_max
+    assert 2 / rho >= ex.dt_max
+    ex.check_dt = lambda dt: None  # step past the bound on purpose
+    rng = np.random.default_rng(4)
+    for factor, grows in ((0.995, False), (1.005, True)):
+        ex.set_state(U=1e-6 * rng.standard_normal(shape))
+        ex.step(factor * 2 / rho, 2000)   # |1 - dt rho|^2000 = 1.01^2000 = 4e8 past the limit
+        assert (np.abs(ex.U.to_numpy()).max() > 1e-2) == grows, factor
 
 
 def test_dt_just_below_bound_runs_spiral_finite(ti_f32):
@@ -318,10 +328,20 @@ def test_speed_ratio_along_across(ti_f64):
     along = _cv(dx, dt, Fibers.uniform(0.0), 0.008).cv
     across = _cv(dx, dt, Fibers.uniform(math.pi / 2), 0.004).cv
     assert abs(along / across / math.sqrt(5) - 1) < 0.03
-    a3 = _cv(0.3e-3, 2e-4, Fibers.uniform(0.0), 0.012).cv
-    c3 = _cv(0.3e-3, 2e-4, Fibers.uniform(math.pi / 2), 0.006).cv
-    err = a3 / c3 / math.sqrt(5) - 1
-    assert 0.10 < err < 0.20, err
+    # at coarser dx the ratio error is the discretisation's, O(dx^2) with dt ~ dx^2: from 0.2 to
+    # 0.1 mm it falls by ~4 (observed order 1.5 - 2.5; a band around one measured value would not
+    # say whether the 0.3 mm figure of the docs is a discretisation error)
+    ratios = {}
+    for h in (0.2e-3, 0.1e-3):
+        if h == dx:
+            ratios[h] = along / across
+            continue
+        k = 0.1e-3 / 9 * (h / dx) ** 2
+        ratios[h] = (_cv(h, k, Fibers.uniform(0.0), 0.008).cv
+                     / _cv(h, k, Fibers.uniform(math.pi / 2), 0.004).cv)
+    e2, e1 = (ratios[h] / math.sqrt(5) - 1 for h in (0.2e-3, 0.1e-3))
+    order = math.log2(e2 / e1)
+    assert 1.5 < order < 2.5, (e2, e1, order)
 
 
 def test_f32_matches_f64_activation_times():
@@ -473,5 +493,14 @@ def test_external_fused_kernel_reproduces_step(ti_f64):
     a.step(1e-4, 3)
     for k in ("U", "v", "Ta"):
         assert np.allclose(a.state()[k], b.state()[k], rtol=1e-13, atol=1e-14)
+    # Ta passed to another kernel as a template is the current buffer the step wrote: after the 3
+    # steps it holds the forward-Euler tension of the independent numpy implementation (exact h(U);
+    # the kernels' h table differs by ~1e-7 in h, ~1e-14 in this sum)
     read_ta(b.Ta)
-    assert abs(ta_sum[None] - b.Ta.to_numpy().sum()) < 1e-12
+    ref = NumpyKarma(shape, DX, fibers=Fibers.rotating(), dtype=np.float64)
+    ref.U, ref.v, ref.Ta = (x.astype(np.float64) for x in st)
+    for _ in range(3):
+        ref.step(1e-4)
+    assert ta_sum[None] == pytest.approx(ref.Ta.sum(), rel=1e-10)
+    T_ref, T_ = ref.Ta, st[2]
+    assert not np.allclose(T_ref, T_)  # the tension did change in 3 steps

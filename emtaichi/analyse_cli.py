@@ -150,6 +150,9 @@ def _prepare(args):
 
     from emtaichi.analysis.preprocess import Preprocess
 
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out must be a folder, got {args.out!r} (a file)")
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
                 length_units=args.length_units, time_units=args.time_units)
     movie = load_movie(args.file, args.dataset, **opts)
@@ -268,6 +271,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      rerun=not args.no_rerun, config=config)
     except ConfigError as exc:
         sys.stderr.write(f"{PROG}: {exc}\n")
+        return 2
+    except OSError as exc:   # the output folder or a file in it cannot be written
+        sys.stderr.write(f"{PROG}: cannot write the outputs in {getattr(args, 'out', '?')!r}: {exc}\n")
         return 2
     except MemoryError:
         sys.stderr.write(f"{PROG}: the movie does not fit in memory; crop it, --downsample it or "

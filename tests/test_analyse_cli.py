@@ -293,6 +293,8 @@ def test_refusals(tmp_path, capsys):
     # a bad option value is one line too
     _refused(capsys, [str(tmp_path / "good.npy"), "--dt", "abc"] + o, "--dt", out=out)
     _refused(capsys, [str(tmp_path / "good.npy"), "--dx", "-0.1"] + o, "--dx must be > 0", out=out)
+    (tmp_path / "afile").write_text("")
+    _refused(capsys, [str(tmp_path / "good.npy"), "--out", str(tmp_path / "afile")], "--out must be a folder")
 
 
 def test_emtaichi_cli_delegates(tmp_path, capsys):

@@ -26,7 +26,8 @@ electrical movie on another grid.
 Tissue mask
 -----------
 A tissue mask (``True``/non-zero where there is tissue, shaped like the movie's spatial axes in the
-file's order) marks the points where the movie means something, e.g. the sector of an ultrasound scan.
+movie file's axis order; an array already in x, y(, z) order is accepted when its shape tells the two
+apart) marks the points where the movie means something, e.g. the sector of an ultrasound scan.
 Points outside the tissue, and within ``margin`` samples of one (Chebyshev distance, default 1), are
 *not analysed*: their signal is replaced by a constant, so their Hilbert amplitude is exactly zero and
 every plaquette (2D, per z-slice) and cube face (3D filaments) with a corner there is below the noise

@@ -252,6 +252,14 @@ def test_1d_scene_recording_shows_data(tmp_path):
     for name in ("U", "v", "Ta"):
         assert info[f"/fields/{name}/profile"]["frames"] == list(range(n))
         assert len(info[f"/fields/{name}/probe/1"]["sim_time"]) == n
+    # the figure redrawn from the record: the probe's series peak where the run measured them
+    from emtaichi.record.hdf5 import open_record
+
+    summary = json.loads(res.json.read_text())
+    with open_record(res.h5) as rec:
+        fig = find_scene("pulse_1d").plot(rec, summary)
+    ta_line = fig.axes[1].get_lines()[0]
+    assert max(ta_line.get_ydata()) == pytest.approx(summary["ta_peak"], rel=0.02)
 
 
 def test_every_dataset_of_a_scene_record_has_units(tmp_path):

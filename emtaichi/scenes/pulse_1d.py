@@ -83,24 +83,42 @@ def run(ctx):
     log.info("pulse_1d: CV %.4f m/s, APD %.1f ms, Ta peak %.4f at %.1f ms after activation",
              res.cv, res.apd * 1e3, res.ta_peak, res.ta_delay * 1e3)
 
+    ctx.save_figure(_figure(res.times, res.U, res.v, res.Ta, float(x[probe]), ctx.summary, kp.U_v, p))
+
+
+def _figure(times, U, v, Ta, x_probe, summary, U_v, p):
+    """U and v (left axis) and Ta (right axis) against time at the probe, with the measured figures."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    tm = res.times * 1e3
-    ax.plot(tm, res.U, label="U", color="tab:blue")
-    ax.plot(tm, res.v, label="v", color="tab:green")
-    ax.axhline(kp.U_v, color="0.7", lw=0.8, ls=":")
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
+    tm = np.asarray(times) * 1e3
+    ax.plot(tm, U, label="U", color="tab:blue")
+    ax.plot(tm, v, label="v", color="tab:green")
+    ax.axhline(U_v, color="0.7", lw=0.8, ls=":")
     ax.set_xlabel("time (ms)")
-    ax.set_ylabel("U, v (n.u.)")
+    ax.set_ylabel("U, v (1)")
     ax2 = ax.twinx()
-    ax2.plot(tm, res.Ta, label="Ta", color="tab:red")
-    ax2.set_ylabel("Ta (n.u.)", color="tab:red")
+    ax2.plot(tm, Ta, label="Ta", color="tab:red")
+    ax2.set_ylabel("Ta / E (1)", color="tab:red")
     lines = ax.get_lines()[:2] + ax2.get_lines()
     ax.legend(lines, [l.get_label() for l in lines], loc="upper right")
-    ax.set_title(f"pulse at x = {x[probe] * 100:.2f} cm: CV {res.cv * 100:.1f} cm/s, "
-                 f"APD {res.apd * 1e3:.0f} ms, Ta peak {res.ta_peak:.3f} (+{res.ta_delay * 1e3:.0f} ms)",
-                 fontsize=9)
-    ctx.save_figure(fig)
+    cv, apd = summary["conduction_velocity_m_per_s"], summary["apd_s"]
+    ax.set_title(f"pulse_1d: {p.cells} nodes, dx {p.dx * 1e3:g} mm, dt {p.dt * 1e3:g} ms, Re {p.Re:g}; at "
+                 f"x = {x_probe * 100:.2f} cm: CV {cv * 100:.1f} cm/s, APD {apd * 1e3:.0f} ms, Ta peak "
+                 f"{summary['ta_peak']:.3f} (+{summary['ta_delay_s'] * 1e3:.0f} ms)", fontsize=8)
+    return fig
+
+
+def plot(rec, summary):
+    """The figure from a finished record: the probe's time series of U, v and Ta (``emtaichi plot``)."""
+    from emtaichi.excitation import KarmaParams
+
+    p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
+    x = np.asarray(rec.grid["x"])
+    i = int(np.argmin(np.abs(x - summary["probe_x_m"])))
+    f = rec.fields
+    return _figure(rec.time, f["U"][:, i], f["v"][:, i], f["Ta"][:, i], float(x[i]), summary,
+                   KarmaParams().U_v, p)
 
 
 def needs(p) -> Needs:
@@ -112,7 +130,7 @@ def needs(p) -> Needs:
                  what=f"cells={p.cells}, t_end={p.t_end:g} s, output_dt={p.output_dt:g} s")
 
 
-scene = Scene("pulse_1d", Params, run, quick={"cells": 60, "t_end": 0.3}, needs=needs,
+scene = Scene("pulse_1d", Params, run, quick={"cells": 60, "t_end": 0.3}, needs=needs, plot=plot,
               doc="the seed's pulse figure: U, v and the delayed active tension Ta at a point of a 1D cable")
 
 if __name__ == "__main__":

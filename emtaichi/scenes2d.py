@@ -1,6 +1,6 @@
 """Shared logic of the 2D quasi-static eigenstrain scenes (seed section "Two-dimensional FEM computations").
 
-Every 2D scene script (``scenes/iso_spiral_2d.py`` ...) subclasses :class:`Params2D` to change defaults
+Every 2D scene (``emtaichi/scenes/iso_spiral_2d.py`` ...) subclasses :class:`Params2D` to change defaults
 and hands :func:`run` to its :class:`~emtaichi.scene.Scene`. A run
 
 1. evaluates the analytic active tension ``Ta`` (:mod:`emtaichi.patterns`) at the cell centres for

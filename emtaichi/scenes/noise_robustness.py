@@ -4,7 +4,8 @@ The seed proposes to locate electrical rotor cores from a mechanical measurement
 classifying mechanical phase singularities as paired or unpaired. Its 2D results are noise-free; this
 scene measures what a measurement does to them. On the 2D analytic-pattern scenes (``iso_spiral_2d``,
 ``aniso_spiral_2d``, ``aniso_target_2d``: :mod:`emtaichi.scenes2d`, the seed's "Two-dimensional FEM
-computations") the strain movie of one rotation is degraded by
+computations"; ``iso_target`` and ``plane_wave`` with free edges can be added to ``scenes``: patterns
+without a rotor, for the false-positive rate) the strain movie of one rotation is degraded by
 
 - **resolution**: a Gaussian point-spread function of FWHM ``r`` then voxels of side ``r``
   (:func:`emtaichi.analysis.preprocess.degrade_resolution`), for ``r`` in ``resolutions_mm``;
@@ -64,7 +65,8 @@ log = logging.getLogger(__name__)
 
 #: The 2D scenes measured: name -> (pattern, fibers).
 SCENES = {"iso_spiral": ("spiral", "iso"), "aniso_spiral": ("spiral", "x"),
-          "aniso_target": ("target", "x")}
+          "aniso_target": ("target", "x"), "iso_target": ("target", "iso"),
+          "plane_wave": ("plane", "x")}
 #: A core counts as found at a condition when found (and classified) in this share of its frames.
 FOUND = 0.9
 
@@ -451,12 +453,13 @@ def _figure(agg, p, scenes, resolutions, fprs, fpr_snrs):
     """Curves: per spiral scene, against SNR (one line per resolution, dashed raw, solid preprocessed)
     the precision of both classifiers, the circle score's false positives and the spurious
     singularities per frame, and against the frame rate the circle score's precision and the spurious
-    count; for the target (no rotor) the false positives of both classifiers and the count."""
+    count; for each pattern without a rotor (targets, plane wave) the false positives of both
+    classifiers and the count."""
     import matplotlib.pyplot as plt
 
     spirals = [s for s in scenes if SCENES[s][0] == "spiral"]
-    target = "aniso_target" in scenes
-    ncol = max(1, len(spirals)) + (1 if target else 0)
+    others = [s for s in scenes if SCENES[s][0] != "spiral"]
+    ncol = max(1, len(spirals) + len(others))
     fig, axes = plt.subplots(6, ncol, figsize=(5.2 * ncol, 23), squeeze=False, constrained_layout=True)
     snr_pos = lambda v: 50.0 if v is None else v  # noqa: E731  noise-free plotted at 50 dB
     floor = 1e-2
@@ -506,13 +509,10 @@ def _figure(agg, p, scenes, resolutions, fprs, fpr_snrs):
             ax.set_title(f"{sc}, {p.fpr_resolution_mm:g} mm: {lab} vs frame rate"
                          + (f" ({floor:g}: none)" if log else ""), fontsize=10)
             ax.legend(fontsize=7)
-    if target:
-        j = ncol - 1
-        sweep(axes[0, j], "aniso_target", "r_fp_per_frame", log=True,
-              title="circle-score false positives / frame")
-        sweep(axes[1, j], "aniso_target", "seed_fp_per_frame", log=True,
-              title="4-corner false positives / frame")
-        sweep(axes[2, j], "aniso_target", "mech_per_frame", log=True, title="singularities / frame")
+    for j, sc in enumerate(others, start=len(spirals)):
+        sweep(axes[0, j], sc, "r_fp_per_frame", log=True, title="circle-score false positives / frame")
+        sweep(axes[1, j], sc, "seed_fp_per_frame", log=True, title="4-corner false positives / frame")
+        sweep(axes[2, j], sc, "mech_per_frame", log=True, title="singularities / frame")
         axes[0, j].legend(fontsize=7)
         for row in (3, 4, 5):
             axes[row, j].axis("off")

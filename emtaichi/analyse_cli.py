@@ -29,7 +29,8 @@ the seed's 4-corner score and the circle score and their classification, contour
 in 3D), 3D filaments. With --electrical (voltage, activation or tension on the same grid) the
 mechanical singularities are paired with the electrical ones and both classifiers get a precision and
 recall. Writes DIR/NAME_analysis.h5 (the layout of a scene's /analysis), NAME_analysis.json,
-NAME_analysis.png and NAME_analysis.rrd. Docs: docs/analyse.md."""
+NAME_analysis.png and NAME_analysis.rrd. Negative numbers take the = form: --origin=-12e-3,-12e-3.
+Docs: docs/analyse.md."""
 
 
 class _Parser(argparse.ArgumentParser):

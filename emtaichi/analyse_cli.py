@@ -203,7 +203,24 @@ def _prepare(args):
             raise ConfigError(f"--frame-step {args.frame_step} leaves {movie.signal.shape[0]} frames; the "
                               f"analysis needs at least {MIN_FRAMES}")
     check_window(movie.signal.shape[0], args.window, args.hop)
+    _check_memory(movie, args.no_tips)
     return movie, elec, pre
+
+
+#: Peak bytes per movie sample of the analysis (measured, docs/analyse.md: 101 with an electrical movie
+#: and tips, 37 without tips), with a margin.
+BYTES_PER_SAMPLE = {True: 120.0, False: 50.0}
+
+
+def _check_memory(movie, no_tips: bool) -> None:
+    from emtaichi.scene import available_memory
+
+    need = movie.signal.size * BYTES_PER_SAMPLE[not no_tips]
+    have = available_memory()
+    if need > have:
+        raise ConfigError(f"the analysis of {movie.source} ({movie.signal.shape}) needs about "
+                          f"{need / 1e9:.3g} GB, {have / 1e9:.3g} GB are available; crop it, --downsample "
+                          f"it, --frame-step it or add --no-tips")
 
 
 def _report(a, paths) -> str:
@@ -278,7 +295,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except MemoryError:
         sys.stderr.write(f"{PROG}: the movie does not fit in memory; crop it, --downsample it or "
-                         f"analyse it in --window pieces\n")
+                         f"--frame-step it\n")
         return 2
     print(_report(a, paths))
     return 0

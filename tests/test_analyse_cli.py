@@ -343,3 +343,12 @@ def test_preprocessing_recovers_the_core_of_a_noisy_movie(scene_run, tmp_path):
         m0, m1 = a["analysis/mech/singularities"][()], b["analysis/mech/singularities"][()]
     assert np.all(m1["charge"] == m0["charge"])
     assert np.all(np.hypot(m1["x"] - m0["x"], m1["y"] - m0["y"]) < 2 * (x[1] - x[0]))
+
+
+def test_refuses_a_movie_larger_than_the_memory(tmp_path, capsys, monkeypatch):
+    import emtaichi.scene
+
+    np.save(tmp_path / "good.npy", _movie(_vortex(0.1, 0.2)))
+    monkeypatch.setattr(emtaichi.scene, "available_memory", lambda: 1e6)   # 1 MB left
+    _refused(capsys, [str(tmp_path / "good.npy"), "--out", str(tmp_path / "o")],
+             "needs about", "GB are available", "--downsample", out=tmp_path / "o")

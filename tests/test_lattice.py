@@ -181,10 +181,18 @@ def test_large_compression_stays_stable(ti_f64):
     assert _corner_jacobians(x).min() > 0
     from emtaichi.characterize import bar_tension
 
-    r = bar_tension(lat.__class__(P, shape, damping=False, drag=True,
-                                  clamp={"x-": "x", "x+": "x"}), -0.15)
-    assert r["converged"] and r["stress"] < 0
-    assert 0.4 < r["poisson_ratio"] < 0.5
+    qs = lat.__class__(P, shape, damping=False, drag=True, clamp={"x-": "x", "x+": "x"})
+    r = bar_tension(qs, -0.15)
+    assert r["converged"] and r["residual_rel"] < 1e-6 and r["stress"] < 0
+    # force balance of the relaxed bar (a conservation law, independent of the model): the two end
+    # reactions cancel, and no net force acts across the free lateral faces, to the residual
+    scale = P.E_v * 0.15 * P.a ** 2
+    fxp, fxm = qs.face_force("x+"), qs.face_force("x-")
+    assert np.abs(fxp + fxm).max() < 1e-6 * scale * qs.shape[1] * qs.shape[2]
+    for face in ("y-", "y+", "z-", "z+"):
+        assert np.abs(qs.face_force(face)[1:]).max() < 1e-6 * scale * qs.shape[0] * qs.shape[2]
+    # the square cross-section contracts (expands) the same in y and z (the lattice's symmetry)
+    assert r["poisson_ratio_z"] == pytest.approx(r["poisson_ratio"], rel=1e-5)
 
 
 def _vibrating(L, shape, P, damping, amp=1e-3, seed=7):
@@ -246,7 +254,6 @@ def test_integrator_second_order_with_damping(ti_f64):
     lat = _vibrating(L, shape, P, damping=True, amp=1e-2)
     u0 = lat.u.to_numpy()
     h0 = 0.5 * lat.stability()["dt_max"]
-    T = 64 * h0
     res = []
     for m in (1, 2, 4, 8):
         lat.set_state(u0, None)
@@ -258,7 +265,9 @@ def test_integrator_second_order_with_damping(ti_f64):
     e3 = np.abs(res[2] - res[3]).max()
     # Richardson against the finest run: ratios (e1/e2, e2/e3) -> 4 * (1 - 1/16)/(1 - 1/4) ... near 4-5
     assert 3.3 < e1 / e2 < 5.5 and 3.3 < e2 / e3 < 5.5
-    assert T > 0
+    # and the error is small in absolute terms: at half the bound, after 64 steps (T), below 1 % of
+    # the displacement scale (second order: (dt w)^2 / 12 per radian of the fastest mode)
+    assert e1 < 1e-2 * np.abs(res[3]).max()
 
 
 @pytest.mark.parametrize("angle", [0.0, math.pi / 2])
@@ -295,18 +304,54 @@ def test_uniform_tension_contracts_along_fibers(ti_f64, angle):
     assert np.ptp(E[..., along, along]) < 1e-3 * abs(e_f)
 
 
+def _omega_max(lat):
+    """Largest eigenfrequency (rad/s) of the lattice linearised at rest, from the independent numpy
+    per-cube forces (central differences) and the node masses: sqrt(max eig M^-1/2 K M^-1/2)."""
+    from emtaichi.lattice_numpy import forces
+
+    P = lat.params
+    n = 3 * lat.n_nodes
+    m = np.repeat(lat.mass.to_numpy().astype(np.float64).reshape(-1), 3)
+    h = 1e-7 * P.a
+    z = np.zeros(lat.shape + (3,))
+    K = np.zeros((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        e = e.reshape(z.shape)
+        K[:, j] = -(forces(e, z, P.k, 0.0, P.p, P.a) - forces(-e, z, P.k, 0.0, P.p, P.a)).reshape(-1) / (2 * h)
+    Ks = K / np.sqrt(m)[:, None] / np.sqrt(m)[None, :]
+    return math.sqrt(np.linalg.eigvalsh(0.5 * (Ks + Ks.T)).max())
+
+
 def test_step_bound_just_below_is_stable_and_above_is_refused(ti_f64):
-    """dt = 0.99 of the bound runs stably for many periods of the fastest mode (energy bounded, all
-    finite), with and without damping; dt = 1.01 of the bound is refused with the bound in the message."""
+    """dt = 0.99 of the bound for 5000 steps (about 1100 periods of the fastest mode): without
+    damping the energy stays within the velocity-Verlet bound E0 / (1 - (dt w_max)^2 / 4) with the
+    true w_max (eigenvalues of the linearised lattice) and does not drift; with the seed's damping it
+    stays within the same bound and decays. dt = 1.01 of the bound is refused with the bound in the
+    message."""
     L = _lattice_mod()
+    P = L.LatticeParams.seed_slab()
+    w_max = None
     for damping in (False, True):
-        P = L.LatticeParams.seed_slab()
         lat = _vibrating(L, (6, 5, 4), P, damping=damping)
+        if w_max is None:
+            w_max = _omega_max(lat)
         b = lat.stability()
+        h = 0.99 * b["dt_max"]
+        assert h * w_max < 2
+        bound = 1 / (1 - (h * w_max) ** 2 / 4)
         E0 = lat.energy()["total"]
-        lat.step(0.99 * b["dt_max"], n=5000)  # >= 5000 / pi periods of the fastest mode
-        e = lat.energy()["total"]
-        assert np.isfinite(e) and e < 10 * E0
+        es = []
+        for _ in range(50):
+            lat.step(h, n=100)
+            es.append(lat.energy()["total"])
+        es = np.array(es)
+        assert np.isfinite(es).all() and es.max() <= bound * E0 * (1 + 1e-6)
+        if damping:
+            assert es[-1] < 0.1 * E0
+        else:
+            assert es[25:].mean() == pytest.approx(es[:25].mean(), rel=0.1)
         with pytest.raises(L.StabilityError, match="stability bound") as info:
             lat.step(1.01 * b["dt_max"])
         assert f"{b['dt_max']:.6g}" in str(info.value)
@@ -467,3 +512,127 @@ def test_serial_and_parallel_steps_agree(ti_f64):
         lat.step(0.5 * lat.stability()["dt_max"], ta=ta, n=20)
         out.append(lat.u.to_numpy())
     assert np.abs(out[0] - out[1]).max() <= 1e-12 * np.abs(out[0]).max()
+
+
+def test_funcs_from_an_external_kernel_reproduce_the_step(ti_f64):
+    """A kernel written outside the class (what a fused electromechanics stepper does) calling the
+    lattice's ti.funcs drift_node, cube_update and kick_node with the tension field as a template
+    reproduces Lattice.step (damped, active, a clamped face) to round-off, and node_force alone gives
+    the independent per-cube numpy forces."""
+    import taichi as ti
+
+    L = _lattice_mod()
+    from emtaichi.lattice_numpy import forces
+
+    P = L.LatticeParams.seed_slab()
+    shape = (6, 5, 4)
+    rng = np.random.default_rng(8)
+    ta_np = rng.uniform(0, 0.15, shape)
+    u0 = 0.05 * P.a * rng.standard_normal(shape + (3,))
+    v0 = 0.01 * rng.standard_normal(shape + (3,))
+    lats = []
+    for _ in range(2):
+        lat = L.Lattice(P, shape, Fibers.rotating(), active=True, serial=False, clamp={"x-": "xyz"})
+        lat.set_boundary("x-", u1=(0.01 * P.a, 0, 0), omega=2e3)
+        lats.append(lat)
+    ta = _ta_field(ti, shape, ta_np)
+    ref, ext = lats
+    for lat in lats:
+        lat.set_state(u0, v0, ta)
+
+    @ti.kernel
+    def fused(lat: ti.template(), ta: ti.template(), dt: ti.f64, t_new: ti.f64, ks: ti.f64,
+              cs: ti.f64, p: ti.f64, e_act: ti.f64, a: ti.f64, omega: ti.f64):
+        for I in ti.grouped(lat.u):
+            lat.drift_node(I, dt, omega, t_new)
+        for Q in ti.grouped(lat.pen):
+            lat.cube_update(Q, ta, p, e_act, a)
+        for I in ti.grouped(lat.u):
+            lat.kick_node(I, dt, ks, cs, a, 0.0, omega, t_new)
+
+    @ti.kernel
+    def gather(lat: ti.template(), out: ti.template(), ks: ti.f64, cs: ti.f64, a: ti.f64):
+        for I in ti.grouped(lat.u):
+            out[I] = lat.node_force(I, ks, cs, a)
+
+    dt = 0.5 * ref.stability()["dt_max"]
+    for _ in range(10):
+        fused(ext, ta, dt, ext.t + dt, P.k, P.c, P.p, P.E, P.a, ext.omega)
+        ext.t += dt
+    ref.step(dt, ta=ta, n=10)
+    scale = np.abs(ref.u.to_numpy()).max()
+    assert np.abs(ext.u.to_numpy() - ref.u.to_numpy()).max() <= 1e-12 * scale
+    assert np.abs(ext.v.to_numpy() - ref.v.to_numpy()).max() <= 1e-12 * np.abs(ref.v.to_numpy()).max()
+    # node_force from outside: the forces of the current state (vp = v after prime) against numpy
+    ext.prime(ta)
+    out = ti.Vector.field(3, ti.f64, shape=shape)
+    gather(ext, out, P.k, P.c, P.a)
+    F = out.to_numpy()
+    Fn = forces(ext.u.to_numpy(), ext.v.to_numpy(), P.k, P.c, P.p, P.a, E_act=P.E, ta=ta_np,
+                fiber_xi=ext.fiber_xi.to_numpy(), fiber_scale=ext.fiber_scale.to_numpy())
+    assert np.abs(F - Fn).max() < 1e-12 * np.abs(Fn).max()
+
+
+def test_prescribed_velocity_boundary_follows_and_drives(ti_f64):
+    """Clamped faces follow u0 + u1 sin(omega t) with velocity u1 omega cos(omega t) exactly at every
+    step (both components prescribed, the third free), the unclamped components of those faces move
+    freely, and the drive reaches the far end as an elastic wave at the bar speed: with x- driven
+    along x and x+ free, the far end starts moving about L / C_bar after the start (C_bar =
+    sqrt(E_v / rho), the uniaxial-stress wave of a thin bar), not before."""
+    L = _lattice_mod()
+    P = L.LatticeParams.seed_bar(p_over_E=0.0).replace(c=0.0)
+    shape = (40, 2, 2)
+    lat = L.Lattice(P, shape, damping=False, penalty=False, clamp={"x-": "xy"})
+    A, omega = 1e-4 * P.a, 2 * math.pi * 2e4
+    lat.set_boundary("x-", u0=(0.0, 2e-5 * P.a, 0.0), u1=(A, 0.0, 0.0), omega=omega)
+    lat.set_state()
+    dt = 0.5 * lat.stability()["dt_max"]
+    Lx = (shape[0] - 1) * P.a
+    C_bar = math.sqrt(P.E_v / P.rho)
+    arrival = None
+    for s in range(1, 2001):
+        lat.step(dt)
+        u, v = lat.u.to_numpy(), lat.v.to_numpy()
+        t = lat.t
+        assert np.allclose(u[0, ..., 0], A * math.sin(omega * t), rtol=0, atol=1e-12 * A)
+        assert np.allclose(v[0, ..., 0], A * omega * math.cos(omega * t), rtol=0,
+                           atol=1e-9 * A * omega)
+        assert np.allclose(u[0, ..., 1], 2e-5 * P.a, rtol=0, atol=1e-15 * P.a)
+        assert np.allclose(v[0, ..., 1], 0.0, atol=1e-15)
+        if arrival is None and np.abs(u[-1, ..., 0]).max() > 1e-3 * A:
+            arrival = t
+    # the free z component of the driven face moved (Poisson contraction), the clamped ones did not
+    assert np.abs(lat.u.to_numpy()[0, ..., 2]).max() > 0
+    assert arrival is not None
+    assert arrival == pytest.approx(Lx / C_bar, rel=0.15)
+
+
+def test_f32_and_f64_trajectories_agree():
+    """The same damped, active run in f32 and in f64 (each with Taichi initialised in its precision):
+    after 400 steps the f32 displacement agrees with the f64 one to 1e-4 of its scale (f32 rounding,
+    1.2e-7 per operation, damped, does not accumulate past that), and it is not bit-identical (the
+    fields really are f32)."""
+    import taichi as ti
+
+    L = _lattice_mod()
+    P = L.LatticeParams.seed_slab()
+    shape = (8, 6, 4)
+    rng = np.random.default_rng(12)
+    ta_np = rng.uniform(0, 0.15, shape)
+    u0 = 0.05 * P.a * rng.standard_normal(shape + (3,))
+    out = {}
+    for prec in ("f64", "f32"):
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
+        try:
+            dt_ = getattr(ti, prec)
+            lat = L.Lattice(P, shape, Fibers.rotating(), active=True)
+            assert lat.precision == prec
+            ta = _ta_field(ti, shape, ta_np, dt_)
+            lat.set_state(u0, None, ta)
+            lat.step(0.5 * lat.stability()["dt_max"], ta=ta, n=400)
+            out[prec] = lat.u.to_numpy().astype(np.float64)
+        finally:
+            ti.reset()
+    scale = np.abs(out["f64"]).max()
+    diff = np.abs(out["f32"] - out["f64"]).max()
+    assert 0 < diff < 1e-4 * scale

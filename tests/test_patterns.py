@@ -59,9 +59,12 @@ def test_spiral_arms_and_motion():
     for i in range(3):
         r = theta / (2 * math.pi) + i
         assert patterns.spiral(r * math.cos(phi), r * math.sin(phi), t) == pytest.approx(0.15, rel=1e-9)
-    # at a fixed point the arm radius grows with t: waves move outward at lambda_s per period
-    r_arm = lambda tt: ((-phi + 2 * math.pi * tt) % (2 * math.pi)) / (2 * math.pi) + 1
-    assert r_arm(0.25) - r_arm(0.2) == pytest.approx(0.05)
+    # along a fixed ray the crest moves outward at lambda_s per period: sampled from the pattern
+    # itself, the crest nearest r = 1.3 is 0.05 lambda_s further out 0.05 periods later
+    rr = np.linspace(1.0, 1.6, 60001)
+    crest_r = [rr[np.argmax(patterns.spiral(rr * math.cos(phi), rr * math.sin(phi), tt))]
+               for tt in (0.2, 0.25)]
+    assert crest_r[1] - crest_r[0] == pytest.approx(0.05, abs=1e-4)
     # the pattern turns with +phi in the (x, y) plane (y up): the crest on a circle advances by
     # 2 pi dt. (The paper calls this clockwise, drawn with y down; docs/model.md, section 3.)
     ph = np.linspace(-math.pi, math.pi, 7201)[:-1]

@@ -64,7 +64,10 @@ def test_aniso_target_four_unpaired(tmp_path):
 def test_plane_wave_breaks_only_with_free_edges(tmp_path, bc):
     _, a = _run("plane_wave_2d", tmp_path, bc=bc)
     if bc == "free":
-        assert a["mech_count_mean"] > 0 and a["mech_paired_total"] == 0
+        # README: 4 unpaired, two of opposite charge at each break of each front, in every frame
+        assert a["mech_count_hist"] == {"4": 16}
+        assert a["mech_paired_total"] == 0 and a["mech_unpaired_total"] == 64
+        assert a["mech_charge_sum_per_frame_range"] == [0.0, 0.0]
     else:
         # eps_ff vanishes identically: everything is below the floor, nothing is reported
         assert a["mech_count_hist"] == {"0": 16}

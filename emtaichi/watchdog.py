@@ -14,6 +14,10 @@ field, the node index and position, the value, the simulated time and the step::
         wd.check(ex.t, s + 1)          # a reduction on steps 100, 200, ...; free otherwise
     wd.check_now(ex.t, nsteps)         # and once at the end
 
+or, in a scene built on the shared time loop, as a handler of :class:`emtaichi.driver.Driver`::
+
+    drv.every_steps(wd.every, wd, name="watchdog_s")   # wd(t, step) checks at once
+
 :class:`NonFiniteError` is a :class:`~emtaichi.config.ConfigError`, so the scene runner reports it as
 one line (exit status 2) and closes the record with ``complete = false``; frames written before the
 check that failed are finite and stay readable. Check before writing a frame, so that no non-finite
@@ -277,9 +281,10 @@ class Watchdog:
         self.check_now(t, step, **arrays)
         return True
 
-    def __call__(self, t: float, step: int) -> bool:
-        """Same as :meth:`check` (a watchdog can be handed to a loop as a per-step callback)."""
-        return self.check(t, step)
+    def __call__(self, t: float, step: int) -> None:
+        """Check now: the watchdog as a handler of :class:`emtaichi.driver.Driver`, whose cadence
+        decides when it runs (``drv.every_steps(wd.every, wd, name="watchdog_s")``)."""
+        self.check_now(t, step)
 
     def check_now(self, t: float, step: int | None = None, **arrays: Any) -> None:
         """Check every field now; raises :class:`NonFiniteError` naming the first non-finite entry."""

@@ -192,3 +192,34 @@ def test_scene_blow_up_one_line_and_record_kept(tmp_path):
     assert np.isfinite(U[0]).all()
     meta = json.loads((out / "pulse_1d.json").read_text())
     assert meta["complete"] is False and "NonFiniteError" in meta["error"]
+
+
+def test_watchdog_as_a_driver_handler(ti_f64):
+    """The shared time loop (emtaichi.driver.Driver) takes the watchdog as a handler: it checks on the
+    driver's cadence, and a lattice stepped at twice its bound (the check bypassed) stops the run
+    with the NonFiniteError at a step of that cadence, before the run's end."""
+    from emtaichi.driver import Driver
+    from emtaichi.lattice import Lattice, LatticeParams
+
+    P = LatticeParams.seed_slab()
+    shape = (5, 4, 3)
+    lat = Lattice(P, shape, damping=False)
+    lat.set_state(1e-3 * P.a * np.random.default_rng(1).standard_normal(shape + (3,)), None)
+    dt = 0.9 * lat.stability()["dt_max"]
+    wd = Watchdog({"u": lat.u, "v": lat.v}, spacing=P.a, every=25)
+    drv = Driver(lambda: lat.step(dt), dt=dt, t_end=1000 * dt)
+    drv.every_steps(wd.every, wd, name="watchdog_s")
+    timings = drv.run()
+    assert wd.checks == 40 and wd.last_step == 1000 and "watchdog_s" in timings
+
+    lat.set_state(1e-3 * P.a * np.random.default_rng(1).standard_normal(shape + (3,)), None)
+    lat.check_dt = lambda dt, gamma=None: None
+    dt = 2.0 * lat.stability()["dt_max"]
+    wd = Watchdog({"u": lat.u, "v": lat.v}, spacing=P.a, every=25)
+    drv = Driver(lambda: lat.step(dt), dt=dt, t_end=5000 * dt)
+    drv.every_steps(wd.every, wd, name="watchdog_s")
+    with pytest.raises(NonFiniteError) as info:
+        drv.run()
+    assert info.value.step % 25 == 0 and info.value.step < 5000
+    assert drv.step_count == info.value.step
+    assert info.value.t == pytest.approx(drv.t, rel=1e-12)

@@ -18,15 +18,52 @@ def _reset_taichi():
     ti.reset()
 
 
+def _numpy_pulse(cells, dx, dt, t_end, probe):
+    """The same cable run by the independent numpy implementation (f64, exact h(U)): the stimulus
+    (U >= 3 on x < 0.9 mm for the steps that start within the first 2 ms), activation times by
+    linear interpolation of the upward crossing of U_v, APD = time with U >= U_v at the probe."""
+    from emtaichi.cable import conduction_velocity
+    from emtaichi.excitation import KarmaParams, NumpyKarma
+
+    kp = KarmaParams()
+    nk = NumpyKarma((cells,), dx, kp, dtype=np.float64)
+    x = np.arange(cells) * dx
+    box = x < 0.9e-3
+    t_act = np.full(cells, -1.0)
+    Up, Tp = [], []
+    n = int(round(t_end / dt))
+    for s in range(n):
+        t = s * dt
+        if t < 2e-3:
+            nk.U[box] = np.maximum(nk.U[box], 3.0)
+        U0 = nk.U.copy()
+        nk.step(dt)
+        up = (U0 < kp.U_v) & (nk.U >= kp.U_v)
+        t_act[up] = t + dt * (kp.U_v - U0[up]) / (nk.U[up] - U0[up])
+        Up.append(nk.U[probe])
+        Tp.append(nk.Ta[probe])
+    Up, Tp = np.array(Up), np.array(Tp)
+    k = int(np.argmax(Tp))
+    return {"cv": conduction_velocity(x, t_act), "apd": float(np.sum(Up >= kp.U_v) * dt),
+            "ta_peak": float(Tp[k]), "ta_delay": (k + 1) * dt - t_act[probe]}
+
+
 def test_pulse_1d_quick(tmp_path):
+    """The scene (f32, tabulated h(U), Taichi kernels) against the independent numpy implementation of
+    the same cable (f64, exact h): CV and the Ta peak within 1e-4 (f32 rounding and the table's
+    ~1e-7 error in h), APD and the Ta delay to the step."""
     res = find_scene("pulse_1d").execute(tmp_path, quick=True, rerun=False)
     s = json.loads(res.json.read_text())
     assert s["complete"]
-    # seed settings (dx 0.3 mm, dt 0.2 ms): CV 28.7 cm/s, APD ~208 ms, Ta peak ~0.098 late in the AP
-    assert 0.27 < s["conduction_velocity_m_per_s"] < 0.30
-    assert 0.19 < s["apd_s"] < 0.22
-    assert 0.08 < s["ta_peak"] < 0.12
-    assert 0.6 * s["apd_s"] < s["ta_delay_s"] < 1.1 * s["apd_s"]
+    p = res.params
+    probe = int(round(p.probe * (p.cells - 1)))
+    ref = _numpy_pulse(p.cells, p.dx, p.dt, p.t_end, probe)
+    assert s["conduction_velocity_m_per_s"] == pytest.approx(ref["cv"], rel=1e-4)
+    assert s["apd_s"] == pytest.approx(ref["apd"], abs=1.01 * p.dt)
+    assert s["ta_peak"] == pytest.approx(ref["ta_peak"], rel=1e-4)
+    assert s["ta_delay_s"] == pytest.approx(ref["ta_delay"], abs=1.01 * p.dt)
+    # the tension peaks late in the action potential (the seed's pulse figure), not at the upstroke
+    assert 0.5 * s["apd_s"] < s["ta_delay_s"]
     with open_record(res.h5) as rec:
         assert rec.complete
         for k in ("U", "v", "Ta"):

@@ -36,10 +36,23 @@ def test_msm_bar_quick(tmp_path):
         else:
             assert r["youngs_modulus"] > r["youngs_modulus_analytic"]
             assert r["poisson_ratio"] < r["poisson_ratio_analytic"] + 1e-3
+    from emtaichi.lattice import youngs_modulus_v
+
+    E = data["reference_E_Pa"]
+    a = data["config"]["a"]
     for c in data["curves"]:
-        s = c["stress"]
-        assert all(b > a for a, b in zip(s, s[1:]))
-        assert s[c["strain"].index(0.0)] == 0.0
+        s, e = c["stress"], c["strain"]
+        assert all(b > a_ for a_, b in zip(s, s[1:]))
+        # the curves are independent relaxations: their slope through the origin (central difference
+        # of the +-5 % points, where the quadratic term of the hyperelastic response cancels) is
+        # Eq. (youngvol) within 1 % (the cubic term, O(eps^2))
+        i = e.index(0.0)
+        slope = (s[i + 1] - s[i - 1]) / (e[i + 1] - e[i - 1])
+        k = 2 * E * a / 5
+        assert slope == pytest.approx(youngs_modulus_v(k, c["p_over_E"] * E, a), rel=0.01)
+        # and they are not linear: tension stiffens, compression softens (the seed's large-strain
+        # trend), by more than the 1 % above
+        assert s[i + 1] / e[i + 1] > 1.02 * slope and s[i - 1] / e[i - 1] < 0.98 * slope
 
 
 def test_msm_viscoelastic_quick(tmp_path):

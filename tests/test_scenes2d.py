@@ -55,6 +55,20 @@ def test_scene_quick_record_layout(name, tmp_path):
         # (f32 record; the free-edge corners may be pulled, so look at the contracted set as a whole)
         hot = Ta > 0.9 * p.amplitude
         assert np.mean(s[hot]) < 0
+        # the recorded strain is the equilibrium of the recorded Ta: an independent solve of one
+        # frame by the other solver (AMG against the scene's LU at 64 cells, rtol 1e-10) agrees to the
+        # f32 rounding of the record (1e-6 of the strain scale)
+        from emtaichi.eigenstrain2d import PlaneStressSolver
+        from emtaichi.fibers import Fibers
+
+        assert res.params.solver in ("auto", "lu")
+        f = 5
+        fib = Fibers.parse(p.fibers)
+        chk = PlaneStressSolver(p.cells, p.L, p.nu, fib, p.bc, "amg", rtol=1e-10).solve(
+            Ta[f].astype(np.float64))
+        scale = np.abs(exx[f]).max() + np.abs(eyy[f]).max()
+        for name, arr in (("eps_xx", exx), ("eps_yy", eyy), ("eps_xy", rec.fields["eps_xy"][()])):
+            assert np.abs(getattr(chk, name) - arr[f]).max() < 1e-5 * scale, name
     summary = json.loads(res.json.read_text())
     assert summary["complete"] is True
     for key in ("solver", "assembly_s", "setup_s", "solve_s_per_frame", "iterations_per_frame_mean",
@@ -96,5 +110,12 @@ def test_bench_quick_smoke(tmp_path):
     rows = table["rows"]
     assert [row["cells"] for row in rows] == [80, 160]
     for row in rows:
-        assert row["amg"]["iterations_warm"] > 0 and row["lu"] is not None
+        amg, lu = row["amg"], row["lu"]
+        assert "skipped" not in amg and lu is not None and "skipped" not in lu
+        # both solvers solve the same system (free edges: all 2 (n+1)^2 nodal unknowns, three of
+        # them pinned in place against rigid motion) to the requested rtol 1e-8
+        assert amg["unknowns"] == lu["unknowns"] == 2 * (row["cells"] + 1) ** 2
+        assert amg["residual"] <= 1e-8 and lu["residual"] <= 1e-8
+        # the bench's claim: starting from the previous frame saves CG iterations
+        assert 0 < amg["iterations_warm"] < amg["iterations_cold"]
     assert "| cells" in md.read_text()

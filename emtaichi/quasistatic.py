@@ -27,15 +27,17 @@ Hence GMRES (restarted) when the penalty is on, CG when it is off (then ``K`` is
 definite on the constrained space away from buckling). The AMG hierarchy is built from the symmetric
 part ``(K + K^T) / 2`` and reused, across Newton steps and across solves (frames), while the relative
 Frobenius change of the tangent stays below ``amg_reuse_tol``, or rebuilt when a Krylov solve with the
-old one fails. The Krylov tolerance follows the residual (``eta_k = max(r_k, 0.1 tol / r_k)``, capped at
-1e-2), which keeps Newton's quadratic convergence. A backtracking line search on ``|F|_2`` guards the
+old one fails. The Krylov tolerance follows the residual (``eta_k = max(r_k, tol / r_k) / 10``, capped at
+0.1), which keeps Newton's quadratic convergence. A backtracking line search on ``|F|_2`` guards the
 first steps of a cold start.
 
 Rigid modes and boundaries
 --------------------------
 Free boundaries: the tangent is singular along the 6 rigid-body modes. They are removed by pinning 6
-degrees of freedom (3 at one node, 2 at a second, 1 at a third, chosen so that the rigid modes restricted
-to them are invertible), a statically determinate support: internal forces have zero resultant and
+degrees of freedom in a 3-2-1 pattern (all of the centre node A; across the line of a node B on A's x
+line; out of the plane of a node C on A's y line), a statically determinate support that any deformed
+shape can meet by a rigid motion (pins that a deformation cannot meet, such as two components of a
+corner, force a finite rotation and slow Newton down several-fold): internal forces have zero resultant and
 moment, so at equilibrium the pins carry no reaction (tested). After convergence the rigid motion is
 removed (mass-weighted centre of mass back to the reference, best-fit rotation by the Kabsch method), so
 the returned ``u`` has zero mean translation and rotation. With clamped faces (``clamp``, as in
@@ -100,11 +102,12 @@ _SPRINGS = [((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25),
             ((1, 1, 0), 0.5), ((1, -1, 0), 0.5), ((1, 0, 1), 0.5), ((1, 0, -1), 0.5),
             ((0, 1, 1), 0.5), ((0, 1, -1), 0.5)]
 
-# point symmetric Gauss-Seidel: pyamg's block smoothers rebuild their 3x3 inverses at every call (a V-cycle
-# 6x slower at 40^3), and the candidate improvement sweeps cost more than the rest of the setup
+# point Gauss-Seidel, one forward sweep before and one backward after (a symmetric V-cycle): pyamg's
+# block smoothers rebuild their 3x3 inverses at every call (a V-cycle 6x slower at 40^3), and the
+# candidate improvement sweeps cost more than the rest of the setup
 _AMG_OPTS = dict(symmetry="hermitian", max_coarse=500, improve_candidates=None,
-                 presmoother=("gauss_seidel", {"sweep": "symmetric"}),
-                 postsmoother=("gauss_seidel", {"sweep": "symmetric"}))
+                 presmoother=("gauss_seidel", {"sweep": "forward"}),
+                 postsmoother=("gauss_seidel", {"sweep": "backward"}))
 
 
 class ConvergenceError(RuntimeError):
@@ -193,7 +196,7 @@ class QuasiStatic:
 
     def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
                  penalty: bool = True, active: bool = True,
-                 clamp: Mapping[str, str] | None = None, tol: float = 1e-8, max_newton: int = 30,
+                 clamp: Mapping[str, str] | None = None, tol: float = 1e-6, max_newton: int = 30,
                  amg_reuse_tol: float = 0.05, krylov: str = "auto", krylov_maxiter: int = 400) -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 2:
@@ -333,11 +336,18 @@ class QuasiStatic:
             return []
         RN = R @ N                            # free rigid modes, (ndof, r)
         nx, ny, nz = self.shape
-        cands = [(nx // 2, ny // 2, nz // 2), (0, 0, 0), (nx - 1, 0, 0), (0, ny - 1, 0), (0, 0, nz - 1),
-                 (nx - 1, ny - 1, 0), (nx - 1, 0, nz - 1), (0, ny - 1, nz - 1), (nx - 1, ny - 1, nz - 1)]
+        i0, j0, k0 = nx // 2, ny // 2, nz // 2
+        # a 3-2-1 support: A all, B (on A's x line) across that line, C (on A's y line) out of the
+        # A-B-C plane, then D (on A's z line). Each constraint is one a rigid motion can meet for ANY
+        # deformation (B only has to stay on a line through A, C in a plane through that line), so the
+        # pins never force a finite rotation; arbitrary pins (e.g. x and y of a corner) would, since
+        # the corner's distance from A changes as the body deforms.
+        cands = [((i0, j0, k0), (0, 1, 2)), ((nx - 1, j0, k0), (1, 2)), ((i0, ny - 1, k0), (2, 0)),
+                 ((i0, j0, nz - 1), (0, 1)), ((0, j0, k0), (1, 2)), ((i0, 0, k0), (2, 0)),
+                 ((i0, j0, 0), (0, 1))]
         pins, rows = [], []
-        for node in cands:
-            for d in range(3):
+        for node, comps in cands:
+            for d in comps:
                 dof = 3 * ((node[0] * ny + node[1]) * nz + node[2]) + d
                 if c[dof] or dof in pins:
                     continue
@@ -639,7 +649,7 @@ class QuasiStatic:
             else:
                 fresh = False
             b = F.reshape(-1) * self._free
-            eta = min(1e-2, max(r, 0.1 * tol / r))
+            eta = min(0.1, max(0.1 * r, 0.1 * tol / r))
             du, ok, nk = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
             if not ok and not fresh:        # stale hierarchy: rebuild and retry once
                 self._ml = self._amg(Kc, X + u)
@@ -698,14 +708,14 @@ class QuasiStatic:
         return np.where(self.constrained, -F, 0.0)
 
     # -- free vibration -----------------------------------------------------------------------------
-    def modes(self, n: int = 8, rtol: float = 1e-9) -> dict:
+    def modes(self, n: int = 8, rtol: float = 1e-8, eig_tol: float = 1e-6) -> dict:
         """Lowest ``n`` elastic free-vibration modes at the reference configuration (free boundaries;
         clamped dofs held), with their Kelvin-Voigt damping.
 
         ``K phi = omega^2 M phi`` by eigsh in shift-invert mode about ``sigma = -omega_g^2`` (``omega_g``
         a guess well below the lowest mode, so ``K - sigma M`` is positive definite); the inverse is
         AMG-preconditioned CG to ``rtol``, with the rigid modes projected out M-orthogonally so that
-        they do not appear.
+        they do not appear; ``eig_tol`` is ARPACK's relative tolerance on the Ritz values.
 
         Returns
         -------
@@ -753,7 +763,7 @@ class QuasiStatic:
             return proj(y)
 
         Op = spla.LinearOperator(A.shape, matvec=op, dtype=float)
-        vals, vecs = spla.eigsh(K, k=n, M=M, sigma=sigma, OPinv=Op, which="LM", tol=1e-8)
+        vals, vecs = spla.eigsh(K, k=n, M=M, sigma=sigma, OPinv=Op, which="LM", tol=eig_tol)
         order = np.argsort(vals)
         vals, vecs = vals[order], vecs[:, order]
         omega = np.sqrt(np.maximum(vals, 0.0))

@@ -170,18 +170,23 @@ def test_bar_moduli_of_the_characterization(p_over_E):
 
 
 def test_newton_converges_quadratically():
-    """Near the solution the residual is squared each step: the convergence order estimated from the last
-    three residuals above round-off, log(r_k+1 / r_k) / log(r_k / r_k-1), exceeds 1.6 (2 for Newton,
-    1 for any linearly convergent method such as a modified Newton or a relaxation)."""
+    """Near the solution the residual is squared each step: for every step from r_k < 1e-2 down to
+    round-off (1e-13), r_k+1 < 100 r_k^2 (measured constants 0.3 to 20: the max-norm residual moves
+    between nodes, and the Krylov forcing 0.1 r_k adds up to sqrt(dofs) 0.1 r_k^2), and the contraction
+    r_k+1 / r_k shrinks at least 5-fold from one such step to the next. A linearly convergent method
+    (modified Newton, relaxation) keeps its contraction factor and fails both."""
     P = LatticeParams.seed_slab()
     shape = (7, 6, 4)
     qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-14)
     info = qs.solve(_smooth_ta(shape, 0.1))
-    r = [x for x in info.residuals if x > 1e-13]
-    assert info.converged and len(r) >= 3
-    order = math.log(r[-1] / r[-2]) / math.log(r[-2] / r[-3])
-    assert r[-3] < 0.1
-    assert order > 1.6, info.residuals
+    r = info.residuals
+    steps = [(r[k], r[k + 1]) for k in range(len(r) - 1) if r[k] < 1e-2 and r[k + 1] > 1e-13]
+    assert info.converged and len(steps) >= 2, r
+    for a, b in steps:
+        assert b < 100 * a * a, r
+    rates = [b / a for a, b in steps]
+    for q0, q1 in zip(rates, rates[1:]):
+        assert q1 < q0 / 5, r
 
 
 def test_rigid_modes_removed_and_reactions_vanish():
@@ -245,7 +250,7 @@ def test_modes_match_dense_eigensolver_and_kelvin_voigt_rates(penalty):
     P = LatticeParams.seed_slab()
     shape = (6, 5, 4)
     qs = QuasiStatic(P, shape, Fibers.rotating(), active=False, penalty=penalty)
-    res = qs.modes(n=5, rtol=1e-12)
+    res = qs.modes(n=5, rtol=1e-12, eig_tol=1e-10)
     _, K = qs.evaluate(np.zeros(shape + (3,)), None, tangent=True)
     w2 = sla.eigh(K.toarray(), np.diag(np.repeat(qs.mass.reshape(-1), 3)), eigvals_only=True)
     assert np.abs(w2[:6]).max() < 1e-8 * w2[6]

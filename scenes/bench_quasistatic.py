@@ -1,0 +1,176 @@
+"""bench_quasistatic: cost of a quasi-static lattice solve (cold and warm) and the free-vibration modes.
+
+For each lattice (the seed's 40^3 cube and 150 x 150 x 40 slab, at spacings a, 2a, 3a with the seed's
+material, :func:`emtaichi.quasistatic.coarse_shape`), in one process:
+
+- a cold solve: a fresh :class:`emtaichi.quasistatic.QuasiStatic` (pattern set-up included) from the
+  reference configuration under a scroll-like tension (a one-armed spiral of ``Ta`` up to ``--ta-max``,
+  straight filament along z, rotating fibers 0 to 90 degrees);
+- warm solves: the next output frames (the spiral turned by ``2 pi f dt_frame`` each, ``f`` the scroll
+  frequency), each from the previous solution with the AMG hierarchy reused while the tangent changes
+  little;
+- the baseline in the same process: the dynamic Taichi lattice (f64, parallel step) over one frame
+  interval at its largest stable dt and at the seed's dt;
+- with ``--modes``: the lowest free-vibration modes and their Kelvin-Voigt damping, with the dynamic
+  amplification ``1 / |1 - r^2 + 2 i zeta r|`` (``r = f / f_mode``) a harmonic drive at the scroll
+  frequency would see.
+
+Prints a table and writes ``OUT/bench_quasistatic.json``. ``--quick``: small lattices (smoke test).
+
+    python scenes/bench_quasistatic.py [--quick] [--out DIR] [--cases cube,slab] [--spacings 1,2,3]
+                                       [--modes] [--frames 2] [--slab-full]
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+CASES = {"cube": (40, 40, 40), "slab": (150, 150, 40)}
+
+
+def scroll_ta(shape, phase, ta_max):
+    """Node-indexed one-armed spiral ``Ta`` (wavelength 2/3 of the box width), uniform in z."""
+    X = np.stack(np.meshgrid(*[np.arange(s, dtype=float) for s in shape], indexing="ij"), -1)
+    cx, cy = (shape[0] - 1) / 2, (shape[1] - 1) / 2
+    r = np.hypot(X[..., 0] - cx, X[..., 1] - cy)
+    th = np.arctan2(X[..., 1] - cy, X[..., 0] - cx)
+    lam = max(shape[:2]) / 1.5
+    return ta_max * 0.5 * (1 + np.cos(th - 2 * math.pi * r / lam - phase))
+
+
+def dynamic_frame_cost(P, shape, frame_s, reps=20):
+    """Seconds of the Taichi lattice (f64, parallel step) per frame interval at dt_max and seed dt."""
+    import taichi as ti
+
+    from emtaichi.fibers import Fibers
+    from emtaichi.lattice import SEED_SLAB_DT, Lattice
+
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", active=True, serial=False)
+    ta = ti.field(ti.f64, shape=shape)
+    ta.from_numpy(scroll_ta(shape, 0.0, 0.1))
+    lat.set_state(None, None, ta)
+    dt_max = lat.stability()["dt_max"]
+    lat.step(dt_max, ta=ta, n=2)
+    ti.sync()
+    t0 = time.perf_counter()
+    lat.step(dt_max, ta=ta, n=reps)
+    ti.sync()
+    t_step = (time.perf_counter() - t0) / reps
+    dt_seed = SEED_SLAB_DT * P.a / 3e-4   # the seed's dt scales with the spacing (same C)
+    return {"step_s": t_step, "dt_max_s": dt_max, "frame_s_at_dt_max": t_step * math.ceil(frame_s / dt_max),
+            "frame_s_at_seed_dt": t_step * math.ceil(frame_s / dt_seed)}
+
+
+def bench_case(name, shape0, m, args):
+    from emtaichi.fibers import Fibers
+    from emtaichi.lattice import LatticeParams
+    from emtaichi.quasistatic import QuasiStatic, coarse_shape
+
+    P = LatticeParams.seed_slab(a=3e-4 * m)
+    shape = coarse_shape(shape0, m)
+    n = shape[0] * shape[1] * shape[2]
+    dphi = 2 * math.pi * args.scroll_hz * args.frame_ms * 1e-3
+    row = {"case": name, "spacing_a": m, "shape": list(shape), "nodes": n}
+    t0 = time.perf_counter()
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=args.tol)
+    row["setup_s"] = time.perf_counter() - t0
+    solves = []
+    for f in range(1 + args.frames):
+        t0 = time.perf_counter()
+        info = qs.solve(scroll_ta(shape, f * dphi, args.ta_max))
+        wall = time.perf_counter() - t0 + (row["setup_s"] if f == 0 else 0.0)
+        solves.append({"kind": "cold" if f == 0 else "warm", "wall_s": wall,
+                       "newton": info.newton_iterations, "krylov": info.krylov_iterations,
+                       "amg_setups": info.amg_setups, "residual": info.residual,
+                       "residuals": info.residuals})
+        print(f"{name} {m}a {shape}: {solves[-1]['kind']} solve {wall:.1f} s, Newton "
+              f"{info.newton_iterations}, Krylov {info.krylov_iterations}, AMG setups "
+              f"{info.amg_setups}", flush=True)
+    row["solves"] = solves
+    if not args.no_dynamic:
+        row["dynamic"] = dynamic_frame_cost(P, shape, args.frame_ms * 1e-3)
+        d = row["dynamic"]
+        print(f"  dynamic lattice: {d['step_s'] * 1e3:.2f} ms/step, one {args.frame_ms:g} ms frame "
+              f"{d['frame_s_at_dt_max']:.1f} s at dt_max {d['dt_max_s'] * 1e6:.2f} us, "
+              f"{d['frame_s_at_seed_dt']:.1f} s at the seed's dt", flush=True)
+    if args.modes:
+        res = qs.modes(n=args.n_modes)
+        r = args.scroll_hz / res["freq_hz"]
+        amp = 1 / np.abs(1 - r ** 2 + 2j * res["zeta"] * r)
+        row["modes"] = {"freq_hz": res["freq_hz"].tolist(), "zeta": res["zeta"].tolist(),
+                        "gamma_per_s": res["gamma"].tolist(), "amplification": amp.tolist(),
+                        "time_s": res["time_s"], "applies": res["applies"],
+                        "cg_iterations": res["cg_iterations"]}
+        print("  modes (Hz): " + ", ".join(f"{f:.1f}" for f in res["freq_hz"])
+              + f"; zeta {res['zeta'].min():.3g}..{res['zeta'].max():.3g}; {res['time_s']:.0f} s",
+              flush=True)
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small lattices (smoke test)")
+    ap.add_argument("--out", default="fields", help="folder of bench_quasistatic.json")
+    ap.add_argument("--cases", default="cube,slab", help="comma list of cube, slab")
+    ap.add_argument("--spacings", default="1,2,3", help="mechanics spacings in units of a")
+    ap.add_argument("--slab-full", action="store_true", help="include the slab at spacing a (900k nodes)")
+    ap.add_argument("--frames", type=int, default=2, help="warm solves after the cold one")
+    ap.add_argument("--frame-ms", type=float, default=5.0, help="output frame interval, ms")
+    ap.add_argument("--scroll-hz", type=float, default=15.0, help="scroll-wave frequency, Hz")
+    ap.add_argument("--ta-max", type=float, default=0.1, help="largest tension of the spiral")
+    ap.add_argument("--tol", type=float, default=1e-8, help="Newton tolerance (relative residual)")
+    ap.add_argument("--modes", action="store_true", help="also the free-vibration modes")
+    ap.add_argument("--n-modes", type=int, default=8)
+    ap.add_argument("--no-dynamic", action="store_true", help="skip the dynamic lattice baseline")
+    args = ap.parse_args(argv)
+    if not args.no_dynamic:
+        import taichi as ti
+
+        ti.init(arch=ti.cpu, default_fp=ti.f64, offline_cache=True, log_level=ti.WARN)
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    for c in cases:
+        if c not in CASES:
+            print(f"--cases: unknown case {c!r}; allowed: {', '.join(CASES)}", file=sys.stderr)
+            return 2
+    spacings = [int(s) for s in args.spacings.split(",")]
+    load0 = os.getloadavg()[0]
+    rows = []
+    for c in cases:
+        shape0 = (10, 10, 8) if args.quick else CASES[c]
+        for m in spacings:
+            if c == "slab" and m == 1 and not (args.slab_full or args.quick):
+                continue
+            rows.append(bench_case(c, shape0, m, args))
+    load1 = os.getloadavg()[0]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"quick": args.quick, "cpu_threads": os.cpu_count(), "load_average_1min": [load0, load1],
+              "frame_ms": args.frame_ms, "scroll_hz": args.scroll_hz, "ta_max": args.ta_max,
+              "tol": args.tol, "rows": rows}
+    (out / "bench_quasistatic.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n| case | spacing | nodes | cold s (Newton) | warm s (Newton) | dynamic frame s (dt_max) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        cold = r["solves"][0]
+        warm = r["solves"][1:]
+        ws = (f"{np.mean([w['wall_s'] for w in warm]):.1f} ({'/'.join(str(w['newton']) for w in warm)})"
+              if warm else "-")
+        dyn = f"{r['dynamic']['frame_s_at_dt_max']:.1f}" if "dynamic" in r else "-"
+        print(f"| {r['case']} | {r['spacing_a']}a | {r['nodes']} | {cold['wall_s']:.1f} ({cold['newton']}) "
+              f"| {ws} | {dyn} |")
+    print(f"load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} threads; wrote "
+          f"{out / 'bench_quasistatic.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -289,15 +289,21 @@ class RunContext:
             self._record = RecordWriter(self.h5_path, self.scene.name, config)
         return self._record
 
-    def grid(self) -> dict[str, np.ndarray] | None:
-        """The record's sample coordinates (``/grid``) so far; None before the record is opened.
+    def grid(self, name: str = "grid") -> dict[str, np.ndarray] | None:
+        """The record's sample coordinates (``/grid``, or another grid such as ``"grid_mech"``) so far;
+        None before the record is opened or the grid is set.
 
         Observers use this to place points in field coordinates without opening the record.
         """
-        if self._record is None or "grid" not in self._record.file:
+        if self._record is None or name not in self._record.file:
             return None
-        g = self._record.file["grid"]
+        g = self._record.file[name]
         return {k: np.asarray(g[k]) for k in g}
+
+    def _grid_of_field(self, field: str) -> dict[str, np.ndarray] | None:
+        if self._record is None or f"fields/{field}" not in self._record.file:
+            return self.grid()
+        return self.grid(str(self._record.file[f"fields/{field}"].attrs.get("grid", "grid")))
 
     def add_observer(self, observer: Observer) -> None:
         self.observers.append(observer)
@@ -336,8 +342,8 @@ class RunContext:
         the run's frame index) and shown to the observers as soon as its last frame is written, so a
         long run can be reviewed while it runs and the record holds what the recording shows.
         """
-        self._streams.append(StreamedAnalysis(kind, field, window, hop, floor, self.grid,
-                                              self._emit_streamed))
+        self._streams.append(StreamedAnalysis(kind, field, window, hop, floor,
+                                              lambda: self._grid_of_field(field), self._emit_streamed))
 
     def _emit_streamed(self, kind: str, times: np.ndarray, data: dict) -> None:
         first = int(data["first_frame"])

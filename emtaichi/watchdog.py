@@ -200,6 +200,8 @@ def _field_layout(f) -> tuple:
         bits, shift, emask = ti.i64, 52, 0x7FF
     elif dtype == ti.f32:
         bits, shift, emask = ti.i32, 23, 0xFF
+    elif dtype in (ti.f16,):
+        return "numpy"  # no integer of its width to cast to here: check a numpy copy
     else:
         return None  # integer fields are always finite
     if isinstance(f, MatrixField):
@@ -295,6 +297,11 @@ class Watchdog:
             if _is_taichi_field(f):
                 layout = _field_layout(f)
                 if layout is None:
+                    continue
+                if layout == "numpy":
+                    a = f.to_numpy()
+                    if not np.isfinite(a).all():
+                        self._raise(name, a, t, step, len(f.shape))
                     continue
                 bad = _Counter.get().count(f, *layout)
                 if bad:

@@ -223,3 +223,18 @@ def test_watchdog_as_a_driver_handler(ti_f64):
     assert info.value.step % 25 == 0 and info.value.step < 5000
     assert drv.step_count == info.value.step
     assert info.value.t == pytest.approx(drv.t, rel=1e-12)
+
+
+def test_half_precision_and_integer_fields(ti_f32):
+    """f16 fields are checked through a numpy copy (no 16-bit integer cast in the kernel); integer
+    fields are skipped (always finite)."""
+    ti = ti_f32
+    h = ti.field(ti.f16, shape=(4, 3))
+    i = ti.field(ti.i32, shape=(4,))
+    wd = Watchdog({"h": h, "i": i}, spacing=(1e-3, 2e-3))
+    wd.check_now(0.0, 0)
+    a = np.zeros((4, 3), np.float16)
+    a[2, 1] = np.inf
+    h.from_numpy(a)
+    with pytest.raises(NonFiniteError, match=r"h\[2, 1\] \(x = 2 mm, y = 2 mm\)"):
+        wd.check_now(0.0, 1)

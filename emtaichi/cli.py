@@ -48,6 +48,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ConfigError as exc:
             print(f"emtaichi: {exc}", file=sys.stderr)
             return 2
+        except Exception as exc:  # a scene module that does not import: one line, not a traceback
+            print(f"emtaichi: scene {args.name} fails to load: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
+            return 1
         return scene.main(rest, exit=False)
     if rest:
         parser.error(f"unrecognised arguments: {' '.join(rest)}")

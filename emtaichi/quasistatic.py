@@ -237,7 +237,8 @@ class QuasiStatic:
             self.fiber_w = corner_weight_diff(xi)
         cnt = [((np.arange(n) >= 1).astype(float) + (np.arange(n) <= n - 2)) for n in shape]
         self._cnt = cnt
-        self.mass = (params.rho * params.a ** 3 * cnt[0][:, None, None] * cnt[1][None, :, None]
+        #: node masses (kg): rho a^3 times the number of adjacent cubes over 8, as the Lattice's
+        self.mass = (params.rho * params.a ** 3 / 8.0 * cnt[0][:, None, None] * cnt[1][None, :, None]
                      * cnt[2][None, None, :])
         self._build_pattern()
         self._bc = {f: np.zeros(3) for f in clamp}
@@ -772,3 +773,65 @@ class QuasiStatic:
         return {"freq_hz": omega / (2 * math.pi), "omega": omega, "gamma": gamma,
                 "zeta": gamma / (2 * omega), "vectors": vecs, "applies": stats["applies"],
                 "cg_iterations": stats["cg"], "time_s": time.perf_counter() - t0}
+
+    def static_response(self, f: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
+        """Linear static displacement (m) ``K0 u = f`` at the reference configuration for a
+        self-equilibrated nodal force ``f`` (N, ``(nx, ny, nz, 3)``), rigid part removed M-orthogonally
+        (free boundaries) or clamped dofs held at zero. AMG-preconditioned CG."""
+        _, K = self.evaluate(np.zeros(self.shape + (3,)),
+                             np.zeros(self.cshape) if self.active else None, tangent=True)
+        Kc = self._constrain(K)
+        ml = self._amg(Kc, self.reference_positions())
+        b = np.asarray(f, float).reshape(-1) * self._free
+        u, info = spla.cg(Kc, b, rtol=rtol, atol=0.0, maxiter=5000, M=ml.aspreconditioner())
+        if info != 0:
+            raise ConvergenceError(f"static_response: CG did not reach rtol {rtol:g} in 5000 iterations")
+        if not self.clamp:
+            R = self._rigid_modes(self.reference_positions())
+            m = np.repeat(self.mass.reshape(-1), 3)
+            u = u - R @ np.linalg.solve(R.T @ (m[:, None] * R), R.T @ (m * u))
+        return u.reshape(self.shape + (3,))
+
+    def harmonic_error(self, ta_cos, ta_sin, freq_hz: float, modes: dict) -> dict:
+        """How far from quasi-static a tension pattern rotating at ``freq_hz`` drives the lattice.
+
+        The tension ``Ta0 + ta_cos cos(w t) + ta_sin sin(w t)`` (node- or cube-indexed; a rotating
+        spiral's first harmonic) exerts, linearised at the reference, the force ``Re(f1 e^{-i w t})``,
+        ``f1 = F(ta_cos) + i F(ta_sin)``. Each mode (M-orthonormal, from :meth:`modes`) responds with
+        ``c_i / (w_i^2 - w^2 - i w gamma_i)`` instead of the quasi-static ``c_i / w_i^2``
+        (``c_i = phi_i^T f1``). The error of the quasi-static response is measured in two norms: the
+        mass norm (displacement) and the energy norm ``u^H K u`` (strain; it weights mode ``i`` by
+        ``w_i^2``, so it sees the low modes less). The part of the static response outside the computed
+        modes is bounded by ``(w / w_n)^2 / (1 - (w / w_n)^2)`` times its norm (``w_n`` the highest mode
+        computed).
+
+        Returns
+        -------
+        dict
+            ``share_disp``, ``share_strain`` (n,): each mode's part of the static response (M-, K-norm,
+            relative); ``amplification`` (n,): ``|w_i^2 / (w_i^2 - w^2 - i w gamma_i)|``;
+            ``rest_disp``, ``rest_strain``: the part outside the computed modes; ``error_disp``,
+            ``error_strain``: relative error of the quasi-static approximation.
+        """
+        w = 2 * math.pi * float(freq_hz)
+        z = np.zeros(self.shape + (3,))
+        f1 = (self.evaluate(z, self.tension(ta_cos)) + 1j * self.evaluate(z, self.tension(ta_sin)))
+        us = (self.static_response(f1.real) + 1j * self.static_response(f1.imag)).reshape(-1)
+        m = np.repeat(self.mass.reshape(-1), 3)
+        nM = math.sqrt(float(np.sum(m * np.abs(us) ** 2)))
+        nK = math.sqrt(float(np.real(np.vdot(us, f1.reshape(-1) * self._free))))
+        phi = modes["vectors"]
+        wi, gi = modes["omega"], modes["gamma"]
+        c = phi.T @ f1.reshape(-1)
+        st = c / wi ** 2
+        err = np.abs(c / (wi ** 2 - w ** 2 - 1j * w * gi) - st)
+        restM = math.sqrt(max(nM ** 2 - float(np.sum(np.abs(st) ** 2)), 0.0))
+        restK = math.sqrt(max(nK ** 2 - float(np.sum(wi ** 2 * np.abs(st) ** 2)), 0.0))
+        q = (w / wi.max()) ** 2
+        fac = q / (1 - q) if q < 1 else math.inf
+        eM = math.sqrt(float(np.sum(err ** 2)) + (restM * fac) ** 2) / nM
+        eK = math.sqrt(float(np.sum(wi ** 2 * err ** 2)) + (restK * fac) ** 2) / nK
+        return {"share_disp": np.abs(st) / nM, "share_strain": wi * np.abs(st) / nK,
+                "amplification": np.abs(wi ** 2 / (wi ** 2 - w ** 2 - 1j * w * gi)),
+                "rest_disp": restM / nM, "rest_strain": restK / nK,
+                "error_disp": eM, "error_strain": eK}

@@ -11,14 +11,16 @@ material, :func:`emtaichi.quasistatic.coarse_shape`), in one process:
   little;
 - the baseline in the same process: the dynamic Taichi lattice (f64, parallel step) over one frame
   interval at its largest stable dt and at the seed's dt;
-- with ``--modes``: the lowest free-vibration modes and their Kelvin-Voigt damping, with the dynamic
-  amplification ``1 / |1 - r^2 + 2 i zeta r|`` (``r = f / f_mode``) a harmonic drive at the scroll
-  frequency would see.
+- with ``--modes`` (at the spacings ``--mode-spacings``): the lowest free-vibration modes and their
+  Kelvin-Voigt damping, the dynamic amplification ``1 / |1 - r^2 + 2 i zeta r|`` (``r = f / f_mode``) a
+  harmonic drive at the scroll frequency sees, and the quasi-static error of the scroll's first harmonic
+  (:meth:`emtaichi.quasistatic.QuasiStatic.harmonic_error`) with rotating and with uniform fibers.
 
 Prints a table and writes ``OUT/bench_quasistatic.json``. ``--quick``: small lattices (smoke test).
 
     python scenes/bench_quasistatic.py [--quick] [--out DIR] [--cases cube,slab] [--spacings 1,2,3]
-                                       [--modes] [--frames 2] [--slab-full]
+                                       [--modes] [--mode-spacings 3,2] [--frames 2]
+                                       [--slab-full]
 """
 
 import argparse
@@ -37,14 +39,19 @@ sys.path.insert(0, str(REPO))
 CASES = {"cube": (40, 40, 40), "slab": (150, 150, 40)}
 
 
-def scroll_ta(shape, phase, ta_max):
-    """Node-indexed one-armed spiral ``Ta`` (wavelength 2/3 of the box width), uniform in z."""
+def scroll_phase(shape):
+    """Phase ``theta - 2 pi r / lambda`` of a one-armed spiral about the box's z axis (wavelength 2/3 of
+    the box width), node-indexed, uniform in z (a straight scroll filament)."""
     X = np.stack(np.meshgrid(*[np.arange(s, dtype=float) for s in shape], indexing="ij"), -1)
     cx, cy = (shape[0] - 1) / 2, (shape[1] - 1) / 2
     r = np.hypot(X[..., 0] - cx, X[..., 1] - cy)
     th = np.arctan2(X[..., 1] - cy, X[..., 0] - cx)
-    lam = max(shape[:2]) / 1.5
-    return ta_max * 0.5 * (1 + np.cos(th - 2 * math.pi * r / lam - phase))
+    return th - 2 * math.pi * r / (max(shape[:2]) / 1.5)
+
+
+def scroll_ta(shape, phase, ta_max):
+    """Node-indexed scroll-like ``Ta = ta_max (1 + cos(psi - phase)) / 2`` (:func:`scroll_phase`)."""
+    return ta_max * 0.5 * (1 + np.cos(scroll_phase(shape) - phase))
 
 
 def dynamic_frame_cost(P, shape, frame_s, reps=20):
@@ -102,7 +109,7 @@ def bench_case(name, shape0, m, args):
         print(f"  dynamic lattice: {d['step_s'] * 1e3:.2f} ms/step, one {args.frame_ms:g} ms frame "
               f"{d['frame_s_at_dt_max']:.1f} s at dt_max {d['dt_max_s'] * 1e6:.2f} us, "
               f"{d['frame_s_at_seed_dt']:.1f} s at the seed's dt", flush=True)
-    if args.modes:
+    if args.modes and m in args.mode_spacings:
         res = qs.modes(n=args.n_modes)
         r = args.scroll_hz / res["freq_hz"]
         amp = 1 / np.abs(1 - r ** 2 + 2j * res["zeta"] * r)
@@ -113,6 +120,19 @@ def bench_case(name, shape0, m, args):
         print("  modes (Hz): " + ", ".join(f"{f:.1f}" for f in res["freq_hz"])
               + f"; zeta {res['zeta'].min():.3g}..{res['zeta'].max():.3g}; {res['time_s']:.0f} s",
               flush=True)
+        # the scroll's first harmonic, Ta = ta_max / 2 (1 + cos(psi - w t)): cos and sin parts
+        psi = scroll_phase(shape)
+        hc, hs = 0.5 * args.ta_max * np.cos(psi), 0.5 * args.ta_max * np.sin(psi)
+        row["harmonic"] = {}
+        for fname, fib in (("rotating", Fibers.rotating()), ("uniform", Fibers.uniform(0.0))):
+            q = qs if fname == "rotating" else QuasiStatic(P, shape, fib, active=True)
+            he = q.harmonic_error(hc, hs, args.scroll_hz, res)
+            row["harmonic"][fname] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                      for k, v in he.items()}
+            print(f"  quasi-static error of a {args.scroll_hz:g} Hz scroll, {fname} fibers: "
+                  f"displacement {he['error_disp']:.2%}, strain (energy norm) {he['error_strain']:.2%}; "
+                  f"lowest modes' share of the static strain "
+                  + ", ".join(f"{x:.3f}" for x in he["share_strain"]), flush=True)
     return row
 
 
@@ -129,7 +149,8 @@ def main(argv=None):
     ap.add_argument("--ta-max", type=float, default=0.1, help="largest tension of the spiral")
     ap.add_argument("--tol", type=float, default=1e-8, help="Newton tolerance (relative residual)")
     ap.add_argument("--modes", action="store_true", help="also the free-vibration modes")
-    ap.add_argument("--n-modes", type=int, default=8)
+    ap.add_argument("--n-modes", type=int, default=10)
+    ap.add_argument("--mode-spacings", default="3,2", help="spacings at which --modes computes modes")
     ap.add_argument("--no-dynamic", action="store_true", help="skip the dynamic lattice baseline")
     args = ap.parse_args(argv)
     if not args.no_dynamic:
@@ -142,6 +163,7 @@ def main(argv=None):
             print(f"--cases: unknown case {c!r}; allowed: {', '.join(CASES)}", file=sys.stderr)
             return 2
     spacings = [int(s) for s in args.spacings.split(",")]
+    args.mode_spacings = [int(s) for s in args.mode_spacings.split(",")]
     load0 = os.getloadavg()[0]
     rows = []
     for c in cases:

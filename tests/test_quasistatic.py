@@ -63,6 +63,7 @@ def test_forces_match_taichi_lattice_and_tangent_matches_finite_differences(ti_f
     lat.set_state(u, None, ta)
     F = lat.forces(ta)
     qs = QuasiStatic.from_lattice(lat)
+    assert np.array_equal(qs.mass, lat.mass.to_numpy())
     fmax = np.abs(F).max()
     # same arithmetic in another order: a few ulps of the largest force
     assert np.abs(qs.forces(u, ta_np) - F).max() < 1e-14 * fmax
@@ -258,3 +259,17 @@ def test_modes_match_dense_eigensolver_and_kelvin_voigt_rates(penalty):
     if not penalty:
         assert res["gamma"] == pytest.approx(P.c / P.k * res["omega"] ** 2, rel=1e-7)
     assert np.all(res["zeta"] > 0)
+
+
+def test_bar_bending_modes_match_euler_bernoulli():
+    """A free-free bar 60 a x 4 a x 4 a (seed slab material): its two lowest modes are the bending pair
+    at f = 4.730^2 / (2 pi L^2) sqrt(E_v I / (rho A)), I / A = h^2 / 12 (Euler-Bernoulli; shear and
+    rotary inertia lower it by about (h / L)^2 ~ 0.5 %, the 4-cube cross-section's lattice effects by a
+    few %): within 3 %."""
+    P = LatticeParams.seed_slab()
+    shape = (61, 5, 5)
+    qs = QuasiStatic(P, shape, None, active=False)
+    f = qs.modes(n=2)["freq_hz"]
+    L, h = (shape[0] - 1) * P.a, (shape[1] - 1) * P.a
+    f_eb = 4.730 ** 2 / (2 * math.pi * L ** 2) * math.sqrt(P.E_v / P.rho) * h / math.sqrt(12)
+    assert f == pytest.approx([f_eb, f_eb], rel=0.03)

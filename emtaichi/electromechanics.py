@@ -66,6 +66,11 @@ __all__ = ["Effects", "ElectroMechanics", "restriction_weights", "EFFECTS"]
 
 EFFECTS = ("excitation", "tension", "mechanics")
 
+#: the 9 forward neighbour offsets (each unordered spring once) and their per-cube share of k
+_FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
+            + [((1, sy, 0), 0.5) for sy in (1, -1)] + [((1, 0, sz), 0.5) for sz in (1, -1)]
+            + [((0, 1, sz), 0.5) for sz in (1, -1)])
+
 
 @dataclass(frozen=True)
 class Effects:
@@ -196,13 +201,20 @@ class ElectroMechanics:
         Keep the excitation's activation times.
     h_table : bool
         The excitation's h(U) lookup table (see :class:`~emtaichi.excitation.Excitation`).
+    node_pass : {"split", "gather"}
+        How the lattice forces are summed. ``gather``: every node evaluates its 18 springs and dampers
+        and the penalty of its 8 cubes itself (the standalone Lattice's pass; each spring is computed
+        twice, once from each end). ``split`` (default): a pass computes each spring and damper once,
+        at the end with the lower index, and each cube's 4 penalty diagonals once, into per-node and
+        per-cube force fields that the kick pass then gathers with signs. Same forces up to the order
+        of summation.
     """
 
     def __init__(self, shape: Sequence[int], dx: float, dt: float, effects: Effects | None = None,
                  karma: KarmaParams | None = None, lattice: LatticeParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", mech_coarsen: int = 1,
                  dt_mech: float | None = None, track_activation: bool = False,
-                 h_table: bool = True) -> None:
+                 h_table: bool = True, node_pass: str = "split") -> None:
         self.effects = effects if effects is not None else Effects()
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 3:
@@ -211,6 +223,9 @@ class ElectroMechanics:
             raise ConfigError(f"mech_coarsen must be an integer in [1, 8], got {mech_coarsen!r}")
         if precision not in ("f32", "f64"):
             raise ConfigError(f"precision must be one of f32, f64, got {precision!r}")
+        if node_pass not in ("split", "gather"):
+            raise ConfigError(f"node_pass must be one of split, gather, got {node_pass!r}")
+        self.node_pass = node_pass
         self.shape = shape
         self.dx = float(dx)
         self.precision = precision
@@ -263,6 +278,11 @@ class ElectroMechanics:
             self._set_substeps(dt_mech)
             cs = self.mech_cubes
             self._tc = [ti.field(self.dtype, shape=cs), ti.field(self.dtype, shape=cs)]
+            if node_pass == "split":
+                # spring + damper force on node I from its forward neighbour I + o_b (9 per node), and
+                # the penalty force on the 4 corners with x index 0 of each cube along their diagonals
+                self._sf = ti.Vector.field(3, self.dtype, shape=mshape + (9,))
+                self._pd = ti.Vector.field(3, self.dtype, shape=cs + (4,))
             self._tc_cur = 0
             self._rw_idx, self._rw_w = [], []
             for d in range(3):
@@ -366,6 +386,103 @@ class ElectroMechanics:
                         r += w * (s / 8.0)
         return r
 
+    @ti.func
+    def _forward_springs(self, I, ks, cs, a):
+        """Spring + damper forces on node ``I`` from its 9 forward neighbours into ``_sf[I, b]``."""
+        lat = self.lat
+        N = ti.static(lat.shape)
+        ui = lat.u[I]
+        vi = lat.vp[I]
+        for b in ti.static(range(9)):
+            o = ti.static(_FORWARD[b][0])
+            share = ti.static(_FORWARD[b][1])
+            mult = 1
+            for d in ti.static(range(3)):
+                if ti.static(o[d] == 0):
+                    mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
+                elif ti.static(o[d] == 1):
+                    mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
+                else:
+                    mult *= ti.select(I[d] >= 1, 1, 0)
+            f = ti.Vector.zero(self.dtype, 3)
+            if mult > 0:
+                J = I + ti.Vector(o)
+                L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
+                du = lat.u[J] - ui
+                odu = ti.cast(0.0, self.dtype)
+                for d in ti.static(range(3)):
+                    if ti.static(o[d] != 0):
+                        odu += o[d] * du[d]
+                dd = du
+                for d in ti.static(range(3)):
+                    if ti.static(o[d] != 0):
+                        dd[d] += o[d] * a
+                l = ti.sqrt(dd.dot(dd))
+                q = 1.0 / (l * (l + L0))          # as Lattice.node_force: one division per spring
+                fl = ks * (2.0 * a * odu + du.dot(du)) * q
+                if ti.static(lat.damping):
+                    il = (l + L0) * q
+                    fl += cs * il * il * dd.dot(lat.vp[J] - vi)
+                f = ((share * mult) * fl) * dd
+            self._sf[I, b] = f
+
+    @ti.func
+    def _penalty_diagonals(self, Q, a):
+        """Penalty forces of cube ``Q`` on its corners (0, sy, sz) along their body diagonals (the
+        opposite corners get minus these); ``pen[Q]`` must be current."""
+        lat = self.lat
+        pen = lat.pen[Q]
+        for d in ti.static(range(4)):
+            s = ti.static((0, d >> 1, d & 1))
+            op = ti.static((1, 1 - (d >> 1), 1 - (d & 1)))
+            r = ti.Vector([-a, (s[1] - op[1]) * a, (s[2] - op[2]) * a], self.dtype) \
+                + (lat.u[Q + ti.Vector(s)] - lat.u[Q + ti.Vector(op)])
+            self._pd[Q, d] = (pen / r.norm()) * r
+
+    @ti.func
+    def _split_force(self, I):
+        """Total force on node ``I`` from the split pass's fields and the cubes' active pairs."""
+        lat = self.lat
+        N = ti.static(lat.shape)
+        f = ti.Vector.zero(self.dtype, 3)
+        for b in ti.static(range(9)):
+            f += self._sf[I, b]
+        for b in ti.static(range(9)):
+            o = ti.static(_FORWARD[b][0])
+            inside = 1
+            for d in ti.static(range(3)):
+                if ti.static(o[d] == 1):
+                    inside *= ti.select(I[d] >= 1, 1, 0)
+                elif ti.static(o[d] == -1):
+                    inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
+            if inside > 0:
+                f -= self._sf[I - ti.Vector(o), b]
+        for n8 in ti.static(range(8)):
+            s = ti.static(((n8 >> 2) & 1, (n8 >> 1) & 1, n8 & 1))
+            inside = 1
+            for d in ti.static(range(3)):
+                if ti.static(s[d] == 1):
+                    inside *= ti.select(I[d] >= 1, 1, 0)
+                else:
+                    inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
+            if inside > 0:
+                Q = I - ti.Vector(s)
+                if ti.static(lat.penalty):
+                    if ti.static(s[0] == 0):
+                        f += self._pd[Q, ti.static(2 * s[1] + s[2])]
+                    else:
+                        f -= self._pd[Q, ti.static(3 - 2 * s[1] - s[2])]
+                f -= lat.fiber_w[Q[2]][n8] * lat.act[Q]
+        return f
+
+    @ti.func
+    def _kick_split(self, I, dt):
+        """``acc = F / m``, ``v += dt/2 (acc_old + acc)`` (Lattice.kick_node with the split force)."""
+        lat = self.lat
+        an = self._split_force(I) / lat.mass[I]
+        lat.v[I] = lat.v[I] + (0.5 * dt) * (lat.acc[I] + an)
+        lat.acc[I] = an
+
     @ti.kernel
     def _restrict(self, ta: ti.template(), out: ti.template()):
         for Q in ti.grouped(out):
@@ -409,18 +526,35 @@ class ElectroMechanics:
             for i, j in ti.ndrange(M[0], M[1]):
                 for k in range(M[2]):
                     lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
-        # pass 2: tension restriction (first substep), interpolation in time, cube forces
-        for i, j in ti.ndrange(M[0] - 1, M[1] - 1):
-            for k in range(M[2] - 1):
-                Q = ti.Vector([i, j, k])
-                if ti.static(with_exc):
-                    tc1[Q] = self._restrict_cube(Tad, Q)
-                t0 = tc0[Q]
-                lat.cube_forces(Q, t0 + w * (tc1[Q] - t0), p, e_act, a)
+        # pass 2: tension restriction (first substep), interpolation in time, cube forces (and, split,
+        # the forward springs of every node)
+        if ti.static(self.node_pass == "split"):
+            for i, j in ti.ndrange(M[0], M[1]):
+                for k in range(M[2]):
+                    I = ti.Vector([i, j, k])
+                    self._forward_springs(I, ks, cs, a)
+                    if i < M[0] - 1 and j < M[1] - 1 and k < M[2] - 1:
+                        if ti.static(with_exc):
+                            tc1[I] = self._restrict_cube(Tad, I)
+                        t0 = tc0[I]
+                        lat.cube_forces(I, t0 + w * (tc1[I] - t0), p, e_act, a)
+                        if ti.static(lat.penalty):
+                            self._penalty_diagonals(I, a)
+        else:
+            for i, j in ti.ndrange(M[0] - 1, M[1] - 1):
+                for k in range(M[2] - 1):
+                    Q = ti.Vector([i, j, k])
+                    if ti.static(with_exc):
+                        tc1[Q] = self._restrict_cube(Tad, Q)
+                    t0 = tc0[Q]
+                    lat.cube_forces(Q, t0 + w * (tc1[Q] - t0), p, e_act, a)
         # pass 3: force gather and kick
         for i, j in ti.ndrange(M[0], M[1]):
             for k in range(M[2]):
-                lat.kick_node(ti.Vector([i, j, k]), dt_m, ks, cs, a, zero, zero, t_new)
+                if ti.static(self.node_pass == "split"):
+                    self._kick_split(ti.Vector([i, j, k]), dt_m)
+                else:
+                    lat.kick_node(ti.Vector([i, j, k]), dt_m, ks, cs, a, zero, zero, t_new)
 
     # -- Python API ---------------------------------------------------------------------------------
     def set_tension(self, ta: np.ndarray, ta_end: np.ndarray | None = None) -> None:

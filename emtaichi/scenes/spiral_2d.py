@@ -157,19 +157,26 @@ def run(ctx):
              "per frame %s", period * 1e3, lam["along"] * 100, lam["across"] * 100,
              ctx.summary["singularities_per_frame_mean"])
 
+    st = ex.state()
+    k_last = max(nf - 1 - edge, 0)
+    fig = _figure(p, st["U"], st["v"], st["Ta"], ex.t, phase[k_last], sing[sing["frame"] == k_last],
+                  float(t_win[k_last]), period, lam)
+    ctx.save_figure(fig)
+
+
+def _figure(p, U, v, Ta, t, phase, last, t_phase, period, lam):
+    """U, v, Ta at time ``t`` and the Hilbert phase of U at ``t_phase`` with its singularities."""
     import matplotlib.pyplot as plt
 
-    st = ex.state()
+    n, dx = p.cells, p.dx
     fig, axs = plt.subplots(1, 4, figsize=(17, 4.4), constrained_layout=True)
     ext = [-dx / 2 * 100, (n - 0.5) * dx * 100] * 2
-    for ax, key, vmax, lab in zip(axs[:3], ("U", "v", "Ta"), (4.0, 1.1, 0.1),
-                                  ("U (1)", "v (1)", "Ta / E (1)")):
-        im = ax.imshow(st[key].T, origin="lower", extent=ext, vmin=0, vmax=vmax, cmap="viridis")
-        ax.set_title(f"{key} at t = {ex.t:.2f} s")
+    for ax, key, arr, vmax, lab in zip(axs[:3], ("U", "v", "Ta"), (U, v, Ta), (4.0, 1.1, 0.1),
+                                       ("U (1)", "v (1)", "Ta / E (1)")):
+        im = ax.imshow(np.asarray(arr).T, origin="lower", extent=ext, vmin=0, vmax=vmax, cmap="viridis")
+        ax.set_title(f"{key} at t = {t:.2f} s")
         fig.colorbar(im, ax=ax, shrink=0.8, label=lab)
-    k_last = max(nf - 1 - edge, 0)
-    last = sing[sing["frame"] == k_last]
-    im = axs[3].imshow(phase[k_last].T, origin="lower", extent=ext, cmap="twilight", vmin=-np.pi,
+    im = axs[3].imshow(np.asarray(phase).T, origin="lower", extent=ext, cmap="twilight", vmin=-np.pi,
                        vmax=np.pi)
     fig.colorbar(im, ax=axs[3], shrink=0.8, label="phase (rad)")
     for q, col, lab in ((1, "white", "+1"), (-1, "black", "-1")):
@@ -179,14 +186,31 @@ def run(ctx):
                            label=f"singularity {lab}")
     if last.size:
         axs[3].legend(fontsize=7, loc="upper right")
-    axs[3].set_title(f"Hilbert phase of U at t = {t_win[k_last]:.2f} s")
+    axs[3].set_title(f"Hilbert phase of U at t = {t_phase:.2f} s")
     for ax in axs:
         ax.set_xlabel("x (cm)")
         ax.set_ylabel("y (cm)")
     fig.suptitle(f"spiral_2d: S1-S2 spiral, {n} x {n} nodes at {dx * 1e3:g} mm, Re {p.Re:g}, fibers "
                  f"{p.fibers}; period {period * 1e3:.0f} ms, wavelength along / across fibers "
                  f"{lam['along'] * 100:.2f} / {lam['across'] * 100:.2f} cm")
-    ctx.save_figure(fig)
+    return fig
+
+
+def plot(rec, summary):
+    """The figure from a finished record (``emtaichi plot``): the last frame, and the phase of the last
+    frame of the analysis window clear of its edge (one period), as the run draws it."""
+    p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
+    f, a = rec.fields, rec["analysis/elec"]
+    t_win = a["time"][()]
+    period = summary.get("rotation_period_s") or float("nan")
+    dt_frame = float(t_win[1] - t_win[0]) if t_win.size > 1 else float("nan")
+    edge = int(math.ceil(period / dt_frame)) if np.isfinite(period) and np.isfinite(dt_frame) else 0
+    k_last = max(t_win.size - 1 - edge, 0)
+    sing = a["singularities"][()]
+    lam = {"along": summary.get("wavelength_along_fibers_m") or float("nan"),
+           "across": summary.get("wavelength_across_fibers_m") or float("nan")}
+    return _figure(p, f["U"][-1], f["v"][-1], f["Ta"][-1], float(rec.time[-1]), a["phase"][k_last],
+                   sing[sing["frame"] == k_last], float(t_win[k_last]), period, lam)
 
 
 def needs(p) -> Needs:
@@ -202,7 +226,7 @@ def needs(p) -> Needs:
                  f"output_dt={p.output_dt:g} s")
 
 
-scene = Scene("spiral_2d", Params, run, needs=needs, quick={"cells": 80, "t_end": 1.0, "t_analysis": 0.6},
+scene = Scene("spiral_2d", Params, run, needs=needs, plot=plot, quick={"cells": 80, "t_end": 1.0, "t_analysis": 0.6},
               doc="S1-S2 Karma spiral in a 4.5 cm square, fibers along x: period, wavelengths, phase singularities")
 
 if __name__ == "__main__":

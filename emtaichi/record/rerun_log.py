@@ -278,7 +278,9 @@ class RerunRecorder(Observer):
 
         ``data`` may hold ``phase`` and ``amplitude`` (``[t, x, y]``, or ``[t, x, y, z]``: top layer
         shown), ``singularities`` and ``tips`` (tables with ``frame`` counted from the start of
-        ``times``, i.e. row ``frame`` belongs to ``times[frame]``), and ``first_frame`` (index of
+        ``times``, i.e. row ``frame`` belongs to ``times[frame]``), ``filaments`` (a 3D filament table
+        as :func:`emtaichi.analysis.filaments.filaments_table` writes, logged as line strips under
+        ``filaments/KIND``), and ``first_frame`` (index of
         ``times[0]`` in the whole run, default: looked up from the frame times seen so far).
         """
         if self._closed:
@@ -289,6 +291,7 @@ class RerunRecorder(Observer):
             first = self._frame_of(times[0]) if times.size else 0
         phase, amp = data.get("phase"), data.get("amplitude")
         sings, tips = data.get("singularities"), data.get("tips")
+        fils = data.get("filaments")
         shape = None
         for a in (phase, amp):
             if a is not None:
@@ -324,8 +327,29 @@ class RerunRecorder(Observer):
                     labels = [f"{int(q):+d} tip" for q in rows["charge"]]
                 self.stream.log(f"analysis/{kind}/{ent}",
                                 rr.Points2D(pos, radii=radius, colors=colors, labels=labels))
+            if fils is not None:
+                self._log_filaments(kind, fils[fils["frame"] == k])
         self.analysis_frames_logged[kind] = self.analysis_frames_logged.get(kind, 0) + times.size
         self._maybe_flush(force=True)
+
+    def _log_filaments(self, kind: str, rows) -> None:
+        """3D filaments of one frame (a table with ``filament``, ``point``, ``x, y, z`` in metres and,
+        for mechanical ones, ``paired``) as line strips in millimetres: electrical white, mechanical
+        red when paired and orange when not."""
+        strips, colors = [], []
+        for fid in np.unique(rows["filament"]):
+            r = np.sort(rows[rows["filament"] == fid], order="point")
+            pts = np.stack([r["x"], r["y"], r["z"]], axis=-1) * 1e3
+            if r.size and r["closed"][0]:
+                pts = np.vstack([pts, pts[:1]])
+            strips.append(pts)
+            if kind == "elec":
+                colors.append((235, 235, 235))
+            else:
+                paired = "paired" in (rows.dtype.names or ()) and bool(r["paired"][0])
+                colors.append((230, 40, 40) if paired else (255, 160, 0))
+        self.stream.log(f"filaments/{kind}", self._rr.LineStrips3D(strips, colors=colors,
+                                                                  radii=0.04 if kind == "elec" else 0.03))
 
     def _frame_of(self, t: float) -> int:
         if not self._times:

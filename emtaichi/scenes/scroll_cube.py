@@ -1,0 +1,394 @@
+"""scroll_cube: the seed's 1.2 cm cube, one scroll wave, electrical and mechanical filaments.
+
+Reproduces the seed's figure of electromechanical filaments in a small bulk tissue (section
+"Three-dimensional Dynamics" of "Electromechanical vortex filaments during cardiac fibrillation" /
+the seed paper by Christoph, Lebert and co-workers, see docs/model.md): 40 x 40 x 40 nodes at
+a = 0.3 mm, free surfaces, Karma excitation at Re = 0.8 driving the mass-spring lattice one way
+(C = 5 m/s, D_e = 11 cm^2/s, p/E = 3), fibers along x or rotating through the wall (x at the bottom,
+y at the top). What the seed reports: one straight electrical filament at the centre along z, a
+co-located mechanical filament in both fiber cases, and with fibers along x one extra unpaired
+mechanical filament attached to the boundary (none with rotating fibers).
+
+Protocol: S1 (a plane wave from the y = 0 face at t = 0), S2 (the half x < L/2 depolarised at
+``t_s2``). The seed gives no timing for the cube; at 0.25 s the S1 wave's tail is half way across,
+so S2 breaks it into one scroll (at 0.35 s, the slab's timing, the cube has recovered and S2 only
+starts a plane wave). The scroll settles by about 0.5 s (period ~70 ms). Mechanics runs only over the
+analysis window: the lattice starts at ``t_mech`` from its static equilibrium under the tension of that
+moment, with the quasi-static velocity (from a second equilibrium a few steps earlier), so it starts
+without a jolt; frames from ``t_analysis`` are analysed. Docs: docs/electromechanics.md.
+"""
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from emtaichi import units
+from emtaichi.config import Config, ConfigError, param
+from emtaichi.fibers import Fibers
+from emtaichi.scene import Needs, Scene
+
+log = logging.getLogger(__name__)
+
+ARCHS = ("cpu", "cuda", "vulkan", "metal")
+
+
+def _check_fibers(text):
+    err = Fibers.check_text(text)
+    if err:
+        return err
+    if Fibers.parse(text).kind == "iso":
+        return "fibers must be uniform or rotating (the active force acts along them)"
+    return None
+
+
+def _check_effects(text):
+    from emtaichi.electromechanics import Effects
+
+    return Effects.check_text(text)
+
+
+@dataclass(frozen=True)
+class Params(Config):
+    nx: int = param(40, "nodes along x", ge=8, le=400)
+    ny: int = param(40, "nodes along y", ge=8, le=400)
+    nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
+    dx: float = param(0.3 * units.MM, "lattice spacing a", unit="m", gt=0.0, le=0.005)
+    dt: float = param(0.1 * units.MS, "excitation time step (checked against its stability bound)",
+                      unit="s", gt=0.0)
+    dt_mech: float = param(0.0, "largest mechanics substep wanted; 0: 0.9 of the lattice's stability "
+                           "bound", unit="s", ge=0.0)
+    mech_coarsen: int = param(1, "mechanics lattice spacing in excitation spacings (1: the seed's one "
+                              "lattice)", unit="1", ge=1, le=4)
+    fibers: str = param("x", "fiber architecture: x, y, degrees or rotating[:B:T]", check=_check_fibers,
+                        allowed="x, y, degrees, rotating[:B:T]")
+    Re: float = param(0.8, "restitution parameter (0.8: one stable scroll)", unit="1", gt=0.0, le=20.0)
+    t_s2: float = param(0.25, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
+    t_mech: float = param(0.55, "mechanics starts (from its equilibrium under the tension then)",
+                          unit="s", ge=0.0)
+    t_analysis: float = param(0.6, "first analysed frame", unit="s", ge=0.0)
+    t_end: float = param(1.0, "simulated time", unit="s", gt=0.0, le=100.0)
+    output_dt: float = param(5 * units.MS, "record cadence", unit="s", gt=0.0)
+    effects: str = param("excitation,tension,mechanics", "simulated effects", check=_check_effects,
+                         allowed="a comma-separated subset of excitation, tension, mechanics")
+    C: float = param(5.0, "elastic wave speed sqrt(E / rho)", unit="m/s", gt=0.0, le=100.0)
+    D_e: float = param(11 * units.CM2_PER_S, "elastic diffusion eta / rho", unit="m^2/s", ge=0.0)
+    p_over_E: float = param(3.0, "volumetric penalty p / E", unit="1", ge=0.0, le=10.0)
+    active_rule: str = param("seed", "active pair: seed (Ta E a^2) or stress (active stress Ta E)",
+                             choices=("seed", "stress"))
+    pairing_distance: float = param(2.4 * units.MM, "a mechanical filament (surface singularity) is paired "
+                                    "when its median distance to an electrical one is within this",
+                                    unit="m", gt=0.0)
+    circle_radius: float = param(1.2 * units.MM, "radius of the circle score on the surfaces", unit="m",
+                                 gt=0.0)
+    precision: str = param("f32", "float precision of the whole state", choices=("f32", "f64"))
+    arch: str = param("cpu", "Taichi backend (cpu, or a GPU backend where present)", choices=ARCHS)
+
+    def check(self):
+        if self.t_s2 >= self.t_end:
+            raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
+        if not self.t_mech <= self.t_analysis < self.t_end:
+            raise ConfigError(f"t_analysis must be in [t_mech, t_end) = [{self.t_mech:g}, {self.t_end:g}) s, "
+                              f"got {self.t_analysis:g}")
+        frames = (self.t_end - self.t_analysis) / self.output_dt
+        if frames < 8:
+            raise ConfigError(f"t_end - t_analysis must span at least 8 frames of output_dt = "
+                              f"{self.output_dt:g} s for the Hilbert analysis, got {frames:.1f}")
+        if self.output_dt < self.dt:
+            raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
+
+
+def _init_arch(ctx, p):
+    ti = ctx.init_taichi(p.precision, arch=p.arch)
+    if p.arch != "cpu":
+        got = ti.lang.impl.current_cfg().arch
+        if got != getattr(ti, p.arch):
+            raise ConfigError(f"arch must be a backend this machine has (cpu here), got {p.arch!r}")
+    return ti
+
+
+def run(ctx):
+    p = ctx.params
+    ti = _init_arch(ctx, p)
+    from emtaichi.analysis import volume
+    from emtaichi.analysis.filaments import pair_filaments
+    from emtaichi.driver import Driver
+    from emtaichi.electromechanics import Effects, ElectroMechanics
+    from emtaichi.excitation import KarmaParams
+    from emtaichi.lattice import LatticeParams
+    from emtaichi.stimulus import s1s2
+    from emtaichi.watchdog import Watchdog
+
+    shape = (p.nx, p.ny, p.nz)
+    dx, dt = p.dx, p.dt
+    fib = Fibers.parse(p.fibers)
+    effects = Effects.parse(p.effects)
+    mech = effects.mechanics
+    lp = LatticeParams.from_wave_speed(C=p.C, D_e=p.D_e, a=dx, p_over_E=p.p_over_E,
+                                       active_rule=p.active_rule)
+    em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,
+                          precision=p.precision, mech_coarsen=p.mech_coarsen,
+                          dt_mech=p.dt_mech if p.dt_mech > 0 else None)
+    sched = s1s2(shape, dx, t_s2=p.t_s2)
+
+    # -- record ----------------------------------------------------------------------------------
+    rec = ctx.record
+    rec.set_grid(*em.coords())
+    rec.add_field("U", shape, units="1", description="transmembrane voltage (Karma, dimensionless)")
+    if effects.tension:
+        rec.add_field("Ta", shape, units="1", description="active tension Ta / E (strain units)")
+    if mech:
+        rec.set_grid(*em.mech_coords(), name="grid_mech")
+        rec.add_field("E_f", em.lat.shape, units="1", grid="grid_mech",
+                      description="Green-Lagrange fiber strain f.E f at the mechanics nodes (mean of the "
+                                  "adjacent cubes)")
+    times, kinetic = [], []
+
+    def frame(t, step):
+        st = {"U": em.ex.U.to_numpy()}
+        if effects.tension:
+            st["Ta"] = em.ex.Ta.to_numpy()
+        if mech:
+            if not em.mech_on:
+                return
+            st["E_f"] = em.fiber_strain_nodes()
+            kinetic.append(em.lat.kinetic_energy())
+        watchdog.check_now(t, step, **st)
+        times.append(t)
+        ctx.frame(t, **st)
+
+    watch = {"U": lambda: em.ex.U, "v": em.ex.v}
+    if mech:
+        watch.update(u=em.lat.u, v_mech=em.lat.v)
+    watchdog = Watchdog(watch, spacing=dx, every=200)
+
+    # -- time loop -------------------------------------------------------------------------------
+    drv = Driver(em.step, dt, p.t_end)
+    t_stim_end = sched.t_end + dt
+    drv.before_step(lambda t, s: sched.apply(em.ex, t, dt) if t <= t_stim_end else None)
+    start_info = {}
+    if mech:
+        lead = 20 * dt             # the earlier equilibrium for the start velocity
+        prev = {}
+
+        def first_equilibrium(t, s):
+            prev["u"], _ = em.equilibrium()
+            prev["t"] = em.t
+
+        def start(t, s):
+            start_info.update(em.start_mechanics("quasistatic", previous=(prev["u"], prev["t"])))
+
+        if p.t_mech - lead > 0:
+            drv.at(p.t_mech - lead, first_equilibrium, name="equilibrium_s")
+            drv.at(p.t_mech, start, name="mechanics_start_s")
+        else:
+            drv.at(p.t_mech, lambda t, s: start_info.update(em.start_mechanics("quasistatic")),
+                   name="mechanics_start_s")
+    drv.every(p.output_dt, frame, start=p.t_mech if mech else p.t_analysis, name="frames_s")
+    drv.every_steps(watchdog.every, lambda t, s: watchdog.check(t, s), name="watchdog_s")
+    t_run = time.perf_counter()
+    steps_before_mech = int(round(p.t_mech / dt)) if mech else drv.n_steps
+    timings = drv.run(progress=ctx.progress(p.t_end), stop=ctx._raise_if_stopped)
+    wall_run = time.perf_counter() - t_run
+
+    # -- analysis over the window -----------------------------------------------------------------
+    t_an = time.perf_counter()
+    rec.flush()
+    times = np.asarray(times)
+    first = int(np.searchsorted(times, p.t_analysis - 1e-9))
+    win = times[first:]
+    xe = em.coords()
+    Ue = np.asarray(rec.file["fields/U"][first:], dtype=np.float32)
+    eph, eamp = volume.hilbert_chunked(Ue)
+    elec = volume.filaments_per_frame(eph, eamp, xe)
+    summary = {"effects": effects.describe(), "fibers": fib.describe(), "frames_analysed": int(win.size),
+               "analysis_window_s": [float(win[0]), float(win[-1])]}
+    nT = win.size
+    rec.write_dataset("analysis/elec/phase", eph, units="rad", grid="grid", axis_order="t,x,y,z",
+                      description="Hilbert phase of the mean-subtracted voltage over the analysis window")
+    rec.write_dataset("analysis/elec/amplitude", eamp, units="1", grid="grid", axis_order="t,x,y,z",
+                      description="Hilbert amplitude of the voltage")
+    rec.write_dataset("analysis/time", win, units="s", description="times of the analysed frames")
+    rec.write_table("analysis/elec/filaments", volume.filament_table_with_pairing(elec),
+                    units={"length": "m", "ends": "1", "filament": "1", "point": "1"},
+                    description="electrical filaments: points in /grid coordinates, per frame of "
+                                "/analysis/time, oriented; ends: closed, boundary, masked or mixed")
+    summary["elec_filaments"] = _straightness(elec, xe, nT)
+    if mech:
+        xm = em.mech_coords()
+        Ef = np.asarray(rec.file["fields/E_f"][first:], dtype=np.float32)
+        mph, mamp = volume.hilbert_chunked(Ef)
+        mfil = volume.filaments_per_frame(mph, mamp, xm)
+        dist = volume.median_distances(mfil, elec)
+        paired = dist <= p.pairing_distance
+        assert np.array_equal(paired, pair_filaments(mfil, elec, p.pairing_distance))
+        rec.write_dataset("analysis/mech/phase", mph, units="rad", grid="grid_mech", axis_order="t,x,y,z",
+                          description="Hilbert phase of the mean-subtracted fiber strain")
+        rec.write_dataset("analysis/mech/amplitude", mamp, units="1", grid="grid_mech", axis_order="t,x,y,z",
+                          description="Hilbert amplitude of the fiber strain")
+        rec.write_table("analysis/mech/filaments", volume.filament_table_with_pairing(mfil, paired, dist),
+                        units={"length": "m", "ends": "1", "filament": "1", "point": "1",
+                               "paired": "1", "median_distance": "m"},
+                        description="mechanical filaments (points in /grid_mech coordinates); paired: "
+                                    "median distance to the nearest electrical filament of the frame "
+                                    "within the pairing distance")
+        fs = volume.filament_stats(elec, mfil, paired, nT)
+        fin = dist[np.isfinite(dist)]
+        fs["median_distance_quantiles_m"] = (np.quantile(fin, [0, 0.25, 0.5, 0.75, 1]).tolist()
+                                             if fin.size else None)
+        fs["median_distances_m"] = np.round(fin, 6).tolist()
+        summary["filaments"] = fs
+        # the top and bottom surfaces as 2D records
+        for name, k_e, k_m in (("top", -1, -1), ("bottom", 0, 0)):
+            sf = volume.analyse_surface(Ef[..., k_m], xm[:2], Ue[..., k_e], xe[:2], radius=p.circle_radius,
+                                        distance=p.pairing_distance)
+            rec.write_table(f"analysis/mech/surface_{name}/singularities", sf["mech"],
+                            description=f"{name} surface mechanical singularities (/grid_mech x, y), "
+                                        "classified: paired, score (seed), score_r (circle)")
+            rec.write_table(f"analysis/elec/surface_{name}/singularities", sf["elec"],
+                            description=f"{name} surface electrical singularities (/grid x, y)")
+            summary[f"surface_{name}"] = sf["summary"]
+            if name == "top":
+                top = sf
+        rec.write_dataset("mech/kinetic_energy", np.asarray(kinetic), units="J",
+                          description="lattice kinetic energy at each recorded frame (from t_mech)")
+        rec.write_dataset("mech/time", times, units="s", description="times of the recorded frames")
+        ctx.analysis("mech", win, phase=mph, amplitude=mamp, filaments=volume.filament_table_with_pairing(
+            mfil, paired, dist), first_frame=first)
+    ctx.analysis("elec", win, phase=eph, amplitude=eamp,
+                 filaments=volume.filament_table_with_pairing(elec), first_frame=first)
+    wall_an = time.perf_counter() - t_an
+
+    # -- cost ------------------------------------------------------------------------------------
+    cost = {"wall_run_s": wall_run, "wall_analysis_s": wall_an, "steps": drv.n_steps,
+            "step_wall_s": timings.get("step_s"), "frames_wall_s": timings.get("frames_s"),
+            "watchdog_wall_s": timings.get("watchdog_s")}
+    if mech:
+        ns = em.mech_substeps_done * em.lat.n_nodes
+        cost.update(mech_lattice=list(em.lat.shape), mech_substeps=em.mech_substeps_done,
+                    dt_mech_s=em.dt_mech, substeps_per_step=em.n_sub,
+                    start=dict(start_info), equilibrium_s=timings.get("equilibrium_s"),
+                    mechanics_start_s=timings.get("mechanics_start_s"))
+        cost["start"].pop("krylov_iterations", None)
+        if kinetic:
+            ke = np.asarray(kinetic)
+            cost["kinetic_energy_first_last_J"] = [float(ke[0]), float(ke[-1])]
+        summary["node_substeps"] = ns
+    summary["cost"] = cost
+    ctx.summary.update(summary)
+    log.info("scroll_cube: %d frames analysed; run %.1f s, analysis %.1f s", nT, wall_run, wall_an)
+    _figure(ctx, p, em, win, elec, mfil if mech else [], paired if mech else [], top if mech else None,
+            first, xe, xm if mech else None)
+
+
+def _straightness(elec, xe, nT):
+    """Electrical filaments per frame; of the longest: span in z, lateral wander, distance to the sides."""
+    cnt = np.bincount([f.frame for f in elec], minlength=nT)[:nT]
+    Lz = xe[2][-1] - xe[2][0]
+    spans, wander, side = [], [], []
+    for t in range(nT):
+        fs = [f for f in elec if f.frame == t]
+        if not fs:
+            continue
+        f = max(fs, key=lambda g: g.length)
+        P = f.points
+        spans.append(float(np.ptp(P[:, 2]) / Lz) if Lz > 0 else 1.0)
+        wander.append(float(np.max(np.hypot(P[:, 0] - P[:, 0].mean(), P[:, 1] - P[:, 1].mean()))))
+        side.append(float(min(P[:, 0].min() - xe[0][0], xe[0][-1] - P[:, 0].max(),
+                              P[:, 1].min() - xe[1][0], xe[1][-1] - P[:, 1].max())))
+    return {
+        "count_per_frame": cnt.tolist(),
+        "count_hist": {str(int(v)): int(n) for v, n in zip(*np.unique(cnt, return_counts=True))},
+        "longest_z_span_fraction_min": min(spans) if spans else None,
+        "longest_lateral_wander_max_m": max(wander) if wander else None,
+        "longest_distance_to_side_min_m": min(side) if side else None,
+    }
+
+
+def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
+    import matplotlib.pyplot as plt
+
+    nT = win.size
+    k = nT // 2
+    mm = 1e3
+    fig = plt.figure(figsize=(17, 8.5), layout="constrained")
+    gs = fig.add_gridspec(2, 4)
+    ax3 = fig.add_subplot(gs[:, 0:2], projection="3d")
+    for f in elec:
+        if f.frame == k:
+            ax3.plot(*(f.points.T * mm), color="k", lw=2.5, label="electrical")
+    for f, pr in zip(mfil, paired):
+        if f.frame == k:
+            ax3.plot(*(f.points.T * mm), color="r", lw=1.8, ls="-" if pr else "--",
+                     label="mechanical, paired" if pr else "mechanical, unpaired")
+    h, lab = ax3.get_legend_handles_labels()
+    uniq = dict(zip(lab, h))
+    ax3.legend(uniq.values(), uniq.keys(), loc="upper left")
+    L = [(x[-1] - x[0]) * mm for x in xe]
+    ax3.set_xlim(xe[0][0] * mm, xe[0][-1] * mm)
+    ax3.set_ylim(xe[1][0] * mm, xe[1][-1] * mm)
+    ax3.set_zlim(xe[2][0] * mm, xe[2][-1] * mm)
+    ax3.set_box_aspect(L)
+    ax3.set_xlabel("x (mm)")
+    ax3.set_ylabel("y (mm)")
+    ax3.set_zlabel("z (mm)")
+    ax3.set_title(f"filaments at t = {win[k]:.3f} s (black: electrical, red: mechanical; dashed: unpaired)")
+    rec = ctx.record.file
+    ext_e = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
+    panels = [("U", rec["fields/U"][first + k][..., -1], ext_e, "U top (1)", "viridis", None)]
+    if "fields/Ta" in rec:
+        panels.append(("Ta", rec["fields/Ta"][first + k][..., -1], ext_e, "Ta / E top (1)", "viridis", None))
+    if xm is not None:
+        ext_m = [xm[0][0] * mm, xm[0][-1] * mm, xm[1][0] * mm, xm[1][-1] * mm]
+        panels.append(("E_f", rec["fields/E_f"][first + k][..., -1], ext_m, "E_f top (1)", "RdBu_r", None))
+        panels.append(("phase", top["mech_phase"][k], ext_m, "mechanical phase top (rad)", "twilight",
+                       (-np.pi, np.pi)))
+        panels.append(("amp", top["mech_amplitude"][k], ext_m, "mechanical amplitude top (1)", "magma", None))
+    slots = [gs[0, 2], gs[0, 3], gs[1, 2], gs[1, 3]]
+    counts_ax = None
+    if len(panels) > len(slots) - 1:
+        panels = panels[:3] + panels[4:5]
+    for slot, (name, img, ext, title, cmap, lim) in zip(slots, panels):
+        ax = fig.add_subplot(slot)
+        kw = {} if lim is None else dict(vmin=lim[0], vmax=lim[1])
+        im = ax.imshow(np.asarray(img).T, origin="lower", extent=ext, cmap=cmap, **kw)
+        if top is not None and name in ("amp", "E_f"):
+            rows = top["mech"][top["mech"]["frame"] == k]
+            for r in rows:
+                ax.plot(r["x"] * mm, r["y"] * mm, "o", mfc="none", mec="w" if name == "amp" else "k",
+                        ms=9, mew=1.5)
+            er = top["elec"][top["elec"]["frame"] == k]
+            ax.plot(er["x"] * mm, er["y"] * mm, "kx", ms=8)
+        ax.set_title(title)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        fig.colorbar(im, ax=ax, shrink=0.8, label=title.split(" top ")[-1].strip("()") or "1")
+    fig.suptitle(f"scroll_cube: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
+                 f"Re = {p.Re:g}, mechanics at {p.mech_coarsen} a "
+                 f"(circles: mechanical, x: electrical surface singularities)")
+    ctx.save_figure(fig)
+
+
+def needs(p) -> Needs:
+    """Memory: ~200 B per excitation node and ~400 B per mechanics node of Taichi state, the
+    quasi-static solver's tangent (~3 kB per mechanics node), and the analysis window (signal, phase,
+    amplitude of U and E_f in float32 plus complex work); disk: U, Ta and E_f per frame, float32."""
+    nodes = float(p.nx) * p.ny * p.nz
+    mnodes = nodes / p.mech_coarsen ** 3
+    frames = int((p.t_end - p.t_mech) / p.output_dt) + 2
+    win = int((p.t_end - p.t_analysis) / p.output_dt) + 2
+    mem = 200 * nodes + 3400 * mnodes + win * (nodes + mnodes) * (3 * 4 + 16) + 300e6
+    return Needs(memory=mem, disk=4.0 * frames * (2 * nodes + mnodes),
+                 what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
+
+
+scene = Scene("scroll_cube", Params, run, needs=needs,
+              quick={"nx": 24, "ny": 24, "nz": 6, "dx": 0.5 * units.MM, "mech_coarsen": 2,
+                     "t_mech": 0.5, "t_analysis": 0.52, "t_end": 0.6, "output_dt": 2.5 * units.MS},
+              doc="the seed's 1.2 cm cube: one scroll wave, electrical and mechanical filaments, "
+                  "paired and unpaired")
+
+if __name__ == "__main__":
+    scene.main()

@@ -1,0 +1,12 @@
+"""scroll_cube: thin wrapper, so `python scenes/scroll_cube.py` runs in a source checkout.
+
+The scene lives in emtaichi/scenes/scroll_cube.py and ships with the package (`emtaichi run scroll_cube` works from
+any directory after installation).
+"""
+import importlib
+
+_module = importlib.import_module("emtaichi.scenes.scroll_cube")
+globals().update({k: v for k, v in vars(_module).items() if not k.startswith("__")})
+
+if __name__ == "__main__":
+    _module.scene.main()

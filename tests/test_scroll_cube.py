@@ -1,0 +1,114 @@
+"""The scroll_cube scene end to end (quick preset) and the 3D analysis it rests on."""
+
+import json
+
+import numpy as np
+import pytest
+
+from emtaichi.config import ConfigError
+from emtaichi.record.hdf5 import open_record
+from emtaichi.scene import find_scene
+
+
+@pytest.fixture(autouse=True)
+def _reset_taichi():
+    yield
+    import taichi as ti
+
+    ti.reset()
+
+
+def _scroll_phase(shape, xc, yc, n_t=24, tilt=0.0):
+    """Phase of a straight rotor about the line x = xc + tilt z, y = yc (a scroll along z), one period."""
+    t = np.arange(n_t) / n_t
+    x, y, z = np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij")
+    ang = np.arctan2(y - yc, x - (xc + tilt * z))
+    r = np.hypot(x - (xc + tilt * z), y - yc)
+    sig = np.stack([np.tanh(r) * np.cos(ang - 2 * np.pi * s) for s in t])
+    return sig
+
+
+def test_straight_scroll_gives_one_filament_spanning_the_box():
+    """A straight untwisted scroll's signal: the chunked Hilbert phase gives exactly one filament per
+    frame, from the bottom face to the top, at the rotor's axis (within half a cell), ending on the
+    boundary; the chunked transform equals the one-shot transform."""
+    from emtaichi.analysis import volume
+    from emtaichi.analysis.phase import hilbert_phase
+
+    shape = (12, 11, 7)
+    sig = _scroll_phase(shape, 5.3, 4.6).astype(np.float32)
+    ph, amp = volume.hilbert_chunked(sig, chunk_bytes=3 * sig[0].nbytes * 4)   # a few layers a time
+    ph1, amp1 = hilbert_phase(sig)
+    assert np.abs(np.angle(np.exp(1j * (ph - ph1)))).max() < 1e-5
+    assert np.abs(amp - amp1).max() < 1e-5
+    coords = tuple(np.arange(n, dtype=float) for n in shape)
+    fils = volume.filaments_per_frame(ph, amp, coords)
+    assert [f.frame for f in fils] == list(range(sig.shape[0]))
+    for f in fils:
+        assert not f.closed and f.ends == ("boundary", "boundary")
+        assert np.ptp(f.points[:, 2]) == pytest.approx(shape[2] - 1)
+        assert np.abs(f.points[:, 0] - 5.3).max() < 0.5 and np.abs(f.points[:, 1] - 4.6).max() < 0.5
+    stats = volume.filament_stats(fils, fils, [True] * len(fils), sig.shape[0])
+    assert stats["elec_per_frame"] == [1] * sig.shape[0]
+    assert stats["elec_ends"]["boundary"] == sig.shape[0]
+
+
+def test_pairing_distance_is_the_median_point_distance():
+    """A filament displaced by d from another is paired exactly when d <= the pairing distance."""
+    from emtaichi.analysis import volume
+    from emtaichi.analysis.filaments import Filament
+
+    z = np.linspace(0, 1, 11)
+    e = Filament(0, np.stack([np.zeros_like(z), np.zeros_like(z), z], 1), False, ("boundary", "boundary"))
+    ms = [Filament(0, np.stack([np.full_like(z, d), np.zeros_like(z), z], 1), False,
+                   ("boundary", "boundary")) for d in (0.1, 0.3)]
+    d = volume.median_distances(ms, [e])
+    assert d == pytest.approx([0.1, 0.3])
+    assert volume.median_distances(ms, []).tolist() == [np.inf, np.inf]
+
+
+def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
+    """The quick cube (24 x 24 x 6 nodes at 0.5 mm, mechanics at 1 mm over the last 0.1 s): one straight
+    electrical filament along z in every analysed frame, staying inside the box, and a mechanical
+    filament within the pairing distance of it in most frames; the record holds both grids and the
+    tables, the recording the filaments as line strips."""
+    from emtaichi.record.rerun_log import read_rrd_summary
+
+    scene = find_scene("scroll_cube")
+    res = scene.execute(tmp_path, quick=True)
+    s = json.loads(res.json.read_text())
+    ef = s["elec_filaments"]
+    n = s["frames_analysed"]
+    assert n >= 30
+    assert ef["count_per_frame"] == [1] * n
+    assert ef["longest_z_span_fraction_min"] == pytest.approx(1.0)
+    assert ef["longest_lateral_wander_max_m"] < 0.5e-3           # straight: within one cell
+    assert ef["longest_distance_to_side_min_m"] > 1e-3
+    paired = np.array(s["filaments"]["mech_paired_per_frame"])
+    assert np.mean(paired >= 1) >= 0.8
+    assert s["cost"]["start"]["converged"]
+    with open_record(res.h5) as r:
+        f = r.file
+        assert f["fields/E_f"].attrs["grid"] == "grid_mech"
+        assert f["fields/U"].attrs["grid"] == "grid"
+        xm = f["grid_mech/x"][:]
+        assert xm[1] - xm[0] == pytest.approx(1e-3)
+        assert f["fields/E_f"].shape[1:] == (xm.size, f["grid_mech/y"].size, f["grid_mech/z"].size)
+        tab = f["analysis/mech/filaments"][:]
+        assert set(tab.dtype.names) >= {"frame", "x", "y", "z", "paired", "median_distance", "ends"}
+        assert f["analysis/elec/phase"].shape[0] == n
+        assert f["mech/kinetic_energy"].shape == f["mech/time"].shape
+    ents = read_rrd_summary(res.rrd)
+    assert ents["/filaments/elec"]["rows"] >= n and ents["/filaments/mech"]["rows"] >= 1
+    assert "/fields/E_f" in ents
+
+
+def test_scroll_cube_refuses_bad_input_before_writing(tmp_path):
+    scene = find_scene("scroll_cube")
+    for over, msg in (({"fibers": "iso"}, "fibers must be uniform or rotating"),
+                      ({"effects": "mechanics"}, "mechanics needs tension"),
+                      ({"t_analysis": 0.5, "t_mech": 0.55}, "t_analysis must be in"),
+                      ({"mech_coarsen": 7}, "mech_coarsen must be")):
+        with pytest.raises(ConfigError, match=msg):
+            scene.execute(tmp_path / "out", quick=True, overrides=over)
+    assert not (tmp_path / "out").exists()

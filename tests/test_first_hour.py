@@ -359,3 +359,21 @@ def test_wheel_in_a_fresh_venv_lists_and_runs_scenes(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     assert {p.name for p in (work / "o").iterdir()} == {"pulse_1d.h5", "pulse_1d.rrd", "pulse_1d.json",
                                                          "pulse_1d.png"}
+
+
+def test_msm_recording_shows_results_and_plot_redraws_the_figure(tmp_path):
+    """msm_viscoelastic: each run's loss ratio on the recording's run timeline; `emtaichi plot` draws
+    the run's own figure again from the record (pixel for pixel)."""
+    import matplotlib.image as mpimg
+
+    from emtaichi.record.rerun_log import read_rrd_summary
+    from emtaichi.scene import find_scene
+
+    res = find_scene("msm_viscoelastic").execute(tmp_path, quick=True)
+    runs = json.loads(res.json.read_text())["runs"]
+    info = read_rrd_summary(res.rrd)
+    assert info["/results/loss_ratio"]["rows"] == len(runs) == 6
+    again = tmp_path / "again.png"
+    r = _run(["-m", "emtaichi", "plot", str(res.h5), "--out", str(again)], tmp_path)
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_array_equal(mpimg.imread(again), mpimg.imread(res.png))

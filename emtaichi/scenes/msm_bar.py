@@ -193,6 +193,23 @@ def _figure(p, runs, curves, base):
     return fig
 
 
+def plot(rec, summary):
+    """The figure from a finished record (``emtaichi plot``): the moduli from ``/analysis/mech/bar_runs``,
+    the curves from ``/analysis/mech/stress_strain``."""
+    from emtaichi.lattice import LatticeParams
+
+    p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
+    base = LatticeParams.from_moduli(p.E, 0.0, p.rho, p.a, p_over_E=0.0)
+    table = rec["analysis/mech/bar_runs"][()]
+    runs = [{name: float(row[name]) for name in table.dtype.names} for row in table]
+    curves = []
+    for name, ds in sorted(rec["analysis/mech/stress_strain"].items(),
+                           key=lambda kv: float(kv[0].rsplit("_", 1)[1])):
+        data = ds[()]
+        curves.append({"p_over_E": float(name.rsplit("_", 1)[1]), "strain": data[0], "stress": data[1]})
+    return _figure(p, runs, curves, base)
+
+
 def needs(p) -> Needs:
     """Memory and disk before the run: the lattice's Taichi state (displacement, velocity, force, mass,
     per-cube data: about 400 B per node in f64) and a small record of tables."""
@@ -201,7 +218,7 @@ def needs(p) -> Needs:
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes")
 
 
-scene = Scene("msm_bar", Params, run, needs=needs,
+scene = Scene("msm_bar", Params, run, needs=needs, plot=plot,
               quick={"nx": 16, "ny": 4, "nz": 4, "p_over_E": "0,1,3", "curve_p_over_E": "0,3",
                      "curve_points": 3},
               doc="MSM bar: E and nu vs p/E at 0.1 % and 15 % strain beside Eqs. (youngvol), (nuvol); "

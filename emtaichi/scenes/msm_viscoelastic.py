@@ -159,6 +159,14 @@ def _figure(p, runs, omega):
     return fig
 
 
+def plot(rec, summary):
+    """The figure from a finished record (``emtaichi plot``): the runs of ``/analysis/mech/viscoelastic``."""
+    p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
+    table = rec["analysis/mech/viscoelastic"][()]
+    runs = [{name: float(row[name]) for name in table.dtype.names} for row in table]
+    return _figure(p, runs, 2 * math.pi * p.frequency)
+
+
 def needs(p) -> Needs:
     """Memory and disk before the run: the lattice's Taichi state (displacement, velocity, force, mass,
     per-cube data: about 400 B per node in f64) and a small record of tables."""
@@ -167,7 +175,7 @@ def needs(p) -> Needs:
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes")
 
 
-scene = Scene("msm_viscoelastic", Params, run, needs=needs,
+scene = Scene("msm_viscoelastic", Params, run, needs=needs, plot=plot,
               quick={"nx": 8, "ny": 3, "nz": 3, "deltas": "0,0.1,0.3", "samples": 64},
               doc="MSM bar under 1 Hz sinusoidal strain: E_l/E_s vs dimensionless damping beside "
                   "delta = eta omega / E")

@@ -526,7 +526,6 @@ class QuasiStatic:
 
     def damping_matrix(self) -> sp.bsr_matrix:
         """Kelvin-Voigt damping matrix at the reference (the springs' pattern with ``c`` for ``k``)."""
-        a = self.params.a
         B = np.zeros(self.shape + (27, 3, 3))
         for o, _share in _SPRINGS:
             si, sj = self._pair_slices(o)
@@ -536,7 +535,6 @@ class QuasiStatic:
             B[sj + (_CENTRE,)] += S
             B[si + (_SIDX[o],)] -= S
             B[sj + (_SIDX[tuple(-d for d in o)],)] -= S
-        del a
         return self._to_bsr(B)
 
     # -- the linear algebra -------------------------------------------------------------------------
@@ -626,9 +624,10 @@ class QuasiStatic:
         t0 = time.perf_counter()
         tol = self.tol if tol is None else float(tol)
         tabar = self.tension(ta)
-        u = self._apply_bc(np.array(self.u if u0 is None else u0, np.float64))
-        if u.shape != self.shape + (3,):
-            raise ConfigError(f"u0 must have shape {self.shape + (3,)}, got {u.shape}")
+        u = np.array(self.u if u0 is None else u0, np.float64)
+        if u.shape != self.shape + (3,) or not np.all(np.isfinite(u)):
+            raise ConfigError(f"u0 must be finite with shape {self.shape + (3,)}, got {u.shape}")
+        u = self._apply_bc(u)
         scale = self.force_scale(tabar)
         X = self.reference_positions()
         if scale == 0.0:                    # no load: the reference is the equilibrium
@@ -727,12 +726,16 @@ class QuasiStatic:
         """
         import pyamg
 
+        if self.clamp and self._pins:
+            raise ConfigError(f"modes need free boundaries or clamps that hold every rigid mode; clamp "
+                              f"{self.clamp} leaves {len(self._pins)} free")
         t0 = time.perf_counter()
         _, K = self.evaluate(np.zeros(self.shape + (3,)),
                              np.zeros(self.cshape) if self.active else None, tangent=True)
         K = self._constrain(K) if self.clamp else K
         free = self._clamped.reshape(-1) == 0
-        mdiag = np.repeat(self.mass.reshape(-1), 3) * free + (~free) * 1.0
+        # clamped dofs: unit-scaled stiffness over a tiny mass, so they sit far above the modes sought
+        mdiag = np.repeat(self.mass.reshape(-1), 3) * free + (~free) * 1e-8 * float(self.mass.mean())
         M = sp.diags(mdiag)
         C = self.damping_matrix()
         P = self.params

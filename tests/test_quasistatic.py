@@ -273,3 +273,8 @@ def test_bar_bending_modes_match_euler_bernoulli():
     L, h = (shape[0] - 1) * P.a, (shape[1] - 1) * P.a
     f_eb = 4.730 ** 2 / (2 * math.pi * L ** 2) * math.sqrt(P.E_v / P.rho) * h / math.sqrt(12)
     assert f == pytest.approx([f_eb, f_eb], rel=0.03)
+    # clamped on x- (xyz): the cantilever's 1.8751^2 in place of 4.730^2; the fully clamped face
+    # stiffens the root a little (no lateral contraction there): within 5 %
+    qc = QuasiStatic(P, shape, None, active=False, clamp={"x-": "xyz"})
+    f_c = qc.modes(n=2)["freq_hz"]
+    assert f_c == pytest.approx([f_eb * (1.8751 / 4.730) ** 2] * 2, rel=0.05)

@@ -261,3 +261,28 @@ def test_bad_input_is_refused(ti_f32):
         m.ElectroMechanics((8, 8, 8), 3e-4, 1e-4, fibers=Fibers.iso())
     with pytest.raises(ConfigError, match="dt must be <="):
         m.ElectroMechanics((8, 8, 8), 3e-4, 1e-2)
+
+
+def test_gpu_backend_matches_cpu_when_present():
+    """The same source on a GPU backend (CUDA or Vulkan), when this machine has one: the fused step
+    agrees with the CPU's to f32 round-off. Skipped where there is none (CI runs on the CPU)."""
+    import taichi as ti
+
+    m = _em()
+    shape, dx, dt = (10, 9, 6), 3e-4, 1e-4
+    # probe CUDA and Vulkan by name (ti.gpu would also probe OpenGL, which crashes on some headless
+    # machines)
+    gpus = [a for a in ("cuda", "vulkan") if ti.lang.misc.is_arch_supported(getattr(ti, a))]
+    if not gpus:
+        pytest.skip("no GPU backend (CUDA, Vulkan) on this machine")
+    out = {}
+    for arch in (gpus[0], "cpu"):
+        ti.init(arch=getattr(ti, arch), default_fp=ti.f32, offline_cache=True, log_level=ti.ERROR)
+        em = m.ElectroMechanics(shape, dx, dt, fibers=Fibers.rotating())
+        U0, v0, Ta0 = _initial_state(shape, np.random.default_rng(6))
+        em.ex.set_state(U0, v0, Ta0)
+        em.start_mechanics("rest")
+        em.step(3)
+        out[arch] = em.lat.u.to_numpy()
+        ti.reset()
+    assert np.abs(out[gpus[0]] - out["cpu"]).max() <= 1e-4 * np.abs(out["cpu"]).max()

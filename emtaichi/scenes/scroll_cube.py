@@ -32,7 +32,7 @@ from emtaichi.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
-ARCHS = ("cpu", "cuda", "vulkan", "metal")
+ARCHS = ("cpu", "cuda", "vulkan", "metal")   # not opengl: its probe crashes on some headless machines
 
 
 def _check_fibers(text):

@@ -285,8 +285,7 @@ def test_plot_redraws_the_figure_from_the_record(tmp_path):
     assert r.returncode == 0, r.stderr
     import matplotlib.image as mpimg
 
-    img = mpimg.imread(tmp_path / "again.png")
-    assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 0.05
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "again.png"), mpimg.imread(res.png))
     r = _run(["-m", "emtaichi", "info", str(res.h5)], tmp_path)
     assert r.returncode == 0 and "summary (iso_spiral_2d.json)" in r.stdout and "solver:" in r.stdout
 

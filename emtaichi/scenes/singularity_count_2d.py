@@ -197,6 +197,13 @@ def _figure(Ls, C, p):
     return fig
 
 
+def plot(rec, summary):
+    """The figure from a finished record (``emtaichi plot``): the counts per frame of every size."""
+    p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
+    Ls = [float(L) for L in rec["analysis/L_over_lambda"][()]]
+    return _figure(Ls, rec["analysis/mech/count_per_frame"][()], p)
+
+
 def needs(p) -> Needs:
     """Memory before the run: the largest size's 2D problem (see :func:`emtaichi.scenes2d.needs`: the
     solver, the frames and their phase analysis); the record holds tables and counts only."""
@@ -210,7 +217,7 @@ def needs(p) -> Needs:
                  what=f"largest grid {n} x {n} cells, frames={p.frames}")
 
 
-scene = Scene("singularity_count_2d", Params, run, needs=needs,
+scene = Scene("singularity_count_2d", Params, run, needs=needs, plot=plot,
               quick={"Ls": "1,2,3", "cells_per_lambda": 16, "frames": 16},
               doc="number of mechanical phase singularities vs tissue size L/lambda_s (anisotropic spiral)")
 

@@ -134,7 +134,11 @@ def _plot(path_text: str, out_text: str | None) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig = scene.plot(rec, summary)
+        try:
+            fig = scene.plot(rec, summary)
+        except (KeyError, ValueError) as exc:   # a record without what the figure needs
+            print(f"emtaichi: cannot redraw the figure of {path_text}: {exc}", file=sys.stderr)
+            return 2
         out = Path(out_text) if out_text else path.with_suffix(".png")
         try:
             fig.savefig(out, dpi=110, bbox_inches="tight")

@@ -135,27 +135,49 @@ def run(ctx):
              period * 1e3, ctx.summary["tips_top_min"], ctx.summary["tips_top_max"],
              ctx.summary["tips_bottom_min"], ctx.summary["tips_bottom_max"], step_wall / nsteps * 1e3)
 
+    st = ex.state()
+    fig = _figure(p, st["U"], st["Ta"], ex.t, times, tips_top, tips_bottom, fib.describe(), period)
+    ctx.save_figure(fig)
+
+
+def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period):
+    """U on the top and bottom surfaces and Ta on the top at time ``t``; tip counts against time."""
     import matplotlib.pyplot as plt
 
-    st = ex.state()
-    fig, axs = plt.subplots(1, 4, figsize=(17, 4), layout="constrained")
+    dx = p.dx
+    fig, axs = plt.subplots(1, 4, figsize=(17, 4.3), layout="constrained")
     ext = [-dx / 2 * 100, (p.nx - 0.5) * dx * 100, -dx / 2 * 100, (p.ny - 0.5) * dx * 100]
-    panels = [(st["U"][:, :, -1], 4.0, f"U top surface, t = {ex.t:.2f} s"),
-              (st["U"][:, :, 0], 4.0, "U bottom surface"),
-              (st["Ta"][:, :, -1], 0.1, "Ta top surface")]
-    for ax, (img, vmax, title) in zip(axs[:3], panels):
-        im = ax.imshow(img.T, origin="lower", extent=ext, vmin=0, vmax=vmax)
-        ax.set_title(title)
+    panels = [(U[:, :, -1], 4.0, f"U top surface (z = {(p.nz - 1) * dx * 1e3:g} mm), t = {t:.2f} s", "U (1)"),
+              (U[:, :, 0], 4.0, "U bottom surface (z = 0)", "U (1)"),
+              (Ta[:, :, -1], 0.1, "Ta top surface", "Ta / E (1)")]
+    for ax, (img, vmax, title, lab) in zip(axs[:3], panels):
+        im = ax.imshow(np.asarray(img).T, origin="lower", extent=ext, vmin=0, vmax=vmax)
+        ax.set_title(title, fontsize=9)
         ax.set_xlabel("x (cm)")
-        fig.colorbar(im, ax=ax, shrink=0.8)
-    axs[0].set_ylabel("y (cm)")
+        ax.set_ylabel("y (cm)")
+        fig.colorbar(im, ax=ax, shrink=0.8, label=lab)
     axs[3].plot(times, tips_top, label="top")
     axs[3].plot(times, tips_bottom, label="bottom", ls="--")
     axs[3].set_xlabel("t (s)")
-    axs[3].set_ylabel("phase singularities")
+    axs[3].set_ylabel("phase singularities on the surface")
     axs[3].legend()
-    axs[3].set_title(f"{fib.describe()}, Re = {p.Re:g}")
-    ctx.save_figure(fig)
+    axs[3].set_title(f"{fibers_text}, Re = {p.Re:g}")
+    fig.suptitle(f"scroll_3d_ep: {p.nx} x {p.ny} x {p.nz} nodes at {dx * 1e3:g} mm, dt {p.dt * 1e3:g} ms, "
+                 f"fibers {fibers_text}, Re {p.Re:g}; rotation period on top {period * 1e3:.0f} ms")
+    return fig
+
+
+def plot(rec, summary):
+    """The figure from a finished record (``emtaichi plot``): needs U and Ta among ``record_fields``."""
+    p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
+    missing = [k for k in ("U", "Ta") if k not in rec.fields]
+    if missing:
+        raise ValueError(f"the record has no {', '.join(missing)} (record_fields={p.record_fields}); the "
+                         "figure needs U and Ta")
+    a = rec["analysis/elec"]
+    return _figure(p, rec.fields["U"][-1], rec.fields["Ta"][-1], float(rec.time[-1]), a["tips_time"][()],
+                   a["tips_top"][()], a["tips_bottom"][()], summary.get("fibers", p.fibers),
+                   summary.get("rotation_period_top_s") or float("nan"))
 
 
 def needs(p) -> Needs:
@@ -169,7 +191,7 @@ def needs(p) -> Needs:
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
 
 
-scene = Scene("scroll_3d_ep", Params, run, needs=needs,
+scene = Scene("scroll_3d_ep", Params, run, needs=needs, plot=plot,
               quick={"nx": 50, "ny": 50, "nz": 6, "t_end": 0.8, "t_s2": 0.28, "t_record": 0.6,
                      "output_dt": 0.02},
               doc="the seed's 3D slab, excitation and tension only: one scroll (Re 0.8) or breakup (Re 1.0)")

@@ -398,8 +398,9 @@ def plot(rec, summary: dict, params_cls=None, scene_name: str | None = None):
 
     Reads Ta, the strain signal, the mechanical phase, amplitude, singularities and tips and the
     electrical singularities from the record and the classifier figures from the summary. The plane
-    wave's deformed-coordinates panel needs the nodal displacement, which the record does not keep; the
-    classification panel takes its place.
+    wave's deformed-coordinates panel needs the nodal displacement of the figure's frame; the
+    classification panel takes its place unless the record holds ``analysis/mech/figure_displacement``
+    (written by plane-wave runs).
     """
     from types import SimpleNamespace
 
@@ -416,7 +417,11 @@ def plot(rec, summary: dict, params_cls=None, scene_name: str | None = None):
     ctx = SimpleNamespace(params=params, scene=SimpleNamespace(name=scene_name or rec.scene))
     xs = np.asarray(rec.grid["x"])
     signal_label = "tr(eps)" if fibers.kind == "iso" else "eps_ff"
-    return make_figure(ctx, xs, rec.fields["Ta"][()], rec.fields["strain"][()], 0, None, signal_label,
+    nodal = None
+    if "mech/figure_displacement" in a:
+        u = a["mech/figure_displacement"][()]
+        nodal = (u[0], u[1])
+    return make_figure(ctx, xs, rec.fields["Ta"][()], rec.fields["strain"][()], 0, nodal, signal_label,
                        {"result": res, "xs": xs})
 
 
@@ -498,5 +503,10 @@ def run(ctx) -> None:
 
     analysis = analyse(ctx, times, xs, Ta_all, strain_all)
 
+    if p.pattern == "plane" and nodal_fig is not None:   # the figure's deformed panel, for emtaichi plot
+        rec.write_dataset("analysis/mech/figure_displacement", np.stack(nodal_fig).astype(np.float32),
+                          units="lambda_s", frame=fig_frame,
+                          description="nodal displacement (ux, uy) at the cell corners, frame `frame`: "
+                                      "the figure's panel in deformed coordinates")
     fig = make_figure(ctx, xs, Ta_all, strain_all, fig_frame, nodal_fig, signal_label, analysis)
     ctx.save_figure(fig)

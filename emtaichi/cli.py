@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Sequence
 
@@ -36,6 +37,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return analyse_main(argv[1:])
     args, rest = parser.parse_known_args(argv)
+    if args.command in ("list", "info", "plot"):
+        # a scene module may import Taichi, whose banner would land in the middle of the listing
+        os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
     if args.command == "run":
         from emtaichi.scene import find_scene
 

@@ -64,8 +64,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         scenes = list_scenes()
         width = max((len(n) for n, _ in scenes), default=4)
-        for name, doc in scenes:
-            print(f"{name:<{width}}  {doc}")
+        try:
+            for name, doc in scenes:
+                print(f"{name:<{width}}  {doc}")
+            sys.stdout.flush()
+        except BrokenPipeError:   # `emtaichi list | head`: the reader left; not an error
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     if args.command == "info":
         from pathlib import Path

@@ -208,13 +208,19 @@ class ElectroMechanics:
         at the end with the lower index, and each cube's 4 penalty diagonals once, into per-node and
         per-cube force fields that the kick pass then gathers with signs. Same forces up to the order
         of summation.
+    mechanics_mode : {"dynamic", "quasistatic"}
+        ``dynamic``: the lattice is stepped with inertia and damping (the seed). ``quasistatic``: no
+        substeps; whenever the strain is asked for (:meth:`fiber_strain_nodes`, output frames) the
+        lattice is put at its static equilibrium under the tension of that moment (Newton-Krylov,
+        warm-started from the previous frame). Valid when the tissue's lowest free modes are well
+        above the excitation's frequency (docs/quasistatic.md).
     """
 
     def __init__(self, shape: Sequence[int], dx: float, dt: float, effects: Effects | None = None,
                  karma: KarmaParams | None = None, lattice: LatticeParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", mech_coarsen: int = 1,
                  dt_mech: float | None = None, track_activation: bool = False,
-                 h_table: bool = True, node_pass: str = "split") -> None:
+                 h_table: bool = True, node_pass: str = "split", mechanics_mode: str = "dynamic") -> None:
         self.effects = effects if effects is not None else Effects()
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 3:
@@ -226,6 +232,13 @@ class ElectroMechanics:
         if node_pass not in ("split", "gather"):
             raise ConfigError(f"node_pass must be one of split, gather, got {node_pass!r}")
         self.node_pass = node_pass
+        if mechanics_mode not in ("dynamic", "quasistatic"):
+            raise ConfigError(f"mechanics_mode must be one of dynamic, quasistatic, got {mechanics_mode!r}")
+        self.mechanics_mode = mechanics_mode
+        self._qs_t = None
+        self.qs_solves = 0
+        self.qs_wall_s = 0.0
+        self.qs_newton = 0
         self.shape = shape
         self.dx = float(dx)
         self.precision = precision
@@ -667,6 +680,7 @@ class ElectroMechanics:
         lat.set_state(u, v, self.ta_cube, t=self.t)
         info["wall_s"] = time.perf_counter() - t0
         self.mech_on = True
+        self._qs_t = self.t if mode == "quasistatic" else None
         log.info("mechanics on at t = %.4g s (%s start, %.2f s)", self.t, mode, info["wall_s"])
         return info
 
@@ -681,7 +695,7 @@ class ElectroMechanics:
 
     def _step_one(self, hook=None) -> None:
         ex, lat = self.ex, self.lat
-        mech = lat is not None and self.mech_on
+        mech = lat is not None and self.mech_on and self.mechanics_mode == "dynamic"
         if not mech:
             if ex is not None:
                 ex.step(self.dt)
@@ -723,12 +737,27 @@ class ElectroMechanics:
         self.mech_substeps_done += n
 
     # -- observations ---------------------------------------------------------------------------------
+    def _quasistatic_now(self) -> None:
+        """In quasi-static mode, put the lattice at its equilibrium under the current tension (once per
+        time)."""
+        if self.mechanics_mode != "quasistatic" or not self.mech_on or self._qs_t == self.t:
+            return
+        u, info = self.equilibrium()
+        self.lat.u.from_numpy(u.astype(self.np_dtype))
+        self._qs_t = self.t
+        self.qs_solves += 1
+        self.qs_wall_s += info.time_s
+        self.qs_newton += info.newton_iterations
+
     def fiber_strain_nodes(self) -> np.ndarray:
         """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes)."""
+        self._quasistatic_now()
         self.strain.compute()
         return Strain.node_average(self.strain.fiber_strain()).astype(self.np_dtype)
 
     def fiber_strain_cubes(self) -> np.ndarray:
+        """``E_f`` per mechanics cube."""
+        self._quasistatic_now()
         self.strain.compute()
         return self.strain.fiber_strain()
 

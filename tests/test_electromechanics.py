@@ -286,3 +286,22 @@ def test_gpu_backend_matches_cpu_when_present():
         out[arch] = em.lat.u.to_numpy()
         ti.reset()
     assert np.abs(out[gpus[0]] - out["cpu"]).max() <= 1e-4 * np.abs(out["cpu"]).max()
+
+
+def test_quasistatic_mode_follows_the_tension_without_substeps(ti_f64):
+    """mechanics_mode = quasistatic: no mechanics substeps; the strain at any time is the equilibrium
+    under the tension then (a prescribed uniform Ta changed between steps: -Ta E / E_v each time)."""
+    m = _em()
+    shape = (7, 6, 5)
+    em = m.ElectroMechanics(shape, 3e-4, 1e-4, effects=m.Effects.parse("mechanics", prescribed_tension=True),
+                            fibers=Fibers.uniform(0.0), precision="f64", mechanics_mode="quasistatic")
+    P = em.mech_params
+    em.set_tension(np.full(shape, 1e-3))
+    em.start_mechanics(tol=1e-9)
+    for ta in (2e-3, 0.5e-3):
+        em.set_tension(np.full(shape, ta))
+        em.step()
+        assert em.fiber_strain_cubes().mean() == pytest.approx(-ta * P.E / P.E_v, rel=0.01)
+    assert em.mech_substeps_done == 0 and em.qs_solves == 2
+    with pytest.raises(ConfigError, match="mechanics_mode must be one of"):
+        m.ElectroMechanics(shape, 3e-4, 1e-4, mechanics_mode="static")

@@ -71,6 +71,9 @@ class Params(Config):
     t_analysis: float = param(0.6, "first analysed frame", unit="s", ge=0.0)
     t_end: float = param(1.0, "simulated time", unit="s", gt=0.0, le=100.0)
     output_dt: float = param(5 * units.MS, "record cadence", unit="s", gt=0.0)
+    mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed) or quasistatic (the "
+                                "equilibrium under each frame's tension, no substeps)",
+                                choices=("dynamic", "quasistatic"))
     effects: str = param("excitation,tension,mechanics", "simulated effects", check=_check_effects,
                          allowed="a comma-separated subset of excitation, tension, mechanics")
     C: float = param(5.0, "elastic wave speed sqrt(E / rho)", unit="m/s", gt=0.0, le=100.0)
@@ -130,7 +133,7 @@ def run(ctx):
                                        active_rule=p.active_rule)
     em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,
                           precision=p.precision, mech_coarsen=p.mech_coarsen,
-                          dt_mech=p.dt_mech if p.dt_mech > 0 else None)
+                          dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=p.mechanics_mode)
     sched = s1s2(shape, dx, t_s2=p.t_s2)
 
     # -- record ----------------------------------------------------------------------------------
@@ -180,7 +183,7 @@ def run(ctx):
         def start(t, s):
             start_info.update(em.start_mechanics("quasistatic", previous=(prev["u"], prev["t"])))
 
-        if p.t_mech - lead > 0:
+        if p.t_mech - lead > 0 and p.mechanics_mode == "dynamic":
             drv.at(p.t_mech - lead, first_equilibrium, name="equilibrium_s")
             drv.at(p.t_mech, start, name="mechanics_start_s")
         else:
@@ -276,6 +279,9 @@ def run(ctx):
             ke = np.asarray(kinetic)
             cost["kinetic_energy_first_last_J"] = [float(ke[0]), float(ke[-1])]
         summary["node_substeps"] = ns
+        if p.mechanics_mode == "quasistatic":
+            cost.update(quasistatic_solves=em.qs_solves, quasistatic_wall_s=em.qs_wall_s,
+                        quasistatic_newton_iterations=em.qs_newton)
     summary["cost"] = cost
     ctx.summary.update(summary)
     log.info("scroll_cube: %d frames analysed; run %.1f s, analysis %.1f s", nT, wall_run, wall_an)
@@ -366,7 +372,7 @@ def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
         ax.set_ylabel("y (mm)")
         fig.colorbar(im, ax=ax, shrink=0.8, label=title.split(" top ")[-1].strip("()") or "1")
     fig.suptitle(f"scroll_cube: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
-                 f"Re = {p.Re:g}, mechanics at {p.mech_coarsen} a "
+                 f"Re = {p.Re:g}, {p.mechanics_mode} mechanics at {p.mech_coarsen} a "
                  f"(circles: mechanical, x: electrical surface singularities)")
     ctx.save_figure(fig)
 

@@ -65,6 +65,22 @@ TINY = textwrap.dedent('''
 ''')
 
 
+@pytest.fixture(scope="module")
+def pulse_run(tmp_path_factory):
+    """One finished pulse_1d --quick run (with its recording), shared by the tests that read it."""
+    from emtaichi.scene import find_scene
+
+    return find_scene("pulse_1d").execute(tmp_path_factory.mktemp("pulse") / "D", quick=True)
+
+
+@pytest.fixture(scope="module")
+def spiral_run(tmp_path_factory):
+    """One finished iso_spiral_2d --quick run, shared by the record and figure tests."""
+    from emtaichi.scene import find_scene
+
+    return find_scene("iso_spiral_2d").execute(tmp_path_factory.mktemp("spiral"), quick=True, rerun=False)
+
+
 @pytest.fixture
 def tiny(tmp_path):
     d = tmp_path / "scenes"
@@ -113,12 +129,10 @@ def test_no_pointer_outside_the_repository():
 
 
 # -- errors are one line and destroy nothing --------------------------------------------------------------
-def test_refused_time_step_touches_nothing(tmp_path):
+def test_refused_time_step_touches_nothing(pulse_run, tmp_path):
     """A dt the stability bound refuses, in a folder holding a finished run: one line, exit 2, and the
     earlier run's four files are untouched (before: its .rrd was replaced by an empty one)."""
-    out = tmp_path / "D"
-    r = _run([str(ROOT / "scenes" / "pulse_1d.py"), "--quick", "--out", str(out)], tmp_path)
-    assert r.returncode == 0, r.stderr
+    out = pulse_run.h5.parent
     before = _snapshot(out)
     assert set(before) == {"pulse_1d.h5", "pulse_1d.rrd", "pulse_1d.json", "pulse_1d.png"}
     r = _run([str(ROOT / "scenes" / "pulse_1d.py"), "--quick", "--out", str(out), "--set", "dt=0.01"],
@@ -240,11 +254,11 @@ def test_streamed_analysis_reaches_the_record(tiny, tmp_path):
     assert "/results/final" in info and info["/results/frame_value"]["rows"] == 24
 
 
-def test_1d_scene_recording_shows_data(tmp_path):
+def test_1d_scene_recording_shows_data(pulse_run):
     from emtaichi.record.rerun_log import read_rrd_summary
     from emtaichi.scene import find_scene
 
-    res = find_scene("pulse_1d").execute(tmp_path, quick=True)
+    res = pulse_run
     info = read_rrd_summary(res.rrd)
     with h5py.File(res.h5) as f:
         n = f["time"].shape[0]
@@ -262,11 +276,8 @@ def test_1d_scene_recording_shows_data(tmp_path):
     assert max(ta_line.get_ydata()) == pytest.approx(summary["ta_peak"], rel=0.02)
 
 
-def test_every_dataset_of_a_scene_record_has_units(tmp_path):
-    from emtaichi.scene import find_scene
-
-    res = find_scene("aniso_spiral_2d").execute(tmp_path, quick=True, rerun=False)
-    with h5py.File(res.h5) as f:
+def test_every_dataset_of_a_scene_record_has_units(spiral_run):
+    with h5py.File(spiral_run.h5) as f:
         names = []
         f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
         for n in names:
@@ -277,10 +288,8 @@ def test_every_dataset_of_a_scene_record_has_units(tmp_path):
             assert f["fields"][n].chunks == (1, 64, 64) and f["fields"][n].compression == "gzip"
 
 
-def test_plot_redraws_the_figure_from_the_record(tmp_path):
-    from emtaichi.scene import find_scene
-
-    res = find_scene("iso_spiral_2d").execute(tmp_path, quick=True, rerun=False)
+def test_plot_redraws_the_figure_from_the_record(spiral_run, tmp_path):
+    res = spiral_run
     r = _run(["-m", "emtaichi", "plot", str(res.h5), "--out", str(tmp_path / "again.png")], tmp_path)
     assert r.returncode == 0, r.stderr
     import matplotlib.image as mpimg

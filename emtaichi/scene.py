@@ -262,17 +262,18 @@ class RunContext:
         """Replace the previous run's output set in ``out_dir`` by this run's, as a whole."""
         if not self._staged:
             return []
-        old = [p for p in self.final_paths.values() if p.exists()]
+        staged = sorted(p for p in self.stage_dir.iterdir() if p.is_file() and not p.name.endswith(".tmp"))
+        targets = set(self.final_paths.values()) | {self.out_dir / p.name for p in staged}
+        old = sorted(p for p in targets if p.exists())
         for p in old:
             p.unlink()
         if old:
             log.info("replaced the previous run's %s in %s", ", ".join(p.name for p in old), self.out_dir)
         moved = []
-        for sfx, final in self.final_paths.items():
-            staged = self.stage_dir / final.name
-            if staged.exists():
-                os.replace(staged, final)
-                moved.append(final)
+        for src in staged:   # the set, and any other file the scene wrote beside it
+            final = self.out_dir / src.name
+            os.replace(src, final)
+            moved.append(final)
         shutil.rmtree(self.stage_dir, ignore_errors=True)
         self._staged = False
         return moved

@@ -97,7 +97,9 @@ def _rule(meta: Mapping[str, Any], tp: Any) -> str:
     bounds = []
     for key, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
         if meta.get(key) is not None:
-            bounds.append(f"{sym} {meta[key]:g}")
+            v = meta[key]
+            # integers in full (<= 10000000, not 1e+07)
+            bounds.append(f"{sym} {int(v)}" if tp is int and float(v).is_integer() else f"{sym} {v:g}")
     if bounds:
         parts.append(" and ".join(bounds))
     if tp is float:

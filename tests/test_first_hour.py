@@ -263,6 +263,7 @@ def test_1d_scene_recording_shows_data(pulse_run):
     with h5py.File(res.h5) as f:
         n = f["time"].shape[0]
         assert f["fields/U"].attrs["axis_order"] == "t,x"
+    assert "/results/conduction_velocity_m_per_s" in info
     for name in ("U", "v", "Ta"):
         assert info[f"/fields/{name}/profile"]["frames"] == list(range(n))
         assert len(info[f"/fields/{name}/probe/1"]["sim_time"]) == n

@@ -70,7 +70,7 @@ def run(ctx):
                     precision=p.precision, probe=probe, h_table=p.h_table, frame_every=every,
                     on_frame=on_frame, progress=prog.update)
     prog.update(p.t_end)
-    ctx.summary.update({
+    ctx.result(**{   # NAME.json, and points under /results/ in the recording
         "conduction_velocity_m_per_s": res.cv,
         "apd_s": res.apd,
         "ta_peak": res.ta_peak,

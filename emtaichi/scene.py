@@ -643,7 +643,7 @@ class Scene:
         if rest:
             _say(f"{self.name}: unrecognised arguments: {' '.join(rest)} (see --help)")
             return 2
-        out = Path(args.out)
+        out = Path(args.out).expanduser()
         where = f"in {out}/.{self.name}.partial moved to {out}"
         try:
             overrides = self._parse_sets(args.set)

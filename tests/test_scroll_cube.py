@@ -105,10 +105,37 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
 
 def test_scroll_cube_refuses_bad_input_before_writing(tmp_path):
     scene = find_scene("scroll_cube")
-    for over, msg in (({"fibers": "iso"}, "fibers must be uniform or rotating"),
+    for over, msg in (({"fibers": "iso"}, "fibers must be x, y, degrees, rotating"),
                       ({"effects": "mechanics"}, "mechanics needs tension"),
                       ({"t_analysis": 0.5, "t_mech": 0.55}, "t_analysis must be in"),
                       ({"mech_coarsen": 7}, "mech_coarsen must be")):
         with pytest.raises(ConfigError, match=msg):
             scene.execute(tmp_path / "out", quick=True, overrides=over)
     assert not (tmp_path / "out").exists()
+
+
+def test_focal_pacing_has_no_electrical_filament_where_s1s2_has_one(tmp_path):
+    """Excitation-only runs of the quick cube (effects without mechanics: nothing of the lattice is
+    built): S1-S2 leaves one scroll, so one electrical filament in every analysed frame; focal pacing at
+    the top surface's centre makes target waves, whose phase has no singularity anywhere."""
+    scene = find_scene("scroll_cube")
+    common = {"effects": "excitation,tension", "t_end": 0.9, "t_mech": 0.5, "t_analysis": 0.55}
+    out = {}
+    for proto in ("s1s2", "focal"):
+        res = scene.execute(tmp_path / proto, quick=True, rerun=False,
+                            overrides=dict(common, protocol=proto, pacing_period=0.25))
+        out[proto] = json.loads(res.json.read_text())["elec_filaments"]["count_per_frame"]
+        with open_record(res.h5) as r:
+            assert "fields/E_f" not in r.file and "grid_mech" not in r.file
+    assert out["s1s2"] == [1] * len(out["s1s2"])
+    assert max(out["focal"]) == 0
+
+
+def test_scroll_slab_is_the_cube_run_with_the_slab_defaults():
+    slab = find_scene("scroll_slab")
+    p = slab.resolve()
+    assert (p.nx, p.ny, p.nz, p.dx) == (150, 150, 40, 3e-4)
+    assert p.t_s2 == 0.35 and p.mech_coarsen == 3 and p.t_analysis < p.t_end
+    assert slab.run is find_scene("scroll_cube").run
+    with pytest.raises(ConfigError, match="mech_coarsen must be"):
+        slab.resolve(overrides={"mech_coarsen": "5"})

@@ -166,11 +166,15 @@ def filament_table_with_pairing(fils, paired=None, dist=None) -> np.ndarray:
 
 
 def analyse_surface(mech_signal, mech_coords, elec_signal, elec_coords, radius: float, distance: float,
-                    floor=DEFAULT_FLOOR, threshold_seed=SEED_THRESHOLD, threshold_r=DEFAULT_THRESHOLD_R):
+                    floor=DEFAULT_FLOOR, threshold_seed=SEED_THRESHOLD, threshold_r=DEFAULT_THRESHOLD_R,
+                    lead: int = 0):
     """A surface (``[t, x, y]``) of a 3D record as a 2D record: singularities of both signals, each on
     its own grid, both classifier scores of the mechanical ones (amplitude normalised per surface frame;
     circle score of radius ``radius``, coordinate units) and their pairing with the electrical ones
     within ``distance``, with precision and recall.
+
+    The first ``lead`` frames enter the Hilbert transform but not the results (the transform's
+    start-of-window artefact falls there); frame numbers count from the first frame kept.
 
     Returns
     -------
@@ -179,9 +183,9 @@ def analyse_surface(mech_signal, mech_coords, elec_signal, elec_coords, radius: 
     """
     ms = np.asarray(mech_signal, dtype=np.float64)
     es = np.asarray(elec_signal, dtype=np.float64)
-    nt = ms.shape[0]
-    zm = analytic_signal(ms)
-    ze = analytic_signal(es)
+    zm = analytic_signal(ms)[lead:]
+    ze = analytic_signal(es)[lead:]
+    nt = zm.shape[0]
     mph, mamp = np.angle(zm), np.abs(zm)
     eph, eamp = np.angle(ze), np.abs(ze)
     msing = find_singularities(mph, mamp, coords=mech_coords, floor=floor)

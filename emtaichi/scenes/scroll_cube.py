@@ -65,7 +65,10 @@ class Params(Config):
     fibers: str = param("x", "fiber architecture: x, y, degrees or rotating[:B:T]", check=_check_fibers,
                         allowed="x, y, degrees, rotating[:B:T]")
     Re: float = param(0.8, "restitution parameter (0.8: one stable scroll)", unit="1", gt=0.0, le=20.0)
+    protocol: str = param("s1s2", "s1s2 (a scroll wave) or focal (pacing at the top surface's centre: "
+                          "target waves, no electrical filament)", choices=("s1s2", "focal"))
     t_s2: float = param(0.25, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
+    pacing_period: float = param(0.3, "focal pacing period (protocol focal)", unit="s", gt=0.0)
     t_mech: float = param(0.55, "mechanics starts (from its equilibrium under the tension then)",
                           unit="s", ge=0.0)
     t_analysis: float = param(0.6, "first analysed frame", unit="s", ge=0.0)
@@ -134,7 +137,13 @@ def run(ctx):
     em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,
                           precision=p.precision, mech_coarsen=p.mech_coarsen,
                           dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=p.mechanics_mode)
-    sched = s1s2(shape, dx, t_s2=p.t_s2)
+    if p.protocol == "s1s2":
+        sched = s1s2(shape, dx, t_s2=p.t_s2)
+    else:
+        from emtaichi.stimulus import StimulusSchedule, focal_pacing, top_centre
+
+        sched = StimulusSchedule([focal_pacing(top_centre(shape, dx), p.pacing_period,
+                                               count=int(p.t_end / p.pacing_period) + 1, radius=3 * dx)])
 
     # -- record ----------------------------------------------------------------------------------
     rec = ctx.record
@@ -203,8 +212,9 @@ def run(ctx):
     first = int(np.searchsorted(times, p.t_analysis - 1e-9))
     win = times[first:]
     xe = em.coords()
-    Ue = np.asarray(rec.file["fields/U"][first:], dtype=np.float32)
-    eph, eamp = volume.hilbert_chunked(Ue)
+    # the Hilbert transform runs over every recorded frame (from t_mech) and the frames before
+    # t_analysis are dropped afterwards: the transform's start-of-window artefact falls in that lead
+    eph, eamp = (a[first:] for a in volume.hilbert_chunked(rec.file["fields/U"]))
     elec = volume.filaments_per_frame(eph, eamp, xe)
     summary = {"effects": effects.describe(), "fibers": fib.describe(), "frames_analysed": int(win.size),
                "analysis_window_s": [float(win[0]), float(win[-1])]}
@@ -221,8 +231,7 @@ def run(ctx):
     summary["elec_filaments"] = _straightness(elec, xe, nT)
     if mech:
         xm = em.mech_coords()
-        Ef = np.asarray(rec.file["fields/E_f"][first:], dtype=np.float32)
-        mph, mamp = volume.hilbert_chunked(Ef)
+        mph, mamp = (a[first:] for a in volume.hilbert_chunked(rec.file["fields/E_f"]))
         mfil = volume.filaments_per_frame(mph, mamp, xm)
         dist = volume.median_distances(mfil, elec)
         paired = dist <= p.pairing_distance
@@ -245,8 +254,8 @@ def run(ctx):
         summary["filaments"] = fs
         # the top and bottom surfaces as 2D records
         for name, k_e, k_m in (("top", -1, -1), ("bottom", 0, 0)):
-            sf = volume.analyse_surface(Ef[..., k_m], xm[:2], Ue[..., k_e], xe[:2], radius=p.circle_radius,
-                                        distance=p.pairing_distance)
+            sf = volume.analyse_surface(rec.file["fields/E_f"][..., k_m], xm[:2], rec.file["fields/U"][..., k_e],
+                                        xe[:2], radius=p.circle_radius, distance=p.pairing_distance, lead=first)
             rec.write_table(f"analysis/mech/surface_{name}/singularities", sf["mech"],
                             description=f"{name} surface mechanical singularities (/grid_mech x, y), "
                                         "classified: paired, score (seed), score_r (circle)")
@@ -371,7 +380,7 @@ def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         fig.colorbar(im, ax=ax, shrink=0.8, label=title.split(" top ")[-1].strip("()") or "1")
-    fig.suptitle(f"scroll_cube: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
+    fig.suptitle(f"{ctx.scene.name}: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
                  f"Re = {p.Re:g}, {p.mechanics_mode} mechanics at {p.mech_coarsen} a "
                  f"(circles: mechanical, x: electrical surface singularities)")
     ctx.save_figure(fig)

@@ -1,0 +1,47 @@
+"""scroll_slab: the seed's 4.5 x 4.5 x 1.2 cm slab with mechanics: one scroll (Re 0.8) or breakup (Re 1.0).
+
+The slab of the paper's figures of a single scroll wave and of filament breakup ("Three-dimensional
+Dynamics", docs/model.md): 150 x 150 x 40 nodes at a = 0.3 mm, the paper's S1-S2 protocol with S2 at
+0.35 s, fibers along x or rotating through the wall (x at the bottom, y at the top), Re = 0.8 (one scroll)
+or 1.0 (breakup into many). The same run as ``scroll_cube`` (its parameters, records, analysis and figure;
+docs/electromechanics.md) with the slab's defaults: the mechanics lattice at 3 a (mech_coarsen = 3; the
+paper's single lattice is ``--set mech_coarsen=1``, hours of mechanics per simulated second on 2 cores) over
+the analysis window 1.1 to 1.5 s. The paper reports for the single scroll a central paired
+electromechanical filament pair, with unpaired mechanical filaments around it (more of them, and bent, with
+rotating fibers), and for Re = 1.0 a multiplication of electrical filaments with mechanical ones beside them.
+"""
+
+from dataclasses import dataclass
+
+from emtaichi import units
+from emtaichi.config import param
+from emtaichi.scene import Scene
+from emtaichi.scenes.scroll_cube import Params as CubeParams
+from emtaichi.scenes.scroll_cube import needs, run
+
+
+@dataclass(frozen=True)
+class Params(CubeParams):
+    nx: int = param(150, "nodes along x", ge=8, le=400)
+    ny: int = param(150, "nodes along y", ge=8, le=400)
+    nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
+    mech_coarsen: int = param(3, "mechanics lattice spacing in excitation spacings (1: the seed's one "
+                              "lattice)", unit="1", ge=1, le=4)
+    t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
+    t_mech: float = param(1.05, "mechanics starts (from its equilibrium under the tension then)",
+                          unit="s", ge=0.0)
+    t_analysis: float = param(1.1, "first analysed frame", unit="s", ge=0.0)
+    t_end: float = param(1.5, "simulated time", unit="s", gt=0.0, le=100.0)
+    pairing_distance: float = param(2.4 * units.MM, "a mechanical filament (surface singularity) is paired "
+                                    "when its median distance to an electrical one is within this",
+                                    unit="m", gt=0.0)
+
+
+scene = Scene("scroll_slab", Params, run, needs=needs,
+              quick={"nx": 40, "ny": 40, "nz": 6, "dx": 0.5 * units.MM, "mech_coarsen": 2, "t_s2": 0.25,
+                     "t_mech": 0.5, "t_analysis": 0.52, "t_end": 0.6, "output_dt": 2.5 * units.MS},
+              doc="the seed's 4.5 cm slab with mechanics (coarse lattice by default): one scroll (Re 0.8) "
+                  "or breakup (Re 1.0), fibers x or rotating")
+
+if __name__ == "__main__":
+    scene.main()

@@ -203,11 +203,12 @@ def test_info_on_a_foreign_hdf5_file(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-def test_fibers_message_once_and_only_2d_choices(tmp_path):
-    r = _run(["-m", "emtaichi", "run", "aniso_spiral_2d", "--quick", "--set", "fibers=diagonal"], tmp_path)
+@pytest.mark.parametrize("name", ["aniso_spiral_2d", "singularity_count_2d", "spiral_2d"])
+def test_fibers_message_once_and_only_2d_choices(tmp_path, name):
+    r = _run(["-m", "emtaichi", "run", name, "--quick", "--set", "fibers=diagonal"], tmp_path)
     assert r.returncode == 2
     line = r.stderr.strip()
-    assert line == "aniso_spiral_2d: fibers must be iso, x, y or an angle in degrees, got 'diagonal'"
+    assert line == f"{name}: fibers must be iso, x, y or an angle in degrees, got 'diagonal'"
     assert not (tmp_path / "fields").exists()
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import patterns
+from emtaichi import patterns, scenes2d
 from emtaichi.analysis.pipeline import analyse
 from emtaichi.analysis.singularities import DEFAULT_FLOOR, counts_per_frame
 from emtaichi.config import Config, ConfigError, param
@@ -71,7 +71,7 @@ class Params(Config):
     cells_per_lambda: int = param(32, "cells per lambda_s (the same for every L)", unit="1/lambda_s", ge=8,
                                   le=512)
     frames: int = param(32, "frames per period", unit="-", ge=8, le=1024)
-    fibers: str = param("x", "fiber direction (iso, x, y or degrees)", unit="-")
+    fibers: str = scenes2d.fibers_param("x")
     bc: str = param("free", "mechanical boundary", unit="-", choices=("free", "fixed"))
     sigma: float = param(0.15, "arm thickness sigma_s", unit="lambda_s", gt=0.0)
     nu: float = param(0.4, "Poisson's ratio", unit="1", ge=0.0, lt=0.5)

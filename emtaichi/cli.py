@@ -29,9 +29,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     plot.add_argument("--out", default=None, help="figure file (default: FILE.png beside the record)")
     sub.add_parser("analyse", help="analyse a strain movie: emtaichi analyse FILE [options] (--help)",
                    add_help=False)
+    sub.add_parser("sweep", help="a parameter sweep of a scene on Dask: emtaichi sweep NAME --set k=v1,v2 "
+                                 "(--help)", add_help=False)
     if not argv:
         parser.print_help()
         return 2
+    if argv[0] == "sweep":  # its own parser (emtaichi.sweep) takes every option after it
+        from emtaichi.sweep import main as sweep_main
+
+        return sweep_main(argv[1:])
     if argv[0] == "analyse":  # its own parser (emtaichi.analyse_cli) takes every option after it
         from emtaichi.analyse_cli import main as analyse_main
 

@@ -314,12 +314,13 @@ def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping):
     u0 = 1e-4 * P.a * rng.standard_normal(shape + (3,))
     lo, hi = _bisect(_lattice_unstable(lat, 10000), bound, 3 * bound)
     limit = 0.5 * (lo + hi)
-    # the linearised scheme's spectral radius crosses 1 inside the bisection's bracket widened by
-    # 0.2 %. (The 6 rigid modes are double eigenvalues 1 that round-off splits by ~1e-8: the threshold
-    # 1 + 1e-6 lies above that, far below the radius 1 + O(sqrt(2e-3)) 0.2 % past the limit.)
-    assert _spectral_radius(A, B, lo * (1 - 2e-3)) < 1 + 1e-6
-    assert _spectral_radius(A, B, hi * (1 + 2e-3)) > 1 + 1e-6
-    if not damping:  # velocity Verlet: dt w_max = 2 exactly
+    if damping:
+        # the linearised scheme's spectral radius crosses 1 inside the bisection's bracket widened by
+        # 0.2 %. (The 6 rigid modes are double eigenvalues 1 that round-off splits by ~1e-8: the
+        # threshold 1 + 1e-6 lies above that, far below the radius 1 + O(2e-3) 0.2 % past the limit.)
+        assert _spectral_radius(A, B, lo * (1 - 2e-3)) < 1 + 1e-6
+        assert _spectral_radius(A, B, hi * (1 + 2e-3)) > 1 + 1e-6
+    else:  # velocity Verlet: the fastest mode turns unstable at dt w_max = 2 exactly
         assert limit == pytest.approx(2 / w_max, rel=2e-3)
     assert limit > bound
 
@@ -346,7 +347,11 @@ def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping):
     # 1.05: growth at the rate of the linear scheme (from an amplitude of 1e-10 a, so that the
     # state grows by 1e6 before the lattice's nonlinearity matters)
     dt = 1.05 * limit
-    rho = _spectral_radius(A, B, dt)
+    if damping:
+        rho = _spectral_radius(A, B, dt)
+    else:  # the fastest mode's root of l^2 - (2 - (dt w)^2) l + 1 = 0
+        b_ = 2 - (dt * w_max) ** 2
+        rho = abs(b_ - math.sqrt(b_ * b_ - 4)) / 2
     lat.set_state(1e-6 * u0, None)
     s0 = _state_size(lat, dt)
     ss = []

@@ -68,7 +68,8 @@ def test_pairing_distance_is_the_median_point_distance():
 
 
 def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
-    """The quick cube (24 x 24 x 6 nodes at 0.5 mm, mechanics at 1 mm over the last 0.1 s): one straight
+    """The quick cube (24 x 24 x 6 nodes at 0.5 mm, mechanics at 1 mm over 0.1 s, 0.52 to 0.58 s analysed):
+    one straight
     electrical filament along z in every analysed frame, staying inside the box, and a mechanical
     filament within the pairing distance of it in most frames; the record holds both grids and the
     tables, the recording the filaments as line strips."""
@@ -79,7 +80,7 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     s = json.loads(res.json.read_text())
     ef = s["elec_filaments"]
     n = s["frames_analysed"]
-    assert n >= 30
+    assert n >= 24
     assert ef["count_per_frame"] == [1] * n
     assert ef["longest_z_span_fraction_min"] == pytest.approx(1.0)
     assert ef["longest_lateral_wander_max_m"] < 0.5e-3           # straight: within one cell
@@ -119,7 +120,7 @@ def test_focal_pacing_has_no_electrical_filament_where_s1s2_has_one(tmp_path):
     built): S1-S2 leaves one scroll, so one electrical filament in every analysed frame; focal pacing at
     the top surface's centre makes target waves, whose phase has no singularity anywhere."""
     scene = find_scene("scroll_cube")
-    common = {"effects": "excitation,tension", "t_end": 0.9, "t_mech": 0.5, "t_analysis": 0.55}
+    common = {"effects": "excitation,tension", "t_end": 0.95, "t_mech": 0.5, "t_analysis": 0.55}
     out = {}
     for proto in ("s1s2", "focal"):
         res = scene.execute(tmp_path / proto, quick=True, rerun=False,

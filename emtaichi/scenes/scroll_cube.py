@@ -71,7 +71,8 @@ class Params(Config):
     pacing_period: float = param(0.3, "focal pacing period (protocol focal)", unit="s", gt=0.0)
     t_mech: float = param(0.55, "mechanics starts (from its equilibrium under the tension then)",
                           unit="s", ge=0.0)
-    t_analysis: float = param(0.6, "first analysed frame", unit="s", ge=0.0)
+    t_analysis: float = param(0.6, "first analysed frame; as long before t_end is dropped too (Hilbert "
+                              "edge artefacts)", unit="s", ge=0.0)
     t_end: float = param(1.0, "simulated time", unit="s", gt=0.0, le=100.0)
     output_dt: float = param(5 * units.MS, "record cadence", unit="s", gt=0.0)
     mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed) or quasistatic (the "
@@ -84,7 +85,7 @@ class Params(Config):
     p_over_E: float = param(3.0, "volumetric penalty p / E", unit="1", ge=0.0, le=10.0)
     active_rule: str = param("seed", "active pair: seed (Ta E a^2) or stress (active stress Ta E)",
                              choices=("seed", "stress"))
-    pairing_distance: float = param(2.4 * units.MM, "a mechanical filament (surface singularity) is paired "
+    pairing_distance: float = param(2.0 * units.MM, "a mechanical filament (surface singularity) is paired "
                                     "when its median distance to an electrical one is within this",
                                     unit="m", gt=0.0)
     circle_radius: float = param(1.2 * units.MM, "radius of the circle score on the surfaces", unit="m",
@@ -98,10 +99,10 @@ class Params(Config):
         if not self.t_mech <= self.t_analysis < self.t_end:
             raise ConfigError(f"t_analysis must be in [t_mech, t_end) = [{self.t_mech:g}, {self.t_end:g}) s, "
                               f"got {self.t_analysis:g}")
-        frames = (self.t_end - self.t_analysis) / self.output_dt
+        frames = (self.t_end - 2 * self.t_analysis + self.t_mech) / self.output_dt
         if frames < 8:
-            raise ConfigError(f"t_end - t_analysis must span at least 8 frames of output_dt = "
-                              f"{self.output_dt:g} s for the Hilbert analysis, got {frames:.1f}")
+            raise ConfigError(f"t_end must leave at least 8 analysed frames of output_dt = {self.output_dt:g} s "
+                              f"between t_analysis and t_end - (t_analysis - t_mech), got {frames:.1f}")
         if self.output_dt < self.dt:
             raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
 
@@ -198,7 +199,7 @@ def run(ctx):
         else:
             drv.at(p.t_mech, lambda t, s: start_info.update(em.start_mechanics("quasistatic")),
                    name="mechanics_start_s")
-    drv.every(p.output_dt, frame, start=p.t_mech if mech else p.t_analysis, name="frames_s")
+    drv.every(p.output_dt, frame, start=p.t_mech, name="frames_s")
     drv.every_steps(watchdog.every, lambda t, s: watchdog.check(t, s), name="watchdog_s")
     t_run = time.perf_counter()
     steps_before_mech = int(round(p.t_mech / dt)) if mech else drv.n_steps
@@ -209,12 +210,14 @@ def run(ctx):
     t_an = time.perf_counter()
     rec.flush()
     times = np.asarray(times)
+    # The Hilbert transform runs over every recorded frame (t_mech to t_end); the frames within
+    # t_analysis - t_mech of either end are dropped (its edge artefacts fall there).
     first = int(np.searchsorted(times, p.t_analysis - 1e-9))
-    win = times[first:]
+    last = max(first + 1, int(np.searchsorted(times, p.t_end - (p.t_analysis - p.t_mech) + 1e-9)))
+    sl = slice(first, last)
+    win = times[sl]
     xe = em.coords()
-    # the Hilbert transform runs over every recorded frame (from t_mech) and the frames before
-    # t_analysis are dropped afterwards: the transform's start-of-window artefact falls in that lead
-    eph, eamp = (a[first:] for a in volume.hilbert_chunked(rec.file["fields/U"]))
+    eph, eamp = (a[sl] for a in volume.hilbert_chunked(rec.file["fields/U"]))
     elec = volume.filaments_per_frame(eph, eamp, xe)
     summary = {"effects": effects.describe(), "fibers": fib.describe(), "frames_analysed": int(win.size),
                "analysis_window_s": [float(win[0]), float(win[-1])]}
@@ -231,7 +234,7 @@ def run(ctx):
     summary["elec_filaments"] = _straightness(elec, xe, nT)
     if mech:
         xm = em.mech_coords()
-        mph, mamp = (a[first:] for a in volume.hilbert_chunked(rec.file["fields/E_f"]))
+        mph, mamp = (a[sl] for a in volume.hilbert_chunked(rec.file["fields/E_f"]))
         mfil = volume.filaments_per_frame(mph, mamp, xm)
         dist = volume.median_distances(mfil, elec)
         paired = dist <= p.pairing_distance
@@ -254,8 +257,9 @@ def run(ctx):
         summary["filaments"] = fs
         # the top and bottom surfaces as 2D records
         for name, k_e, k_m in (("top", -1, -1), ("bottom", 0, 0)):
-            sf = volume.analyse_surface(rec.file["fields/E_f"][..., k_m], xm[:2], rec.file["fields/U"][..., k_e],
-                                        xe[:2], radius=p.circle_radius, distance=p.pairing_distance, lead=first)
+            sf = volume.analyse_surface(np.asarray(rec.file["fields/E_f"][:last])[..., k_m], xm[:2],
+                                        np.asarray(rec.file["fields/U"][:last])[..., k_e], xe[:2],
+                                        radius=p.circle_radius, distance=p.pairing_distance, lead=first)
             rec.write_table(f"analysis/mech/surface_{name}/singularities", sf["mech"],
                             description=f"{name} surface mechanical singularities (/grid_mech x, y), "
                                         "classified: paired, score (seed), score_r (circle)")

@@ -30,9 +30,10 @@ class Params(CubeParams):
     t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
     t_mech: float = param(1.05, "mechanics starts (from its equilibrium under the tension then)",
                           unit="s", ge=0.0)
-    t_analysis: float = param(1.1, "first analysed frame", unit="s", ge=0.0)
-    t_end: float = param(1.5, "simulated time", unit="s", gt=0.0, le=100.0)
-    pairing_distance: float = param(2.4 * units.MM, "a mechanical filament (surface singularity) is paired "
+    t_analysis: float = param(1.1, "first analysed frame; as long before t_end is dropped too (Hilbert "
+                              "edge artefacts)", unit="s", ge=0.0)
+    t_end: float = param(1.55, "simulated time", unit="s", gt=0.0, le=100.0)
+    pairing_distance: float = param(2.0 * units.MM, "a mechanical filament (surface singularity) is paired "
                                     "when its median distance to an electrical one is within this",
                                     unit="m", gt=0.0)
 

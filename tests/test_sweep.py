@@ -1,0 +1,173 @@
+"""Parameter sweeps on Dask (emtaichi.sweep, docs/sweep.md).
+
+One LocalCluster of 2 worker processes (the sweep's own ``_local_cluster``) serves the module; the scene is
+pulse_1d --quick cut to 0.04 s on 20-30 nodes (a point takes well under a second once compiled).
+"""
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+
+from emtaichi import sweep  # noqa: E402
+from emtaichi.config import ConfigError  # noqa: E402
+from emtaichi.scene import find_scene  # noqa: E402
+
+SCENE = "pulse_1d"
+BASE = {"t_end": ["0.04"]}
+# dt = 1 ms exceeds pulse_1d's forward-Euler bound (0.28 ms at dx = 0.3 mm): refused inside the run
+SETS = {"cells": ["20", "30"], "dt": ["0.0002", "0.001"], **BASE}
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client
+
+    cluster = sweep._local_cluster(2)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def swept(client, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    return sweep.run_sweep(SCENE, SETS, quick=True, out=out, client=client, plot="apd_s")
+
+
+def _datasets(path: Path) -> dict:
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda n, o: out.__setitem__(n, o[()]) if isinstance(o, h5py.Dataset) else None)
+    return out
+
+
+def test_local_cluster_listens_on_loopback_only(client):
+    cluster = client.cluster
+    assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+    workers = client.scheduler_info()["workers"]
+    assert len(workers) == 2 and all(a.startswith("tcp://127.0.0.1:") for a in workers)
+    assert all(w["nthreads"] == 1 for w in workers.values())
+    assert cluster.scheduler.http_server.address == "127.0.0.1"
+    pids = set(client.run(os.getpid).values())
+    assert len(pids) == 2 and os.getpid() not in pids      # separate processes, not threads
+
+
+def test_sweep_records_equal_the_points_run_one_by_one(swept, tmp_path):
+    """Each ok point's record equals that of the same values run in this process, bit for bit (CPU)."""
+    scene = find_scene(SCENE)
+    ok = [r for r in swept.rows if r["status"] == "ok"]
+    assert [r["values"]["cells"] for r in ok] == ["20", "30"]
+    for row in ok:
+        assert int(row["worker"].rsplit(":", 1)[1]) != os.getpid()
+        serial = scene.execute(tmp_path / row["id"], quick=True, overrides=row["values"], rerun=False)
+        a = _datasets(swept.root / row["id"] / f"{SCENE}.h5")
+        b = _datasets(serial.h5)
+        assert sorted(a) == sorted(b) and "fields/U" in a
+        for name in a:
+            assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape, name
+            assert a[name].tobytes() == b[name].tobytes(), name
+        assert row["summary"] == sweep.scalar_summary(serial.summary)
+
+
+def test_failing_point_is_isolated_and_reported(swept):
+    rows = {r["id"]: r for r in swept.rows}
+    assert len(rows) == 4
+    failed = [r for r in swept.rows if r["status"] == "failed"]
+    assert [r["values"]["dt"] for r in failed] == ["0.001", "0.001"]
+    for r in failed:
+        assert r["error"].startswith("dt must be <=")
+        assert not (swept.root / r["id"] / f"{SCENE}.h5").exists()
+    table = json.loads(swept.table_json.read_text())
+    assert [p["status"] for p in table["points"]] == ["ok", "failed", "ok", "failed"]
+    with h5py.File(swept.table_h5, "r") as f:
+        assert list(f["status"].asstr()[()]) == ["ok", "failed", "ok", "failed"]
+        assert list(f["param/cells"][()]) == [20, 20, 30, 30]
+        apd = f["summary/apd_s"][()]
+        assert np.isnan(apd[[1, 3]]).all() and np.isfinite(apd[[0, 2]]).all()
+        assert f["error"].asstr()[1].startswith("dt must be")
+    for r in swept.rows:   # the table's row is the one the worker wrote beside the record
+        rec = json.loads((swept.root / r["id"] / sweep.POINT_RECORD).read_text())
+        assert rec["status"] == r["status"] and rec["summary"] == r["summary"]
+    assert swept.figure is not None and swept.figure.stat().st_size > 0
+
+
+def test_resume_runs_only_the_missing_points(swept, client, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(swept.root, out / f"{SCENE}-sweep")
+    root = out / f"{SCENE}-sweep"
+    kept = root / "cells=20_dt=0.0002_t_end=0.04" / f"{SCENE}.h5"
+    stamp = kept.stat().st_mtime_ns
+    (root / "cells=30_dt=0.0002_t_end=0.04" / f"{SCENE}.h5").unlink()   # an incomplete record
+    sets = {"cells": ["20", "30", "40"], "dt": ["0.0002"], **BASE}
+    with pytest.raises(ConfigError, match="holds an earlier sweep"):
+        sweep.run_sweep(SCENE, sets, quick=True, out=out, client=client)
+    res = sweep.run_sweep(SCENE, sets, quick=True, out=out, client=client, resume=True)
+    assert sorted(res.ran) == ["cells=30_dt=0.0002_t_end=0.04", "cells=40_dt=0.0002_t_end=0.04"]
+    assert [r["status"] for r in res.rows] == ["ok", "ok", "ok"]
+    assert [r["skipped"] for r in res.rows] == [True, False, False]
+    assert kept.stat().st_mtime_ns == stamp
+    again = sweep.run_sweep(SCENE, sets, quick=True, out=out, client=client, resume=True)
+    assert again.ran == []
+
+
+def test_resume_of_a_complete_sweep_from_the_command_line_draws_the_figure(swept, tmp_path, capsys, caplog):
+    """Nothing left to run: no cluster is started; the table and the figure are rewritten."""
+    caplog.set_level("INFO", logger="emtaichi.sweep")
+    out = tmp_path / "cli"
+    shutil.copytree(swept.root, out / f"{SCENE}-sweep")
+    argv = [SCENE, "--quick", "--out", str(out), "--resume"]
+    for key, values in {**SETS, "dt": ["0.0002"]}.items():    # the two points that finished
+        argv += ["--set", f"{key}={','.join(values)}"]
+    argv += ["--plot", "ta_peak"]
+    assert sweep.main(argv) == 0
+    assert "0 to run" in caplog.text and "worker thread" not in caplog.text
+    assert (out / f"{SCENE}-sweep" / "sweep_ta_peak.png").is_file()
+    assert sweep.main(argv[:-1] + ["no_such_value"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--plot must be a numeric summary value" in err[0] and "apd_s" in err[0]
+
+
+@pytest.mark.parametrize("sets, match", [
+    (["cells=20,4"], r"point 2 of 2 \(cells=4\): cells must be an integer >= 10"),
+    (["precision=f32,__import__('os').system('x')"], r"point 2 of 2 .*precision must be one of f32, f64"),
+    (["cellz=20"], r"unknown parameter 'cellz'"),
+    (["cells=20,30", "Re=0.8,0.9,1.0"], None),           # product: valid, 6 points
+    (["cells=20,,30"], r"empty value"),
+    (["cells=20", "cells=30"], r"given twice"),
+])
+def test_bad_values_refuse_the_sweep_before_any_folder(tmp_path, capsys, sets, match):
+    out = tmp_path / "out"
+    argv = [SCENE, "--quick", "--out", str(out)]
+    for s in sets:
+        argv += ["--set", s]
+    if match is None:
+        points = sweep.plan(find_scene(SCENE), sweep.parse_sets(sets), quick=True)
+        assert len(points) == 6 and len({p.id for p in points}) == 6
+        return
+    assert sweep.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("emtaichi sweep: ")
+    import re
+
+    assert re.search(match, err[0]), err[0]
+    assert not out.exists()
+
+
+def test_zip_pairs_the_lists_and_ids_are_safe_file_names():
+    scene = find_scene(SCENE)
+    pts = sweep.plan(scene, {"cells": ["20", "30"], "Re": ["0.8", "0.9"], "t_end": ["0.04"]}, zip_=True)
+    assert [p.values for p in pts] == [{"cells": "20", "Re": "0.8", "t_end": "0.04"},
+                                      {"cells": "30", "Re": "0.9", "t_end": "0.04"}]
+    with pytest.raises(ConfigError, match="--zip needs value lists of one length"):
+        sweep.plan(scene, {"cells": ["20", "30"], "Re": ["0.8", "0.9", "1.0"]}, zip_=True)
+    odd = sweep._point_id({"a": "x/../y", "b": "1"})
+    assert "/" not in odd and not odd.startswith(".") and odd != sweep._point_id({"a": "x_.._y", "b": "1"})
+    assert sweep.parse_sets(["Ls=1,2;3"]) == {"Ls": ["1,2", "3"]}

@@ -124,7 +124,8 @@ def plot(rec, summary):
 def needs(p) -> Needs:
     """Memory and disk before the run: ~160 B per node of Taichi state and scratch (f64 worst case), the
     three recorded fields per frame in float32, kept in memory by the cable runner and written to disk."""
-    frames = int(p.t_end / p.output_dt) + 2
+    cadence = max(p.output_dt, p.dt)   # a frame every max(1, round(output_dt / dt)) steps
+    frames = int(p.t_end / cadence) + 2
     recorded = 3 * 4.0 * p.cells * frames
     return Needs(memory=160.0 * p.cells + 2 * recorded + 100e6, disk=recorded,
                  what=f"cells={p.cells}, t_end={p.t_end:g} s, output_dt={p.output_dt:g} s")

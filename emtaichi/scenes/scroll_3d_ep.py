@@ -186,7 +186,7 @@ def needs(p) -> Needs:
     of every frame after t_record, float32, uncompressed."""
     nodes = float(p.nx) * p.ny * p.nz
     nrec = len([s for s in p.record_fields.split(",") if s.strip()])
-    frames = int(max(0.0, p.t_end - p.t_record) / p.output_dt) + 2
+    frames = int(max(0.0, p.t_end - p.t_record) / max(p.output_dt, p.dt)) + 2
     return Needs(memory=160.0 * nodes + 3 * 8.0 * nodes + 200e6, disk=nrec * 4.0 * nodes * frames,
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
 

@@ -218,8 +218,9 @@ def needs(p) -> Needs:
     U of every frame of the analysis window (float32) and its Hilbert analysis (48 B per sample); on
     disk U, v, Ta per frame, the analysis window's phase and amplitude and the streamed ones."""
     n2 = float(p.cells) ** 2
-    frames = int(p.t_end / p.output_dt) + 2
-    window = int((p.t_end - p.t_analysis) / p.output_dt) + 2
+    cadence = max(p.output_dt, p.dt)   # a frame every max(1, round(output_dt / dt)) steps
+    frames = int(p.t_end / cadence) + 2
+    window = int((p.t_end - p.t_analysis) / cadence) + 2
     memory = 160.0 * n2 + 52.0 * window * n2 + 200e6
     disk = 4.0 * n2 * (3 * frames + 2 * window + 2 * frames)
     return Needs(memory=memory, disk=disk, what=f"cells={p.cells}, t_end={p.t_end:g} s, "

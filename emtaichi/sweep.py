@@ -66,6 +66,7 @@ POINT_LOG = "point.log"
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
 _MAX_ID = 100
 _MAX_WORKERS = 256
+_MAX_LIST = 16   # summary lists up to this length are flattened into the table
 
 
 # -- the plan -----------------------------------------------------------------------------------------
@@ -198,6 +199,9 @@ def scalar_summary(summary: Mapping[str, Any], prefix: str = "", depth: int = 0)
             out[name] = v.item()
         elif isinstance(v, Mapping) and depth < 3:
             out.update(scalar_summary(v, name + ".", depth + 1))
+        elif isinstance(v, (list, tuple)) and len(v) <= _MAX_LIST and depth < 3:
+            # short lists (a scene's per-size rows, one entry per point in a sweep) as name.0, name.1
+            out.update(scalar_summary({str(i): x for i, x in enumerate(v)}, name + ".", depth + 1))
     return out
 
 
@@ -233,7 +237,8 @@ def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: s
     -------
     dict
         ``status`` ("ok" or "failed"), ``error``, ``wall_time_s`` (the scene's run), ``started_at`` and
-        ``ended_at`` (epoch seconds in the worker), ``worker`` (host:pid), ``summary`` (scalars).
+        ``ended_at`` (epoch seconds in the worker), ``cpu_time_s`` (the worker process's CPU time over
+        the task), ``worker`` (host:pid), ``summary`` (scalars).
     """
     started = time.time()
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
@@ -249,7 +254,7 @@ def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: s
     old_level = root.level
     root.addHandler(handler)
     root.setLevel(min(old_level, logging.INFO) if old_level else logging.INFO)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         with contextlib.redirect_stderr(_NotATerminal(handler.stream)):
             scene = find_scene(scene_name)
@@ -265,6 +270,7 @@ def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: s
         root.setLevel(old_level)
         handler.close()
     row["ended_at"] = time.time()
+    row["cpu_time_s"] = time.process_time() - c0   # this process's CPU time over the task (all threads)
     write_json(out / POINT_RECORD, {"scene": scene_name, "values": dict(values), "quick": bool(quick),
                                     **row})
     return row
@@ -284,7 +290,7 @@ def point_complete(scene_name: str, folder: Path, values: Mapping[str, str], qui
             or bool(rec.get("quick")) != bool(quick) or rec.get("status") != "ok"
             or meta.get("complete") is not True or not (folder / f"{scene_name}.h5").is_file()):
         return None
-    keys = ("status", "error", "wall_time_s", "started_at", "ended_at", "worker", "summary")
+    keys = ("status", "error", "wall_time_s", "cpu_time_s", "started_at", "ended_at", "worker", "summary")
     return {k: rec.get(k) for k in keys}
 
 
@@ -316,8 +322,9 @@ def write_table(path_json: Path, path_h5: Path, meta: Mapping[str, Any], rows: l
         f.create_dataset("status", data=np.array([r["status"] for r in rows], dtype=object), dtype=str_dt)
         f.create_dataset("error", data=np.array([r.get("error") or "" for r in rows], dtype=object),
                          dtype=str_dt)
-        wall = f.create_dataset("wall_time_s", data=_column([r.get("wall_time_s") for r in rows]))
-        wall.attrs["units"] = "s"
+        for col in ("wall_time_s", "cpu_time_s"):
+            d = f.create_dataset(col, data=_column([r.get(col) for r in rows]))
+            d.attrs["units"] = "s"
         for group, getter in (("param", lambda r: r.get("resolved", {})),
                               ("summary", lambda r: r.get("summary") or {})):
             g = f.create_group(group)
@@ -347,8 +354,14 @@ def plot_sweep(rows: list[dict], axes: Sequence[str], key: str, path: Path, titl
     import matplotlib.pyplot as plt
 
     xkey, others = axes[0], list(axes[1:])
-    xs_all = [r["resolved"][xkey] for r in ok]
-    numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs_all)
+    def xval(r):   # a number; a string parameter that reads as one (Ls=3) is drawn as a number too
+        x = r["resolved"][xkey]
+        if isinstance(x, str):
+            with contextlib.suppress(ValueError):
+                return float(x)
+        return x
+
+    numeric = all(isinstance(xval(r), (int, float)) and not isinstance(xval(r), bool) for r in ok)
     cats = list(dict.fromkeys(str(r["values"][xkey]) for r in rows))
     fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
     groups: dict[tuple, list[dict]] = {}
@@ -356,8 +369,8 @@ def plot_sweep(rows: list[dict], axes: Sequence[str], key: str, path: Path, titl
         groups.setdefault(tuple(r["values"][k] for k in others), []).append(r)
     for combo, rs in groups.items():
         if numeric:
-            rs = sorted(rs, key=lambda r: r["resolved"][xkey])
-            x = [r["resolved"][xkey] for r in rs]
+            rs = sorted(rs, key=xval)
+            x = [xval(r) for r in rs]
         else:
             x = [cats.index(str(r["values"][xkey])) for r in rs]
         y = [float(r["summary"][key]) for r in rs]
@@ -456,7 +469,7 @@ def _security(tls_ca: str | None, tls_cert: str | None, tls_key: str | None):
                     require_encryption=True)
 
 
-def _check_scheduler(address: str) -> None:
+def _check_scheduler(address: str, security=None) -> None:
     m = re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://(\[[^\]]+\]|[^:/]+)(:\d+)?/?$", address or "")
     if not m:
         raise ConfigError(f"--scheduler must be a Dask scheduler address such as tcp://HOST:8786 or "
@@ -465,6 +478,12 @@ def _check_scheduler(address: str) -> None:
         log.warning("--scheduler %s is unencrypted and unauthenticated: anyone who can reach it can run "
                     "code on its workers; use tls:// with certificates on a shared network (docs/sweep.md)",
                     address)
+    if m.group(1) == "tls" and security is None:
+        import dask
+
+        if not dask.config.get("distributed.comm.tls.ca-file", None):
+            raise ConfigError(f"--scheduler {address} needs certificates: --tls-ca-file, --tls-cert and "
+                              "--tls-key, or Dask's configuration distributed.comm.tls.* (docs/sweep.md)")
 
 
 def _fmt_s(s: float | None) -> str:
@@ -528,7 +547,7 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     n_local = workers or max(1, min(len(points), os.cpu_count() or 1))
     _check_resources(scene, points, quick, root, n_local if scheduler is None and client is None else 1)
     if scheduler is not None and client is None:
-        _check_scheduler(scheduler)
+        _check_scheduler(scheduler, security)
     table_json, table_h5 = root / "sweep.json", root / "sweep.h5"
     if not (resume or fresh) and (table_json.exists()
                                   or any((root / p.id / POINT_RECORD).exists() for p in points)):
@@ -543,7 +562,8 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
         resolved = scene.resolve(quick, p.values).to_dict()
         rows.append({"id": p.id, "values": dict(p.values), "resolved": {k: resolved[k] for k in p.values},
                      "folder": p.id, "status": "pending", "error": None, "wall_time_s": None,
-                     "submitted_at": None, "started_at": None, "ended_at": None, "worker": None,
+                     "cpu_time_s": None, "submitted_at": None, "started_at": None, "ended_at": None,
+                     "worker": None,
                      "summary": {}, "skipped": False})
     todo = []
     for p, row in zip(points, rows):
@@ -552,15 +572,14 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
             row.update(done, skipped=True)
         else:
             todo.append(p)
-    root.mkdir(parents=True, exist_ok=True)
-    write_table(table_json, table_h5, meta, rows)
     if resume:
         log.info("sweep %s: %d of %d points complete already, %d to run", scene.name,
                  len(points) - len(todo), len(points), len(todo))
     result = SweepResult(root, rows, table_json, table_h5)
-    if todo:
+    if todo:   # the folder and the table are created once the workers are reached
         _execute(scene.name, todo, rows, root, quick, rerun, meta, result, n_local, scheduler, security,
                  client)
+    root.mkdir(parents=True, exist_ok=True)
     write_table(table_json, table_h5, meta, rows)
     failed = result.failed
     log.info("sweep %s: %d points, %d ok, %d failed; table %s", scene.name, len(rows),
@@ -590,16 +609,31 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                 cluster = _local_cluster(min(n_local, len(todo)))
                 own_client = Client(cluster)
             else:
-                own_client = Client(scheduler, security=security, timeout="20s")
+                try:
+                    own_client = Client(scheduler, security=security, timeout="20s")
+                except (OSError, TypeError, ValueError) as exc:   # unreachable, TLS mismatch
+                    raise ConfigError(f"--scheduler {scheduler} cannot be reached: {type(exc).__name__}: "
+                                      f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
             client = own_client
-        # the scheduler always serves HTTP (health, metrics); it is a dashboard only with bokeh
+        if not client.nthreads():
+            log.warning("the scheduler has no workers yet: the points wait for them")
+        root.mkdir(parents=True, exist_ok=True)
+        write_table(result.table_json, result.table_h5, meta, rows)
+        # the scheduler always serves HTTP (health, metrics); it is a dashboard only with bokeh, which
+        # can be checked here for the local cluster (its scheduler runs in this process) only
         link = None
-        if client.scheduler_info().get("services", {}).get("dashboard") and (scheduler or _has_bokeh()):
+        if client.scheduler_info().get("services", {}).get("dashboard"):
             link = client.dashboard_link
+        if link and not (scheduler or _has_bokeh()):
+            link, where = None, " (no dashboard: install bokeh for one)"
+        elif link:
+            where = f"; dashboard {link}" + (" (if the scheduler has bokeh)" if scheduler else "")
+        else:
+            where = " (no dashboard)"
         result.dashboard = link
         nthreads = sum(client.nthreads().values())
         log.info("sweep %s: %d points on %d worker thread(s) at %s%s", name, len(todo), nthreads,
-                 client.scheduler.address, f"; dashboard {link}" if link else " (no dashboard: install bokeh for one)")
+                 client.scheduler.address, where)
         by_id = {r["id"]: r for r in rows}
         futures = {}
         for p in todo:

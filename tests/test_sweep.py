@@ -7,6 +7,7 @@ pulse_1d --quick cut to 0.04 s on 20-30 nodes (a point takes well under a second
 import json
 import os
 import shutil
+import time
 from pathlib import Path
 
 import h5py
@@ -171,3 +172,69 @@ def test_zip_pairs_the_lists_and_ids_are_safe_file_names():
     odd = sweep._point_id({"a": "x/../y", "b": "1"})
     assert "/" not in odd and not odd.startswith(".") and odd != sweep._point_id({"a": "x_.._y", "b": "1"})
     assert sweep.parse_sets(["Ls=1,2;3"]) == {"Ls": ["1,2", "3"]}
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tls", [False, True], ids=["tcp", "tls"])
+def test_sweep_on_a_scheduler_and_workers_started_from_the_command_line(tmp_path, tls):
+    """The README's cluster recipe on this machine: `dask scheduler`, `dask worker` (2 processes), then
+    `emtaichi sweep --scheduler`; over TLS with a self-signed certificate as CA, certificate and key."""
+    import subprocess
+
+    dask = shutil.which("dask")
+    if dask is None:
+        pytest.skip("the dask command is not installed")
+    extra = []
+    if tls:
+        if shutil.which("openssl") is None:
+            pytest.skip("openssl is needed to make a test certificate")
+        cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+        subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key),
+                        "-out", str(cert), "-days", "1", "-subj", "/CN=localhost"], check=True,
+                       capture_output=True)
+        extra = ["--tls-ca-file", str(cert), "--tls-cert", str(cert), "--tls-key", str(key)]
+    proto = "tls" if tls else "tcp"
+    address = f"{proto}://127.0.0.1:{_free_port()}"
+    port = address.rsplit(":", 1)[1]
+    logs = open(tmp_path / "dask.log", "w")
+    sched = subprocess.Popen([dask, "scheduler", "--protocol", proto, "--host", "127.0.0.1", "--port", port,
+                              "--no-dashboard"] + extra, stdout=logs, stderr=logs)
+    worker = subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1", "--host",
+                               "127.0.0.1", "--no-dashboard"] + extra, stdout=logs, stderr=logs)
+    try:
+        from distributed import Client
+
+        security = sweep._security(*extra[1::2]) if tls else None
+        deadline = time.time() + 90
+        while True:   # the scheduler takes a moment to listen
+            try:
+                with Client(address, security=security, timeout="5s") as c:
+                    c.wait_for_workers(2, timeout=max(1.0, deadline - time.time()))
+                break
+            except OSError:
+                if time.time() > deadline:
+                    raise
+                time.sleep(1.0)
+        argv = [SCENE, "--quick", "--set", "cells=20,30", "--set", "t_end=0.04", "--scheduler", address,
+                "--out", str(tmp_path / "out")] + extra
+        assert sweep.main(argv) == 0
+        table = json.loads((tmp_path / "out" / f"{SCENE}-sweep" / "sweep.json").read_text())
+        assert [p["status"] for p in table["points"]] == ["ok", "ok"]
+        assert all(int(p["worker"].rsplit(":", 1)[1]) != os.getpid() for p in table["points"])
+    finally:
+        for proc in (worker, sched):
+            proc.terminate()
+        for proc in (worker, sched):
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        logs.close()

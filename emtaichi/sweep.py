@@ -57,7 +57,7 @@ from emtaichi.config import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["Point", "SweepResult", "parse_sets", "plan", "run_point", "run_sweep", "point_complete",
-           "write_table", "plot_sweep", "scalar_summary", "main"]
+           "write_table", "plot_sweep", "scalar_summary", "map_in_processes", "main"]
 
 #: Folder of a sweep under ``--out``: ``DIR/NAME-sweep``.
 SWEEP_SUFFIX = "-sweep"
@@ -389,6 +389,57 @@ def plot_sweep(rows: list[dict], axes: Sequence[str], key: str, path: Path, titl
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+# -- points inside one scene run -------------------------------------------------------------------------
+
+def _in_dask_worker() -> bool:
+    try:
+        from distributed import get_worker
+
+        get_worker()
+    except (ImportError, ValueError):
+        return False
+    return True
+
+
+def map_in_processes(fn, items: Sequence[Any], workers: int = 1, label: str = "point"):
+    """Yield ``fn(item)`` for every item, in order, each computed by a worker process of a local Dask
+    cluster (the sweep's: 127.0.0.1 only, one thread per process).
+
+    For a scene whose record gathers several independent computations (the sizes of
+    ``singularity_count_2d``): the scene's run stays in its process and writes the record, the points
+    run in parallel. ``fn`` must be a module-level function of an importable module (it is pickled by
+    reference) and ``items`` plain data; they run in this process, in order, when ``workers <= 1``, with a
+    single item, or when this is itself a Dask worker (a sweep's point: its processes cannot start
+    others). An exception raised by ``fn`` is raised here; the remaining items are cancelled.
+    """
+    items = list(items)
+    if workers <= 1 or len(items) <= 1 or _in_dask_worker():
+        for item in items:
+            yield fn(item)
+        return
+    from distributed import Client
+
+    if not log.isEnabledFor(logging.DEBUG):
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+    cluster = _local_cluster(min(workers, len(items)))
+    client = Client(cluster)
+    futures = []
+    try:
+        log.info("%d %ss on %d worker processes", len(items), label, min(workers, len(items)))
+        tag = f"emtaichi-{label}-{os.getpid()}-{time.time_ns()}"
+        futures = [client.submit(fn, item, key=f"{tag}-{i}", pure=False) for i, item in enumerate(items)]
+        for fut in futures:
+            yield fut.result()
+    finally:
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
+        with contextlib.suppress(Exception):
+            client.close()
+        with contextlib.suppress(Exception):
+            cluster.close()
 
 
 # -- the sweep ----------------------------------------------------------------------------------------

@@ -238,3 +238,20 @@ def test_sweep_on_a_scheduler_and_workers_started_from_the_command_line(tmp_path
             except subprocess.TimeoutExpired:
                 proc.kill()
         logs.close()
+
+
+@pytest.mark.slow
+def test_singularity_count_sizes_in_worker_processes_give_the_same_record_and_figure(tmp_path):
+    """singularity_count_2d --set workers=2 computes its sizes through the sweep's local cluster; the
+    record's datasets, the summary and the figure's pixels equal those of the serial run."""
+    import matplotlib.image as mpimg
+
+    scene = find_scene("singularity_count_2d")
+    serial = scene.execute(tmp_path / "serial", quick=True, rerun=False)
+    parallel = scene.execute(tmp_path / "parallel", quick=True, overrides={"workers": "2"}, rerun=False)
+    a, b = _datasets(serial.h5), _datasets(parallel.h5)
+    assert sorted(a) == sorted(b) and "analysis/mech/count_per_frame" in a
+    for name in a:
+        assert a[name].tobytes() == b[name].tobytes(), name
+    assert serial.summary == parallel.summary
+    assert (mpimg.imread(serial.png) == mpimg.imread(parallel.png)).all()

@@ -11,7 +11,10 @@ The default (32 cells per lambda_s, 32 frames; L = 15 is 480 cells, inside the 2
 range) sweeps L = 1..15 in about 2.5 minutes on the shared 2-core machine (142 s measured); 26 cells per
 lambda_s gives the same counts except one frame pair at L = 9 and 11. At L = 3 the counts equal those at
 80 to 320 cells (docs/analysis.md).
-``--quick``: L = 1, 2, 3 at 16 cells per lambda_s and 16 frames.
+``--quick``: L = 1, 2, 3 at 16 cells per lambda_s and 16 frames. ``--set workers=N`` computes the sizes in
+N Dask worker processes (``emtaichi.sweep.map_in_processes``, docs/sweep.md) while this run records them
+in order: the record, summary and figure are the same bit for bit (tests/test_sweep.py); inside a sweep's
+point (already a worker) the sizes run in the point's process.
 
 Outputs: ``/analysis/L_over_lambda``, ``/analysis/mech/count_per_frame`` (``[n_L, frames]``),
 ``/analysis/elec/count_per_frame``, and per size ``/analysis/mech/L03/singularities`` (classified
@@ -77,6 +80,8 @@ class Params(Config):
     nu: float = param(0.4, "Poisson's ratio", unit="1", ge=0.0, lt=0.5)
     amplitude: float = param(0.15, "peak Ta / E", unit="1", gt=0.0, le=1.0)
     floor: float = param(DEFAULT_FLOOR, "relative amplitude noise floor", unit="1", ge=0.0, lt=1.0)
+    workers: int = param(1, "worker processes computing the sizes in parallel (emtaichi.sweep; 1: in this "
+                            "process)", unit="-", ge=1, le=64)
 
     def check(self) -> None:
         if self.sigma < 1.5 / self.cells_per_lambda:
@@ -87,10 +92,32 @@ class Params(Config):
             raise ConfigError(f"fibers must be iso or one uniform angle, got {self.fibers!r}")
 
 
+def _size(job):
+    """One tissue size: the spiral's tension and fiber strain over a period and their analysis; returns
+    ``(L, cells, xs, Analysis)``. Module-level and numpy/scipy only, so a worker process can run it."""
+    L, p, times = job
+    F = len(times)
+    fibers = Fibers.parse(p.fibers)
+    n = max(8, int(round(L * p.cells_per_lambda)))
+    xs = patterns.cell_centres(n, L)
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    solver = PlaneStressSolver(n, L, p.nu, fibers, p.bc, "auto", 1e-8)
+    Ta = np.empty((F, n, n), dtype=np.float32)
+    S = np.empty((F, n, n), dtype=np.float32)
+    for f in range(F):
+        Ta[f] = patterns.Ta(X, Y, times[f], "spiral", fibers, L=L, amplitude=p.amplitude,
+                            sigma=p.sigma)
+        S[f] = solver.fiber_strain(solver.solve(Ta[f]))
+    # absolute floors: 1e-6 of the strain / tension scale (Ta amplitude), above solver (rtol 1e-8)
+    # and float32 rounding noise, far below any real amplitude
+    a = analyse(S, (xs, xs), times, elec_signal=Ta, floor=p.floor, abs_floor=1e-6 * p.amplitude,
+                elec_abs_floor=1e-6 * p.amplitude, tips=False)
+    return L, n, xs, a
+
+
 def run(ctx) -> None:
     p = ctx.params
     Ls = _parse_ls(p.Ls)
-    fibers = Fibers.parse(p.fibers)
     F = p.frames
     times = np.arange(F) / F
     rec = ctx.record
@@ -99,23 +126,12 @@ def run(ctx) -> None:
     prog = ctx.progress(total=float(total), unit="cell-frames")
     done = 0
     counts, ecounts, rows = [], [], []
-    for L in Ls:
-        n = max(8, int(round(L * p.cells_per_lambda)))
-        xs = patterns.cell_centres(n, L)
-        X, Y = np.meshgrid(xs, xs, indexing="ij")
-        solver = PlaneStressSolver(n, L, p.nu, fibers, p.bc, "auto", 1e-8)
-        Ta = np.empty((F, n, n), dtype=np.float32)
-        S = np.empty((F, n, n), dtype=np.float32)
-        for f in range(F):
-            Ta[f] = patterns.Ta(X, Y, times[f], "spiral", fibers, L=L, amplitude=p.amplitude,
-                                sigma=p.sigma)
-            S[f] = solver.fiber_strain(solver.solve(Ta[f]))
-            done += n * n
-            prog.update(float(done))
-        # absolute floors: 1e-6 of the strain / tension scale (Ta amplitude), above solver (rtol 1e-8)
-        # and float32 rounding noise, far below any real amplitude
-        a = analyse(S, (xs, xs), times, elec_signal=Ta, floor=p.floor, abs_floor=1e-6 * p.amplitude,
-                    elec_abs_floor=1e-6 * p.amplitude, tips=False)
+    from emtaichi.sweep import map_in_processes
+
+    # each size is independent: computed in worker processes with workers > 1, recorded here in order
+    for L, n, xs, a in map_in_processes(_size, [(L, p, times) for L in Ls], p.workers, label="size"):
+        done += n * n * F
+        prog.update(float(done))
         m = a.mech["singularities"]
         c = counts_per_frame(m, F)
         ec = counts_per_frame(a.elec["singularities"], F)

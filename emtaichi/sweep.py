@@ -776,6 +776,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    import signal
+    import threading
+
+    def _terminate(signum, frame):   # SIGTERM (a batch system's stop) ends the sweep as Ctrl-C does
+        raise KeyboardInterrupt
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         security = _security(args.tls_ca_file, args.tls_cert, args.tls_key)
         if security is not None and not (args.scheduler or "").startswith("tls://"):
@@ -792,6 +801,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:   # a scheduler that cannot be reached, a folder that cannot be written
         sys.stderr.write(f"emtaichi sweep: {type(exc).__name__}: {exc}\n")
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 1 if result.failed else 0
 
 

@@ -499,10 +499,15 @@ def _has_bokeh() -> bool:
 def _local_cluster(workers: int):
     """Worker processes with one thread each; scheduler, workers and the scheduler's HTTP server (the
     dashboard, when bokeh is installed) listen on 127.0.0.1 only, on free ports."""
+    import dask
     from distributed import LocalCluster
 
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        scheduler_port=0, dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
+    # a point that kills its worker (a crash in native code) fails at once instead of being retried on
+    # the next workers and killing them too (Dask's default allows 3 such deaths per task)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            scheduler_port=0, dashboard_address="127.0.0.1:0",
+                            silence_logs=logging.WARNING)
 
 
 def _security(tls_ca: str | None, tls_cert: str | None, tls_key: str | None):
@@ -686,36 +691,43 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
         log.info("sweep %s: %d points on %d worker thread(s) at %s%s", name, len(todo), nthreads,
                  client.scheduler.address, where)
         by_id = {r["id"]: r for r in rows}
-        futures = {}
-        for p in todo:
-            row = by_id[p.id]
-            row["submitted_at"] = time.time()
-            fut = client.submit(run_point, name, dict(p.values), bool(quick), str(root / p.id), bool(rerun),
-                                key=f"emtaichi-{name}-{p.id}-{os.getpid()}-{time.time_ns()}",
-                                pure=False, retries=0)
-            futures[fut] = p.id
+        waiting = list(todo)
+        in_flight: dict = {}
+        finished = as_completed()
+
+        def fill() -> None:
+            # no more points in flight than worker threads: a worker holds only the point it runs, so a
+            # point that kills its worker takes no queued point with it, and "running" is exact
+            limit = max(1, sum(client.nthreads().values()))
+            while waiting and len(in_flight) < limit:
+                p = waiting.pop(0)
+                by_id[p.id]["submitted_at"] = time.time()
+                fut = client.submit(run_point, name, dict(p.values), bool(quick), str(root / p.id),
+                                    bool(rerun), key=f"emtaichi-{name}-{p.id}-{os.getpid()}-{time.time_ns()}",
+                                    pure=False, retries=0)
+                in_flight[fut] = p.id
+                finished.add(fut)
+
         t0 = time.perf_counter()
         done = failed = 0
-        for fut in as_completed(list(futures)):
-            row = by_id[futures[fut]]
+        fill()
+        for fut in finished:
+            row = by_id[in_flight.pop(fut)]
             try:
                 row.update(fut.result())
             except Exception as exc:   # the worker died (KilledWorker), the task was lost, ...
                 row.update(status="failed", error=f"{type(exc).__name__}: {exc}", ended_at=time.time())
+            fut.release()
             result.ran.append(row["id"])
             done += 1
             failed += row["status"] != "ok"
+            fill()
             left = len(todo) - done
-            try:
-                running = min(left, sum(min(len(v), client.nthreads().get(w, 1))
-                                        for w, v in client.processing().items()))
-            except Exception:
-                running = min(left, nthreads)
             elapsed = time.perf_counter() - t0
             eta = elapsed / done * left if done else None
             log.info("sweep %s: %d/%d done, %d running, %d failed; point %s %s in %.1f s; ETA %s", name,
-                     done, len(todo), running, failed, row["id"], row["status"], row["wall_time_s"] or 0.0,
-                     _fmt_s(eta))
+                     done, len(todo), len(in_flight), failed, row["id"], row["status"],
+                     row["wall_time_s"] or 0.0, _fmt_s(eta))
             write_table(result.table_json, result.table_h5, meta, rows)
     except KeyboardInterrupt:
         for r in rows:

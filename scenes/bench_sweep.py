@@ -7,9 +7,9 @@ workers are interleaved (1, 2, 1, 2, ...) so that a change in the machine's load
 timed from the call (cluster start included) and from the first submission to the last point's end (the
 points' own timestamps, without the cluster's start and stop).
 
-Per-point overhead of Dask, from the rows of the 1-worker sweeps (one worker: no point waits for another
-worker, only for its predecessor): ``submit -> start`` of the first point (the scheduler hands the task to
-an idle worker), the gap ``end of point k -> start of point k+1`` on the worker (the result goes back and
+Per-point overhead of Dask, from the rows of the 1-worker sweeps: ``submit -> start`` of the first point
+and of every point (the sweep submits a point when a worker thread is free, so this is the scheduler
+handing the task to an idle worker), the gap ``end of point k -> start of point k+1`` on the worker (the result goes back and
 the next task comes), and the time inside the task outside the scene's run (looking the scene up, the
 point's log and row). Each against the median run time of a point.
 
@@ -49,17 +49,19 @@ def _one(sizes: list[str], workers: int, quick: bool, out: Path) -> dict:
 
 
 def _overheads(runs: list[dict]) -> dict:
-    first_start, gaps, inside, wall = [], [], [], []
+    first_start, gaps, inside, wall, s2s = [], [], [], [], []
     for run in runs:
         rows = sorted(run["rows"], key=lambda r: r["started_at"])
         first_start.append(rows[0]["started_at"] - rows[0]["submitted_at"])
+        s2s.extend(r["started_at"] - r["submitted_at"] for r in rows)
         for a, b in zip(rows, rows[1:]):
             gaps.append(b["started_at"] - a["ended_at"])
         for r in rows:
             inside.append((r["ended_at"] - r["started_at"]) - r["wall_time_s"])
             wall.append(r["wall_time_s"])
     med = lambda v: float(np.median(v)) if v else float("nan")  # noqa: E731
-    return {"first_submit_to_start_s": med(first_start), "between_points_s": med(gaps),
+    return {"first_submit_to_start_s": med(first_start), "submit_to_start_s": med(s2s),
+            "between_points_s": med(gaps),
             "inside_task_outside_run_s": med(inside), "point_run_s": med(wall),
             "samples": {"first": len(first_start), "gaps": len(gaps), "points": len(wall)}}
 
@@ -111,7 +113,8 @@ def main() -> None:
               f"{t[w]['cpu_per_wall']:.2f} CPU s per wall s")
     print(f"  2 workers vs 1: {speed_total:.2f}x from the call, {speed_points:.2f}x submission to end")
     print(f"  per point (1 worker): run {ov['point_run_s']:.3f} s; Dask submit -> start of the first "
-          f"point {ov['first_submit_to_start_s'] * 1e3:.1f} ms, end -> next start "
+          f"point {ov['first_submit_to_start_s'] * 1e3:.1f} ms (every point: "
+          f"{ov['submit_to_start_s'] * 1e3:.1f} ms), end -> next start "
           f"{ov['between_points_s'] * 1e3:.1f} ms, inside the task outside the run "
           f"{ov['inside_task_outside_run_s'] * 1e3:.1f} ms")
     print(f"  load average at the end {load[0]:.1f} on {os.cpu_count()} CPUs (shared machine)")

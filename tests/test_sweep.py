@@ -174,6 +174,48 @@ def test_zip_pairs_the_lists_and_ids_are_safe_file_names():
     assert sweep.parse_sets(["Ls=1,2;3"]) == {"Ls": ["1,2", "3"]}
 
 
+PROBE = """
+from dataclasses import dataclass
+from emtaichi.config import Config, param
+from emtaichi.scene import Scene
+
+@dataclass(frozen=True)
+class Params(Config):
+    mode: str = param("ok", "what the point does", choices=("ok", "raise", "crash"))
+
+def run(ctx):
+    import os
+    if ctx.params.mode == "crash":
+        os._exit(3)          # the worker process dies, as in a crash in native code
+    if ctx.params.mode == "raise":
+        raise RuntimeError("boom")
+    ctx.summary["value"] = 1.0
+
+scene = Scene("sweep_crash_probe", Params, run, doc="a point that succeeds, raises or kills its process")
+"""
+
+
+def test_a_point_that_kills_its_worker_fails_alone(client, tmp_path, monkeypatch):
+    """A crash that takes the worker process down is a failed row (KilledWorker, not retried on the
+    other workers); an exception is a failed row with its message; the ok point finishes."""
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    (scenes / "sweep_crash_probe.py").write_text(PROBE)
+    monkeypatch.setenv("EMTAICHI_SCENES", str(scenes))
+    where = str(scenes)
+    client.run(lambda: os.environ.update(EMTAICHI_SCENES=where))   # a lambda travels by value
+    try:
+        res = sweep.run_sweep("sweep_crash_probe", {"mode": ["crash", "raise", "ok"]}, out=tmp_path / "o",
+                              client=client)
+    finally:
+        client.run(lambda: os.environ.pop("EMTAICHI_SCENES", None))
+    by = {r["values"]["mode"]: r for r in res.rows}
+    assert by["ok"]["status"] == "ok" and by["ok"]["summary"] == {"value": 1.0}
+    assert by["raise"]["status"] == "failed" and by["raise"]["error"] == "RuntimeError: boom"
+    assert by["crash"]["status"] == "failed" and by["crash"]["error"].startswith("KilledWorker")
+    client.wait_for_workers(2, timeout=60)      # the nanny restarts the dead worker for the next tests
+
+
 def _free_port() -> int:
     import socket
 

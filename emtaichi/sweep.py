@@ -598,6 +598,9 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
         raise ConfigError(f"--workers must be an integer from 1 to {_MAX_WORKERS}, got {workers!r}")
     if resume and fresh:
         raise ConfigError("--resume and --fresh exclude each other")
+    if workers is not None and scheduler is not None:
+        raise ConfigError("--workers sets the size of the local cluster; with --scheduler the points run on "
+                          "that scheduler's workers (start as many as you need with `dask worker`)")
     root = Path(out) / f"{scene.name}{SWEEP_SUFFIX}"
     check_out_dir(root)
     n_local = workers or max(1, min(len(points), os.cpu_count() or 1))

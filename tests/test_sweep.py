@@ -162,6 +162,21 @@ def test_bad_values_refuse_the_sweep_before_any_folder(tmp_path, capsys, sets, m
     assert not out.exists()
 
 
+@pytest.mark.parametrize("extra, match", [
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], "--workers sets the size of the local cluster"),
+    (["--scheduler", "tls://127.0.0.1:9"], "needs certificates"),
+    (["--scheduler", "http://example.org"], "--scheduler must be a Dask scheduler address"),
+    (["--workers", "0"], "--workers must be an integer from 1"),
+    (["--resume", "--fresh"], "exclude each other"),
+])
+def test_bad_options_refuse_the_sweep_before_any_folder(tmp_path, capsys, extra, match):
+    out = tmp_path / "out"
+    assert sweep.main([SCENE, "--quick", "--set", "cells=20", "--out", str(out)] + extra) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0], err
+    assert not out.exists()
+
+
 def test_zip_pairs_the_lists_and_ids_are_safe_file_names():
     scene = find_scene(SCENE)
     pts = sweep.plan(scene, {"cells": ["20", "30"], "Re": ["0.8", "0.9"], "t_end": ["0.04"]}, zip_=True)

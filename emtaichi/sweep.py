@@ -816,6 +816,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:   # a scheduler that cannot be reached, a folder that cannot be written
         sys.stderr.write(f"emtaichi sweep: {type(exc).__name__}: {exc}\n")
         return 1
+    except Exception as exc:   # a scene module that does not import, ...: one line, not a traceback
+        log.debug("the sweep failed", exc_info=True)
+        sys.stderr.write(f"emtaichi sweep: failed: {type(exc).__name__}: {exc} (the traceback: "
+                         "--log-level DEBUG)\n")
+        return 1
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -403,41 +403,10 @@ class ElectroMechanics:
     def _forward_springs(self, I, ks, cs, a):
         """Spring + damper forces on node ``I`` from its 9 forward neighbours into ``_sf[I, b]``."""
         lat = self.lat
-        N = ti.static(lat.shape)
         ui = lat.u[I]
         vi = lat.vp[I]
         for b in ti.static(range(9)):
-            o = ti.static(_FORWARD[b][0])
-            share = ti.static(_FORWARD[b][1])
-            mult = 1
-            for d in ti.static(range(3)):
-                if ti.static(o[d] == 0):
-                    mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
-                elif ti.static(o[d] == 1):
-                    mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
-                else:
-                    mult *= ti.select(I[d] >= 1, 1, 0)
-            f = ti.Vector.zero(self.dtype, 3)
-            if mult > 0:
-                J = I + ti.Vector(o)
-                L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
-                du = lat.u[J] - ui
-                odu = ti.cast(0.0, self.dtype)
-                for d in ti.static(range(3)):
-                    if ti.static(o[d] != 0):
-                        odu += o[d] * du[d]
-                dd = du
-                for d in ti.static(range(3)):
-                    if ti.static(o[d] != 0):
-                        dd[d] += o[d] * a
-                l = ti.sqrt(dd.dot(dd))
-                q = 1.0 / (l * (l + L0))          # as Lattice.node_force: one division per spring
-                fl = ks * (2.0 * a * odu + du.dot(du)) * q
-                if ti.static(lat.damping):
-                    il = (l + L0) * q
-                    fl += cs * il * il * dd.dot(lat.vp[J] - vi)
-                f = ((share * mult) * fl) * dd
-            self._sf[I, b] = f
+            self._sf[I, b] = lat.spring_force(I, _FORWARD[b][0], _FORWARD[b][1], ui, vi, ks, cs, a)
 
     @ti.func
     def _penalty_diagonals(self, Q, a):

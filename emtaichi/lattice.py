@@ -573,6 +573,44 @@ class Lattice:
             self.act[Q] = (T / dvec.norm()) * dvec
 
     @ti.func
+    def spring_force(self, I, o: ti.template(), share: ti.template(), ui, vi, ks, cs, a):
+        """Spring and damper force (N) on node ``I`` from its neighbour ``I + o`` (``o`` a static offset
+        of :data:`_NEIGHBOURS`, ``share`` its per-cube share of ``k``), times the number of existing
+        cubes that contain both nodes (zero when none). ``ui``, ``vi``: ``u[I]``, ``vp[I]``."""
+        N = ti.static(self.shape)
+        mult = 1
+        for d in ti.static(range(3)):
+            if ti.static(o[d] == 0):
+                mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
+            elif ti.static(o[d] == 1):
+                mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
+            else:
+                mult *= ti.select(I[d] >= 1, 1, 0)
+        f = ti.Vector.zero(self.dtype, 3)
+        if mult > 0:
+            J = I + ti.Vector(o)
+            L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
+            du = self.u[J] - ui
+            odu = 0.0  # o . du, zero components skipped at compile time
+            for d in ti.static(range(3)):
+                if ti.static(o[d] != 0):
+                    odu += o[d] * du[d]
+            dd = du
+            for d in ti.static(range(3)):
+                if ti.static(o[d] != 0):
+                    dd[d] += o[d] * a
+            l = ti.sqrt(dd.dot(dd))
+            # one division: q = 1 / (l (l + L0)); (l - L0) / l = (2 a o.du + du.du) q without
+            # cancellation, and 1 / l = (l + L0) q
+            q = 1.0 / (l * (l + L0))
+            fl = ks * (2.0 * a * odu + du.dot(du)) * q          # spring force / l
+            if ti.static(self.damping):
+                il = (l + L0) * q
+                fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
+            f = ((share * mult) * fl) * dd
+        return f
+
+    @ti.func
     def node_force(self, I, ks, cs, a):
         """Total force (N) on node ``I`` from springs, dampers (reads ``u``, ``vp``) and the adjacent
         cubes' ``pen`` and ``act`` (call :meth:`cube_update` for all cubes first)."""
@@ -581,37 +619,7 @@ class Lattice:
         vi = self.vp[I]
         f = ti.Vector.zero(self.dtype, 3)
         for nb in ti.static(_NEIGHBOURS):
-            o = ti.static(nb[0])
-            share = ti.static(nb[1])
-            mult = 1
-            for d in ti.static(range(3)):
-                if ti.static(o[d] == 0):
-                    mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
-                elif ti.static(o[d] == 1):
-                    mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
-                else:
-                    mult *= ti.select(I[d] >= 1, 1, 0)
-            if mult > 0:
-                J = I + ti.Vector(o)
-                L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
-                du = self.u[J] - ui
-                odu = 0.0  # o . du, zero components skipped at compile time
-                for d in ti.static(range(3)):
-                    if ti.static(o[d] != 0):
-                        odu += o[d] * du[d]
-                dd = du
-                for d in ti.static(range(3)):
-                    if ti.static(o[d] != 0):
-                        dd[d] += o[d] * a
-                l = ti.sqrt(dd.dot(dd))
-                # one division: q = 1 / (l (l + L0)); (l - L0) / l = (2 a o.du + du.du) q without
-                # cancellation, and 1 / l = (l + L0) q
-                q = 1.0 / (l * (l + L0))
-                fl = ks * (2.0 * a * odu + du.dot(du)) * q          # spring force / l
-                if ti.static(self.damping):
-                    il = (l + L0) * q
-                    fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
-                f += ((share * mult) * fl) * dd
+            f += self.spring_force(I, nb[0], nb[1], ui, vi, ks, cs, a)
         if ti.static(self.penalty or self.active):
             for n8 in ti.static(range(8)):
                 s = ti.static(_CORNERS[n8])

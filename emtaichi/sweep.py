@@ -66,6 +66,8 @@ POINT_LOG = "point.log"
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
 _MAX_ID = 100
 _MAX_WORKERS = 256
+#: Seconds between progress lines while no point ends.
+PROGRESS_EVERY = 30.0
 _MAX_LIST = 16   # summary lists up to this length are flattened into the table
 
 
@@ -656,7 +658,7 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
              meta: dict, result: SweepResult, n_local: int, scheduler, security, client) -> None:
     """Submit the points, follow them to the end (progress, table after every point), close what was
     started here; Ctrl-C cancels the rest (their rows stay ``pending``/``cancelled``: ``--resume``)."""
-    from distributed import Client, as_completed
+    from distributed import Client, wait
 
     if not log.isEnabledFor(logging.DEBUG):   # Dask's INFO lines (nannies, comms closing) are noise here
         logging.getLogger("distributed").setLevel(logging.WARNING)
@@ -696,7 +698,6 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
         by_id = {r["id"]: r for r in rows}
         waiting = list(todo)
         in_flight: dict = {}
-        finished = as_completed()
 
         def fill() -> None:
             # no more points in flight than worker threads: a worker holds only the point it runs, so a
@@ -709,29 +710,37 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                                     bool(rerun), key=f"emtaichi-{name}-{p.id}-{os.getpid()}-{time.time_ns()}",
                                     pure=False, retries=0)
                 in_flight[fut] = p.id
-                finished.add(fut)
 
         t0 = time.perf_counter()
         done = failed = 0
         fill()
-        for fut in finished:
-            row = by_id[in_flight.pop(fut)]
-            try:
-                row.update(fut.result())
-            except Exception as exc:   # the worker died (KilledWorker), the task was lost, ...
-                row.update(status="failed", error=f"{type(exc).__name__}: {exc}", ended_at=time.time())
-            fut.release()
-            result.ran.append(row["id"])
-            done += 1
-            failed += row["status"] != "ok"
-            fill()
-            left = len(todo) - done
-            elapsed = time.perf_counter() - t0
-            eta = elapsed / done * left if done else None
-            log.info("sweep %s: %d/%d done, %d running, %d failed; point %s %s in %.1f s; ETA %s", name,
-                     done, len(todo), len(in_flight), failed, row["id"], row["status"],
-                     row["wall_time_s"] or 0.0, _fmt_s(eta))
-            write_table(result.table_json, result.table_h5, meta, rows)
+        while in_flight:
+            try:   # a progress line at least every PROGRESS_EVERY seconds, even while no point ends
+                wait(list(in_flight), timeout=PROGRESS_EVERY, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                elapsed = time.perf_counter() - t0
+                eta = elapsed / done * (len(todo) - done) if done else None
+                log.info("sweep %s: %d/%d done, %d running, %d failed; elapsed %s, ETA %s", name, done,
+                         len(todo), len(in_flight), failed, _fmt_s(elapsed), _fmt_s(eta))
+                continue
+            for fut in [f for f in in_flight if f.done()]:
+                row = by_id[in_flight.pop(fut)]
+                try:
+                    row.update(fut.result())
+                except Exception as exc:   # the worker died (KilledWorker), the task was lost, ...
+                    row.update(status="failed", error=f"{type(exc).__name__}: {exc}", ended_at=time.time())
+                fut.release()
+                result.ran.append(row["id"])
+                done += 1
+                failed += row["status"] != "ok"
+                fill()
+                left = len(todo) - done
+                elapsed = time.perf_counter() - t0
+                eta = elapsed / done * left if done else None
+                log.info("sweep %s: %d/%d done, %d running, %d failed; point %s %s in %.1f s; ETA %s",
+                         name, done, len(todo), len(in_flight), failed, row["id"], row["status"],
+                         row["wall_time_s"] or 0.0, _fmt_s(eta))
+                write_table(result.table_json, result.table_h5, meta, rows)
     except KeyboardInterrupt:
         for r in rows:
             if r["status"] == "pending":

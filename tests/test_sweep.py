@@ -40,7 +40,11 @@ def client():
 @pytest.fixture(scope="module")
 def swept(client, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    return sweep.run_sweep(SCENE, SETS, quick=True, out=out, client=client, plot="apd_s")
+    every, sweep.PROGRESS_EVERY = sweep.PROGRESS_EVERY, 0.2     # the periodic progress line runs too
+    try:
+        return sweep.run_sweep(SCENE, SETS, quick=True, out=out, client=client, plot="apd_s")
+    finally:
+        sweep.PROGRESS_EVERY = every
 
 
 def _datasets(path: Path) -> dict:

@@ -264,7 +264,7 @@ def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: s
         row.update(status="ok", wall_time_s=result.wall_time_s,
                    summary=scalar_summary(result.summary))
     except Exception as exc:   # one failed point is a row of the table, never the end of the sweep
-        logging.getLogger(__name__).debug("point failed", exc_info=True)
+        logging.getLogger(__name__).error("point failed", exc_info=True)   # the traceback: point.log
         row["error"] = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ConfigError) else str(exc)
         row["wall_time_s"] = time.perf_counter() - t0
     finally:

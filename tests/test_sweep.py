@@ -89,6 +89,7 @@ def test_failing_point_is_isolated_and_reported(swept):
     assert [r["values"]["dt"] for r in failed] == ["0.001", "0.001"]
     for r in failed:
         assert r["error"].startswith("dt must be <=")
+        assert "Traceback" in (swept.root / r["id"] / sweep.POINT_LOG).read_text()
         assert not (swept.root / r["id"] / f"{SCENE}.h5").exists()
     table = json.loads(swept.table_json.read_text())
     assert [p["status"] for p in table["points"]] == ["ok", "failed", "ok", "failed"]

@@ -647,6 +647,12 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
              len(rows) - len(failed), len(failed), table_json)
     for r in failed:
         log.warning("point %s failed: %s", r["id"], r["error"])
+    if plot and len(rows) <= 200:   # the chosen value of every point, as a short table in the log
+        width = max(len(r["id"]) for r in rows)
+        for r in rows:
+            v = (r.get("summary") or {}).get(plot)
+            log.info("  %-*s  %-9s  %s = %s", width, r["id"], r["status"], plot,
+                     f"{v:.6g}" if isinstance(v, float) else v)
     if plot:
         result.figure = plot_sweep(rows, axes, plot, root / f"sweep_{_SAFE.sub('_', plot)}.png",
                                    title=f"{scene.name} sweep" + (" (quick)" if quick else ""))
@@ -759,7 +765,7 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
 # -- command line -------------------------------------------------------------------------------------
 
 USAGE = ("emtaichi sweep NAME --set key=v1,v2 [--set other=a,b] [--zip] [--workers N] "
-         "[--scheduler ADDRESS] [--out DIR] [--quick] [--resume | --fresh] [--plot KEY] [--rerun]")
+         "[--scheduler ADDRESS] [--out DIR] [--quick] [--resume | --fresh] [--plot KEY] [--rerun] [--dry-run]")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -786,6 +792,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, metavar="KEY",
                    help="draw summary value KEY against the swept parameter (sweep_KEY.png)")
     p.add_argument("--rerun", action="store_true", help="write each point's rerun recording (.rrd) too")
+    p.add_argument("--dry-run", action="store_true",
+                   help="validate and list the points (id and values) without creating or running anything")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                    type=str.upper)
     return p
@@ -813,6 +821,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         security = _security(args.tls_ca_file, args.tls_cert, args.tls_key)
         if security is not None and not (args.scheduler or "").startswith("tls://"):
             raise ConfigError("--tls-* files need a --scheduler tls://HOST:PORT address")
+        if args.dry_run:
+            from emtaichi.scene import find_scene
+
+            points = plan(find_scene(args.name), parse_sets(args.set), args.zip, args.quick)
+            root = Path(args.out) / f"{args.name}{SWEEP_SUFFIX}"
+            sys.stdout.write(f"{len(points)} points, each in {root}/<id>/:\n")
+            for p in points:
+                sys.stdout.write(f"  {p.id}\n")
+            return 0
         result = run_sweep(args.name, parse_sets(args.set), zip_=args.zip, quick=args.quick, out=args.out,
                            workers=args.workers, scheduler=args.scheduler, security=security,
                            resume=args.resume, fresh=args.fresh, plot=args.plot, rerun=args.rerun)

@@ -182,6 +182,17 @@ def test_bad_options_refuse_the_sweep_before_any_folder(tmp_path, capsys, extra,
     assert not out.exists()
 
 
+def test_dry_run_lists_the_points_and_creates_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = [SCENE, "--quick", "--set", "cells=20,30", "--set", "Re=0.8,0.9", "--out", str(out), "--dry-run"]
+    assert sweep.main(argv) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("4 points") and [l.strip() for l in lines[1:]] == [
+        "cells=20_Re=0.8", "cells=20_Re=0.9", "cells=30_Re=0.8", "cells=30_Re=0.9"]
+    assert sweep.main(argv[:4] + ["--set", "Re=0.8,-1", "--out", str(out), "--dry-run"]) == 2
+    assert not out.exists()
+
+
 def test_zip_pairs_the_lists_and_ids_are_safe_file_names():
     scene = find_scene(SCENE)
     pts = sweep.plan(scene, {"cells": ["20", "30"], "Re": ["0.8", "0.9"], "t_end": ["0.04"]}, zip_=True)

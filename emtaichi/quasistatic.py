@@ -252,6 +252,7 @@ class QuasiStatic:
             self.constrained.reshape(-1)[dof] = True
         self._free = ~self.constrained.reshape(-1)
         self.u = np.zeros(shape + (3,))
+        self._u_prev = None
         self._ml = None
         self._ml_data = None
         log.debug("quasistatic %s: penalty=%s active=%s clamp=%s pins=%s krylov=%s", shape,
@@ -378,6 +379,7 @@ class QuasiStatic:
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the reference configuration)."""
         self.u = np.zeros(self.shape + (3,))
+        self._u_prev = None
 
     def tension(self, ta) -> np.ndarray:
         """Cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)`` from a node-indexed ``Ta`` (mean of 8 corners)
@@ -608,7 +610,9 @@ class QuasiStatic:
             Node-indexed ``Ta`` ``(nx, ny, nz)`` or cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)``
             (needed with ``active``).
         u0 : ndarray (nx, ny, nz, 3), optional
-            Start (m); default: the previous solution (warm start), the reference on the first solve.
+            Start (m); default: the previous solution (warm start), the reference on the first solve;
+            after two solves, the linear extrapolation ``2 u_n - u_n-1`` of the last two solutions
+            when its residual is the smaller (frames of a smoothly varying tension).
         tol : float, optional
             Overrides the solver's ``tol`` for this solve.
 
@@ -631,8 +635,13 @@ class QuasiStatic:
         scale = self.force_scale(tabar)
         X = self.reference_positions()
         if scale == 0.0:                    # no load: the reference is the equilibrium
+            self._u_prev = self.u
             self.u = self._apply_bc(np.zeros(self.shape + (3,)))
             return SolveInfo(True, 0.0, 0.0, 0, [], [0.0], 0, time.perf_counter() - t0)
+        if u0 is None and self._u_prev is not None:
+            u_ex = self._apply_bc(2.0 * self.u - self._u_prev)
+            if self.residual(self.evaluate(u_ex, tabar)) < self.residual(self.evaluate(u, tabar)):
+                u = u_ex
         F, K = self.evaluate(u, tabar, tangent=True)
         r = self.residual(F) / scale
         residuals, kits, setups = [r], [], 0
@@ -684,6 +693,7 @@ class QuasiStatic:
                 f"tolerance {tol:g}")
         if not self.clamp:
             u = self._remove_rigid(u)
+        self._u_prev = self.u if u0 is None else None
         self.u = u
         return SolveInfo(True, r, scale, it, kits, residuals, setups, elapsed)
 

@@ -87,6 +87,13 @@ def bench_case(name, shape0, m, args):
     n = shape[0] * shape[1] * shape[2]
     dphi = 2 * math.pi * args.scroll_hz * args.frame_ms * 1e-3
     row = {"case": name, "spacing_a": m, "shape": list(shape), "nodes": n}
+    if not args.no_dynamic:
+        # first: Taichi compiles from the source file, which must not change after import
+        row["dynamic"] = dynamic_frame_cost(P, shape, args.frame_ms * 1e-3)
+        d = row["dynamic"]
+        print(f"{name} {m}a {shape}: dynamic lattice {d['step_s'] * 1e3:.2f} ms/step, one "
+              f"{args.frame_ms:g} ms frame {d['frame_s_at_dt_max']:.1f} s at dt_max "
+              f"{d['dt_max_s'] * 1e6:.2f} us, {d['frame_s_at_seed_dt']:.1f} s at the seed's dt", flush=True)
     t0 = time.perf_counter()
     qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=args.tol)
     row["setup_s"] = time.perf_counter() - t0
@@ -103,12 +110,6 @@ def bench_case(name, shape0, m, args):
               f"{info.newton_iterations}, Krylov {info.krylov_iterations}, AMG setups "
               f"{info.amg_setups}", flush=True)
     row["solves"] = solves
-    if not args.no_dynamic:
-        row["dynamic"] = dynamic_frame_cost(P, shape, args.frame_ms * 1e-3)
-        d = row["dynamic"]
-        print(f"  dynamic lattice: {d['step_s'] * 1e3:.2f} ms/step, one {args.frame_ms:g} ms frame "
-              f"{d['frame_s_at_dt_max']:.1f} s at dt_max {d['dt_max_s'] * 1e6:.2f} us, "
-              f"{d['frame_s_at_seed_dt']:.1f} s at the seed's dt", flush=True)
     if args.modes and m in args.mode_spacings:
         res = qs.modes(n=args.n_modes)
         r = args.scroll_hz / res["freq_hz"]
@@ -134,6 +135,15 @@ def bench_case(name, shape0, m, args):
                   f"lowest modes' share of the static strain "
                   + ", ".join(f"{x:.3f}" for x in he["share_strain"]), flush=True)
     return row
+
+
+def write(args, rows, load0):
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"quick": args.quick, "cpu_threads": os.cpu_count(),
+              "load_average_1min": [load0, os.getloadavg()[0]], "frame_ms": args.frame_ms,
+              "scroll_hz": args.scroll_hz, "ta_max": args.ta_max, "tol": args.tol, "rows": rows}
+    (out / "bench_quasistatic.json").write_text(json.dumps(result, indent=2) + "\n")
 
 
 def main(argv=None):
@@ -172,13 +182,10 @@ def main(argv=None):
             if c == "slab" and m == 1 and not (args.slab_full or args.quick):
                 continue
             rows.append(bench_case(c, shape0, m, args))
+            write(args, rows, load0)            # after every case: a long run keeps what it measured
+    write(args, rows, load0)
     load1 = os.getloadavg()[0]
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    result = {"quick": args.quick, "cpu_threads": os.cpu_count(), "load_average_1min": [load0, load1],
-              "frame_ms": args.frame_ms, "scroll_hz": args.scroll_hz, "ta_max": args.ta_max,
-              "tol": args.tol, "rows": rows}
-    (out / "bench_quasistatic.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n| case | spacing | nodes | cold s (Newton) | warm s (Newton) | dynamic frame s (dt_max) |")
     print("|---|---|---|---|---|---|")
     for r in rows:

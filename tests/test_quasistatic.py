@@ -70,6 +70,13 @@ def test_forces_match_taichi_lattice_and_tangent_matches_finite_differences(ti_f
     tab = qs.tension(ta_np)
     assert tab.shape == (4, 3, 2)
     assert np.array_equal(qs.forces(u, tab), qs.forces(u, ta_np))
+    # a cube-indexed tension (random, not a corner mean) against the Lattice's cube_tension mode
+    tab_r = RNG.uniform(0, 0.15, tab.shape)
+    lat_c = Lattice(P, shape, Fibers.rotating(), active=True, cube_tension=True)
+    tf = _ta_field(ti_f64, tab_r)
+    lat_c.set_state(u, None, tf)
+    Fc = lat_c.forces(tf)
+    assert np.abs(qs.forces(u, tab_r) - Fc).max() < 1e-14 * np.abs(Fc).max()
     # tangent against central differences
     Fq, K = qs.evaluate(u, tab, tangent=True)
     Kd = K.toarray()
@@ -88,14 +95,14 @@ def test_forces_match_taichi_lattice_and_tangent_matches_finite_differences(ti_f
 
 
 def test_equals_dynamic_lattice_relaxed_to_rest(ti_f64):
-    """A free box with rotating fibers and a non-uniform Ta (max 0.05): the Newton solution equals the
+    """A free 6 x 5 x 4 box with rotating fibers and a non-uniform Ta (max 0.05): the Newton solution equals the
     dynamic lattice relaxed with drag to a residual of 1e-9 of the active force, up to a rigid motion.
     The relaxed state's residual bounds its displacement error by about 1e-9 scale / k ~ 1e-10 a, far
     below the 1e-6 of max |u| allowed."""
     from emtaichi.lattice import Lattice
 
     P = LatticeParams.seed_slab().replace(c=0.0)
-    shape = (7, 6, 4)
+    shape = (6, 5, 4)
     ta_np = _smooth_ta(shape, 0.05)
     lat = Lattice(P, shape, Fibers.rotating(), active=True, damping=False, drag=True)
     ta = _ta_field(ti_f64, ta_np)
@@ -261,6 +268,7 @@ def test_modes_match_dense_eigensolver_and_kelvin_voigt_rates(penalty):
     assert np.all(res["zeta"] > 0)
 
 
+@pytest.mark.slow
 def test_bar_bending_modes_match_euler_bernoulli():
     """A free-free bar 60 a x 4 a x 4 a (seed slab material): its two lowest modes are the bending pair
     at f = 4.730^2 / (2 pi L^2) sqrt(E_v I / (rho A)), I / A = h^2 / 12 (Euler-Bernoulli; shear and

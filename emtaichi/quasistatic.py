@@ -29,7 +29,8 @@ part ``(K + K^T) / 2`` and reused, across Newton steps and across solves (frames
 Frobenius change of the tangent stays below ``amg_reuse_tol``, or rebuilt when a Krylov solve with the
 old one fails. The Krylov tolerance follows the residual (``eta_k = max(r_k, tol / r_k) / 10``, capped at
 0.1), which keeps Newton's quadratic convergence. A backtracking line search on ``|F|_2`` guards the
-first steps of a cold start.
+first steps of a cold start. A solve starts from the previous solution or, after two solves, from the
+linear extrapolation ``2 u_n - u_n-1`` when its residual is the smaller (successive frames).
 
 Rigid modes and boundaries
 --------------------------
@@ -68,7 +69,8 @@ Free vibration
 the reference configuration by ``scipy.sparse.linalg.eigsh`` in shift-invert mode, the inverse applied by
 AMG-preconditioned CG with the rigid modes projected out, and each mode's Kelvin-Voigt damping rate
 ``gamma = phi^T C phi / phi^T M phi`` (``C`` the springs' pattern with ``c`` for ``k``; the penalty has no
-damper).
+damper). :meth:`QuasiStatic.harmonic_error` turns the modes into the error of the quasi-static
+approximation for a tension pattern rotating at a given frequency (a scroll wave's first harmonic).
 """
 
 from __future__ import annotations

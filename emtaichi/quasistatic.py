@@ -6,7 +6,8 @@ dynamic substeps in between. :class:`QuasiStatic` finds ``F_int(u; Ta) = 0`` for
 internal forces (the model of :mod:`emtaichi.lattice`: springs ``k/4``, ``k/2`` per cube, the
 volumetric penalty on the 4 body diagonals with the exact trilinear volume, the active fiber pair of
 magnitude ``Ta_bar E a^2 fiber_scale`` between the two material points with bilinear corner weights;
-dampers and drag do not act at rest). numpy/scipy/pyamg only, no Taichi.
+dampers and drag do not act at rest). The arithmetic is numpy/scipy/pyamg: no Taichi kernel runs (the
+parameter class and fiber sampling come from :mod:`emtaichi.lattice`, which imports Taichi).
 
 Method
 ------

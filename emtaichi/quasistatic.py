@@ -108,7 +108,10 @@ _SPRINGS = [((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25),
 # point Gauss-Seidel, one forward sweep before and one backward after (a symmetric V-cycle): pyamg's
 # block smoothers rebuild their 3x3 inverses at every call (a V-cycle 6x slower at 40^3), and the
 # candidate improvement sweeps cost more than the rest of the setup
-_AMG_OPTS = dict(symmetry="hermitian", max_coarse=500, improve_candidates=None,
+# coarse_solver: the default "pinv" forms a dense pseudo-inverse of the coarsest level at the first
+# V-cycle; with 6 rigid modes per aggregate that level keeps thousands of unknowns (2058 for 21^3 nodes),
+# and its SVD took 30 to 100 s; a sparse LU of it takes well under a second.
+_AMG_OPTS = dict(symmetry="hermitian", max_coarse=500, improve_candidates=None, coarse_solver="splu",
                  presmoother=("gauss_seidel", {"sweep": "forward"}),
                  postsmoother=("gauss_seidel", {"sweep": "backward"}))
 

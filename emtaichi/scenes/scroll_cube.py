@@ -332,8 +332,8 @@ def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
     nT = win.size
     k = nT // 2
     mm = 1e3
-    fig = plt.figure(figsize=(17, 8.5), layout="constrained")
-    gs = fig.add_gridspec(2, 4)
+    fig = plt.figure(figsize=(21, 8.5), layout="constrained")
+    gs = fig.add_gridspec(2, 5)
     ax3 = fig.add_subplot(gs[:, 0:2], projection="3d")
     for f in elec:
         if f.frame == k:
@@ -365,15 +365,12 @@ def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
         panels.append(("phase", top["mech_phase"][k], ext_m, "mechanical phase top (rad)", "twilight",
                        (-np.pi, np.pi)))
         panels.append(("amp", top["mech_amplitude"][k], ext_m, "mechanical amplitude top (1)", "magma", None))
-    slots = [gs[0, 2], gs[0, 3], gs[1, 2], gs[1, 3]]
-    counts_ax = None
-    if len(panels) > len(slots) - 1:
-        panels = panels[:3] + panels[4:5]
+    slots = [gs[0, 2], gs[0, 3], gs[0, 4], gs[1, 2], gs[1, 3], gs[1, 4]]
     for slot, (name, img, ext, title, cmap, lim) in zip(slots, panels):
         ax = fig.add_subplot(slot)
         kw = {} if lim is None else dict(vmin=lim[0], vmax=lim[1])
         im = ax.imshow(np.asarray(img).T, origin="lower", extent=ext, cmap=cmap, **kw)
-        if top is not None and name in ("amp", "E_f"):
+        if top is not None and name in ("amp", "E_f", "phase"):
             rows = top["mech"][top["mech"]["frame"] == k]
             for r in rows:
                 ax.plot(r["x"] * mm, r["y"] * mm, "o", mfc="none", mec="w" if name == "amp" else "k",
@@ -384,6 +381,21 @@ def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         fig.colorbar(im, ax=ax, shrink=0.8, label=title.split(" top ")[-1].strip("()") or "1")
+    # filament counts per frame, in the last slot
+    ax = fig.add_subplot(slots[-1])
+    cnt_e = np.bincount([f.frame for f in elec], minlength=nT)[:nT]
+    ax.plot(win, cnt_e, "k-", lw=2, label="electrical")
+    if mfil:
+        pr = np.asarray(paired, bool)
+        ax.plot(win, np.bincount([f.frame for f, q in zip(mfil, pr) if q], minlength=nT)[:nT], "r-",
+                label="mechanical, paired")
+        ax.plot(win, np.bincount([f.frame for f, q in zip(mfil, pr) if not q], minlength=nT)[:nT], "r--",
+                label="mechanical, unpaired")
+    ax.axvline(win[k], color="0.6", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("filaments per frame")
+    ax.set_title(f"filaments (pairing within {p.pairing_distance * mm:g} mm)")
+    ax.legend(fontsize=8)
     fig.suptitle(f"{ctx.scene.name}: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
                  f"Re = {p.Re:g}, {p.mechanics_mode} mechanics at {p.mech_coarsen} a "
                  f"(circles: mechanical, x: electrical surface singularities)")

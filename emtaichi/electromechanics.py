@@ -659,7 +659,17 @@ class ElectroMechanics:
         ``substep_hook(t)``, if given, is called after every mechanics substep with its time (a
         diagnostic for looking inside an excitation step; it costs a Python call per substep).
         """
-        for _ in range(int(n)):
+        n = int(n)
+        if self.ex is not None and not (self.lat is not None and self.mech_on
+                                        and self.mechanics_mode == "dynamic"):
+            # excitation only (so far): the excitation's own loop, without a Python call per step
+            self.ex.step(self.dt, n)
+            self.t = self.ex.t
+            self.steps += n
+            if self.lat is not None:
+                self.lat.t = self.t
+            return
+        for _ in range(n):
             self._step_one(substep_hook)
 
     def _step_one(self, hook=None) -> None:

@@ -441,13 +441,7 @@ class ElectroMechanics:
                 f -= self._sf[I - ti.Vector(o), b]
         for n8 in ti.static(range(8)):
             s = ti.static(((n8 >> 2) & 1, (n8 >> 1) & 1, n8 & 1))
-            inside = 1
-            for d in ti.static(range(3)):
-                if ti.static(s[d] == 1):
-                    inside *= ti.select(I[d] >= 1, 1, 0)
-                else:
-                    inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
-            if inside > 0:
+            if lat.has_cube(I, s) > 0:
                 Q = I - ti.Vector(s)
                 if ti.static(lat.penalty):
                     if ti.static(s[0] == 0):

@@ -611,6 +611,18 @@ class Lattice:
         return f
 
     @ti.func
+    def has_cube(self, I, s: ti.template()):
+        """1 when the cube of which node ``I`` is corner ``s`` (a static 0/1 offset) exists, else 0."""
+        N = ti.static(self.shape)
+        inside = 1
+        for d in ti.static(range(3)):
+            if ti.static(s[d] == 1):
+                inside *= ti.select(I[d] >= 1, 1, 0)
+            else:
+                inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
+        return inside
+
+    @ti.func
     def node_force(self, I, ks, cs, a):
         """Total force (N) on node ``I`` from springs, dampers (reads ``u``, ``vp``) and the adjacent
         cubes' ``pen`` and ``act`` (call :meth:`cube_update` for all cubes first)."""
@@ -624,13 +636,7 @@ class Lattice:
             for n8 in ti.static(range(8)):
                 s = ti.static(_CORNERS[n8])
                 Q = I - ti.Vector(s)
-                inside = 1
-                for d in ti.static(range(3)):
-                    if ti.static(s[d] == 1):
-                        inside *= ti.select(I[d] >= 1, 1, 0)
-                    else:
-                        inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
-                if inside > 0:
+                if self.has_cube(I, s) > 0:
                     if ti.static(self.penalty):
                         op = ti.static((1 - 2 * s[0], 1 - 2 * s[1], 1 - 2 * s[2]))
                         r = ti.Vector([-op[0] * a, -op[1] * a, -op[2] * a], self.dtype) \

@@ -89,7 +89,7 @@ import scipy.sparse.linalg as spla
 
 from emtaichi.config import ConfigError
 from emtaichi.fibers import Fibers
-from emtaichi.lattice import FACES, LatticeParams, fiber_layers
+from emtaichi.lattice import FACES, LatticeParams, _corner_weight_diff, fiber_layers
 
 log = logging.getLogger(__name__)
 
@@ -124,15 +124,7 @@ def corner_weight_diff(xi: np.ndarray) -> np.ndarray:
     """``w+ - w-`` of the 8 cube corners per layer, ``(nz-1, 8)``, corner order ``(sx, sy, sz)``
     binary x major: trilinear weights of the "+" point ``xi`` minus those of the "-" point ``1 - xi``
     (the Lattice's ``fiber_w``)."""
-    out = np.zeros((xi.shape[0], 8))
-    for n, s in enumerate(_CORNERS):
-        wp = np.ones(xi.shape[0])
-        wm = np.ones(xi.shape[0])
-        for d in range(3):
-            wp = wp * (xi[:, d] if s[d] else 1 - xi[:, d])
-            wm = wm * ((1 - xi[:, d]) if s[d] else xi[:, d])
-        out[:, n] = wp - wm
-    return out
+    return _corner_weight_diff(xi)
 
 
 def coarse_shape(shape, m: int) -> tuple:

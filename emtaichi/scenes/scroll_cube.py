@@ -1,8 +1,9 @@
 """scroll_cube: the seed's 1.2 cm cube, one scroll wave, electrical and mechanical filaments.
 
 Reproduces the seed's figure of electromechanical filaments in a small bulk tissue (section
-"Three-dimensional Dynamics" of "Electromechanical vortex filaments during cardiac fibrillation" /
-the seed paper by Christoph, Lebert and co-workers, see docs/model.md): 40 x 40 x 40 nodes at
+"Three-dimensional Dynamics" of A. Molavi Tabrizi, A. Mesgarnejad, M. Bazzi, S. Luther, J. Christoph and
+A. Karma, "Spatiotemporal Organization of Electromechanical Phase Singularities during High-Frequency
+Cardiac Arrhythmias", arXiv:2107.09223; docs/model.md): 40 x 40 x 40 nodes at
 a = 0.3 mm, free surfaces, Karma excitation at Re = 0.8 driving the mass-spring lattice one way
 (C = 5 m/s, D_e = 11 cm^2/s, p/E = 3), fibers along x or rotating through the wall (x at the bottom,
 y at the top). What the seed reports: one straight electrical filament at the centre along z, a

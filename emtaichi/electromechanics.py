@@ -550,11 +550,6 @@ class ElectroMechanics:
             self.ta_prescribed.from_numpy(arr)
             self._restrict(self.ta_prescribed, dst)
 
-    def _tension_src(self):
-        if self.effects.prescribed_tension:
-            return self.ta_prescribed
-        return self.ex.Ta
-
     def _restrict_now(self) -> None:
         if self.effects.tension:
             self._restrict(self.ex.Ta, self._tc[self._tc_cur])
@@ -742,6 +737,3 @@ class ElectroMechanics:
         F = f.reshape(-1, 3).sum(axis=0)
         T = np.cross(x.reshape(-1, 3) - xc, f.reshape(-1, 3)).sum(axis=0)
         return F, T
-
-    def node_substeps_per_step(self) -> int:
-        return self.lat.n_nodes * self.n_sub if self.lat is not None else 0

@@ -76,6 +76,23 @@ def hex_volume(x: list[np.ndarray]) -> np.ndarray:
     return trip(b, c, d) + (trip(b, e, g) + trip(e, c, f) + trip(g, f, d)) / 12
 
 
+def corner_jacobians(x: np.ndarray) -> np.ndarray:
+    """Signed volumes of the 8 corner tetrahedra of every cube of node positions ``x`` (nx, ny, nz, 3),
+    shape ``(nx-1, ny-1, nz-1, 8)``: all > 0 unless a cube is inverted (a positive hexahedral volume
+    alone can hide a folded corner)."""
+    xc = cube_corners(x)
+    idx = {s: n for n, s in enumerate(CORNERS)}
+    out = []
+    for s in CORNERS:
+        e = []
+        for d in range(3):
+            t = list(s)
+            t[d] = 1 - t[d]
+            e.append((xc[idx[tuple(t)]] - xc[idx[s]]) * (1 if s[d] == 0 else -1))
+        out.append(np.einsum("...i,...i->...", e[0], np.cross(e[1], e[2])))
+    return np.stack(out, axis=-1)
+
+
 def _fiber_weights(xi: np.ndarray, s) -> np.ndarray:
     w = np.ones(xi.shape[:-1])
     for d in range(3):

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from emtaichi.fibers import Fibers
+from emtaichi.lattice_numpy import corner_jacobians
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -34,25 +35,6 @@ def _cube_volumes(lat) -> np.ndarray:
 
     x = lat.reference_positions() + lat.u.to_numpy().astype(np.float64)
     return hex_volume(cube_corners(x))
-
-
-def _corner_jacobians(lat) -> np.ndarray:
-    """Signed volumes of the 8 corner tetrahedra of every cube: all > 0 unless a cube is inverted
-    (a positive hexahedral volume alone can hide a folded corner)."""
-    from emtaichi.lattice_numpy import CORNERS, cube_corners
-
-    x = lat.reference_positions() + lat.u.to_numpy().astype(np.float64)
-    xc = cube_corners(x)
-    idx = {s: n for n, s in enumerate(CORNERS)}
-    out = []
-    for s in CORNERS:
-        e = []
-        for d in range(3):
-            t = list(s)
-            t[d] = 1 - t[d]
-            e.append((xc[idx[tuple(t)]] - xc[idx[s]]) * (1 if s[d] == 0 else -1))
-        out.append(np.einsum("...i,...i->...", e[0], np.cross(e[1], e[2])))
-    return np.stack(out, axis=-1)
 
 
 def _linear_operators(lat):
@@ -231,7 +213,7 @@ def test_lattice_15_percent_dynamic_no_inverted_cube_energy_bounded(ti_f64, stra
         u = lat.u.to_numpy()
         assert np.isfinite(u).all() and np.isfinite(lat.v.to_numpy()).all()
         vmin.append(float((_cube_volumes(lat) / v0).min()))
-        jmin.append(float(_corner_jacobians(lat).min()))
+        jmin.append(float(corner_jacobians(lat.reference_positions() + lat.u.to_numpy().astype(np.float64)).min()))
         energies.append(lat.energy()["total"])
 
     for _ in range(n_ramp // chunk):

@@ -12,6 +12,7 @@ import pytest
 
 from emtaichi.config import ConfigError
 from emtaichi.fibers import Fibers
+from emtaichi.lattice_numpy import corner_jacobians
 
 RNG = np.random.default_rng(1234)
 
@@ -26,23 +27,6 @@ def _ta_field(ti, shape, values, dtype=None):
     f = ti.field(dtype or ti.f64, shape=shape)
     f.from_numpy(np.asarray(values, dtype=np.float64 if (dtype or ti.f64) == ti.f64 else np.float32))
     return f
-
-
-def _corner_jacobians(x):
-    """Signed volumes of the 8 corner tetrahedra of every cube, (..., 8); all > 0 unless inverted."""
-    from emtaichi.lattice_numpy import CORNERS, cube_corners
-
-    xc = cube_corners(x)
-    idx = {s: n for n, s in enumerate(CORNERS)}
-    out = []
-    for s in CORNERS:
-        e = []
-        for d in range(3):
-            t = list(s)
-            t[d] = 1 - t[d]
-            e.append((xc[idx[tuple(t)]] - xc[idx[s]]) * (1 if s[d] == 0 else -1))
-        out.append(np.einsum("...i,...i->...", e[0], np.cross(e[1], e[2])))
-    return np.stack(out, axis=-1)
 
 
 def test_forces_match_per_cube_reference_and_balance(ti_f64):
@@ -178,7 +162,7 @@ def test_large_compression_stays_stable(ti_f64):
     lat.step(dt, n=nsteps)
     x = lat.reference_positions() + lat.u.to_numpy()
     assert np.all(np.isfinite(lat.u.to_numpy())) and np.all(np.isfinite(lat.v.to_numpy()))
-    assert _corner_jacobians(x).min() > 0
+    assert corner_jacobians(x).min() > 0
     from emtaichi.characterize import bar_tension
 
     qs = lat.__class__(P, shape, damping=False, drag=True, clamp={"x-": "x", "x+": "x"})

@@ -29,7 +29,8 @@ from emtaichi.analysis.singularities import DEFAULT_FLOOR, _bilinear_roots, _wra
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Filament", "face_windings", "find_filaments", "filaments_table", "pair_filaments"]
+__all__ = ["Filament", "face_windings", "find_filaments", "filaments_table", "median_distances",
+           "pair_filaments"]
 
 
 @dataclass
@@ -280,18 +281,23 @@ def filaments_table(filaments) -> np.ndarray:
     return out
 
 
+def median_distances(mech, elec) -> np.ndarray:
+    """For each mechanical filament, the median distance (coordinate units) of its points to the nearest
+    electrical filament point of the same frame (inf when that frame has none): the pairing statistic."""
+    by_frame: dict[int, list] = {}
+    for e in elec:
+        by_frame.setdefault(e.frame, []).append(e.points)
+    out = np.full(len(mech), np.inf)
+    for n, m in enumerate(mech):
+        pts = by_frame.get(m.frame)
+        if pts:
+            ep = np.vstack(pts)
+            d = np.sqrt(((m.points[:, None, :] - ep[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+            out[n] = float(np.median(d))
+    return out
+
+
 def pair_filaments(mech, elec, distance) -> np.ndarray:
     """For each mechanical filament, True when the median distance of its points to the nearest
     electrical filament point of the same frame is within ``distance``."""
-    out = np.zeros(len(mech), dtype=bool)
-    by_frame: dict[int, np.ndarray] = {}
-    for e in elec:
-        by_frame.setdefault(e.frame, []).append(e.points)
-    for n, m in enumerate(mech):
-        pts = by_frame.get(m.frame)
-        if not pts:
-            continue
-        ep = np.vstack(pts)
-        d = np.sqrt(((m.points[:, None, :] - ep[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
-        out[n] = float(np.median(d)) <= distance
-    return out
+    return median_distances(mech, elec) <= distance

@@ -17,7 +17,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from emtaichi.analysis.filaments import filaments_table, find_filaments, pair_filaments
+from emtaichi.analysis.filaments import filaments_table, find_filaments, median_distances
+from emtaichi.analysis.pipeline import _hist
 from emtaichi.analysis.phase import analytic_signal
 from emtaichi.analysis.singularities import (
     DEFAULT_FLOOR, DEFAULT_THRESHOLD_R, SEED_THRESHOLD, classify, counts_per_frame, find_singularities,
@@ -26,7 +27,7 @@ from emtaichi.analysis.singularities import (
 log = logging.getLogger(__name__)
 
 __all__ = ["hilbert_chunked", "filaments_per_frame", "filament_stats", "analyse_surface",
-           "ENDS", "filament_table_with_pairing"]
+           "ENDS", "filament_table_with_pairing", "median_distances"]
 
 ENDS = ("closed", "boundary", "masked", "mixed")
 
@@ -120,27 +121,6 @@ def filament_stats(elec, mech, paired, n_frames: int) -> dict[str, Any]:
         "mech_unpaired_ends": ends(mech, unp),
         "frames_with_unpaired_fraction": float(np.mean(um > 0)) if n_frames else 0.0,
     }
-
-
-def _hist(counts) -> dict[str, int]:
-    vals, n = np.unique(np.asarray(counts), return_counts=True)
-    return {str(int(v)): int(k) for v, k in zip(vals, n)}
-
-
-def median_distances(mech, elec) -> np.ndarray:
-    """For each mechanical filament, the median distance (coordinate units) of its points to the nearest
-    electrical filament point of the same frame (inf when that frame has none): the pairing statistic."""
-    by_frame: dict[int, list] = {}
-    for e in elec:
-        by_frame.setdefault(e.frame, []).append(e.points)
-    out = np.full(len(mech), np.inf)
-    for n, m in enumerate(mech):
-        pts = by_frame.get(m.frame)
-        if pts:
-            ep = np.vstack(pts)
-            d = np.sqrt(((m.points[:, None, :] - ep[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
-            out[n] = float(np.median(d))
-    return out
 
 
 def filament_table_with_pairing(fils, paired=None, dist=None) -> np.ndarray:

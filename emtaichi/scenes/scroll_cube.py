@@ -121,7 +121,6 @@ def run(ctx):
     p = ctx.params
     ti = _init_arch(ctx, p)
     from emtaichi.analysis import volume
-    from emtaichi.analysis.filaments import pair_filaments
     from emtaichi.driver import Driver
     from emtaichi.electromechanics import Effects, ElectroMechanics
     from emtaichi.excitation import KarmaParams
@@ -203,7 +202,6 @@ def run(ctx):
     drv.every(p.output_dt, frame, start=p.t_mech, name="frames_s")
     drv.every_steps(watchdog.every, lambda t, s: watchdog.check(t, s), name="watchdog_s")
     t_run = time.perf_counter()
-    steps_before_mech = int(round(p.t_mech / dt)) if mech else drv.n_steps
     timings = drv.run(progress=ctx.progress(p.t_end), stop=ctx._raise_if_stopped)
     wall_run = time.perf_counter() - t_run
 
@@ -228,7 +226,8 @@ def run(ctx):
     rec.write_dataset("analysis/elec/amplitude", eamp, units="1", grid="grid", axis_order="t,x,y,z",
                       description="Hilbert amplitude of the voltage")
     rec.write_dataset("analysis/time", win, units="s", description="times of the analysed frames")
-    rec.write_table("analysis/elec/filaments", volume.filament_table_with_pairing(elec),
+    elec_table = volume.filament_table_with_pairing(elec)
+    rec.write_table("analysis/elec/filaments", elec_table,
                     units={"length": "m", "ends": "1", "filament": "1", "point": "1"},
                     description="electrical filaments: points in /grid coordinates, per frame of "
                                 "/analysis/time, oriented; ends: closed, boundary, masked or mixed")
@@ -239,12 +238,12 @@ def run(ctx):
         mfil = volume.filaments_per_frame(mph, mamp, xm)
         dist = volume.median_distances(mfil, elec)
         paired = dist <= p.pairing_distance
-        assert np.array_equal(paired, pair_filaments(mfil, elec, p.pairing_distance))
         rec.write_dataset("analysis/mech/phase", mph, units="rad", grid="grid_mech", axis_order="t,x,y,z",
                           description="Hilbert phase of the mean-subtracted fiber strain")
         rec.write_dataset("analysis/mech/amplitude", mamp, units="1", grid="grid_mech", axis_order="t,x,y,z",
                           description="Hilbert amplitude of the fiber strain")
-        rec.write_table("analysis/mech/filaments", volume.filament_table_with_pairing(mfil, paired, dist),
+        mech_table = volume.filament_table_with_pairing(mfil, paired, dist)
+        rec.write_table("analysis/mech/filaments", mech_table,
                         units={"length": "m", "ends": "1", "filament": "1", "point": "1",
                                "paired": "1", "median_distance": "m"},
                         description="mechanical filaments (points in /grid_mech coordinates); paired: "
@@ -272,10 +271,9 @@ def run(ctx):
         rec.write_dataset("mech/kinetic_energy", np.asarray(kinetic), units="J",
                           description="lattice kinetic energy at each recorded frame (from t_mech)")
         rec.write_dataset("mech/time", times, units="s", description="times of the recorded frames")
-        ctx.analysis("mech", win, phase=mph, amplitude=mamp, filaments=volume.filament_table_with_pairing(
-            mfil, paired, dist), first_frame=first)
+        ctx.analysis("mech", win, phase=mph, amplitude=mamp, filaments=mech_table, first_frame=first)
     ctx.analysis("elec", win, phase=eph, amplitude=eamp,
-                 filaments=volume.filament_table_with_pairing(elec), first_frame=first)
+                 filaments=elec_table, first_frame=first)
     wall_an = time.perf_counter() - t_an
 
     # -- cost ------------------------------------------------------------------------------------
@@ -305,6 +303,8 @@ def run(ctx):
 
 def _straightness(elec, xe, nT):
     """Electrical filaments per frame; of the longest: span in z, lateral wander, distance to the sides."""
+    from emtaichi.analysis.pipeline import _hist
+
     cnt = np.bincount([f.frame for f in elec], minlength=nT)[:nT]
     Lz = xe[2][-1] - xe[2][0]
     spans, wander, side = [], [], []
@@ -320,7 +320,7 @@ def _straightness(elec, xe, nT):
                               P[:, 1].min() - xe[1][0], xe[1][-1] - P[:, 1].max())))
     return {
         "count_per_frame": cnt.tolist(),
-        "count_hist": {str(int(v)): int(n) for v, n in zip(*np.unique(cnt, return_counts=True))},
+        "count_hist": _hist(cnt),
         "longest_z_span_fraction_min": min(spans) if spans else None,
         "longest_lateral_wander_max_m": max(wander) if wander else None,
         "longest_distance_to_side_min_m": min(side) if side else None,

@@ -20,6 +20,27 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 
+_initialiser: "Callable[[str], Any] | None" = None
+
+
+def set_initialiser(fn: "Callable[[str], Any] | None") -> None:
+    """Set how knobs initialise Taichi: ``fn(precision)`` returns the ``taichi`` module, initialised.
+
+    The scene passes its runner's ``ctx.init_taichi`` (the one place a scene calls ``ti.init``), the
+    tests a fixture's. Knobs that compare precisions re-initialise between settings through it.
+    """
+    global _initialiser
+    _initialiser = fn
+
+
+def init_taichi(precision: str = "f64"):
+    """Initialise Taichi for a knob's setting (see :func:`set_initialiser`); returns ``taichi``."""
+    if _initialiser is None:
+        raise RuntimeError("emtaichi.accuracy knobs need an initialiser: run them from the accuracy_cost "
+                           "scene, or call emtaichi.accuracy.set_initialiser(fn) first")
+    return _initialiser(precision)
+
+
 @dataclass
 class Row:
     """One setting of one knob.

@@ -12,6 +12,12 @@ value is refused with one line that names the parameter, the value given and wha
     ConfigError: cells must be an integer >= 8, got 3
 
 Strings from the command line (``--set cells=64``) are parsed with :meth:`Config.from_overrides`.
+
+Presets: a parameter class may name bundles of values in ``PRESETS`` and declare a ``preset`` field
+choosing one. :meth:`Config.from_overrides` (the command line, scenes, sweeps) applies the chosen bundle
+between the defaults and the explicit values, so ``--set preset=seed --set dt=1e-4`` is the seed preset
+with one knob changed. The field defaults must equal the default preset's values (checked by
+:meth:`Config.check_presets`), so a class built directly holds what the default preset means.
 """
 
 from __future__ import annotations
@@ -148,6 +154,9 @@ class Config:
     :meth:`check` for rules that involve several fields (raise :class:`ConfigError` there).
     """
 
+    #: named bundles of values the ``preset`` field chooses: ``{name: {field: value}}``
+    PRESETS: typing.ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             meta = f.metadata.get("emtaichi")
@@ -245,7 +254,34 @@ class Config:
             values[key] = raw
         if base is not None:
             return base.replace(**values)
+        if cls.PRESETS and "preset" in fields:
+            name = values.get("preset", fields["preset"].default)
+            if name in cls.PRESETS:           # an unknown name is refused by the field's own check
+                values = {**cls.PRESETS[name], **values}
         return cls(**values)
+
+    @classmethod
+    def check_presets(cls) -> None:
+        """Refuse (``TypeError``, a programming error) presets that name unknown fields, hold invalid
+        values, or a default preset that differs from the field defaults."""
+        if not cls.PRESETS:
+            return
+        fields = {f.name: f for f in dataclasses.fields(cls) if "emtaichi" in f.metadata}
+        if "preset" not in fields:
+            raise TypeError(f"{cls.__name__} has PRESETS but no preset field")
+        for name, values in cls.PRESETS.items():
+            bad = sorted(set(values) - set(fields))
+            if bad:
+                raise TypeError(f"{cls.__name__} preset {name!r} names unknown fields {bad}")
+            try:
+                cls.from_overrides({"preset": name})
+            except ConfigError as exc:
+                raise TypeError(f"{cls.__name__} preset {name!r} is invalid: {exc}") from None
+        default = fields["preset"].default
+        diff = {k: v for k, v in cls.PRESETS[default].items() if fields[k].default != v}
+        if diff:
+            raise TypeError(f"{cls.__name__}: the default preset {default!r} differs from the field "
+                            f"defaults in {sorted(diff)}")
 
     def replace(self, **changes: Any) -> "Config":
         """A validated copy with some fields changed."""

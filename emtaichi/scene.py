@@ -56,6 +56,8 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from emtaichi import __version__
+from emtaichi.checkpoint import (CHECKPOINT_SUFFIX, DEFAULT_EVERY_S, Checkpoint, Checkpointer, check_every,
+                                 is_resumable, read_checkpoint)
 from emtaichi.config import Config, ConfigError
 from emtaichi.observer import Observer, StreamedAnalysis
 from emtaichi.progress import Progress
@@ -67,8 +69,8 @@ __all__ = ["Scene", "RunContext", "RunResult", "Observer", "Needs", "find_scene"
 
 DEFAULT_OUT = "fields"
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
-#: The output set of a run, replaced as a whole.
-OUTPUT_SUFFIXES = (".h5", ".rrd", ".json", ".png")
+#: The output set of a run, replaced as a whole (a stopped run's set holds its checkpoint).
+OUTPUT_SUFFIXES = (".h5", ".rrd", ".json", ".png", CHECKPOINT_SUFFIX)
 # Scenes run headless (CI, batch jobs): figures are files, never windows.
 os.environ.setdefault("MPLBACKEND", "Agg")
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -225,7 +227,8 @@ class RunContext:
     """
 
     def __init__(self, scene: "Scene", params: Config, out_dir: Path, quick: bool,
-                 rerun: bool = True) -> None:
+                 rerun: bool = True, resume: Checkpoint | None = None,
+                 checkpoint_every: float = DEFAULT_EVERY_S) -> None:
         self.scene = scene
         self.params = params
         self.quick = quick
@@ -246,6 +249,9 @@ class RunContext:
         self._streams: list[StreamedAnalysis] = []
         self._progress: list[Progress] = []
         self._stop_signal = None     # set by the SIGINT/SIGTERM handler during execute()
+        self._resume = resume        # the stopped run's checkpoint (--resume)
+        self.checkpoint_every = float(checkpoint_every)
+        self._checkpointer: Checkpointer | None = None
 
     # -- outputs ------------------------------------------------------------------------------------
     def stage(self) -> Path:
@@ -263,7 +269,8 @@ class RunContext:
         if not self._staged:
             return []
         staged = sorted(p for p in self.stage_dir.iterdir() if p.is_file() and not p.name.endswith(".tmp"))
-        targets = set(self.final_paths.values()) | {self.out_dir / p.name for p in staged}
+        targets = (set(self.final_paths.values()) | {self.out_dir / p.name for p in staged}
+                   | set(self.out_dir.glob(f"{self.scene.name}.seg*.rrd")))
         old = sorted(p for p in targets if p.exists())
         for p in old:
             p.unlink()
@@ -287,8 +294,68 @@ class RunContext:
 
             config = dict(self.params.to_dict(), quick=self.quick)
             self.stage()
-            self._record = RecordWriter(self.h5_path, self.scene.name, config)
+            if self._resume is not None:
+                self._record = RecordWriter.reopen(self.h5_path, self._resume.layout)
+            else:
+                self._record = RecordWriter(self.h5_path, self.scene.name, config)
         return self._record
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    def checkpoints(self, driver=None, parts: Mapping[str, Any] | None = None,
+                    buffers: Mapping[str, Any] | None = None, last_step: int | None = None) -> Checkpointer:
+        """The run's :class:`~emtaichi.checkpoint.Checkpointer` (see :mod:`emtaichi.checkpoint`).
+
+        Parameters
+        ----------
+        driver : Driver, optional
+            The time loop: saved with the parts, and its steps end with the checkpointer's poll.
+        parts : mapping name -> object with ``state_dict`` / ``load_state_dict``
+        buffers : mapping name -> list or dict
+            The scene's analysis buffers, restored in place.
+        last_step : int, optional
+            The loop's last step, where a checkpoint is written too (default: the driver's).
+
+        Use it as a context manager around the time loop: entering restores the stopped run's state
+        when resuming; inside, SIGINT/SIGTERM wait for the end of the step, where a checkpoint is
+        written before the run stops.
+        """
+        parts = dict(parts or {})
+        if driver is not None:
+            parts["driver"] = driver
+        if last_step is None and driver is not None:
+            last_step = driver.n_steps
+        ck = Checkpointer(self, parts, buffers, every_s=self.checkpoint_every, resume=self._resume,
+                          last_step=last_step)
+        if driver is not None:
+            driver.after_step(ck.poll)
+        self._checkpointer = ck
+        return ck
+
+    def _prepare_resume(self, where: Path) -> None:
+        """Bring the stopped run's outputs (found in ``where``) into the staging folder and reopen its
+        record; the stopped run's rerun recording is kept as ``NAME.segK.rrd``."""
+        name = self.scene.name
+        if where != self.stage_dir:    # a stopped run published its set into out_dir
+            if self.stage_dir.exists():
+                log.warning("removing %s (a run that ended without a checkpoint) to resume the stopped run "
+                            "in %s", self.stage_dir, self.out_dir)
+                shutil.rmtree(self.stage_dir)
+            self.stage_dir.mkdir(parents=True)
+            for p in [where / f"{name}{sfx}" for sfx in OUTPUT_SUFFIXES] + sorted(where.glob(f"{name}.seg*.rrd")):
+                if p.exists():
+                    os.replace(p, self.stage_dir / p.name)
+        self._staged = True
+        self._resume.path = self.stage_dir / f"{name}{CHECKPOINT_SUFFIX}"
+        if self.rrd_path.exists():
+            k = 1
+            while (self.stage_dir / f"{name}.seg{k}.rrd").exists():
+                k += 1
+            os.replace(self.rrd_path, self.stage_dir / f"{name}.seg{k}.rrd")
+        rec = self.record
+        times = np.asarray(rec.file["time"][:])
+        for obs in self.observers:
+            if hasattr(obs, "resume"):
+                obs.resume(rec.frames, times)
 
     def grid(self, name: str = "grid") -> dict[str, np.ndarray] | None:
         """The record's sample coordinates (``/grid``, or another grid such as ``"grid_mech"``) so far;
@@ -312,6 +379,9 @@ class RunContext:
     def frame(self, t: float, **fields: np.ndarray) -> None:
         """Append one frame to the record and show it to every observer (and to streamed analyses)."""
         self._raise_if_stopped()
+        if self._resume is not None and (self._checkpointer is None or not self._checkpointer.restored):
+            raise RuntimeError(f"scene {self.scene.name} resumed but wrote a frame before restoring its "
+                               "checkpoint (ctx.checkpoints(...) as a with block before the time loop)")
         self.record.append(t, **fields)
         for obs in self.observers:
             obs.on_frame(t, fields)
@@ -419,6 +489,8 @@ class RunContext:
         sig = self._stop_signal
         if sig is None:
             return
+        if self._checkpointer is not None and self._checkpointer.active:
+            return   # the checkpointer stops the run at the end of the step, after its checkpoint
         if sig == signal.SIGINT:
             raise KeyboardInterrupt
         raise Terminated(f"terminated by {signal.Signals(sig).name}")
@@ -437,6 +509,9 @@ class RunContext:
                 log.exception("observer %r failed to close", obs)
         if self._record is not None:
             self._record.close(complete=ok)
+        ckpt = self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}"
+        if ok and ckpt.exists():   # a complete record needs no checkpoint
+            ckpt.unlink()
         if self._record is not None or self.summary:
             meta = {
                 "scene": self.scene.name,
@@ -508,7 +583,10 @@ class Scene:
         self.doc = doc
         self.needs = needs
         self.plot = plot
+        #: whether ``run`` writes checkpoints (marked with :func:`emtaichi.checkpoint.resumable`)
+        self.resumable = is_resumable(run)
         # Validate the quick preset now: a broken preset is a programming error, found at import.
+        params.check_presets()
         params.from_overrides(self.quick)
 
     # -- parameters ---------------------------------------------------------------------------------
@@ -523,7 +601,8 @@ class Scene:
         w = [max(len(r[i]) for r in rows) if rows else 4 for i in range(3)]
         lines = [
             f"usage: emtaichi run {self.name} [--quick] [--out DIR] [--set key=value ...] "
-            f"[--no-rerun] [--log-level LEVEL]",
+            f"[--no-rerun] [--log-level LEVEL]" + (" [--resume] [--checkpoint-every SECONDS]"
+                                                   if self.resumable else ""),
             f"       python scenes/{self.name}.py [same options]   (in a source checkout)",
             "",
             f"{self.name}: {self.doc}" if self.doc else self.name,
@@ -536,11 +615,21 @@ class Scene:
             "  --set key=value    set a parameter (repeatable)",
             "  --no-rerun         do not write the rerun recording",
             f"  --log-level LEVEL  {', '.join(LOG_LEVELS)} (default INFO)",
+            *(["  --resume           continue the stopped run in --out from its checkpoint (same parameters)",
+               f"  --checkpoint-every SECONDS  wall-clock seconds between checkpoints (default "
+               f"{DEFAULT_EVERY_S:g}; 0: none); one is also written at SIGINT/SIGTERM"]
+              if self.resumable else []),
             "",
             "parameters (name, default, unit, allowed values, meaning); conventions: docs/model.md",
         ]
         for name, default, unit, allowed, hlp in rows:
             lines.append(f"  {name:<{w[0]}}  {default:<{w[1]}}  {unit:<{w[2]}}  {allowed}. {hlp}")
+        if self.params.PRESETS:
+            lines += ["", "presets (--set preset=NAME; a --set of one of these parameters still overrides it; "
+                      "measured error and cost: docs/accuracy.md):"]
+            for name, values in self.params.PRESETS.items():
+                lines.append(f"  {name:<9} " + (", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                                          for k, v in values.items()) or "(the defaults)"))
         return "\n".join(lines)
 
     def _parser(self) -> argparse.ArgumentParser:
@@ -550,6 +639,8 @@ class Scene:
         p.add_argument("--set", action="append", default=[], metavar="key=value")
         p.add_argument("--no-rerun", action="store_true")
         p.add_argument("--log-level", default="INFO")
+        p.add_argument("--resume", action="store_true")
+        p.add_argument("--checkpoint-every", default=None)
         p.add_argument("-h", "--help", action="store_true")
         return p
 
@@ -577,16 +668,69 @@ class Scene:
             check_needs(self.needs(params), Path(out_dir), self.name)
         return params
 
+    def find_checkpoint(self, out_dir: os.PathLike | str, params: Config) -> tuple[Checkpoint, Path]:
+        """The stopped run's checkpoint in ``out_dir`` and the folder holding it with its record (the
+        staging folder of a killed run first, then ``out_dir`` where a stopped run published its set).
+
+        Raises :class:`ConfigError` (one line, nothing touched) when the scene writes no checkpoints,
+        none is there, its record is missing, unreadable or complete, or a parameter differs.
+        """
+        if not self.resumable:
+            raise ConfigError(f"--resume: scene {self.name} writes no checkpoints, so a stopped run of it "
+                              "cannot be continued; run it again without --resume")
+        out = Path(out_dir)
+        stage = out / f".{self.name}.partial"
+        fname = f"{self.name}{CHECKPOINT_SUFFIX}"
+        where = next((d for d in (stage, out) if (d / fname).is_file()), None)
+        if where is None:
+            raise ConfigError(f"--resume: no checkpoint of {self.name} in {out} (neither {fname} nor "
+                              f".{self.name}.partial/{fname}); nothing to resume, run without --resume")
+        ck = read_checkpoint(where / fname)
+        if ck.meta.get("scene") != self.name:
+            raise ConfigError(f"--resume: {where / fname} is a checkpoint of scene {ck.meta.get('scene')!r}, "
+                              f"not {self.name}")
+        saved, now = ck.meta.get("params", {}), params.to_dict()
+        for k in list(now) + [k for k in saved if k not in now]:
+            if k not in saved or k not in now or saved[k] != now[k]:
+                was = repr(saved[k]) if k in saved else "(absent)"
+                got = repr(now[k]) if k in now else "(absent)"
+                raise ConfigError(f"--resume: parameter {k} must equal the stopped run's {was} (its "
+                                  f"checkpoint in {where}), got {got}")
+        h5 = where / f"{self.name}.h5"
+        from emtaichi.record.hdf5 import open_record
+
+        try:
+            with open_record(h5) as rec:
+                if rec.complete:
+                    raise ConfigError(f"--resume: the record {h5} is complete; nothing to resume")
+                for name, shape in ck.layout.items():
+                    if name not in rec.file or (shape and rec.file[name].shape[0] < shape[0]):
+                        raise ConfigError(f"--resume: the record {h5} lacks {name} as its checkpoint "
+                                          "counts it (not the record of that checkpoint)")
+        except OSError as exc:
+            raise ConfigError(f"--resume: the stopped run's record {h5} is missing or unreadable "
+                              f"({exc})") from None
+        return ck, where
+
     def execute(self, out_dir: os.PathLike | str = DEFAULT_OUT, quick: bool = False,
-                overrides: Mapping[str, Any] | None = None, rerun: bool = True) -> RunResult:
+                overrides: Mapping[str, Any] | None = None, rerun: bool = True, resume: bool = False,
+                checkpoint_every: float | None = None) -> RunResult:
         """Validate, run and record the scene; returns the output paths and summary.
 
         Raises :class:`ConfigError` before anything is written when a parameter is refused (see
         :meth:`preflight`). The outputs replace an earlier run's set in ``out_dir`` when the run ends.
+        ``resume``: continue the stopped run in ``out_dir`` from its checkpoint (:meth:`find_checkpoint`);
+        ``checkpoint_every``: wall-clock seconds between checkpoints of a resumable scene (default
+        :data:`~emtaichi.checkpoint.DEFAULT_EVERY_S`, 0: none).
         """
         params = self.preflight(out_dir, quick, overrides)
-        ctx = RunContext(self, params, Path(out_dir), quick, rerun=rerun)
+        every = DEFAULT_EVERY_S if checkpoint_every is None else check_every(checkpoint_every)
+        ckpt, where = self.find_checkpoint(out_dir, params) if resume else (None, None)
+        ctx = RunContext(self, params, Path(out_dir), quick, rerun=rerun, resume=ckpt, checkpoint_every=every)
         log.info("scene %s: %s", self.name, ", ".join(f"{k}={v}" for k, v in params.to_dict().items()))
+        if ckpt is not None:
+            log.info("resuming the stopped run in %s from its checkpoint at t = %.6g s (step %d, %d frames)",
+                     where, ckpt.t, ckpt.step, ckpt.meta.get("frames", 0))
         t0 = time.perf_counter()
         ok = False
         error = None
@@ -596,6 +740,8 @@ class Scene:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     previous[sig] = signal.signal(sig, ctx._on_signal)
             ctx.observers.extend(default_observers(ctx))
+            if ckpt is not None:
+                ctx._prepare_resume(where)
             self.run(ctx)
             ctx._raise_if_stopped()  # a signal whose exception was swallowed still ends the run unclean
             ok = True
@@ -647,15 +793,21 @@ class Scene:
         where = f"in {out}/.{self.name}.partial moved to {out}"
         try:
             overrides = self._parse_sets(args.set)
-            result = self.execute(out, args.quick, overrides, rerun=not args.no_rerun)
+            if (args.resume or args.checkpoint_every is not None) and not self.resumable:
+                raise ConfigError(f"--resume and --checkpoint-every: scene {self.name} writes no "
+                                  "checkpoints, so a stopped run of it cannot be continued")
+            result = self.execute(out, args.quick, overrides, rerun=not args.no_rerun, resume=args.resume,
+                                  checkpoint_every=args.checkpoint_every)
         except ConfigError as exc:
             _say(f"{self.name}: {exc}")
             return 2
         except KeyboardInterrupt:
-            _say(f"{self.name}: interrupted; what was written is kept with complete=false ({where})")
+            _say(f"{self.name}: interrupted; what was written is kept with complete=false ({where})"
+                 + self._resume_hint(out))
             return 130
         except Terminated:
-            _say(f"{self.name}: terminated; what was written is kept with complete=false ({where})")
+            _say(f"{self.name}: terminated; what was written is kept with complete=false ({where})"
+                 + self._resume_hint(out))
             return 143
         except MemoryError:
             _say(f"{self.name}: ran out of memory; choose smaller sizes (see --help)")
@@ -673,6 +825,17 @@ class Scene:
             if path.exists():
                 log.info("wrote %s", path)
         return 0
+
+
+    def _resume_hint(self, out: Path) -> str:
+        ck = out / f"{self.name}{CHECKPOINT_SUFFIX}"
+        if not ck.is_file():
+            return ""
+        try:
+            t = read_checkpoint(ck).t
+        except ConfigError:
+            return ""
+        return f"; its checkpoint at t = {t:.6g} s continues it with --resume (same parameters)"
 
 
 def _where(exc: BaseException) -> str:

@@ -88,3 +88,43 @@ def test_describe_rows_have_default_unit_rule():
     rows = {r[0]: r for r in P.describe()}
     assert rows["dx"][1:4] == ("0.0003", "m", "a number > 0 (finite)")
     assert rows["cells"][3] == "an integer >= 8"
+
+
+@dataclass(frozen=True)
+class Presetted(Config):
+    preset: str = param("balanced", "numerical preset", choices=("fast", "balanced", "seed"))
+    dt: float = param(1e-4, "step", unit="s", gt=0.0)
+    m: int = param(2, "coarsening", ge=1, le=4)
+    cells: int = param(40, "cells", ge=8)
+
+
+Presetted.PRESETS = {"fast": {"dt": 2e-4, "m": 3}, "balanced": {"dt": 1e-4, "m": 2},
+                     "seed": {"dt": 2e-4, "m": 1}}
+
+
+def test_preset_sits_between_defaults_and_explicit_values():
+    Presetted.check_presets()
+    assert Presetted.from_overrides({}) == Presetted()
+    s = Presetted.from_overrides({"preset": "seed"})
+    assert (s.dt, s.m, s.cells) == (2e-4, 1, 40)
+    # an explicit value overrides the preset's, in either order on the command line
+    s2 = Presetted.from_overrides({"m": "4", "preset": "seed"})
+    assert (s2.preset, s2.dt, s2.m) == ("seed", 2e-4, 4)
+    with pytest.raises(ConfigError, match="preset must be one of fast, balanced, seed, got 'best'"):
+        Presetted.from_overrides({"preset": "best"})
+
+
+def test_broken_presets_are_programming_errors():
+    @dataclass(frozen=True)
+    class Q(Presetted):
+        pass
+
+    Q.PRESETS = {"balanced": {"dt": 1e-4, "m": 2}, "seed": {"mm": 1}, "fast": {}}
+    with pytest.raises(TypeError, match="preset 'seed' names unknown fields"):
+        Q.check_presets()
+    Q.PRESETS = {"balanced": {"m": 3}, "seed": {}, "fast": {}}
+    with pytest.raises(TypeError, match="default preset 'balanced' differs from the field defaults in"):
+        Q.check_presets()
+    Q.PRESETS = {"balanced": {}, "seed": {"m": 9}, "fast": {}}
+    with pytest.raises(TypeError, match="preset .seed. is invalid: m must be an integer >= 1 and <= 4, got 9"):
+        Q.check_presets()

@@ -75,6 +75,8 @@ class Driver:
         self._before: list[Callable[[float, int], None]] = []
         self._handlers: list[_Handler] = []
         self._events: list[_Event] = []
+        self._after: list[Callable[[float, int], None]] = []
+        self._step_wall0 = self._step_wall = 0.0
         self.timings: dict[str, float] = {}
 
     @property
@@ -110,6 +112,37 @@ class Driver:
         """``fn(t, step)`` once, before the first step that starts at or after ``t``."""
         self._events.append(_Event(max(0, self._step_of(t)), fn, name or getattr(fn, "__name__", "event")))
 
+    def after_step(self, fn: Callable[[float, int], None]) -> None:
+        """``fn(t, step)`` after every step, after its handlers (checkpoints: the state is whole)."""
+        self._after.append(fn)
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The loop's position: the step count (so the time and every cadence's next call), which
+        events are done, and the wall-time counters."""
+        return {"step_count": self.step_count, "t0": self.t0, "dt": self.dt, "n_steps": self.n_steps,
+                "events": [[ev.name, ev.step, ev.done] for ev in self._events],
+                "handlers": [[h.name, h.calls, h.wall] for h in self._handlers],
+                "timings": dict(self.timings), "step_wall": self._step_wall}
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue from :meth:`state_dict` of a driver set up the same way (same step, cadences and
+        events: refused otherwise)."""
+        if (float(d["t0"]), float(d["dt"]), int(d["n_steps"])) != (self.t0, self.dt, self.n_steps):
+            raise ConfigError(f"checkpoint of a driver with t0, dt, steps = {d['t0']:g}, {d['dt']:g}, "
+                              f"{d['n_steps']}, this one has {self.t0:g}, {self.dt:g}, {self.n_steps}")
+        names = [[ev.name, ev.step] for ev in self._events]
+        if [e[:2] for e in d["events"]] != names:
+            raise ConfigError(f"checkpoint events {[e[:2] for e in d['events']]} differ from the run's {names}")
+        for ev, (_, _, done) in zip(self._events, d["events"]):
+            ev.done = bool(done)
+        for h, (name, calls, wall) in zip(self._handlers, d["handlers"]):
+            if h.name == name:
+                h.calls, h.wall = int(calls), float(wall)
+        self.timings = {k: float(v) for k, v in d["timings"].items()}
+        self._step_wall0 = self._step_wall = float(d["step_wall"])
+        self.step_count = int(d["step_count"])
+
     def run(self, progress=None, stop: Optional[Callable[[], None]] = None) -> dict:
         """Take the steps; returns :attr:`timings` (``step_s``, one entry per handler, ``total_s``).
 
@@ -117,7 +150,7 @@ class Driver:
         raise to end the run, e.g. on a remembered signal) every 64 steps and before each handler.
         """
         wall0 = time.perf_counter()
-        step_wall = 0.0
+        step_wall = self._step_wall0     # of the run's earlier segments (resumed)
         while self.step_count < self.n_steps:
             s = self.step_count
             for ev in self._events:
@@ -131,6 +164,7 @@ class Driver:
             t_s = time.perf_counter()
             self._step()
             step_wall += time.perf_counter() - t_s
+            self._step_wall = step_wall
             self.step_count = s + 1
             done = self.step_count
             for h in self._handlers:
@@ -141,6 +175,8 @@ class Driver:
                     h.fn(self.t, done)
                     h.wall += time.perf_counter() - t_h
                     h.calls += 1
+            for fn in self._after:
+                fn(self.t, done)
             if stop is not None and done % 64 == 0:
                 stop()
             if progress is not None:
@@ -148,5 +184,5 @@ class Driver:
         self.timings["step_s"] = step_wall
         for h in self._handlers:
             self.timings[h.name] = self.timings.get(h.name, 0.0) + h.wall
-        self.timings["total_s"] = time.perf_counter() - wall0
+        self.timings["total_s"] = time.perf_counter() - wall0   # of this segment
         return self.timings

@@ -348,6 +348,51 @@ class ElectroMechanics:
         self.mech_on = False
         self.mech_substeps_done = 0
 
+    # -- checkpoints ----------------------------------------------------------------------------------
+    _STATE_FIELDS = ("_tc", "_sf", "_pd", "ta_prescribed")
+    _STATE_SCALARS = ("t", "steps", "mech_on", "mech_substeps_done", "dt", "n_sub", "dt_mech",
+                      "interpolate_tension", "_qs_t", "qs_solves", "qs_wall_s", "qs_newton")
+
+    def state_dict(self) -> dict:
+        """Everything a checkpoint needs to continue: the excitation's and the lattice's
+        ``state_dict``, the coupling's tension buffers (and which is current), the split pass's force
+        fields, the step and substep counters, and the quasi-static solver's warm start when it was
+        used. Its algebraic multigrid hierarchy is not saved (it is rebuilt at the next solve), so a
+        run that solves an equilibrium after a resume (``mechanics_mode="quasistatic"``) continues to
+        within the solver's tolerance rather than bit for bit; dynamic mechanics continue bit for bit."""
+        from emtaichi.checkpoint import fields_state
+
+        d = {k: getattr(self, k) for k in self._STATE_SCALARS}
+        if self.ex is not None:
+            d["ex"] = self.ex.state_dict()
+        if self.lat is not None:
+            d.update(fields_state(self, self._STATE_FIELDS), lat=self.lat.state_dict(), tc_cur=self._tc_cur)
+        qs = getattr(self, "_qs", None)
+        if qs is not None:
+            d["qs"] = {"u": qs.u.copy(), "u_prev": None if qs._u_prev is None else qs._u_prev.copy()}
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore :meth:`state_dict` into an ElectroMechanics built with the same parameters."""
+        from emtaichi.checkpoint import load_fields_state
+
+        for k in self._STATE_SCALARS:
+            setattr(self, k, d[k])
+        self.t, self.dt = float(self.t), float(self.dt)
+        if self.ex is not None:
+            self.ex.load_state_dict(d["ex"])
+        if self.lat is not None:
+            load_fields_state(self, d, self._STATE_FIELDS)
+            self.lat.load_state_dict(d["lat"])
+            self._tc_cur = int(d["tc_cur"])
+        if "qs" in d:
+            if self.mechanics_mode == "quasistatic" and self.mech_on:
+                log.warning("resumed quasi-static mechanics: the solver's multigrid hierarchy is rebuilt, "
+                            "so the strain continues to within the solver's tolerance, not bit for bit")
+            qs = self.quasistatic_solver()
+            qs.u = np.array(d["qs"]["u"], np.float64)
+            qs._u_prev = None if d["qs"]["u_prev"] is None else np.array(d["qs"]["u_prev"], np.float64)
+
     # -- geometry -----------------------------------------------------------------------------------
     def coords(self):
         """Excitation node coordinates ``(x, y, z)`` (m)."""

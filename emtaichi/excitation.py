@@ -494,6 +494,25 @@ class Excitation:
         if Ta is not None and self.tension:
             self.Ta.from_numpy(np.asarray(Ta, self.np_dtype))
 
+    # -- checkpoints ------------------------------------------------------------------------------
+    _STATE_FIELDS = ("_U", "v", "_Ta", "t_act")
+
+    def state_dict(self) -> dict:
+        """Everything a checkpoint needs to continue bit for bit: numpy copies of both buffers of U
+        and Ta, v and the activation times, which buffer is current, and ``t`` (the constant fields,
+        coefficients and h table, follow from the parameters)."""
+        from emtaichi.checkpoint import fields_state
+
+        return dict(fields_state(self, self._STATE_FIELDS), t=self.t, cur=self._cur)
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore :meth:`state_dict` into an Excitation built with the same parameters."""
+        from emtaichi.checkpoint import load_fields_state
+
+        load_fields_state(self, d, self._STATE_FIELDS)
+        self.t = float(d["t"])
+        self._cur = int(d["cur"])
+
     def state(self) -> dict:
         """Current fields as numpy arrays: ``U``, ``v`` (and ``Ta``)."""
         out = dict(U=self.U.to_numpy(), v=self.v.to_numpy())

@@ -458,6 +458,26 @@ class Lattice:
         self.bc_u0.from_numpy(self._bc0.astype(self._np_dtype))
         self.bc_u1.from_numpy(self._bc1.astype(self._np_dtype))
 
+    # -- checkpoints ------------------------------------------------------------------------------
+    _STATE_FIELDS = ("u", "v", "vp", "acc", "pen", "act", "mass", "bc_u0", "bc_u1")
+
+    def state_dict(self) -> dict:
+        """Everything a checkpoint needs to continue bit for bit: numpy copies of the node and cube
+        fields (u, v, the predicted v, acc, the cubes' penalty and active forces, masses, boundary
+        values) and the scalars t, gamma, omega (fiber layers follow from the parameters)."""
+        from emtaichi.checkpoint import fields_state
+
+        return dict(fields_state(self, self._STATE_FIELDS), t=self.t, gamma=self.gamma, omega=self.omega,
+                    bc0=self._bc0.copy(), bc1=self._bc1.copy())
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore :meth:`state_dict` into a Lattice built with the same parameters."""
+        from emtaichi.checkpoint import load_fields_state
+
+        load_fields_state(self, d, self._STATE_FIELDS)
+        self.t, self.gamma, self.omega = float(d["t"]), float(d["gamma"]), float(d["omega"])
+        self._bc0, self._bc1 = np.array(d["bc0"]), np.array(d["bc1"])
+
     def set_state(self, u=None, v=None, ta=None, t: float = 0.0) -> None:
         """Set displacement (m) and velocity (m/s) arrays ``(nx, ny, nz, 3)`` (None: zero), the time,
         and evaluate the forces (``acc``) of that state."""

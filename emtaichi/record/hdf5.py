@@ -113,6 +113,11 @@ class RecordWriter:
         self._time.attrs["description"] = "sample time of each frame of /fields"
         self._frames = 0
         self._flush_every = max(1, int(flush_every))
+        self._redeclare: set[str] = set()
+        self._start()
+        self._file.flush()
+
+    def _start(self) -> None:
         self._pending = None
         # gzip chunks are deflated by worker threads (see append); other filters go through HDF5
         self._pool = None
@@ -121,7 +126,62 @@ class RecordWriter:
 
             self._pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
                                             thread_name_prefix="emtaichi-record")
-        self._file.flush()
+
+    @classmethod
+    def reopen(cls, path: os.PathLike | str, layout: Mapping[str, Any], flush_every: int = 1) -> "RecordWriter":
+        """Reopen a stopped run's record to continue it (``--resume``) as it was when ``layout`` was
+        taken (:meth:`layout`, saved in the checkpoint): datasets created since are deleted,
+        time series written since are cut back to their length then. ``complete`` stays false.
+
+        The fields keep their filters; the scene declares its grids and fields again as in a new run
+        (:meth:`add_field` then returns the existing dataset when it matches).
+
+        Raises
+        ------
+        ValueError
+            When a dataset of ``layout`` is missing or shorter than ``layout`` says (a record that does
+            not belong to the checkpoint).
+        """
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        self._file = h5py.File(self.path, "r+")
+        f = self._file
+        names: list[str] = []
+        f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        for name, shape in layout.items():
+            if name not in f:
+                raise ValueError(f"the record {self.path} has no dataset {name} that the checkpoint counts")
+            have = f[name].shape
+            if shape and have and have[0] < int(shape[0]):
+                raise ValueError(f"the record's {name} holds {f[name].shape[0]} rows, the checkpoint "
+                                 f"counts {shape[0]}")
+        for name in names:
+            if name not in layout:
+                del f[name]
+            elif f[name].maxshape[:1] == (None,) and f[name].shape[0] > int(layout[name][0]):
+                f[name].resize(int(layout[name][0]), axis=0)
+        f.attrs["complete"] = False
+        self._time = f["time"]
+        self._fields = dict(f["fields"].items()) if "fields" in f else {}
+        self._redeclare = set(self._fields)
+        self._frames = int(self._time.shape[0])
+        ds = next(iter(self._fields.values()), None)
+        self._filters = (_filter_kwargs((ds.compression, ds.compression_opts, ds.shuffle))
+                         if ds is not None and ds.compression else {})
+        self._flush_every = max(1, int(flush_every))
+        self._start()
+        f.flush()
+        log.info("record %s reopened at %d frames", self.path, self._frames)
+        return self
+
+    def layout(self) -> dict[str, list[int]]:
+        """``{dataset path: shape}`` of every dataset now (for :meth:`reopen`); pending frames are
+        written first."""
+        self._write_pending()
+        out: dict[str, list[int]] = {}
+        self._file.visititems(lambda n, o: out.__setitem__(n, list(o.shape))
+                              if isinstance(o, h5py.Dataset) else None)
+        return out
 
     # -- layout -----------------------------------------------------------------------------------
     @property
@@ -172,6 +232,15 @@ class RecordWriter:
         ``axis_order`` attribute), one chunk per frame, and names the group of its sample coordinates
         in its ``grid`` attribute (``"grid"`` or e.g. ``"grid_mech"``, see :meth:`set_grid`).
         """
+        if name in self._redeclare:   # a reopened record: the scene declares its fields again
+            ds = self._fields[name]
+            if (ds.shape[1:], ds.dtype, ds.attrs.get("grid")) != (tuple(int(s) for s in shape),
+                                                                   np.dtype(dtype), grid):
+                raise ValueError(f"field {name!r} of the reopened record has shape {ds.shape[1:]}, "
+                                 f"{ds.dtype}, grid {ds.attrs.get('grid')}; declared {tuple(shape)}, "
+                                 f"{dtype}, {grid}")
+            self._redeclare.discard(name)
+            return ds
         if name in self._fields:
             raise ValueError(f"field {name!r} already declared")
         if self._frames:

@@ -168,6 +168,13 @@ class RerunRecorder(Observer):
             self._stream.save(str(self.path))
         return self._stream
 
+    def resume(self, frames: int, times) -> None:
+        """Continue a stopped run (``--resume``): frame numbers go on from ``frames`` (the stopped
+        run's recording is kept beside this one as ``NAME.segK.rrd``)."""
+        self._n = int(frames)
+        self._times = [float(t) for t in times]
+        self._last_t = self._times[-1] if self._times else 0.0
+
     # -- helpers ------------------------------------------------------------------------------------
     def _grid(self):
         if self._coords is None and self._coords_src is not None:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from emtaichi import units
+from emtaichi.checkpoint import resumable
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.fibers import Fibers
 from emtaichi.scene import Needs, Scene
@@ -56,6 +57,21 @@ class Params(Config):
             raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
 
 
+class _Loop:
+    """The time loop's position and wall-time counter (a checkpoint part)."""
+
+    def __init__(self) -> None:
+        self.step = 0
+        self.step_wall = 0.0
+
+    def state_dict(self) -> dict:
+        return {"step": self.step, "step_wall": self.step_wall}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.step, self.step_wall = int(d["step"]), float(d["step_wall"])
+
+
+@resumable
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
@@ -82,28 +98,35 @@ def run(ctx):
     times, probe_U, tips_top, tips_bottom = [], [], [], []
     prog = ctx.progress(total=p.t_end, unit="s")
     t_stim_end = sched.t_end + dt
-    step_wall = 0.0
     from emtaichi.watchdog import Watchdog
 
     # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
     watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
-    for s in range(nsteps):
-        if ex.t <= t_stim_end:
-            sched.apply(ex, ex.t, dt)
-        t0 = time.perf_counter()
-        ex.step(dt)
-        step_wall += time.perf_counter() - t0
-        watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
-        if (s + 1) % every == 0:
-            st = ex.state()
-            top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]
-            times.append(ex.t)
-            probe_U.append([top_U[i, j] for i, j in probes])
-            tips_top.append(len(state_phase_tips(top_U, top_v, dx)[1]))
-            tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx)[1]))
-            if ex.t >= p.t_record - 1e-12:
-                ctx.frame(ex.t, **{k: st[k] for k in rec_fields})
-            prog.update(ex.t)
+    loop = _Loop()
+    ck = ctx.checkpoints(parts={"ex": ex, "loop": loop}, last_step=nsteps,
+                         buffers={"times": times, "probe_U": probe_U, "tips_top": tips_top,
+                                  "tips_bottom": tips_bottom})
+    with ck:   # resuming: the stopped run's state first; a checkpoint on a wall-clock cadence and at a stop
+        for s in range(loop.step, nsteps):
+            if ex.t <= t_stim_end:
+                sched.apply(ex, ex.t, dt)
+            t0 = time.perf_counter()
+            ex.step(dt)
+            loop.step_wall += time.perf_counter() - t0
+            watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
+            if (s + 1) % every == 0:
+                st = ex.state()
+                top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]
+                times.append(ex.t)
+                probe_U.append([top_U[i, j] for i, j in probes])
+                tips_top.append(len(state_phase_tips(top_U, top_v, dx)[1]))
+                tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx)[1]))
+                if ex.t >= p.t_record - 1e-12:
+                    ctx.frame(ex.t, **{k: st[k] for k in rec_fields})
+                prog.update(ex.t)
+            loop.step = s + 1
+            ck.poll(ex.t, s + 1)
+    step_wall = loop.step_wall
     import taichi as ti
 
     ti.sync()

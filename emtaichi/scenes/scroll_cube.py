@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from emtaichi import units
+from emtaichi.checkpoint import resumable
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.fibers import Fibers
 from emtaichi.scene import Needs, Scene
@@ -117,6 +118,7 @@ def _init_arch(ctx, p):
     return ti
 
 
+@resumable
 def run(ctx):
     p = ctx.params
     ti = _init_arch(ctx, p)
@@ -189,9 +191,11 @@ def run(ctx):
         def first_equilibrium(t, s):
             prev["u"], _ = em.equilibrium()
             prev["t"] = em.t
+            ck.hold("between the two equilibria of the mechanics start")   # prev and the solver's warm state
 
         def start(t, s):
             start_info.update(em.start_mechanics("quasistatic", previous=(prev["u"], prev["t"])))
+            ck.release()
 
         if p.t_mech - lead > 0 and p.mechanics_mode == "dynamic":
             drv.at(p.t_mech - lead, first_equilibrium, name="equilibrium_s")
@@ -201,8 +205,11 @@ def run(ctx):
                    name="mechanics_start_s")
     drv.every(p.output_dt, frame, start=p.t_mech, name="frames_s")
     drv.every_steps(watchdog.every, lambda t, s: watchdog.check(t, s), name="watchdog_s")
+    ck = ctx.checkpoints(drv, parts={"em": em},
+                         buffers={"times": times, "kinetic": kinetic, "start_info": start_info})
     t_run = time.perf_counter()
-    timings = drv.run(progress=ctx.progress(p.t_end), stop=ctx._raise_if_stopped)
+    with ck:   # resuming: the stopped run's state first; a checkpoint on a wall-clock cadence and at a stop
+        timings = drv.run(progress=ctx.progress(p.t_end), stop=ctx._raise_if_stopped)
     wall_run = time.perf_counter() - t_run
 
     # -- analysis over the window -----------------------------------------------------------------

@@ -1,0 +1,235 @@
+"""Checkpoints and ``--resume``: a small coupled box (scroll_cube, mechanics on, f64 on the CPU) stopped
+twice by signals, and once killed outright, continues to exactly the record an uninterrupted run
+writes: every dataset equal bit for bit, the analysis tables included. Refusals are one line and touch
+nothing.
+
+The cost of these tests is Taichi's kernel loading, paid again by every segment (each run initialises
+Taichi afresh), not the 500 steps of the box.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from emtaichi.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, read_checkpoint, write_checkpoint
+from emtaichi.config import ConfigError
+from emtaichi.record.hdf5 import RecordWriter
+from emtaichi.scene import Terminated, find_scene
+
+# 12 x 12 x 4 nodes, mechanics on a 7 x 7 x 3 lattice from step 100 (t_mech = 10 ms; the first of its two
+# start equilibria at step 80), 500 steps, a frame every 10 steps from step 100.
+BOX = {"nx": 12, "ny": 12, "nz": 4, "t_s2": 0.01, "t_mech": 0.01, "t_analysis": 0.015, "t_end": 0.05,
+       "output_dt": 0.001, "precision": "f64"}
+MECH_STEP = 100
+
+
+@pytest.fixture(autouse=True)
+def _reset_taichi():
+    yield
+    import taichi as ti
+
+    ti.reset()
+
+
+def _datasets(path):
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda n, o: out.__setitem__(n, o[()]) if isinstance(o, h5py.Dataset) else None)
+        complete = bool(f.attrs["complete"])
+    return out, complete
+
+
+def _assert_same_record(got_path, ref):
+    got, complete = _datasets(got_path)
+    assert complete
+    assert sorted(got) == sorted(ref)
+    differ = [k for k in ref if got[k].dtype != ref[k].dtype or not np.array_equal(got[k], ref[k])]
+    assert not differ, f"datasets that differ from the uninterrupted run: {differ}"
+    assert "analysis/mech/filaments" in ref and "fields/E_f" in ref and ref["time"].size == 40
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run's datasets."""
+    out = tmp_path_factory.mktemp("ref")
+    res = find_scene("scroll_cube").execute(out, quick=True, rerun=False, overrides=BOX)
+    import taichi as ti
+
+    ti.reset()
+    ref, complete = _datasets(res.h5)
+    assert complete
+    return ref
+
+
+def _stop_with_signals(monkeypatch, plan):
+    """Send ``plan[step]`` (a signal) to this process at the end of that step of the time loop: the
+    runner's handler takes it as from outside (the step is done; the checkpointer writes, then stops)."""
+    orig = Checkpointer.poll
+
+    def poll(self, t, step):
+        if step in plan:
+            os.kill(os.getpid(), plan.pop(step))
+        return orig(self, t, step)
+
+    monkeypatch.setattr(Checkpointer, "poll", poll)
+
+
+def test_stopped_twice_resumes_bit_for_bit(tmp_path, monkeypatch, reference):
+    """Ctrl-C in the excitation-only stretch (step 50), SIGTERM with the lattice moving (step 300):
+    each writes a checkpoint at its step; two resumes end with the uninterrupted run's record, the
+    checkpoint gone and the recordings of the stopped segments kept."""
+    scene = find_scene("scroll_cube")
+    _stop_with_signals(monkeypatch, {50: signal.SIGINT, 300: signal.SIGTERM})
+    with pytest.raises(KeyboardInterrupt):
+        scene.execute(tmp_path, quick=True, overrides=BOX)
+    ck = read_checkpoint(tmp_path / f"scroll_cube{CHECKPOINT_SUFFIX}")
+    assert (ck.step, ck.meta["frames"], ck.meta["why"]) == (50, 0, "signal")
+    assert ck.t == pytest.approx(50 * 1e-4)
+    assert not json.loads((tmp_path / "scroll_cube.json").read_text())["complete"]
+    with pytest.raises(Terminated):
+        scene.execute(tmp_path, quick=True, overrides=BOX, resume=True)
+    ck = read_checkpoint(tmp_path / f"scroll_cube{CHECKPOINT_SUFFIX}")
+    assert (ck.step, ck.meta["frames"]) == (300, 20)       # frames after steps 110, 120, ..., 300
+    assert ck.state["parts"]["em"]["mech_on"]
+    with h5py.File(tmp_path / "scroll_cube.h5", "r") as f:
+        assert f["time"].shape == (20,) and not f.attrs["complete"]
+    res = scene.execute(tmp_path, quick=True, overrides=BOX, resume=True)
+    _assert_same_record(res.h5, reference)
+    assert not (tmp_path / f"scroll_cube{CHECKPOINT_SUFFIX}").exists()
+    assert not (tmp_path / ".scroll_cube.partial").exists()
+    assert (tmp_path / "scroll_cube.seg1.rrd").is_file() and res.rrd.is_file()
+    summary = json.loads(res.json.read_text())
+    assert summary["complete"] and summary["cost"]["start"]["converged"]
+
+
+def test_kill9_loses_at_most_one_interval_and_resumes_bit_for_bit(tmp_path, capsys, reference):
+    """``emtaichi run`` with a checkpoint every 0.3 s of wall time, killed with SIGKILL after its first
+    checkpoint with the lattice on: the staged record and checkpoint survive; a resume with another
+    parameter is refused in one line, touching nothing; ``--resume`` then continues from that
+    checkpoint (frames written after it are cut) to the uninterrupted run's record."""
+    out = tmp_path / "out"
+    stage = out / ".scroll_cube.partial"
+    ck_path = stage / f"scroll_cube{CHECKPOINT_SUFFIX}"
+    sets = [a for k, v in BOX.items() for a in ("--set", f"{k}={v}")]
+    cmd = [sys.executable, "-m", "emtaichi", "run", "scroll_cube", "--quick", "--out", str(out), "--no-rerun",
+           "--checkpoint-every", "0.3", *sets]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    step = -1
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            if ck_path.exists():
+                step = read_checkpoint(ck_path).step
+                if step > MECH_STEP:
+                    break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        err = proc.communicate(timeout=60)[1]
+    assert step > MECH_STEP, err
+    ck = read_checkpoint(ck_path)
+    assert ck.step >= step and ck.meta["why"] == "interval"
+    before = {p.name: p.stat().st_mtime_ns for p in stage.iterdir()}
+
+    scene = find_scene("scroll_cube")
+    argv = ["--quick", "--out", str(out), "--no-rerun", "--resume", *sets]
+    capsys.readouterr()
+    assert scene.main(argv + ["--set", "nx=14"], exit=False) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "parameter nx must equal the stopped run's 12" in err, err
+    assert {p.name: p.stat().st_mtime_ns for p in stage.iterdir()} == before
+
+    assert scene.main(argv, exit=False) == 0
+    _assert_same_record(out / "scroll_cube.h5", reference)
+    assert not stage.exists() and not (out / f"scroll_cube{CHECKPOINT_SUFFIX}").exists()
+
+
+def test_resume_refusals_are_one_line_and_touch_nothing(tmp_path, capsys):
+    """No checkpoint in --out, and a scene that writes none: exit status 2, one line, no folder made."""
+    out = tmp_path / "nothing"
+    for name, argv, words in (
+            ("scroll_cube", ["--quick", "--resume"], "no checkpoint of scroll_cube in"),
+            ("scroll_3d_ep", ["--quick", "--resume"], "no checkpoint of scroll_3d_ep in"),
+            ("pulse_1d", ["--quick", "--resume"], "writes no checkpoints"),
+            ("pulse_1d", ["--quick", "--checkpoint-every", "10"], "writes no checkpoints"),
+            ("scroll_cube", ["--quick", "--checkpoint-every", "-1"], "--checkpoint-every must be a number")):
+        capsys.readouterr()
+        assert find_scene(name).main(argv + ["--out", str(out)], exit=False) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and words in err, err
+        assert not out.exists()
+    assert not find_scene("pulse_1d").resumable and find_scene("scroll_slab").resumable
+
+
+def test_record_reopens_as_it_was_at_the_checkpoint(tmp_path):
+    """RecordWriter.reopen: time series cut back to the checkpoint's length, datasets made since
+    deleted, a field declared again returns the existing one, and frames appended after it are
+    written with the field's own filter (read back equal)."""
+    path = tmp_path / "r.h5"
+    w = RecordWriter(path, "s", {"a": 1})
+    w.add_field("U", (3, 4), units="1", description="u")
+    frames = [np.full((3, 4), k, np.float32) for k in range(6)]
+    for k in range(3):
+        w.append(0.1 * k, U=frames[k])
+    layout = w.layout()
+    w.append(0.3, U=frames[3])
+    w.write_dataset("analysis/late", np.arange(3), units="1")
+    w.close(complete=False)
+
+    r = RecordWriter.reopen(path, layout)
+    assert r.frames == 3 and r.file["fields/U"].shape == (3, 3, 4) and "analysis/late" not in r.file
+    assert r.add_field("U", (3, 4), units="1", description="u") is r.file["fields/U"]
+    with pytest.raises(ValueError, match="declared"):
+        r.add_field("V", (3, 4), units="1", description="v")
+    for k in range(3, 6):
+        r.append(0.1 * k, U=frames[k])
+    r.close(complete=True)
+    with h5py.File(path, "r") as f:
+        assert np.array_equal(f["fields/U"][()], np.stack(frames))
+        assert np.array_equal(f["time"][()], 0.1 * np.arange(6)) and f.attrs["complete"]
+        assert f["fields/U"].compression == "gzip"
+    with pytest.raises(ValueError, match="no dataset"):
+        RecordWriter.reopen(path, {**layout, "fields/W": [1, 2]})
+
+
+def test_checkpoint_file_round_trip_and_hold(tmp_path):
+    """The file keeps nested arrays (dtype and shape), scalars and None; a stop inside a held stretch
+    writes no checkpoint (the previous one stays) and still stops the run."""
+    state = {"em": {"U": [np.arange(6, dtype=np.float32).reshape(2, 3), np.zeros(2)], "t": 0.1 + 0.2,
+                    "on": True, "qs_t": None, "n": 7}}
+    path = tmp_path / "x.ckpt.npz"
+    write_checkpoint(path, state, {"scene": "s", "step": 4})
+    assert not (tmp_path / "x.ckpt.npz.tmp").exists()
+    ck = read_checkpoint(path)
+    got = ck.state["em"]
+    assert got["U"][0].dtype == np.float32 and np.array_equal(got["U"][0], state["em"]["U"][0])
+    assert got["t"] == 0.1 + 0.2 and got["on"] is True and got["qs_t"] is None and ck.step == 4
+    (tmp_path / "bad.ckpt.npz").write_bytes(b"not a zip")
+    with pytest.raises(ConfigError, match="not a readable checkpoint"):
+        read_checkpoint(tmp_path / "bad.ckpt.npz")
+
+    class Ctx:
+        _stop_signal = signal.SIGTERM
+
+        def _raise_if_stopped(self):
+            raise Terminated("terminated by SIGTERM")
+
+    class Scene:
+        name = "s"
+
+    ctx = Ctx()
+    ctx.stage_dir, ctx.scene = tmp_path, Scene()
+    ck = Checkpointer(ctx, {}, every_s=1.0)
+    ck.hold("between two solves")
+    with pytest.raises(Terminated):
+        ck.poll(0.5, 5)
+    assert ck.written == 0 and not (tmp_path / f"s{CHECKPOINT_SUFFIX}").exists()

@@ -59,12 +59,15 @@ def test_every_knob_gives_each_setting_once_and_one_reference(rows):
 def test_2d_strain_converges_at_second_order(rows):
     """Q1 strains at cell centres converge as h^2 (docs/eigenstrain2d.md). Against the finest grid
     h_f = h / 4 (here 32, 64 against 128 cells) e(h) = C h_f^p (4^p - 1) and e(h/2) = C h_f^p (2^p - 1),
-    so e(h) / e(h/2) = 2^p + 1 and p = log2(ratio - 1), whatever the reference's own error. The band
-    1.7 - 2.3 admits the pre-asymptotic terms at 32 cells (sigma = 1.6 cells); order 1 gives 1.0."""
+    so e(h) / e(h/2) = 2^p + 1 and p = log2(ratio - 1), whatever the reference's own error. Measured
+    outside the spiral's core (the pattern's centre is a bounded point discontinuity of Ta, an O(h) part
+    of the global norm that shows only on fine grids). The band 1.7 - 2.3 admits the pre-asymptotic
+    terms at 32 cells (sigma = 1.6 cells); order 1 gives 1.0. The global error must shrink too."""
     by = _by_value(rows["solver2d.cells"])
-    e32, e64 = by[32].errors["strain_l2"], by[64].errors["strain_l2"]
+    e32, e64 = (by[n].errors["strain_l2_outside_core"] for n in (32, 64))
     p = math.log2(e32 / e64 - 1.0)
     assert 1.7 < p < 2.3, (e32, e64, p)
+    assert by[32].errors["strain_l2"] > by[64].errors["strain_l2"] > 0.0
 
 
 def test_2d_amg_error_follows_the_tolerance(rows):

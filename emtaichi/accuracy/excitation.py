@@ -40,8 +40,9 @@ and ``act_max_ms``; ``period``; ``tip_mean_mm`` (distance of the time-averaged t
 (fraction of frames whose tip count equals the reference's).
 
 Wall time: the sum of the setting's runs (cables, map, spiral) timed after a warm-up step of each
-lattice (Taichi compiles at the first step of every Excitation, and this excludes it); the note gives
-the parts.
+lattice (Taichi compiles at the first step of every Excitation, and this excludes it); for dx without
+the spiral, which only the coarse spacings run. The note gives the parts. The 1D cables' time is mostly
+the per-step kernel launch (about 0.1 ms), the 2D runs' the lattice updates.
 """
 
 from __future__ import annotations
@@ -449,8 +450,11 @@ def run_dx(quick: bool) -> list[Row]:
         if ref_spiral is not None and d in spiral_dx:
             rr.update(period=ref_spiral["period"], tips=ref_spiral["tips"])
         e = _errors(r, rr)
-        rows.append(Row(f"{GROUP}.dx", d, r["wall"], abs(e["cv_ratio"]), "CV ratio along/across vs sqrt 5",
-                        e, note=f"dt {dt_fixed_diffusion(d * units.MM) / units.MS:.4g} ms; " + _values_note(r)))
+        # the runs every spacing makes (the spiral only at the coarse ones: its time is in the note)
+        wall = sum(w for k, w in r["walls"].items() if k != "spiral")
+        rows.append(Row(f"{GROUP}.dx", d, wall, abs(e["cv_ratio"]), "CV ratio along/across vs sqrt 5",
+                        e, note=f"dt {dt_fixed_diffusion(d * units.MM) / units.MS:.4g} ms; " + _values_note(r)
+                        + ("; wall_s without the spiral" if "spiral" in r["walls"] else "")))
     cv_r = ref["cv_along"] / ref["cv_across"]
     note = (f"reference: dx -> 0, Richardson limit (order 2) of {coarse:g} and {fine:g} mm for CV, APD and the "
             f"activation map (CV along {ref['cv_along']:.4f}, across {ref['cv_across']:.4f} m/s, ratio "
@@ -458,6 +462,13 @@ def run_dx(quick: bool) -> list[Row]:
     if ref_spiral is not None:
         note += (f"; spiral against {spiral_ref_dx:g} mm (period {ref_spiral['period'] / units.MS:.2f} ms), "
                  f"whose run is this row's wall time")
+    if 0.3 in res and 0.1 in res:
+        w3, w1 = (rows[settings.index(d)].wall_s for d in (0.3, 0.1))
+        note += (f". What fixes the CV-ratio bias: a finer dx (the error falls as dx^2: "
+                 f"{rows[settings.index(0.3)].errors['cv_ratio']:+.1%} at 0.3 mm, "
+                 f"{rows[settings.index(0.1)].errors['cv_ratio']:+.1%} at 0.1 mm, at {w1 / w3:.0f}x the 0.3 mm "
+                 f"wall time here; in tissue the cost grows as dx^-(d + 2) at a fixed diffusion number); "
+                 f"a smaller dt does not (knob dt)")
     e_ref = _reference_errors(k for k in rows[-1].errors if not k.startswith(("period", "tip")))
     e_ref["cv_ratio"] = _rel(cv_r, SQRT5)
     rows.append(Row(f"{GROUP}.dx", 0.0, ref_wall, 0.0, "CV ratio along/across vs sqrt 5", e_ref,

@@ -13,7 +13,8 @@ Knobs (``quick`` in brackets: the smallest grids that still show the order):
   finest grid; its own error is a quarter of 320's (second order), so the 320 row's error is
   understated by about a quarter (docs/accuracy.md gives the order, which does not depend on it);
 - ``rtol``: the AMG-preconditioned CG's relative residual 1e-2, 1e-4, 1e-6, 1e-8 (the scenes' default)
-  at 160 [40] cells, 32 [8] frames, against the direct LU solve (rtol -> 0) of the same grid;
+  at 160 [40] cells, 16 [8] frames, against the direct LU solve (rtol -> 0) of the same grid (AMG is
+  what ``solver=auto`` picks above 640 cells; here it is 10-20x slower than LU per frame);
 - ``frames``: frames per period 8, 16, 32, 64 against 128 [4, 8 against 16] at 160 [40] cells, LU. The
   strain of a frame does not depend on the frame count (quasi-static); the Hilbert phase does, so this
   knob's errors are those of the singularities.
@@ -22,6 +23,9 @@ Errors, against the knob's reference, over frames at equal times ``t / T``:
 
 - ``strain_l2``: relative L2 of ``eps_ff`` over all frames, every grid brought to the coarsest grid's
   cell centres by a bicubic interpolating spline (error O(h^4), far below the O(h^2) being measured);
+  ``strain_l2_outside_core`` the same outside the disk of radius 0.3 lambda_s around the spiral's centre
+  (:data:`CORE_RADIUS`: the centre is a bounded point discontinuity of Ta, which adds an O(h) part to the
+  global norm that shows between 320 and 640 cells);
 - ``count_agreement``: fraction of frames whose mechanical singularity count equals the reference's;
 - ``position_lambda_s``: mean distance of matched singularities (same frame and charge, greedy nearest
   first, within the pairing distance 0.3 lambda_s), in lambda_s; ``unmatched`` the fraction of the
@@ -198,8 +202,19 @@ def compare(sing, frames: int, ref_sing, ref_frames: int, cutoff: float) -> dict
     return out
 
 
-def _strain_error(fr: Frames, ref: Frames, xc: np.ndarray) -> float:
-    return relative_l2(to_common_grid(fr.xs, fr.strain, xc), to_common_grid(ref.xs, ref.strain, xc))
+#: Radius (lambda_s) of the spiral's core left out of ``strain_l2_outside_core``: the pattern's centre is
+#: a point where Ta's limit depends on the direction (a bounded point discontinuity), whose cells carry an
+#: O(1) strain error over an area of order h^2 (an O(h) contribution to the L2 norm); outside it the
+#: strain is smooth and converges at the scheme's O(h^2).
+CORE_RADIUS = 0.3
+
+
+def _strain_errors(fr: Frames, ref: Frames, xc: np.ndarray) -> dict:
+    a = to_common_grid(fr.xs, fr.strain, xc)
+    b = to_common_grid(ref.xs, ref.strain, xc)
+    X, Y = np.meshgrid(xc, xc, indexing="ij")
+    out = np.broadcast_to(np.hypot(X, Y) > CORE_RADIUS, a.shape)
+    return {"strain_l2": relative_l2(a, b), "strain_l2_outside_core": relative_l2(a[out], b[out])}
 
 
 def _cutoff(problem: Problem = PROBLEM) -> float:
@@ -226,12 +241,13 @@ def run_cells(quick: bool) -> list[Row]:
     rows = []
     for n in settings:
         fr, sing, wall = runs[n]
-        errs = {"strain_l2": _strain_error(fr, ref_fr, xc)}
+        errs = _strain_errors(fr, ref_fr, xc)
         errs.update(compare(sing, frames, ref_sing, frames, _cutoff()))
         rows.append(Row(f"{GROUP}.cells", n, wall, errs["strain_l2"], "eps_ff relative L2", errs,
                         note=f"{frames} frames, LU; against {ref_cells} cells on the {settings[0]}-cell "
                              f"centres"))
-    errs = {"strain_l2": 0.0, **compare(ref_sing, frames, ref_sing, frames, _cutoff())}
+    errs = {"strain_l2": 0.0, "strain_l2_outside_core": 0.0,
+            **compare(ref_sing, frames, ref_sing, frames, _cutoff())}
     rows.append(Row(f"{GROUP}.cells", ref_cells, ref_wall, 0.0, "eps_ff relative L2", errs, reference=True,
                     note=f"reference: the finest grid, {frames} frames, LU"))
     return rows
@@ -239,7 +255,7 @@ def run_cells(quick: bool) -> list[Row]:
 
 def run_rtol(quick: bool) -> list[Row]:
     """AMG-CG tolerance against the direct LU solve of the same grid."""
-    cells, frames = (40, 8) if quick else (160, 32)
+    cells, frames = (40, 8) if quick else (160, 16)
     settings = (1e-2, 1e-4, 1e-6, 1e-8)
     lu, lu_setup = make_solver(cells, "lu", 1e-8)
     ref = solve_frames(lu, frames, setup_s=lu_setup)
@@ -250,12 +266,13 @@ def run_rtol(quick: bool) -> list[Row]:
         amg.rtol = rtol
         fr = solve_frames(amg, frames, setup_s=amg_setup)
         sing, _ = analyse_frames(fr)
-        errs = {"strain_l2": _strain_error(fr, ref, fr.xs)}
+        errs = _strain_errors(fr, ref, fr.xs)
         errs.update(compare(sing, frames, ref_sing, frames, _cutoff()))
         rows.append(Row(f"{GROUP}.rtol", rtol, fr.solve_s, errs["strain_l2"], "eps_ff relative L2", errs,
                         note=f"{cells} cells, {frames} frames, AMG-CG warm-started, {fr.iterations:.1f} "
                              f"iterations per frame; AMG setup {amg_setup:.2f} s not included"))
-    errs = {"strain_l2": 0.0, **compare(ref_sing, frames, ref_sing, frames, _cutoff())}
+    errs = {"strain_l2": 0.0, "strain_l2_outside_core": 0.0,
+            **compare(ref_sing, frames, ref_sing, frames, _cutoff())}
     rows.append(Row(f"{GROUP}.rtol", 0.0, ref.solve_s, 0.0, "eps_ff relative L2", errs, reference=True,
                     note=f"reference: direct sparse LU (rtol -> 0), {cells} cells, {frames} frames; its "
                          f"factorization {lu_setup:.2f} s not included"))

@@ -314,7 +314,8 @@ class Checkpointer:
         rec.flush()                      # the record on disk holds every frame the checkpoint counts
         meta = {"scene": self.ctx.scene.name, "params": self.ctx.params.to_dict(), "t": float(t),
                 "step": int(step), "frames": int(rec.frames), "record": rec.layout(), "why": why,
-                "written_unix_s": time.time()}
+                "written_unix_s": time.time(),
+                "resumed_from": self.ctx.summary.get("resumed_from", [])}   # the run's resumes so far
         from emtaichi import __version__
 
         meta["emtaichi_version"] = __version__

@@ -17,7 +17,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="emtaichi", description="Taichi lattice simulator of cardiac electromechanics.")
     parser.add_argument("--version", action="version", version=f"emtaichi {__version__}")
     sub = parser.add_subparsers(dest="command")
-    run = sub.add_parser("run", help="run a scene: emtaichi run NAME [--quick] [--out DIR] [--set k=v]",
+    run = sub.add_parser("run", help="run a scene: emtaichi run NAME [--quick] [--out DIR] [--set k=v] "
+                                     "[--resume]",
                          add_help=False)
     run.add_argument("name", nargs="?")
     sub.add_parser("list", help="list the scenes")

@@ -22,7 +22,8 @@ A scene is a thin module that declares its parameters and a ``run(ctx)`` functio
     if __name__ == "__main__":
         scene.main()
 
-Command line: ``[--quick] [--out DIR] [--set key=value ...] [--no-rerun] [--log-level LEVEL] [--help]``.
+Command line: ``[--quick] [--out DIR] [--set key=value ...] [--no-rerun] [--log-level LEVEL] [--help]``,
+and for a scene that writes checkpoints ``[--resume] [--checkpoint-every SECONDS]`` (:mod:`emtaichi.checkpoint`).
 
 Before anything is created: the parameters are validated, ``--out`` must be a folder that exists or can
 be created and written, and the scene's estimate of the memory and disk it needs must fit what is
@@ -259,6 +260,9 @@ class RunContext:
         if not self._staged:
             if self.stage_dir.exists():   # left by a run that was killed outright
                 log.info("removing %s left by an earlier run that did not end", self.stage_dir)
+                if (self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}").exists():
+                    log.warning("%s held a checkpoint of that run, which --resume would have continued",
+                                self.stage_dir)
                 shutil.rmtree(self.stage_dir)
             self.stage_dir.mkdir(parents=True)
             self._staged = True
@@ -346,6 +350,9 @@ class RunContext:
                     os.replace(p, self.stage_dir / p.name)
         self._staged = True
         self._resume.path = self.stage_dir / f"{name}{CHECKPOINT_SUFFIX}"
+        # the resumes so far (carried by every checkpoint, so a killed segment's resume is not lost)
+        self.summary["resumed_from"] = list(self._resume.meta.get("resumed_from", [])) + [
+            {"t_s": self._resume.t, "step": self._resume.step, "frames": self._resume.meta.get("frames")}]
         if self.rrd_path.exists():
             k = 1
             while (self.stage_dir / f"{name}.seg{k}.rrd").exists():

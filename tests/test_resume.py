@@ -1,7 +1,7 @@
 """Checkpoints and ``--resume``: a small coupled box (scroll_cube, mechanics on, f64 on the CPU) stopped
-twice by signals, and once killed outright, continues to exactly the record an uninterrupted run
-writes: every dataset equal bit for bit, the analysis tables included. Refusals are one line and touch
-nothing.
+twice, by SIGTERM and by SIGKILL, continues to exactly the record an uninterrupted run writes: every
+dataset equal bit for bit, the analysis tables included; so does the excitation-only scroll_3d_ep
+stopped twice by SIGINT. Refusals are one line and touch nothing.
 
 The cost of these tests is Taichi's kernel loading, paid again by every segment (each run initialises
 Taichi afresh), not the 500 steps of the box.
@@ -81,45 +81,28 @@ def _stop_with_signals(monkeypatch, plan):
     monkeypatch.setattr(Checkpointer, "poll", poll)
 
 
-def test_stopped_twice_resumes_bit_for_bit(tmp_path, monkeypatch, reference):
-    """Ctrl-C in the excitation-only stretch (step 50), SIGTERM with the lattice moving (step 300):
-    each writes a checkpoint at its step; two resumes end with the uninterrupted run's record, the
-    checkpoint gone and the recordings of the stopped segments kept."""
+def test_stopped_by_sigterm_then_killed_resumes_bit_for_bit(tmp_path, monkeypatch, capsys, reference):
+    """Stopped twice. SIGTERM in the excitation-only stretch (step 50): a checkpoint at that step,
+    published with the stopped run's set. ``emtaichi run --resume`` in a subprocess, a checkpoint every
+    0.3 s of wall time, killed with SIGKILL after its first checkpoint with the lattice on: the staged
+    record and that checkpoint survive. A resume with another parameter is refused in one line, touching
+    nothing; ``--resume`` then continues from the last checkpoint (the frames the killed run wrote after
+    it are cut and written again) to the uninterrupted run's record, and the checkpoint is gone."""
     scene = find_scene("scroll_cube")
-    _stop_with_signals(monkeypatch, {50: signal.SIGINT, 300: signal.SIGTERM})
-    with pytest.raises(KeyboardInterrupt):
-        scene.execute(tmp_path, quick=True, overrides=BOX)
-    ck = read_checkpoint(tmp_path / f"scroll_cube{CHECKPOINT_SUFFIX}")
-    assert (ck.step, ck.meta["frames"], ck.meta["why"]) == (50, 0, "signal")
-    assert ck.t == pytest.approx(50 * 1e-4)
-    assert not json.loads((tmp_path / "scroll_cube.json").read_text())["complete"]
-    with pytest.raises(Terminated):
-        scene.execute(tmp_path, quick=True, overrides=BOX, resume=True)
-    ck = read_checkpoint(tmp_path / f"scroll_cube{CHECKPOINT_SUFFIX}")
-    assert (ck.step, ck.meta["frames"]) == (300, 20)       # frames after steps 110, 120, ..., 300
-    assert ck.state["parts"]["em"]["mech_on"]
-    with h5py.File(tmp_path / "scroll_cube.h5", "r") as f:
-        assert f["time"].shape == (20,) and not f.attrs["complete"]
-    res = scene.execute(tmp_path, quick=True, overrides=BOX, resume=True)
-    _assert_same_record(res.h5, reference)
-    assert not (tmp_path / f"scroll_cube{CHECKPOINT_SUFFIX}").exists()
-    assert not (tmp_path / ".scroll_cube.partial").exists()
-    assert (tmp_path / "scroll_cube.seg1.rrd").is_file() and res.rrd.is_file()
-    summary = json.loads(res.json.read_text())
-    assert summary["complete"] and summary["cost"]["start"]["converged"]
-
-
-def test_kill9_loses_at_most_one_interval_and_resumes_bit_for_bit(tmp_path, capsys, reference):
-    """``emtaichi run`` with a checkpoint every 0.3 s of wall time, killed with SIGKILL after its first
-    checkpoint with the lattice on: the staged record and checkpoint survive; a resume with another
-    parameter is refused in one line, touching nothing; ``--resume`` then continues from that
-    checkpoint (frames written after it are cut) to the uninterrupted run's record."""
     out = tmp_path / "out"
+    _stop_with_signals(monkeypatch, {50: signal.SIGTERM})
+    with pytest.raises(Terminated):
+        scene.execute(out, quick=True, rerun=False, overrides=BOX)
+    ck = read_checkpoint(out / f"scroll_cube{CHECKPOINT_SUFFIX}")
+    assert (ck.step, ck.meta["frames"], ck.meta["why"]) == (50, 0, "signal")
+    assert ck.t == pytest.approx(50 * 1e-4) and not ck.state["parts"]["em"]["mech_on"]
+    assert not json.loads((out / "scroll_cube.json").read_text())["complete"]
+
     stage = out / ".scroll_cube.partial"
     ck_path = stage / f"scroll_cube{CHECKPOINT_SUFFIX}"
     sets = [a for k, v in BOX.items() for a in ("--set", f"{k}={v}")]
     cmd = [sys.executable, "-m", "emtaichi", "run", "scroll_cube", "--quick", "--out", str(out), "--no-rerun",
-           "--checkpoint-every", "0.3", *sets]
+           "--resume", "--checkpoint-every", "0.3", *sets]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
     step = -1
@@ -137,10 +120,9 @@ def test_kill9_loses_at_most_one_interval_and_resumes_bit_for_bit(tmp_path, caps
         err = proc.communicate(timeout=60)[1]
     assert step > MECH_STEP, err
     ck = read_checkpoint(ck_path)
-    assert ck.step >= step and ck.meta["why"] == "interval"
+    assert ck.step >= step and ck.meta["why"] == "interval" and ck.state["parts"]["em"]["mech_on"]
     before = {p.name: p.stat().st_mtime_ns for p in stage.iterdir()}
 
-    scene = find_scene("scroll_cube")
     argv = ["--quick", "--out", str(out), "--no-rerun", "--resume", *sets]
     capsys.readouterr()
     assert scene.main(argv + ["--set", "nx=14"], exit=False) == 2
@@ -151,6 +133,36 @@ def test_kill9_loses_at_most_one_interval_and_resumes_bit_for_bit(tmp_path, caps
     assert scene.main(argv, exit=False) == 0
     _assert_same_record(out / "scroll_cube.h5", reference)
     assert not stage.exists() and not (out / f"scroll_cube{CHECKPOINT_SUFFIX}").exists()
+    summary = json.loads((out / "scroll_cube.json").read_text())
+    assert summary["complete"] and [r["step"] for r in summary["resumed_from"]] == [50, ck.step]
+
+
+def test_scroll_3d_ep_stopped_twice_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """The excitation-only slab (its own loop, not the Driver), with the rerun recording: SIGINT at
+    step 300 (before the first recorded frame) and at step 800 (frames recorded); two resumes end with
+    the uninterrupted run's record, the tip counts and sample times included, and the stopped segment's
+    recording kept as NAME.seg1.rrd."""
+    small = {"nx": 16, "ny": 16, "nz": 3, "t_s2": 0.05, "t_end": 0.12, "t_record": 0.05, "output_dt": 0.005,
+             "precision": "f64"}
+    scene = find_scene("scroll_3d_ep")
+    ref = scene.execute(tmp_path / "ref", quick=True, rerun=False, overrides=small)
+    reference, _ = _datasets(ref.h5)
+    import taichi as ti
+
+    ti.reset()
+    out = tmp_path / "out"
+    _stop_with_signals(monkeypatch, {300: signal.SIGINT, 800: signal.SIGINT})
+    for k in range(2):
+        with pytest.raises(KeyboardInterrupt):
+            scene.execute(out, quick=True, overrides=small, resume=k > 0)
+        assert read_checkpoint(out / f"scroll_3d_ep{CHECKPOINT_SUFFIX}").step == (300, 800)[k]
+        ti.reset()
+    res = scene.execute(out, quick=True, overrides=small, resume=True)
+    got, complete = _datasets(res.h5)
+    assert complete and sorted(got) == sorted(reference) and "analysis/elec/tips_top" in got
+    assert [k for k in reference if not np.array_equal(got[k], reference[k])] == []
+    assert (out / "scroll_3d_ep.seg1.rrd").is_file() and res.rrd.is_file()
+    assert not (out / f"scroll_3d_ep{CHECKPOINT_SUFFIX}").exists()
 
 
 def test_resume_refusals_are_one_line_and_touch_nothing(tmp_path, capsys):
@@ -187,7 +199,7 @@ def test_record_reopens_as_it_was_at_the_checkpoint(tmp_path):
 
     r = RecordWriter.reopen(path, layout)
     assert r.frames == 3 and r.file["fields/U"].shape == (3, 3, 4) and "analysis/late" not in r.file
-    assert r.add_field("U", (3, 4), units="1", description="u") is r.file["fields/U"]
+    assert r.add_field("U", (3, 4), units="1", description="u").name == "/fields/U"
     with pytest.raises(ValueError, match="declared"):
         r.add_field("V", (3, 4), units="1", description="v")
     for k in range(3, 6):

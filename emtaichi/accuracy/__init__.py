@@ -64,6 +64,8 @@ class Row:
         True for the reference setting the others are compared with.
     note : str
         Anything a reader needs (what the reference is, a failure such as "no propagation").
+    cost : dict
+        Where the time went, by name (nodes, steps, a start-up wall time excluded from ``wall_s``).
     """
 
     knob: str
@@ -74,6 +76,7 @@ class Row:
     errors: dict = field(default_factory=dict)
     reference: bool = False
     note: str = ""
+    cost: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

@@ -1,0 +1,61 @@
+"""The accuracy/cost study: every knob's rows, and the physics its mechanics rows must show."""
+
+import json
+import math
+
+import pytest
+
+from emtaichi.config import ConfigError
+from emtaichi.scenes import accuracy_cost
+
+
+def test_unknown_knob_is_refused_in_one_line_before_any_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"knobs must name knobs of the groups mechanics .*got 'nope'"):
+        accuracy_cost.scene.preflight(tmp_path / "out", quick=True,
+                                      overrides={"groups": "mechanics", "knobs": "mech_coarsen,nope"})
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ConfigError, match="groups must be a comma-separated subset of solver2d, excitation, "
+                                          "mechanics, got 'mech'"):
+        accuracy_cost.scene.preflight(tmp_path / "out", quick=True, overrides={"groups": "mech"})
+
+
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("acc")
+    res = accuracy_cost.scene.execute(out, quick=True, rerun=False)
+    assert res.ok, res.error
+    return json.loads((out / "accuracy_cost.json").read_text())
+
+
+def test_quick_study_has_every_knob_with_one_reference(quick_study):
+    rows = quick_study["rows"]
+    groups = accuracy_cost.GROUPS
+    for k in accuracy_cost.knobs_of(groups):
+        mine = [r for r in rows if r["knob"] == k.key]
+        assert len(mine) >= 2, k.key
+        refs = [r for r in mine if r["reference"]]
+        assert len(refs) == 1 and refs[0]["error"] == 0.0, k.key
+        assert len({json.dumps(r["value"]) for r in mine}) == len(mine), f"{k.key}: a setting twice"
+        for r in mine:
+            assert r["wall_s"] > 0 and math.isfinite(r["wall_s"]), (k.key, r["value"])
+            assert r["reference"] or (r["error"] >= 0 and math.isfinite(r["error"])), (k.key, r["value"])
+
+
+def _row(rows, knob, value):
+    (r,) = [r for r in rows if r["knob"] == knob and r["value"] == value]
+    return r
+
+
+def test_mechanics_rows_obey_their_error_bounds(quick_study):
+    rows = quick_study["rows"]
+    # f32 against f64: the lattice's response to a slowly varying load is a damped equilibrium, so the
+    # round-off does not accumulate; 1e-5 is ~100 float32 epsilons
+    assert _row(rows, "mechanics.precision", "f32")["error"] < 1e-5
+    # the substep at 0.9 of the bound against the seed's 0.41: a second-order integrator's relative
+    # error in a response forced at the scroll's ~14 Hz is ~(2 pi 14 Hz dt)^2 ~ 1e-7, below the f32
+    # floor above
+    assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 1e-5
+    # quasi-static against dynamic: the inertial correction of a mode of frequency f0 driven at f is
+    # (f / f0)^2; the quick box (12 x 12 x 1.5 mm, C 5 m/s) has its lowest (plate bending) mode near
+    # 30 Hz by plate theory, so the error is below (14 / 30)^2 ~ 0.2 whatever the modal participation
+    assert _row(rows, "mechanics.mode", "quasistatic")["error"] < 0.2

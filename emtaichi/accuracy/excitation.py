@@ -11,8 +11,9 @@ forward Euler, the seed's parameters with Re = 0.8), each on the setting's latti
   1.2 mm box for 2 ms; ``t_act`` at every node until all have activated. The box's edges are on cell
   faces of every spacing studied (multiples of 1.2 mm), so every lattice stimulates the same tissue;
 - **spiral** (2D): the S1-S2 protocol of ``spiral_2d`` in a 2.4 cm square with fibers along x for 1 s;
-  the rotation period (median interval of the activation times at four probes after 0.6 s) and the
-  state-space phase tips (:func:`~emtaichi.ep_measure.state_phase_tips`) every 5 ms after 0.6 s.
+  the rotation period (mean interval of the activation times at four probes after 0.6 s) and the
+  tips (phase singularities of ep_measure's state-space phase, located within their plaquette) every
+  5 ms after 0.6 s.
 
 Lengths are compared in tissue coordinates: node ``i`` is the centre of the cell ``[i dx, (i + 1) dx]``,
 so a square of side L is the same tissue at every spacing.
@@ -227,15 +228,19 @@ def activation_map(ex, dt: float, box: tuple, t_max: float) -> dict:
 def spiral(ex, dt: float, pb: Problems) -> dict:
     """The S1-S2 spiral of ``spiral_2d`` on a reset 2D Excitation (fibers along x).
 
-    Returns ``period`` (s: median interval between activations at four probes after
+    Returns ``period`` (s: the mean interval between activations at four probes after
     ``spiral_t_analysis``, each activation time interpolated within its step), ``tips`` (list per frame
-    of tip positions in tissue coordinates, m), ``times`` and ``wall``.
+    of the phase singularities of the state-space phase ``atan2(v - <v>, U - <U>)`` of
+    :mod:`emtaichi.ep_measure`, located inside their plaquette by
+    :func:`~emtaichi.analysis.singularities.find_singularities`, tissue coordinates in m), ``times``
+    and ``wall``.
     """
-    from emtaichi.ep_measure import state_phase_tips
+    from emtaichi.analysis.singularities import find_singularities
     from emtaichi.stimulus import s1s2
 
     ex.reset()
     n = ex.shape[0]
+    xs = (np.arange(n) + 0.5) * ex.dx                           # tissue coordinates of the nodes
     sched = s1s2(ex.shape, ex.dx, t_s2=pb.spiral_t_s2)
     t_stim_end = sched.t_end + dt
     probes = [(n // 4, n // 4), (3 * n // 4, n // 4), (n // 4, 3 * n // 4), (3 * n // 4, 3 * n // 4)]
@@ -263,12 +268,18 @@ def spiral(ex, dt: float, pb: Problems) -> dict:
                 for a, t in zip(acts, ta):
                     if t >= pb.spiral_t_analysis:
                         a.add(float(t))
-                pos, _q = state_phase_tips(U.astype(np.float64), v.astype(np.float64), ex.dx)
-                tips.append(pos + 0.5 * ex.dx)                 # lattice -> tissue coordinates
+                U, v = U.astype(np.float64), v.astype(np.float64)
+                ph = np.arctan2(v - v.mean(), U - U.mean())      # ep_measure's state-space phase
+                sing = find_singularities(ph[None], coords=(xs, xs))
+                tips.append(np.stack([sing["x"], sing["y"]], axis=-1))
                 times.append(ex.t)
                 next_frame = k_start + int(round(len(times) * frame_steps))
-    intervals = np.concatenate([np.diff(sorted(a)) for a in acts if len(a) > 1] or [np.zeros(0)])
-    period = float(np.median(intervals)) if intervals.size else math.nan
+    # the mean interval (first to last activation at each probe, pooled): unlike a median it does not
+    # jump when an activation at the window's start comes or goes (f32 against f64 moved a median of
+    # about 24 meandering intervals by 0.7 %)
+    span = sum(max(a) - min(a) for a in acts if len(a) > 1)
+    count = sum(len(a) - 1 for a in acts if len(a) > 1)
+    period = float(span / count) if count else math.nan
     return {"period": period, "tips": tips, "times": np.array(times), "wall": sw.wall}
 
 

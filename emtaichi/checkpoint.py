@@ -279,7 +279,14 @@ class Checkpointer:
     def state(self) -> dict:
         st: dict[str, Any] = {"parts": {k: p.state_dict() for k, p in self.parts.items()}, "buffers": {}}
         for name, buf in self.buffers.items():
-            st["buffers"][name] = np.asarray(buf) if isinstance(buf, list) else {"json": json.dumps(buf)}
+            if isinstance(buf, list):
+                arr = np.asarray(buf)
+                if arr.dtype == object:
+                    raise TypeError(f"buffer {name!r}: a checkpoint keeps lists of numbers or of equal-length "
+                                    "rows only")
+                st["buffers"][name] = arr
+            else:
+                st["buffers"][name] = {"json": json.dumps(buf)}
         return st
 
     def restore(self) -> None:

@@ -13,7 +13,8 @@ output handlers), instead of a copy in each scene::
 Times are counted in steps (``t = t0 + step dt``), so cadences do not drift with round-off: a handler
 ``every(T)`` runs after the steps that are multiples of ``round(T / dt)`` and whose time is at least
 ``start``. The driver measures the wall time of the steps and of each handler (:attr:`timings`), so a
-scene can report what its outputs cost beside its physics.
+scene can report what its outputs cost beside its physics. Its position (step count, events done) is part
+of a checkpoint (:meth:`Driver.state_dict`; :mod:`emtaichi.checkpoint` polls through :meth:`after_step`).
 """
 
 import logging

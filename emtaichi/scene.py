@@ -801,8 +801,8 @@ class Scene:
         try:
             overrides = self._parse_sets(args.set)
             if (args.resume or args.checkpoint_every is not None) and not self.resumable:
-                raise ConfigError(f"--resume and --checkpoint-every: scene {self.name} writes no "
-                                  "checkpoints, so a stopped run of it cannot be continued")
+                raise ConfigError(f"{'--resume' if args.resume else '--checkpoint-every'}: scene {self.name} "
+                                  "writes no checkpoints, so a stopped run of it cannot be continued")
             result = self.execute(out, args.quick, overrides, rerun=not args.no_rerun, resume=args.resume,
                                   checkpoint_every=args.checkpoint_every)
         except ConfigError as exc:

@@ -149,9 +149,13 @@ class SolveInfo:
     residuals : list of float
         Relative residual before each Newton step and at the end.
     amg_setups : int
-        AMG hierarchies built in this solve (0: the previous one was reused throughout).
+        AMG hierarchies or LU factorisations built in this solve (0: the previous one was reused).
     time_s : float
         Wall time of the solve.
+    tangent_builds : int
+        Tangents assembled (0: every step was a chord step with the tangent kept from earlier solves).
+    force_evals : int
+        Force evaluations (start, extrapolated start, line-search trials).
     """
 
     converged: bool
@@ -162,6 +166,8 @@ class SolveInfo:
     residuals: list = field(default_factory=list)
     amg_setups: int = 0
     time_s: float = 0.0
+    tangent_builds: int = 0
+    force_evals: int = 0
 
 
 class QuasiStatic:
@@ -190,12 +196,42 @@ class QuasiStatic:
         ``auto``: GMRES with penalty (non-symmetric tangent), CG without.
     krylov_maxiter : int
         Inner iterations allowed per linear solve.
+    linear_solver : {"auto", "lu", "amg"}
+        How the tangent system is solved: ``lu`` a sparse LU (SuperLU, exact, factorised once per
+        tangent), ``amg`` the Krylov method above with AMG; ``auto``: ``lu`` up to ``lu_max_dofs``
+        degrees of freedom (the LU of a 21^3 lattice: 6 s, 30 M entries, 50 ms per solve), ``amg`` above
+        (the LU's fill grows as ``N^(4/3)`` and its cost as ``N^2`` on a 3D lattice).
+    lu_max_dofs : int
+        Size limit of ``auto``'s LU.
+    reuse_tangent : bool
+        Keep the tangent (and its LU or AMG hierarchy) across steps and solves: each step is then a
+        chord step ``K_kept^-1 F(u)`` on the true residual, accelerated by Anderson mixing, and the
+        tangent is rebuilt (at the current state) only when a step does not lower the residual or after
+        ``max_chord`` steps with it. False: Newton's method, a new tangent at every step (quadratic
+        convergence; the cold-start method of the first version).
+    anderson : int
+        Anderson history depth of the chord steps (0: plain chord iteration).
+    max_chord : int
+        Chord steps with one tangent before it is rebuilt.
+    chord_eta : float
+        Relative tolerance of the inner Krylov solve of a chord step (``amg``; the LU is exact).
+    chord_cycles : int
+        With ``amg``, a chord step applies this many V-cycles of the kept hierarchy (Anderson then
+        plays the outer Krylov method: at 21^3, 2 cycles per step cost a quarter of an inner GMRES to
+        ``chord_eta``); 0: the inner GMRES. Newton steps (``reuse_tangent=False``) always use GMRES.
+    lu_precision : {"f32", "f64"}
+        Precision of the LU factors. Its solves only propose steps (the residual is always the f64
+        force), so f32 costs nothing in accuracy (rounding 1e-7 relative, far below a chord step's
+        contraction) and halves the factor's memory and solve time.
     """
 
     def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
                  penalty: bool = True, active: bool = True,
                  clamp: Mapping[str, str] | None = None, tol: float = 1e-6, max_newton: int = 30,
-                 amg_reuse_tol: float = 0.05, krylov: str = "auto", krylov_maxiter: int = 400) -> None:
+                 amg_reuse_tol: float = 0.05, krylov: str = "auto", krylov_maxiter: int = 400,
+                 linear_solver: str = "auto", lu_max_dofs: int = 60_000, reuse_tangent: bool = True,
+                 anderson: int = 8, max_chord: int = 25, chord_eta: float = 1e-2,
+                 lu_precision: str = "f32", chord_cycles: int = 2) -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 2:
             raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
@@ -213,6 +249,23 @@ class QuasiStatic:
             raise ConfigError(f"amg_reuse_tol must be >= 0, got {amg_reuse_tol!r}")
         if krylov not in ("auto", "gmres", "cg"):
             raise ConfigError(f"krylov must be one of auto, gmres, cg, got {krylov!r}")
+        if linear_solver not in ("auto", "lu", "amg"):
+            raise ConfigError(f"linear_solver must be one of auto, lu, amg, got {linear_solver!r}")
+        if not (isinstance(lu_max_dofs, int) and lu_max_dofs >= 0):
+            raise ConfigError(f"lu_max_dofs must be an integer >= 0, got {lu_max_dofs!r}")
+        if not (isinstance(anderson, int) and anderson >= 0):
+            raise ConfigError(f"anderson must be an integer >= 0, got {anderson!r}")
+        if not (isinstance(max_chord, int) and max_chord >= 1):
+            raise ConfigError(f"max_chord must be an integer >= 1, got {max_chord!r}")
+        if not (isinstance(chord_eta, (int, float)) and 0 < chord_eta < 1):
+            raise ConfigError(f"chord_eta must be in (0, 1), got {chord_eta!r}")
+        if lu_precision not in ("f32", "f64"):
+            raise ConfigError(f"lu_precision must be one of f32, f64, got {lu_precision!r}")
+        self.lu_precision = lu_precision
+        if not (isinstance(chord_cycles, int) and chord_cycles >= 0):
+            raise ConfigError(f"chord_cycles must be an integer >= 0, got {chord_cycles!r}")
+        self.chord_cycles = chord_cycles
+        self._force_fn = None
         self.params = params
         self.shape = shape
         self.fibers = fibers
@@ -224,10 +277,17 @@ class QuasiStatic:
         self.amg_reuse_tol = float(amg_reuse_tol)
         self.krylov = ("gmres" if self.penalty else "cg") if krylov == "auto" else krylov
         self.krylov_maxiter = int(krylov_maxiter)
+        self.reuse_tangent = bool(reuse_tangent)
+        self.anderson = int(anderson)
+        self.max_chord = int(max_chord)
+        self.chord_eta = float(chord_eta)
         nx, ny, nz = shape
         self.cshape = (nx - 1, ny - 1, nz - 1)
         self.n_nodes = nx * ny * nz
         self.ndof = 3 * self.n_nodes
+        #: ``lu``: sparse LU of the tangent (exact solves; small lattices), ``amg``: GMRES/CG with AMG
+        self.linear_solver = (("lu" if self.ndof <= lu_max_dofs else "amg") if linear_solver == "auto"
+                              else linear_solver)
         if self.active:
             _, xi, scale = fiber_layers(fibers, nz, params.active_rule)
             self.fiber_xi = xi
@@ -253,6 +313,10 @@ class QuasiStatic:
         self._u_prev = None
         self._ml = None
         self._ml_data = None
+        self._op = None          # the tangent last built: (Kc, LU or None), reused across solves
+        # ski rental: the kept tangent is rebuilt once the steps it costs beyond those of its first
+        # solve add up to the time its build took
+        self._op_cost = {"build_s": 0.0, "base_steps": None, "excess_s": 0.0, "stale": False}
         log.debug("quasistatic %s: penalty=%s active=%s clamp=%s pins=%s krylov=%s", shape,
                   penalty, active, clamp, self._pins, self.krylov)
 
@@ -262,6 +326,39 @@ class QuasiStatic:
         penalty, active and clamp switches; dampers and drag do not act at rest)."""
         return cls(lattice.params, lattice.shape, lattice.fibers, penalty=lattice.penalty,
                    active=lattice.active, clamp=lattice.clamp, **kw)
+
+    def use_lattice_forces(self, lattice) -> None:
+        """Evaluate the forces of every residual with a Taichi :class:`~emtaichi.lattice.Lattice` (the
+        same model, one parallel pass instead of numpy's temporaries: 20x faster at 21^3 nodes); the
+        tangent stays numpy. The lattice must be this one's twin in f64 with cube-indexed tension
+        (its forces equal the numpy ones to round-off, tests/test_quasistatic.py); its state is
+        overwritten at each evaluation (``u`` set, ``v`` zero). ``None`` goes back to numpy."""
+        if lattice is None:
+            self._force_fn = None
+            return
+        import taichi as ti
+
+        bad = [name for name, ok in (
+            ("shape", tuple(lattice.shape) == self.shape), ("precision f64", lattice.precision == "f64"),
+            ("cube_tension", lattice.cube_tension or not self.active), ("penalty", lattice.penalty == self.penalty),
+            ("active", lattice.active == self.active), ("params", lattice.params == self.params),
+            ("no clamp", not self.clamp and not lattice.clamp)) if not ok]
+        if bad:
+            raise ConfigError(f"lattice for the quasi-static forces must match the solver in "
+                              f"{', '.join(bad)}")
+        ta_f = ti.field(ti.f64, shape=self.cshape) if self.active else None
+        mass = self.mass[..., None]
+        zero = np.zeros(self.shape + (3,))
+
+        def forces(u, tabar):
+            if ta_f is not None:
+                ta_f.from_numpy(np.ascontiguousarray(tabar, np.float64))
+            lattice.u.from_numpy(u)
+            lattice.v.from_numpy(zero)
+            lattice.prime(ta_f)
+            return lattice.acc.to_numpy() * mass
+
+        self._force_fn = forces
 
     # -- structure ----------------------------------------------------------------------------------
     def _face_slice(self, face):
@@ -412,6 +509,8 @@ class QuasiStatic:
         the tangent stiffness ``K = -dF/du`` as a BSR matrix (blocksize 3, unconstrained).
 
         ``tabar`` is cube-indexed (see :meth:`tension`)."""
+        if self._force_fn is not None and not tangent:
+            return self._force_fn(np.asarray(u, np.float64), tabar)
         P = self.params
         a = P.a
         u = np.asarray(u, np.float64)
@@ -636,53 +735,93 @@ class QuasiStatic:
             self._u_prev = self.u
             self.u = self._apply_bc(np.zeros(self.shape + (3,)))
             return SolveInfo(True, 0.0, 0.0, 0, [], [0.0], 0, time.perf_counter() - t0)
+        F = self.evaluate(u, tabar)
+        nforce = 1
         if u0 is None and self._u_prev is not None:
             u_ex = self._apply_bc(2.0 * self.u - self._u_prev)
-            if self.residual(self.evaluate(u_ex, tabar)) < self.residual(self.evaluate(u, tabar)):
-                u = u_ex
-        F, K = self.evaluate(u, tabar, tangent=True)
+            F_ex = self.evaluate(u_ex, tabar)
+            nforce += 1
+            if self.residual(F_ex) < self.residual(F):
+                u, F = u_ex, F_ex
         r = self.residual(F) / scale
-        residuals, kits, setups = [r], [], 0
+        residuals, kits, setups, builds = [r], [], 0, 0
         it = 0
+        newton = not self.reuse_tangent
+        rebuild = newton or self._op is None or self._op_cost["stale"]
+        t_build = 0.0
+        hist_u, hist_g = [], []             # Anderson: the last steps and preconditioned residuals
+        g_prev = None
+        since_build = 0
         while r > tol and it < self.max_newton:
-            Kc = self._constrain(K)
-            change = (math.inf if self._ml is None or self._ml_data.shape != Kc.data.shape else
-                      float(np.linalg.norm(Kc.data - self._ml_data) / np.linalg.norm(self._ml_data)))
-            if change > self.amg_reuse_tol:
-                self._ml = self._amg(Kc, X + u)
-                self._ml_data = Kc.data.copy()
-                setups += 1
-                fresh = True
-            else:
-                fresh = False
+            if rebuild:
+                tb = time.perf_counter()
+                F, K = self.evaluate(u, tabar, tangent=True)
+                setups += self._build_operator(K, X + u)
+                builds += 1
+                t_build = time.perf_counter() - tb
+                self._op_cost = {"build_s": t_build, "base_steps": None, "excess_s": 0.0, "stale": False}
+                rebuild, since_build = False, 0
+                hist_u, hist_g, g_prev = [], [], None
             b = F.reshape(-1) * self._free
-            eta = min(0.1, max(0.1 * r, 0.1 * tol / r))
-            du, ok, nk = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
-            if not ok and not fresh:        # stale hierarchy: rebuild and retry once
-                self._ml = self._amg(Kc, X + u)
-                self._ml_data = Kc.data.copy()
-                setups += 1
-                du, ok, nk2 = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
-                nk += nk2
-            if not ok:
-                log.debug("linear solve missed rtol %g after %d iterations", eta, nk)
+            eta = min(0.1, max(0.1 * r, 0.1 * tol / r)) if newton else self.chord_eta
+            g, nk, s2 = self._linear_solve(b, eta, X + u, since_build == 0, newton)
+            setups += s2
             kits.append(nk)
-            du = du.reshape(u.shape)
-            # backtracking on |F|_2 (a full step is taken whenever it lowers the residual)
-            n0 = np.linalg.norm(b)
-            step = 1.0
-            for _ in range(8):
-                u_try = u + step * du
-                F_try, K_try = self.evaluate(u_try, tabar, tangent=True)
-                if np.linalg.norm(F_try.reshape(-1) * self._free) < n0 or step < 0.01:
-                    break
-                step *= 0.5
-            u, F, K = u_try, F_try, K_try
-            r = self.residual(F) / scale
-            residuals.append(r)
             it += 1
-            log.debug("newton %d: residual %.3e (krylov %d, step %g, amg change %.3g)", it, r, nk, step,
-                      change)
+            since_build += 1
+            if newton:
+                # backtracking on |F|_2 (a full step whenever it lowers the residual), forces only
+                du = g.reshape(u.shape)
+                n0 = np.linalg.norm(b)
+                step = 1.0
+                for _ in range(8):
+                    u_try = u + step * du
+                    F_try = self.evaluate(u_try, tabar)
+                    nforce += 1
+                    if np.linalg.norm(F_try.reshape(-1) * self._free) < n0 or step < 0.01:
+                        break
+                    step *= 0.5
+                u, F = u_try, F_try
+                r = self.residual(F) / scale
+                residuals.append(r)
+                rebuild = True
+                log.debug("newton step %d: residual %.3e (krylov %d, step %g)", it, r, nk, step)
+                continue
+            # chord step g = K_kept^-1 F, accelerated by Anderson mixing over the last steps: the error
+            # modes the kept tangent gets wrong (the soft bending modes, whose stiffness the active
+            # tension's geometric stiffness changes most) are few, and Anderson removes them as GMRES would
+            if g_prev is not None:
+                hist_g.append(g - g_prev)
+                if len(hist_g) > self.anderson:
+                    hist_u.pop(0)
+                    hist_g.pop(0)
+            g_prev = g
+            d = g
+            if hist_g:
+                G = np.stack(hist_g, axis=1)
+                gamma = np.linalg.lstsq(G, g, rcond=None)[0]
+                d = g - (np.stack(hist_u, axis=1) + G) @ gamma
+            u_try = u + d.reshape(u.shape)
+            F_try = self.evaluate(u_try, tabar)
+            nforce += 1
+            r_try = self.residual(F_try) / scale
+            if r_try >= r and hist_g:
+                # Anderson's step did not lower the residual: restart the history (a plain chord step)
+                residuals.append(r)
+                hist_u, hist_g, g_prev = [], [], None
+                log.debug("chord step %d rejected (residual %.3e -> %.3e): history reset", it, r, r_try)
+                continue
+            if r_try >= r or since_build > self.max_chord:
+                # no progress with the kept tangent: rebuild it at the better state
+                rebuild = True
+                residuals.append(r)
+                log.debug("chord step %d rejected (residual %.3e -> %.3e): new tangent", it, r, r_try)
+                if r_try >= r:
+                    continue
+            hist_u.append(d)
+            u, F, r = u_try, F_try, r_try
+            residuals.append(r)
+            log.debug("chord step %d: residual %.3e (krylov %d, history %d)", it, r, nk, len(hist_g))
         elapsed = time.perf_counter() - t0
         if r > tol:
             raise ConvergenceError(
@@ -691,9 +830,67 @@ class QuasiStatic:
                 f"tolerance {tol:g}")
         if not self.clamp:
             u = self._remove_rigid(u)
+        if not newton and it:
+            c = self._op_cost
+            steps = since_build
+            t_step = (elapsed - t_build) / max(it, 1)
+            if c["base_steps"] is None:
+                c["base_steps"] = steps
+            else:
+                c["excess_s"] += max(0, steps - c["base_steps"]) * t_step
+            c["stale"] = c["excess_s"] > c["build_s"]
         self._u_prev = self.u if u0 is None else None
         self.u = u
-        return SolveInfo(True, r, scale, it, kits, residuals, setups, elapsed)
+        return SolveInfo(True, r, scale, it, kits, residuals, setups, elapsed, builds, nforce)
+
+    def _build_operator(self, K, x) -> int:
+        """Keep the tangent ``K`` (built at positions ``x``) as the Newton/chord operator: constrained,
+        and factorised (LU) or given an AMG hierarchy (rebuilt only when the tangent changed by more
+        than ``amg_reuse_tol`` since the last one). Returns the factorisations/hierarchies built."""
+        Kc = self._constrain(K)
+        if self.linear_solver == "lu":
+            A = Kc.tocsc()
+            lu = spla.splu(A.astype(np.float32) if self.lu_precision == "f32" else A,
+                           permc_spec="MMD_AT_PLUS_A")
+            self._op = (Kc, lu)
+            return 1
+        self._op = (Kc, None)
+        change = (math.inf if self._ml is None or self._ml_data.shape != Kc.data.shape else
+                  float(np.linalg.norm(Kc.data - self._ml_data) / np.linalg.norm(self._ml_data)))
+        if change > self.amg_reuse_tol:
+            self._amg_for(Kc, x)
+            return 1
+        return 0
+
+    def _amg_for(self, Kc, x):
+        self._ml = self._amg(Kc, x)
+        self._ml_data = Kc.data.copy()
+        self._ml_src = Kc
+
+    def _linear_solve(self, b, eta, x, fresh, newton_step=False):
+        """``K du = b`` with the kept operator: exact by LU, or by Krylov to ``eta`` (the hierarchy
+        rebuilt and the solve retried once when a hierarchy built for another tangent fails).
+        Returns ``(du, krylov iterations, hierarchies built)``."""
+        Kc, lu = self._op
+        if lu is not None:
+            return lu.solve(b.astype(lu.L.dtype)).astype(np.float64), 0, 0
+        if not newton_step and self.chord_cycles:
+            # a chord step with AMG: V-cycles of the kept hierarchy (Anderson is the outer Krylov method)
+            M = self._ml.aspreconditioner(cycle="V")
+            x = M @ b
+            for _ in range(self.chord_cycles - 1):
+                x = x + M @ (b - Kc @ x)
+            return x, self.chord_cycles, 0
+        du, ok, nk = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
+        setups = 0
+        if not ok and getattr(self, "_ml_src", None) is not Kc:
+            self._amg_for(Kc, x)
+            setups = 1
+            du, ok, nk2 = self._krylov(Kc, b, self._ml.aspreconditioner(cycle="V"), eta)
+            nk += nk2
+        if not ok:
+            log.debug("linear solve missed rtol %g after %d iterations", eta, nk)
+        return du, nk, setups
 
     def _remove_rigid(self, u):
         """``u`` with the rigid motion removed: centre of mass at the reference one, best-fit

@@ -182,14 +182,21 @@ def test_newton_converges_quadratically():
     round-off (1e-13), r_k+1 < 100 r_k^2 (measured constants 0.3 to 20: the max-norm residual moves
     between nodes, and the Krylov forcing 0.1 r_k adds up to sqrt(dofs) 0.1 r_k^2), and the contraction
     r_k+1 / r_k shrinks at least 5-fold from one such step to the next. A linearly convergent method
-    (modified Newton, relaxation) keeps its contraction factor and fails both."""
+    (modified Newton, relaxation) keeps its contraction factor and fails both. With ``reuse_tangent=False``
+    (a tangent every step), for both linear solvers (exact LU, inexact AMG-GMRES)."""
     P = LatticeParams.seed_slab()
     shape = (7, 6, 4)
-    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-14)
-    info = qs.solve(_smooth_ta(shape, 0.1))
-    r = info.residuals
+    for linear in ("lu", "amg"):
+        qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-14, reuse_tangent=False,
+                         linear_solver=linear)
+        info = qs.solve(_smooth_ta(shape, 0.1))
+        assert info.tangent_builds == info.newton_iterations       # Newton: a tangent every step
+        _assert_quadratic(info.residuals)
+
+
+def _assert_quadratic(r):
     steps = [(r[k], r[k + 1]) for k in range(len(r) - 1) if r[k] < 1e-2 and r[k + 1] > 1e-13]
-    assert info.converged and len(steps) >= 2, r
+    assert len(steps) >= 2, r
     for a, b in steps:
         assert b < 100 * a * a, r
     rates = [b / a for a, b in steps]

@@ -95,7 +95,7 @@ def test_cv_ratio_tends_to_sqrt5(rows):
     """Continuum CV scales as sqrt(D), so along/across -> sqrt(D_par / D_perp) = sqrt 5 as dx -> 0: the
     ratio's error falls monotonically with dx, is under 3 % at 0.1 mm, and the Richardson limit of the
     two CVs is within 1.5 % of sqrt 5 (the quick cables fit the CV over only 1.2 - 2.4 mm of the front,
-    a bias of about 1 % across; the default's 8.4 / 4.8 mm cables give 0.1 %)."""
+    a bias of about 1 % across; the default's 8.4 / 4.8 mm cables give 3e-6)."""
     rs = rows["excitation.dx"]
     by = _by_value(rs)
     errs = [abs(by[d].errors["cv_ratio"]) for d in (0.4, 0.3, 0.2, 0.1)]

@@ -506,10 +506,9 @@ def run_dt(quick: bool) -> list[Row]:
     rows = []
     for dt in settings:
         e = _errors(res[dt], ref)
-        rows.append(Row(f"{GROUP}.dt", dt / units.MS, res[dt]["wall"], abs(e["cv_along"]),
-                        "CV along fibers, relative", e,
-                        note=f"dx 0.3 mm{' (0.99 of the bound ' + format(bound / units.MS, '.4g') + ' ms)' if dt == settings[-1] else ''}; "
-                             + _values_note(res[dt])))
+        at_bound = f" (0.99 of the bound {bound / units.MS:.4g} ms)" if dt == settings[-1] else ""
+        rows.append(Row(f"{GROUP}.dt", round(dt / units.MS, 6), res[dt]["wall"], abs(e["cv_along"]),
+                        "CV along fibers, relative", e, note=f"dx 0.3 mm{at_bound}; " + _values_note(res[dt])))
     e_ref = _reference_errors(_errors(res[settings[0]], ref))
     e_ref["cv_ratio"] = _rel(ref["cv_along"] / ref["cv_across"], SQRT5)
     rows.append(Row(f"{GROUP}.dt", 0.0, f["wall"], 0.0, "CV along fibers, relative", e_ref, reference=True,

@@ -48,14 +48,16 @@ def _row(rows, knob, value):
 
 def test_mechanics_rows_obey_their_error_bounds(quick_study):
     rows = quick_study["rows"]
+    # The primary error is relative to E_f's fluctuation, about a tenth of the static strain.
     # f32 against f64: the lattice's response to a slowly varying load is a damped equilibrium, so the
-    # round-off does not accumulate; 1e-5 is ~100 float32 epsilons
-    assert _row(rows, "mechanics.precision", "f32")["error"] < 1e-5
+    # round-off does not accumulate; 1e-4 is ~100 float32 epsilons of the static strain
+    assert _row(rows, "mechanics.precision", "f32")["error"] < 1e-4
     # the substep at 0.9 of the bound against the seed's 0.41: a second-order integrator's relative
     # error in a response forced at the scroll's ~14 Hz is ~(2 pi 14 Hz dt)^2 ~ 1e-7, below the f32
     # floor above
-    assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 1e-5
+    assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 1e-4
     # quasi-static against dynamic: the inertial correction of a mode of frequency f0 driven at f is
-    # (f / f0)^2; the quick box (12 x 12 x 1.5 mm, C 5 m/s) has its lowest (plate bending) mode near
-    # 30 Hz by plate theory, so the error is below (14 / 30)^2 ~ 0.2 whatever the modal participation
+    # (f / f0)^2; the quick box (12 x 12 x 2 mm, C 5 m/s) has its lowest (plate) mode near
+    # 50 Hz by thin-plate theory (lower with shear), so the error is below (14 / 35)^2 ~ 0.2 whatever the
+    # modal participation
     assert _row(rows, "mechanics.mode", "quasistatic")["error"] < 0.2

@@ -7,8 +7,9 @@ the coupled stepper), so the settings differ only in the mechanics, and the wall
 mechanics' own. Each run starts at ``t_mech`` from the static equilibrium with the quasi-static start
 velocity, as ``scroll_cube`` does.
 
-The box is the seed's 1.2 cm cube at a = 0.5 mm (24^3 nodes; the seed's 0.3 mm would make the study's
-reference runs cost half an hour): the knobs' errors are those of this box, at its spacing, and the
+The box is the seed's 1.2 cm cube at a = 0.5 mm (25^3 nodes, 24 cubes a side so that every coarse
+lattice m = 1 to 4 covers it exactly; the seed's 0.3 mm would make the study's reference runs cost half
+an hour): the knobs' errors are those of this box, at its spacing, and the
 stability-bound fractions carry over to other spacings (``dt_frac`` is the mechanics substep as a
 fraction of the lattice's Gershgorin bound; the seed's 3.27 us is 0.41 of its slab lattice's 8.04 us).
 
@@ -24,8 +25,10 @@ D_e = 11 cm^2/s, the seed's):
 - ``mode``: dynamic (reference), quasistatic.
 
 Errors against the knob's reference, over the analysed frames (the window less its Hilbert edges):
-``E_f`` relative L2 (the primary error; a coarse lattice's ``E_f`` is interpolated trilinearly onto the
-reference's nodes) and the worst frame's; mechanical filament counts (fraction of frames whose count
+the relative L2 of ``E_f``'s fluctuation (each node's time mean removed, the signal the phase analysis
+transforms; the primary error), also at the setting's own nodes; ``E_f``'s own relative L2 and the
+worst frame's (dominated by the static contraction, about ten times the fluctuation). A coarse lattice's
+``E_f`` is interpolated trilinearly onto the reference's nodes; mechanical filament counts (fraction of frames whose count
 equals the reference's) and positions (median over filaments of the median distance of a filament's
 points to the nearest reference filament of the frame, in mm and in excitation cells); the top surface's
 mechanical singularity counts, paired and unpaired, per frame (fractions of frames equal).
@@ -50,7 +53,7 @@ SEED_DT_FRAC = 3.27e-6 / 8.04e-6      # the seed's substep over its lattice's Ge
 class Box:
     """The study's problem: geometry, protocol, window and analysis radii."""
 
-    shape: tuple = (24, 24, 24)
+    shape: tuple = (25, 25, 25)
     dx: float = 0.5 * units.MM
     dt: float = 0.1 * units.MS
     Re: float = 0.8
@@ -73,7 +76,7 @@ class Box:
         return int(round((self.t_end - self.t_mech) / self.output_dt)) + 1
 
 
-QUICK_BOX = Box(shape=(24, 24, 4), t_end=0.53, edge=0.005)
+QUICK_BOX = Box(shape=(25, 25, 5), t_end=0.53, edge=0.005)
 
 
 @dataclass(frozen=True)
@@ -263,12 +266,19 @@ def compare(quick: bool, s: Setting, ref: Setting) -> dict:
     def agree(key):
         return float(np.mean(np.asarray(sa[key]) == np.asarray(sr[key])))
 
+    # The analysis sees the strain's fluctuation (the Hilbert transform of the time-mean-subtracted
+    # E_f): its error is the primary one. The static part (the mean contraction, ~10x larger) would
+    # hide it in a relative L2 of E_f itself.
+    def fl(X):
+        return X - X.mean(axis=0)
+
     # on a coarser lattice, also against the reference sampled at its own nodes: the error of what
     # the coarse lattice can represent at all
     E_ref_here = _on_grid(r["E_f"], r["coords"], a["coords"])
     return {
+        "E_f_fluct_rel_l2": relative_l2(fl(E), fl(r["E_f"])),
+        "E_f_fluct_rel_l2_at_own_nodes": relative_l2(fl(a["E_f"]), fl(E_ref_here)),
         "E_f_rel_l2": relative_l2(E, r["E_f"]),
-        "E_f_rel_l2_at_own_nodes": relative_l2(a["E_f"], E_ref_here),
         "E_f_worst_frame_rel_l2": float(np.max(per_frame)),
         "filament_count_agreement": float(np.mean(cnt == cnt_ref)),
         "filaments_per_frame_mean": float(cnt.mean()),
@@ -280,7 +290,7 @@ def compare(quick: bool, s: Setting, ref: Setting) -> dict:
     }
 
 
-METRIC = "E_f relative L2 over the analysed frames"
+METRIC = "E_f fluctuation relative L2"
 
 
 def _rows(quick: bool, name: str, values, ref_value, to_setting, fmt=None, note: str = "") -> list:
@@ -298,7 +308,7 @@ def _rows(quick: bool, name: str, values, ref_value, to_setting, fmt=None, note:
         cost = {"start_s": run["start_s"], "nodes": run["nodes"], "substeps": run["substeps"],
                 "dt_mech_s": run["dt_mech_s"]}
         rows.append(Row(knob=f"mechanics.{name}", value=v, wall_s=run["wall_s"],
-                        error=0.0 if is_ref else errs["E_f_rel_l2"], metric=METRIC, errors=errs,
+                        error=0.0 if is_ref else errs["E_f_fluct_rel_l2"], metric=METRIC, errors=errs,
                         reference=is_ref, note=note, cost=cost))
     return rows
 

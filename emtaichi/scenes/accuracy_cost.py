@@ -128,25 +128,33 @@ def _figure(ctx, rows, groups):
         floor = min(errs) / 3 if errs else 1e-6
         for name in dict.fromkeys(r.knob for r in mine):
             rs = [r for r in mine if r.knob == name]
-            x = [r.wall_s for r in rs]
-            y = [r.error if r.error > 0 and math.isfinite(r.error) else floor for r in rs]
+            settings = [r for r in rs if not r.reference]
+            if all(isinstance(r.value, (int, float)) for r in settings):
+                settings.sort(key=lambda r: r.value)
+            x = [r.wall_s for r in settings]
+            y = [r.error if r.error > 0 and math.isfinite(r.error) else floor for r in settings]
             line, = ax.plot(x, y, "o-", label=f"{name.split('.', 1)[1]} ({rs[0].metric})")
-            for r, xi, yi in zip(rs, x, y):
-                ax.annotate(_fmt(r.value) + (" (ref)" if r.reference else ""), (xi, yi), fontsize=7,
-                            textcoords="offset points", xytext=(3, 3), color=line.get_color())
+            for r, xi, yi in zip(settings, x, y):
+                ax.annotate(_fmt(r.value), (xi, yi), fontsize=7, textcoords="offset points", xytext=(3, 3),
+                            color=line.get_color())
+            for r in rs:
+                if r.reference:     # the reference: a star on the floor line at its own cost
+                    ax.plot([r.wall_s], [floor], "*", ms=11, color=line.get_color())
+                    ax.annotate(f"{_fmt(r.value)} (ref)", (r.wall_s, floor), fontsize=7, textcoords="offset points",
+                                xytext=(3, -10), color=line.get_color())
         ax.axhline(floor, color="0.7", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("wall time of the work the knob changes (s)")
         ax.set_ylabel("primary error against the knob's reference (1)")
-        ax.set_title(f"{g} (references and zero errors drawn on the dotted line)")
+        ax.set_title(f"{g} (stars: references; the dotted line stands for zero error)")
         ax.legend(fontsize=7, loc="best")
     fig.suptitle("accuracy_cost: error against wall time, one curve per knob (this machine, one process)")
     ctx.save_figure(fig)
 
 
 def needs(p) -> Needs:
-    """The largest problem is the 2D solver's finest grid or the mechanics box (24^3 nodes) with its
+    """The largest problem is the 2D solver's finest grid or the mechanics box (25^3 nodes) with its
     excitation record (Ta at every step of the window, float32): well under 2 GB."""
     return Needs(memory=2.0e9 if p.problem == "full" else 0.5e9, disk=50e6, what=f"{p.problem} study")
 

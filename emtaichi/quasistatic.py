@@ -805,18 +805,21 @@ class QuasiStatic:
             F_try = self.evaluate(u_try, tabar)
             nforce += 1
             r_try = self.residual(F_try) / scale
-            if r_try >= r and hist_g:
+            # progress is judged on |F|_2, the norm Anderson's least squares works in (the largest
+            # force, which decides convergence, may stall for a step while the rest still falls)
+            worse = np.linalg.norm(F_try.reshape(-1) * self._free) >= np.linalg.norm(b)
+            if worse and hist_g:
                 # Anderson's step did not lower the residual: restart the history (a plain chord step)
                 residuals.append(r)
                 hist_u, hist_g, g_prev = [], [], None
                 log.debug("chord step %d rejected (residual %.3e -> %.3e): history reset", it, r, r_try)
                 continue
-            if r_try >= r or since_build > self.max_chord:
+            if worse or since_build > self.max_chord:
                 # no progress with the kept tangent: rebuild it at the better state
                 rebuild = True
                 residuals.append(r)
                 log.debug("chord step %d rejected (residual %.3e -> %.3e): new tangent", it, r, r_try)
-                if r_try >= r:
+                if worse:
                     continue
             hist_u.append(d)
             u, F, r = u_try, F_try, r_try

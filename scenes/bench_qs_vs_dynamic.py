@@ -68,9 +68,8 @@ def run_case(args):
                           karma=KarmaParams(Re=0.8), lattice=lp, fibers=fib, precision=args.precision,
                           mech_coarsen=args.m)
     qs = em.quasistatic_solver(args.tol)
-    for k, v in (("linear", args.linear),):
-        if v is not None and hasattr(qs, k):
-            setattr(qs, k, v)
+    if args.linear_solver:
+        qs.linear_solver = args.linear_solver
     sched = s1s2(shape, dx, t_s2=t_s2)
     lead = 20
     n_pre = int(round(t_mech / dt)) - lead
@@ -78,7 +77,7 @@ def run_case(args):
     cache = Path(args.cache) / f"exc_{args.case}_{key}.npz"
     row = {"case": args.case, "shape": list(shape), "m": args.m, "fibers": args.fibers, "C": args.C,
            "D_e": args.D_e, "mech_shape": list(em.lat.shape), "n_sub": em.n_sub, "dt_mech": em.dt_mech,
-           "tol": args.tol, "precision": args.precision}
+           "tol": args.tol, "precision": args.precision, "linear_solver": qs.linear_solver}
     t_stim_end = sched.t_end + dt
     if cache.exists():
         z = np.load(cache)
@@ -182,7 +181,8 @@ def main(argv=None):
     ap.add_argument("--output-ms", type=float, default=5.0)
     ap.add_argument("--tol", type=float, default=1e-4,
                     help="quasi-static residual tolerance (the mode's qs_tol, 1e-4)")
-    ap.add_argument("--linear", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--linear-solver", default=None, choices=("lu", "amg"),
+                    help="override the solver's automatic choice (LU up to 60 000 unknowns)")
     ap.add_argument("--precision", default="f32", choices=("f32", "f64"))
     ap.add_argument("--cache", default="/tmp/qsbench_cache")
     ap.add_argument("--out", default="fields")

@@ -77,6 +77,14 @@ def test_forces_match_taichi_lattice_and_tangent_matches_finite_differences(ti_f
     lat_c.set_state(u, None, tf)
     Fc = lat_c.forces(tf)
     assert np.abs(qs.forces(u, tab_r) - Fc).max() < 1e-14 * np.abs(Fc).max()
+    # the Taichi twin as the residual's force evaluation (use_lattice_forces): the same forces, and the
+    # numpy ones again once it is removed
+    Fn = qs.forces(u, tab_r)
+    qs.use_lattice_forces(lat_c)
+    assert np.abs(qs.forces(u, tab_r) - Fn).max() < 1e-14 * np.abs(Fn).max()
+    qs.use_lattice_forces(None)
+    with pytest.raises(ConfigError, match="must match the solver in shape"):
+        QuasiStatic(P, (4, 4, 3), Fibers.rotating(), active=True).use_lattice_forces(lat_c)
     # tangent against central differences
     Fq, K = qs.evaluate(u, tab, tangent=True)
     Kd = K.toarray()
@@ -235,6 +243,54 @@ def test_rigid_modes_removed_and_reactions_vanish():
     assert np.abs(Rc).max() > 0.01 * scale
     assert np.abs(Rc.reshape(-1, 3).sum(0)).max() < 1e-9 * scale
     assert np.abs(np.cross(x, Rc).reshape(-1, 3).sum(0)).max() < 1e-9 * scale * np.abs(x).max()
+
+
+def test_kept_tangent_gives_the_equilibria_of_fresh_newton():
+    """Successive frames of a rotating tension pattern: the default solver (tangent kept across frames,
+    chord steps with Anderson mixing; f32 LU, or AMG V-cycles) reaches the same equilibria as Newton
+    with a fresh tangent at every step, to the tolerance: both converge to 1e-10 of the force scale,
+    which bounds their displacement difference by about 1e-10 scale / k (~1e-9 of max |u| here); 1e-7
+    is allowed. Later frames reuse the tangent (no new one assembled), so the reuse is really tested.
+    """
+    P = LatticeParams.seed_slab()
+    shape = (6, 5, 4)
+    frames = [_smooth_ta(shape, 0.05, phase=0.4 * f) for f in range(3)]
+    newton = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10, reuse_tangent=False)
+    ref = []
+    for ta in frames:
+        newton.solve(ta)
+        ref.append(newton.u.copy())
+    for kw in (dict(linear_solver="lu"), dict(linear_solver="amg")):
+        qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10, **kw)
+        builds = []
+        for ta, u_ref in zip(frames, ref):
+            info = qs.solve(ta)
+            builds.append(info.tangent_builds)
+            assert info.residual < 1e-10
+            assert np.abs(qs.u - u_ref).max() < 1e-7 * np.abs(u_ref).max(), kw
+        assert builds[0] >= 1 and sum(builds[1:]) < len(builds) - 1, (kw, builds)
+
+
+def test_residual_tolerance_bounds_the_strain_error():
+    """The frames' tolerance (1e-4 in the quasi-static mode) against a solve to 1e-12 from the same
+    start: the fiber strain's relative L2 error stays below the tolerance (measured: 0.1 to 0.5 of it;
+    a residual force r Ta E a^2 on a node strains its springs by about r Ta, against strains of order Ta),
+    and an f32 LU still reaches 1e-12 (it only proposes steps; the residual is the f64 force)."""
+    P = LatticeParams.seed_slab()
+    shape = (8, 7, 5)
+    ta0, ta1 = _smooth_ta(shape, 0.05), _smooth_ta(shape, 0.05, phase=0.45)
+    exact = QuasiStatic(P, shape, Fibers.uniform(0.0), active=True, tol=1e-12, lu_precision="f32")
+    exact.solve(ta0)
+    u0 = exact.u.copy()
+    info = exact.solve(ta1)
+    assert info.residual < 1e-12
+    e_ref = green_lagrange(exact.u, P.a)[..., 0, 0]
+    for tol in (1e-3, 1e-4):
+        qs = QuasiStatic(P, shape, Fibers.uniform(0.0), active=True, tol=tol)
+        qs.solve(ta0)
+        qs.solve(ta1, u0=u0)
+        e = green_lagrange(qs.u, P.a)[..., 0, 0]
+        assert np.linalg.norm(e - e_ref) / np.linalg.norm(e_ref) < tol
 
 
 def test_unconverged_solve_says_by_how_much_and_bad_input_is_refused():

@@ -61,3 +61,32 @@ def test_mechanics_rows_obey_their_error_bounds(quick_study):
     # 50 Hz by thin-plate theory (lower with shear), so the error is below (14 / 35)^2 ~ 0.2 whatever the
     # modal participation
     assert _row(rows, "mechanics.mode", "quasistatic")["error"] < 0.2
+
+
+@pytest.mark.parametrize("name", ["scroll_cube", "scroll_slab", "scroll_3d_ep"])
+def test_every_preset_of_the_3d_scenes_is_valid_and_stable(name):
+    """Each preset resolves to a valid configuration holding the preset's values, whose steps are within
+    the excitation's forward-Euler bound and the mechanics lattice's stability bound (both computed
+    independently of the steppers, before anything is allocated); --set still overrides one knob."""
+    import importlib
+
+    from emtaichi.excitation import KarmaParams, check_time_step
+    from emtaichi.fibers import Fibers
+    from emtaichi.lattice import LatticeParams, gershgorin_rates, stable_dt
+
+    scene = importlib.import_module(f"emtaichi.scenes.{name}").scene
+    presets = scene.params.PRESETS
+    assert set(presets) == {"fast", "balanced", "seed"}
+    for pname, values in presets.items():
+        p = scene.resolve(overrides={"preset": pname})
+        for k, v in values.items():
+            assert getattr(p, k) == v, (pname, k)
+        check_time_step(p.dt, p.dx, 3, KarmaParams(Re=p.Re), fibers=Fibers.parse(p.fibers), nz=p.nz)
+        if hasattr(p, "mech_coarsen"):
+            m = p.mech_coarsen
+            lp = LatticeParams.from_wave_speed(C=p.C, D_e=p.D_e, a=m * p.dx, p_over_E=p.p_over_E)
+            shape = tuple(max(2, round((n - 1) / m) + 1) for n in (p.nx, p.ny, p.nz))
+            bound = stable_dt(*gershgorin_rates(shape, lp, active=True))
+            assert p.dt_mech <= bound, (pname, p.dt_mech, bound)
+        q = scene.resolve(overrides={"preset": pname, "dt": "5e-5"})
+        assert q.dt == 5e-5 and q.preset == pname

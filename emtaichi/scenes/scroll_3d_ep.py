@@ -35,6 +35,9 @@ def _check_fields(text):
 
 @dataclass(frozen=True)
 class Params(Config):
+    preset: str = param("balanced", "numerical preset (docs/accuracy.md): fast (the seed's 0.2 ms), "
+                        "balanced or seed (0.2 ms in f64); a --set of dt or precision overrides it",
+                        choices=("fast", "balanced", "seed"))
     nx: int = param(150, "nodes along x", ge=10, le=2048)
     ny: int = param(150, "nodes along y", ge=10, le=2048)
     nz: int = param(40, "nodes through the thickness (z)", ge=3, le=1024)
@@ -213,6 +216,11 @@ def needs(p) -> Needs:
     return Needs(memory=160.0 * nodes + 3 * 8.0 * nodes + 200e6, disk=nrec * 4.0 * nodes * frames,
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
 
+
+#: excitation-only presets: the time step and the precision (the CV error of each step: docs/accuracy.md)
+Params.PRESETS = {"fast": {"dt": 0.2 * units.MS, "precision": "f32"},
+                  "balanced": {"dt": 0.1 * units.MS, "precision": "f32"},
+                  "seed": {"dt": 0.2 * units.MS, "precision": "f64"}}
 
 scene = Scene("scroll_3d_ep", Params, run, needs=needs, plot=plot,
               quick={"nx": 50, "ny": 50, "nz": 6, "t_end": 0.8, "t_s2": 0.28, "t_record": 0.6,

@@ -751,7 +751,7 @@ class QuasiStatic:
         t_build = 0.0
         hist_u, hist_g = [], []             # Anderson: the last steps and preconditioned residuals
         g_prev = None
-        since_build = 0
+        since_build = 0 if rebuild else 1   # steps with the tangent; 0: it was built at this u
         while r > tol and it < self.max_newton:
             if rebuild:
                 tb = time.perf_counter()
@@ -763,8 +763,9 @@ class QuasiStatic:
                 rebuild, since_build = False, 0
                 hist_u, hist_g, g_prev = [], [], None
             b = F.reshape(-1) * self._free
-            eta = min(0.1, max(0.1 * r, 0.1 * tol / r)) if newton else self.chord_eta
-            g, nk, s2 = self._linear_solve(b, eta, X + u, since_build == 0, newton)
+            first = since_build == 0         # a Newton step: the tangent was built at this u
+            eta = min(0.1, max(0.1 * r, 0.1 * tol / r)) if (newton or first) else self.chord_eta
+            g, nk, s2 = self._linear_solve(b, eta, X + u, first, newton or first)
             setups += s2
             kits.append(nk)
             it += 1
@@ -804,10 +805,19 @@ class QuasiStatic:
             u_try = u + d.reshape(u.shape)
             F_try = self.evaluate(u_try, tabar)
             nforce += 1
+            if first:
+                # a Newton step far from the solution (cold start) may overshoot: backtrack on |F|_2
+                n0, step = np.linalg.norm(b), 1.0
+                while np.linalg.norm(F_try.reshape(-1) * self._free) >= n0 and step > 0.01:
+                    step *= 0.5
+                    d = 0.5 * d
+                    u_try = u + d.reshape(u.shape)
+                    F_try = self.evaluate(u_try, tabar)
+                    nforce += 1
             r_try = self.residual(F_try) / scale
             # progress is judged on |F|_2, the norm Anderson's least squares works in (the largest
             # force, which decides convergence, may stall for a step while the rest still falls)
-            worse = np.linalg.norm(F_try.reshape(-1) * self._free) >= np.linalg.norm(b)
+            worse = not first and np.linalg.norm(F_try.reshape(-1) * self._free) >= np.linalg.norm(b)
             if worse and hist_g:
                 # Anderson's step did not lower the residual: restart the history (a plain chord step)
                 residuals.append(r)

@@ -24,6 +24,12 @@ near-null space, nodal 3x3 blocks). The Krylov method follows the tangent's symm
   which are parallel only in the undeformed cube, so the tangent is *not* symmetric at finite strain
   (the seed's penalty force has no potential there).
 
+By default (``reuse_tangent``) the tangent, factorised by a sparse LU on small lattices or given an AMG
+hierarchy on large ones, is kept across steps and solves: each step is a chord step ``K_kept^-1 F(u)`` on
+the true residual, accelerated by Anderson mixing, and the tangent is rebuilt only when a step makes no
+progress or when the extra steps it costs have added up to its build time; the first step after a build
+is an inexact Newton step. ``reuse_tangent=False`` is Newton's method as described next.
+
 Hence GMRES (restarted) when the penalty is on, CG when it is off (then ``K`` is symmetric, positive
 definite on the constrained space away from buckling). The AMG hierarchy is built from the symmetric
 part ``(K + K^T) / 2`` and reused, across Newton steps and across solves (frames), while the relative

@@ -194,7 +194,10 @@ class QuasiStatic:
     tol : float
         Convergence: largest free force below ``tol`` times the force scale.
     max_newton : int
-        Newton iterations allowed per solve.
+        Newton iterations allowed per solve (``reuse_tangent=False``).
+    max_steps : int
+        Steps allowed per solve with kept tangents (chord steps converge linearly: 10 to 24 per 5 ms
+        frame with AMG on the 40^3 cube, 3 to 8 with an LU).
     amg_reuse_tol : float
         Rebuild the AMG hierarchy when the tangent's relative Frobenius change since the last build
         exceeds this.
@@ -234,6 +237,7 @@ class QuasiStatic:
     def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
                  penalty: bool = True, active: bool = True,
                  clamp: Mapping[str, str] | None = None, tol: float = 1e-6, max_newton: int = 30,
+                 max_steps: int = 120,
                  amg_reuse_tol: float = 0.05, krylov: str = "auto", krylov_maxiter: int = 400,
                  linear_solver: str = "auto", lu_max_dofs: int = 60_000, reuse_tangent: bool = True,
                  anderson: int = 8, max_chord: int = 25, chord_eta: float = 1e-2,
@@ -280,6 +284,9 @@ class QuasiStatic:
         self.clamp = clamp
         self.tol = float(tol)
         self.max_newton = int(max_newton)
+        if not (isinstance(max_steps, int) and max_steps >= 1):
+            raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        self.max_steps = int(max_steps)
         self.amg_reuse_tol = float(amg_reuse_tol)
         self.krylov = ("gmres" if self.penalty else "cg") if krylov == "auto" else krylov
         self.krylov_maxiter = int(krylov_maxiter)
@@ -726,7 +733,8 @@ class QuasiStatic:
         Raises
         ------
         ConvergenceError
-            When the residual is still above ``tol`` after ``max_newton`` iterations.
+            When the residual is still above ``tol`` after ``max_newton`` Newton steps
+            (``reuse_tangent=False``) or ``max_steps`` steps with kept tangents.
         """
         t0 = time.perf_counter()
         tol = self.tol if tol is None else float(tol)
@@ -758,7 +766,8 @@ class QuasiStatic:
         hist_u, hist_g = [], []             # Anderson: the last steps and preconditioned residuals
         g_prev = None
         since_build = 0 if rebuild else 1   # steps with the tangent; 0: it was built at this u
-        while r > tol and it < self.max_newton:
+        limit = self.max_newton if newton else self.max_steps
+        while r > tol and it < limit:
             if rebuild:
                 tb = time.perf_counter()
                 F, K = self.evaluate(u, tabar, tangent=True)

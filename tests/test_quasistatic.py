@@ -296,9 +296,11 @@ def test_residual_tolerance_bounds_the_strain_error():
 def test_unconverged_solve_says_by_how_much_and_bad_input_is_refused():
     P = LatticeParams.seed_slab()
     shape = (5, 4, 3)
-    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-12, max_newton=1)
-    with pytest.raises(ConvergenceError, match="times the tolerance"):
-        qs.solve(np.full(shape, 0.1))
+    for reuse in (True, False):
+        qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-12, max_newton=1, max_steps=1,
+                         reuse_tangent=reuse)
+        with pytest.raises(ConvergenceError, match="times the tolerance"):
+            qs.solve(np.full(shape, 0.1))
     with pytest.raises(ConfigError, match=r"node-indexed \(5, 4, 3\) or cube-indexed \(4, 3, 2\)"):
         qs.solve(np.zeros((5, 4, 4)))
     with pytest.raises(ConfigError, match="needs the tension"):

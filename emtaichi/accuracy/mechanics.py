@@ -46,7 +46,8 @@ from emtaichi.accuracy import Knob, Row, Stopwatch, init_taichi, relative_l2
 
 log = logging.getLogger(__name__)
 
-SEED_DT_FRAC = 3.27e-6 / 8.04e-6      # the seed's substep over its lattice's Gershgorin bound (0.41)
+SEED_BOUND = 8.04e-6                  # Gershgorin bound of the seed's slab lattice (s)
+SEED_DT_FRAC = 3.27e-6 / SEED_BOUND   # the seed's substep as a fraction of it (0.41)
 
 
 @dataclass(frozen=True)
@@ -319,6 +320,18 @@ def _knob(name, values, quick_values, ref, to_setting, reference, note=""):
                                         note=note))
 
 
+def preset_setting(name: str) -> Setting:
+    """The mechanics of the cube's preset ``name`` (emtaichi.presets) as a setting of this box: the
+    substep as a fraction of the bound (0: 0.9; the seed's 3.27 us: its 0.41), the lattice, the
+    precision and the mode."""
+    from emtaichi.presets import CUBE
+
+    p = CUBE[name]
+    frac = 0.9 if p["dt_mech"] == 0 else p["dt_mech"] / SEED_BOUND
+    return replace(BASE, dt_frac=frac, mech_coarsen=p["mech_coarsen"], precision=p["precision"],
+                   mode=p["mechanics_mode"])
+
+
 CM2 = units.CM2_PER_S
 KNOBS = [
     _knob("dt_frac", (SEED_DT_FRAC, 0.7, 0.9, 1.0), (SEED_DT_FRAC, 0.9), SEED_DT_FRAC, lambda v: replace(BASE, dt_frac=v),
@@ -336,4 +349,8 @@ KNOBS = [
     _knob("mode", ("dynamic", "quasistatic"), ("dynamic", "quasistatic"), "dynamic", lambda v: replace(BASE, mode=v),
           "dynamic (inertia and damping, the seed)",
           note="quasistatic: the lattice's equilibrium at each frame, no substeps"),
+    _knob("preset", ("seed", "balanced", "fast"), ("seed", "balanced", "fast"), "seed", preset_setting,
+          "the seed preset (the seed's substep, one lattice, f64)",
+          note="the mechanics of the 3D scenes' presets (emtaichi.presets); their excitation steps are the "
+               "excitation dt knob's rows"),
 ]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import units
+from emtaichi import presets, units
 from emtaichi.checkpoint import resumable
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.fibers import Fibers
@@ -217,10 +217,7 @@ def needs(p) -> Needs:
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
 
 
-#: excitation-only presets: the time step and the precision (the CV error of each step: docs/accuracy.md)
-Params.PRESETS = {"fast": {"dt": 0.2 * units.MS, "precision": "f32"},
-                  "balanced": {"dt": 0.1 * units.MS, "precision": "f32"},
-                  "seed": {"dt": 0.2 * units.MS, "precision": "f64"}}
+Params.PRESETS = presets.EXCITATION
 
 scene = Scene("scroll_3d_ep", Params, run, needs=needs, plot=plot,
               quick={"nx": 50, "ny": 50, "nz": 6, "t_end": 0.8, "t_s2": 0.28, "t_record": 0.6,

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import units
+from emtaichi import presets, units
 from emtaichi.checkpoint import resumable
 from emtaichi.config import Config, ConfigError, param
 from emtaichi.fibers import Fibers
@@ -52,20 +52,6 @@ def _check_effects(text):
     return Effects.check_text(text)
 
 
-PRESET_NAMES = ("fast", "balanced", "seed")
-#: the numerical presets (docs/accuracy.md has what each costs and changes, measured by accuracy_cost):
-#: balanced meets the accuracy budget; fast trades the mechanics lattice for time; seed is the seed's
-#: own steps (excitation 0.2 ms, mechanics 3.27 us, one lattice) in f64
-CUBE_PRESETS = {
-    "fast": {"dt": 0.1 * units.MS, "dt_mech": 0.0, "mech_coarsen": 2, "precision": "f32",
-             "mechanics_mode": "dynamic"},
-    "balanced": {"dt": 0.1 * units.MS, "dt_mech": 0.0, "mech_coarsen": 1, "precision": "f32",
-                 "mechanics_mode": "dynamic"},
-    "seed": {"dt": 0.2 * units.MS, "dt_mech": 3.27e-6, "mech_coarsen": 1, "precision": "f64",
-             "mechanics_mode": "dynamic"},
-}
-
-
 @dataclass(frozen=True)
 class Params(Config):
     nx: int = param(40, "nodes along x", ge=8, le=400)
@@ -73,7 +59,7 @@ class Params(Config):
     nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
     preset: str = param("balanced", "numerical preset (docs/accuracy.md): fast, balanced (meets the "
                         "accuracy budget) or seed (the seed's steps, f64); a --set of one of its parameters "
-                        "overrides it", choices=PRESET_NAMES)
+                        "overrides it", choices=presets.NAMES)
     dx: float = param(0.3 * units.MM, "lattice spacing a", unit="m", gt=0.0, le=0.005)
     dt: float = param(0.1 * units.MS, "excitation time step (checked against its stability bound)",
                       unit="s", gt=0.0)
@@ -126,7 +112,7 @@ class Params(Config):
             raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
 
 
-Params.PRESETS = CUBE_PRESETS
+Params.PRESETS = presets.CUBE
 
 
 def _init_arch(ctx, p):

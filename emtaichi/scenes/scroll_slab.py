@@ -13,23 +13,17 @@ rotating fibers), and for Re = 1.0 a multiplication of electrical filaments with
 
 from dataclasses import dataclass
 
-from emtaichi import units
+from emtaichi import presets, units
 from emtaichi.config import param
 from emtaichi.scene import Scene
-from emtaichi.scenes.scroll_cube import CUBE_PRESETS, PRESET_NAMES
 from emtaichi.scenes.scroll_cube import Params as CubeParams
 from emtaichi.scenes.scroll_cube import needs, run
-
-#: the slab's presets: those of the cube, except that fast puts the mechanics on a 3a lattice (the
-#: slab's default: minutes per simulated second; balanced, the seed's single lattice, is hours here)
-SLAB_PRESETS = {**CUBE_PRESETS, "fast": {**CUBE_PRESETS["fast"], "mech_coarsen": 3}}
-
 
 @dataclass(frozen=True)
 class Params(CubeParams):
     preset: str = param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics "
                         "at 3a, minutes), balanced (meets the accuracy budget: the single lattice, hours on "
-                        "2 cores) or seed; a --set of one of its parameters overrides it", choices=PRESET_NAMES)
+                        "2 cores) or seed; a --set of one of its parameters overrides it", choices=presets.NAMES)
     nx: int = param(150, "nodes along x", ge=8, le=400)
     ny: int = param(150, "nodes along y", ge=8, le=400)
     nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
@@ -46,7 +40,7 @@ class Params(CubeParams):
                                     unit="m", gt=0.0)
 
 
-Params.PRESETS = SLAB_PRESETS
+Params.PRESETS = presets.SLAB
 
 scene = Scene("scroll_slab", Params, run, needs=needs,
               quick={"nx": 40, "ny": 40, "nz": 6, "dx": 0.5 * units.MM, "mech_coarsen": 2, "t_s2": 0.25,

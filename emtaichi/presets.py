@@ -1,0 +1,35 @@
+"""The numerical presets of the 3D scenes: ``--set preset=fast|balanced|seed``.
+
+Each preset is a bundle of numerical knobs (the time steps, the mechanics lattice, the precision, the
+mechanics mode), never of tissue parameters. What each costs and changes was measured by the scene
+``accuracy_cost`` (docs/accuracy.md); ``balanced`` meets the accuracy budget stated there:
+
+- ``seed``: the seed's own steps, excitation 0.2 ms and mechanics 3.27 us, on one lattice, in f64 (the
+  study's reference for the mechanics);
+- ``balanced``: excitation 0.1 ms, mechanics at 0.9 of its stability bound on the single lattice, f32;
+- ``fast``: as balanced with the mechanics on a lattice 2a (the cube) or 3a (the slab) apart: several
+  times cheaper, outside the budget (the mechanical filaments move by one to four cells).
+"""
+
+from emtaichi import units
+
+NAMES = ("fast", "balanced", "seed")
+
+#: the coupled scenes (scroll_cube)
+CUBE = {
+    "fast": {"dt": 0.1 * units.MS, "dt_mech": 0.0, "mech_coarsen": 2, "precision": "f32",
+             "mechanics_mode": "dynamic"},
+    "balanced": {"dt": 0.1 * units.MS, "dt_mech": 0.0, "mech_coarsen": 1, "precision": "f32",
+                 "mechanics_mode": "dynamic"},
+    "seed": {"dt": 0.2 * units.MS, "dt_mech": 3.27e-6, "mech_coarsen": 1, "precision": "f64",
+             "mechanics_mode": "dynamic"},
+}
+
+#: the slab (scroll_slab): fast puts the mechanics 3a apart (the slab's default: minutes per simulated
+#: second; balanced, the single lattice, is hours on 2 cores)
+SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
+
+#: excitation only (scroll_3d_ep): the time step and the precision
+EXCITATION = {"fast": {"dt": 0.2 * units.MS, "precision": "f32"},
+              "balanced": {"dt": 0.1 * units.MS, "precision": "f32"},
+              "seed": {"dt": 0.2 * units.MS, "precision": "f64"}}

@@ -239,6 +239,9 @@ class ElectroMechanics:
         self.qs_solves = 0
         self.qs_wall_s = 0.0
         self.qs_newton = 0
+        #: residual tolerance of the quasi-static frames (largest free force over the active force
+        #: scale; E_f's relative L2 error is below half of it, docs/quasistatic.md)
+        self.qs_tol = 1e-4
         self.shape = shape
         self.dx = float(dx)
         self.precision = precision
@@ -606,7 +609,13 @@ class ElectroMechanics:
         if self.lat is None:
             raise ConfigError("mechanics is not among the effects of this run")
         if getattr(self, "_qs", None) is None:
-            self._qs = QuasiStatic.from_lattice(self.lat, tol=tol)
+            qs = QuasiStatic.from_lattice(self.lat, tol=tol)
+            # residual forces from a Taichi twin of the lattice in f64: one parallel pass instead of
+            # numpy's (which took half of each chord step's time); the tangent stays numpy
+            twin = Lattice(self.lat.params, self.lat.shape, self.fibers, precision="f64", active=True,
+                           cube_tension=True, serial=False)
+            qs.use_lattice_forces(twin)
+            self._qs = qs
         return self._qs
 
     def equilibrium(self, tol: float = 1e-6):
@@ -755,7 +764,7 @@ class ElectroMechanics:
         time)."""
         if self.mechanics_mode != "quasistatic" or not self.mech_on or self._qs_t == self.t:
             return
-        u, info = self.equilibrium()
+        u, info = self.equilibrium(self.qs_tol)
         self.lat.u.from_numpy(u.astype(self.np_dtype))
         self._qs_t = self.t
         self.qs_solves += 1

@@ -611,7 +611,8 @@ class Lattice:
             J = I + ti.Vector(o)
             L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
             du = self.u[J] - ui
-            odu = 0.0  # o . du, zero components skipped at compile time
+            odu = ti.cast(0.0, self.dtype)  # o . du (zero components skipped at compile time), in the
+            # lattice's precision: a bare 0.0 takes ti.init's default_fp (f32 in the scenes)
             for d in ti.static(range(3)):
                 if ti.static(o[d] != 0):
                     odu += o[d] * du[d]

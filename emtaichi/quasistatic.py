@@ -840,11 +840,11 @@ class QuasiStatic:
                 log.debug("chord step %d rejected (residual %.3e -> %.3e): history reset", it, r, r_try)
                 continue
             if worse or since_build > self.max_chord:
-                # no progress with the kept tangent: rebuild it at the better state
+                # no progress (or too many steps) with the kept tangent: rebuild it at the better state
                 rebuild = True
-                residuals.append(r)
-                log.debug("chord step %d rejected (residual %.3e -> %.3e): new tangent", it, r, r_try)
+                log.debug("chord step %d (residual %.3e -> %.3e): new tangent", it, r, r_try)
                 if worse:
+                    residuals.append(r)
                     continue
             hist_u.append(d)
             u, F, r = u_try, F_try, r_try

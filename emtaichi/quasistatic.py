@@ -901,7 +901,9 @@ class QuasiStatic:
         Returns ``(du, krylov iterations, hierarchies built)``."""
         Kc, lu = self._op
         if lu is not None:
-            return lu.solve(b.astype(lu.L.dtype)).astype(np.float64), 0, 0
+            # (the factor's dtype from the solver's setting: SuperLU's .L property copies the factor)
+            dt = np.float32 if self.lu_precision == "f32" else np.float64
+            return lu.solve(b.astype(dt)).astype(np.float64), 0, 0
         if not newton_step and self.chord_cycles:
             # a chord step with AMG: V-cycles of the kept hierarchy (Anderson is the outer Krylov method)
             M = self._ml.aspreconditioner(cycle="V")

@@ -23,8 +23,7 @@ def test_unknown_knob_is_refused_in_one_line_before_any_file(tmp_path):
 def quick_study(tmp_path_factory):
     out = tmp_path_factory.mktemp("acc")
     res = accuracy_cost.scene.execute(out, quick=True, rerun=False)
-    assert res.ok, res.error
-    return json.loads((out / "accuracy_cost.json").read_text())
+    return json.loads(res.json.read_text())
 
 
 def test_quick_study_has_every_knob_with_one_reference(quick_study):

@@ -27,11 +27,12 @@ D_e = 11 cm^2/s, the seed's):
 Errors against the knob's reference, over the analysed frames (the window less its Hilbert edges):
 the relative L2 of ``E_f``'s fluctuation (each node's time mean removed, the signal the phase analysis
 transforms; the primary error), also at the setting's own nodes; ``E_f``'s own relative L2 and the
-worst frame's (dominated by the static contraction, about ten times the fluctuation). A coarse lattice's
-``E_f`` is interpolated trilinearly onto the reference's nodes; mechanical filament counts (fraction of frames whose count
-equals the reference's) and positions (median over filaments of the median distance of a filament's
-points to the nearest reference filament of the frame, in mm and in excitation cells); the top surface's
-mechanical singularity counts, paired and unpaired, per frame (fractions of frames equal).
+worst frame's (dominated by the static contraction, about ten times the fluctuation); a coarse
+lattice's ``E_f`` is interpolated trilinearly onto the reference's nodes. Mechanical filament counts
+(fraction of frames whose count equals the reference's) and positions (median over filaments of the
+median distance of a filament's points to the nearest reference filament of the frame, in mm and in
+excitation cells); the top surface's mechanical singularity counts, paired and unpaired, per frame
+(fractions of frames equal).
 """
 
 import logging
@@ -141,7 +142,8 @@ def excitation_record(quick: bool) -> dict:
                 em.step(1)
     if not np.all(np.isfinite(ta)):
         raise RuntimeError("accuracy mechanics: the excitation run produced non-finite tension")
-    log.info("accuracy mechanics: excitation record %s, %d tension steps, %.1f s", b.shape, ta.shape[0], sw.wall)
+    log.info("accuracy mechanics: excitation record %s, %d tension steps, %.1f s", b.shape, ta.shape[0],
+             sw.wall)
     return {"ta": ta, "U": U, "coords": em.coords(), "k_first": k_first, "k_mech": k_mech, "wall_s": sw.wall}
 
 
@@ -334,8 +336,8 @@ def preset_setting(name: str) -> Setting:
 
 CM2 = units.CM2_PER_S
 KNOBS = [
-    _knob("dt_frac", (SEED_DT_FRAC, 0.7, 0.9, 1.0), (SEED_DT_FRAC, 0.9), SEED_DT_FRAC, lambda v: replace(BASE, dt_frac=v),
-          "the seed's substep, 0.41 of the Gershgorin bound",
+    _knob("dt_frac", (SEED_DT_FRAC, 0.7, 0.9, 1.0), (SEED_DT_FRAC, 0.9), SEED_DT_FRAC,
+          lambda v: replace(BASE, dt_frac=v), "the seed's substep, 0.41 of the Gershgorin bound",
           note="mechanics substep as a fraction of the lattice's Gershgorin stability bound"),
     _knob("mech_coarsen", (1, 2, 3, 4), (1, 2), 1, lambda v: replace(BASE, mech_coarsen=v),
           "the seed's single lattice (m = 1)",
@@ -343,11 +345,12 @@ KNOBS = [
     _knob("C", (2.0, 5.0, 10.0, 20.0), (5.0, 20.0), 20.0, lambda v: replace(BASE, C=v),
           "C = 20 m/s, the stiffest (closest to the quasi-static limit)",
           note="elastic wave speed sqrt(E / rho), m/s; the seed's 5 m/s"),
-    _knob("D_e", (2.75 * CM2, 5.5 * CM2, 11 * CM2, 22 * CM2), (5.5 * CM2, 11 * CM2), 11 * CM2, lambda v: replace(BASE, D_e=v),
-          "the seed's D_e = 11 cm^2/s", note="elastic diffusion eta / rho, m^2/s"),
+    _knob("D_e", (2.75 * CM2, 5.5 * CM2, 11 * CM2, 22 * CM2), (5.5 * CM2, 11 * CM2), 11 * CM2,
+          lambda v: replace(BASE, D_e=v), "the seed's D_e = 11 cm^2/s",
+          note="elastic diffusion eta / rho, m^2/s"),
     _knob("precision", ("f64", "f32"), ("f64", "f32"), "f64", lambda v: replace(BASE, precision=v), "f64"),
-    _knob("mode", ("dynamic", "quasistatic"), ("dynamic", "quasistatic"), "dynamic", lambda v: replace(BASE, mode=v),
-          "dynamic (inertia and damping, the seed)",
+    _knob("mode", ("dynamic", "quasistatic"), ("dynamic", "quasistatic"), "dynamic",
+          lambda v: replace(BASE, mode=v), "dynamic (inertia and damping, the seed)",
           note="quasistatic: the lattice's equilibrium at each frame, no substeps"),
     _knob("preset", ("seed", "balanced", "fast"), ("seed", "balanced", "fast"), "seed", preset_setting,
           "the seed preset (the seed's substep, one lattice, f64)",

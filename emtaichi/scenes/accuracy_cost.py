@@ -140,8 +140,8 @@ def _figure(ctx, rows, groups):
             for r in rs:
                 if r.reference:     # the reference: a star on the floor line at its own cost
                     ax.plot([r.wall_s], [floor], "*", ms=11, color=line.get_color())
-                    ax.annotate(f"{_fmt(r.value)} (ref)", (r.wall_s, floor), fontsize=7, textcoords="offset points",
-                                xytext=(3, -10), color=line.get_color())
+                    ax.annotate(f"{_fmt(r.value)} (ref)", (r.wall_s, floor), fontsize=7,
+                                textcoords="offset points", xytext=(3, -10), color=line.get_color())
         ax.axhline(floor, color="0.7", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_yscale("log")

@@ -52,9 +52,10 @@ def test_mechanics_rows_obey_their_error_bounds(quick_study):
     # round-off does not accumulate; 1e-4 is ~100 float32 epsilons of the static strain
     assert _row(rows, "mechanics.precision", "f32")["error"] < 1e-4
     # the substep at 0.9 of the bound against the seed's 0.41: a second-order integrator's relative
-    # error in a response forced at the scroll's ~14 Hz is ~(2 pi 14 Hz dt)^2 ~ 1e-7, below the f32
-    # floor above
-    assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 1e-4
+    # error in a response forced at the scroll's ~14 Hz is ~(2 pi 14 Hz dt)^2 ~ 1e-7, so what is left
+    # is two f32 runs' round-off (each its own sequence); a first-order error, ~2 pi 14 Hz dt ~ 1e-3,
+    # would fail this
+    assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 2e-4
     # quasi-static against dynamic: the inertial correction of a mode of frequency f0 driven at f is
     # (f / f0)^2; the quick box (12 x 12 x 2 mm, C 5 m/s) has its lowest (plate) mode near
     # 50 Hz by thin-plate theory (lower with shear), so the error is below (14 / 35)^2 ~ 0.2 whatever the

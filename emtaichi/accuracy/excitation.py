@@ -482,6 +482,9 @@ def run_dx(quick: bool) -> list[Row]:
                  f"a smaller dt does not (knob dt)")
     e_ref = _reference_errors(k for k in rows[-1].errors if not k.startswith(("period", "tip")))
     e_ref["cv_ratio"] = _rel(cv_r, SQRT5)
+    # the limit costs the two runs it extrapolates (and the reference spiral, where there is one)
+    ref_wall += sum(rows[settings.index(d)].wall_s for d in (coarse, fine))
+    note += f"; wall_s: the {coarse:g} and {fine:g} mm runs" + (" and the spiral" if ref_spiral is not None else "")
     rows.append(Row(f"{GROUP}.dx", 0.0, ref_wall, 0.0, "CV ratio along/across vs sqrt 5", e_ref,
                     reference=True, note=note))
     return rows

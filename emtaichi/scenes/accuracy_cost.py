@@ -35,7 +35,8 @@ def _check_groups(text):
 class Params(Config):
     groups: str = param(",".join(GROUPS), "knob groups to measure", check=_check_groups,
                         allowed=f"a comma-separated subset of {', '.join(GROUPS)}")
-    knobs: str = param("", "only these knobs (comma-separated names such as mech_coarsen,dt; empty: all)")
+    knobs: str = param("", "only these knobs, comma-separated: a name (mech_coarsen; precision names both "
+                       "groups' knobs) or group.name (mechanics.precision); empty: all")
     problem: str = param("full", "full (the study's problems) or quick (the smallest that runs every "
                          "setting; the tests)", choices=("full", "quick"))
 

@@ -38,14 +38,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from emtaichi.accuracy import relative_l2  # noqa: E402  (the checkout's emtaichi, after the path)
+
 CASES = {  # shape, dx, t_s2, t_mech (the scenes' defaults)
     "cube": ((40, 40, 40), 3e-4, 0.25, 0.55),
     "slab": ((150, 150, 40), 3e-4, 0.35, 1.05),
 }
-
-
-def rel_l2(a, b):
-    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
 def run_case(args):
@@ -139,7 +137,7 @@ def run_case(args):
         fr = {"t": em.t, "dyn_s": t_dyn, "qs_s": t_qs, "qs_solver_s": qi.time_s,
               "newton": qi.newton_iterations, "krylov": list(qi.krylov_iterations),
               "amg_setups": qi.amg_setups, "residuals": list(qi.residuals),
-              "rel_l2": rel_l2(e_qs, e_dyn), "ef_max_abs": float(np.abs(e_dyn).max())}
+              "rel_l2": relative_l2(e_qs, e_dyn), "ef_max_abs": float(np.abs(e_dyn).max())}
         for k in ("tangent_builds", "force_evals"):
             if hasattr(qi, k):
                 fr[k] = getattr(qi, k)
@@ -153,8 +151,8 @@ def run_case(args):
     qsw = np.array([f["qs_s"] for f in frames[1:]])
     exc_frame = exc_step * nf
     row.update(frames=frames, window_s=args.window_ms * 1e-3, output_s=args.output_ms * 1e-3,
-               ef_rel_l2_window=rel_l2(Eq, Ed), ef_rel_l2_frame_max=max(f["rel_l2"] for f in frames),
-               ef_rel_l2_window_meansub=rel_l2(Eq - Eq.mean(0), Ed - Ed.mean(0)),
+               ef_rel_l2_window=relative_l2(Eq, Ed), ef_rel_l2_frame_max=max(f["rel_l2"] for f in frames),
+               ef_rel_l2_window_meansub=relative_l2(Eq - Eq.mean(0), Ed - Ed.mean(0)),
                dyn_frame_s=float(dyn.mean()), qs_frame_s=float(qsw.mean()),
                dyn_frame_s_median=float(np.median(dyn)), qs_frame_s_median=float(np.median(qsw)),
                exc_frame_s=exc_frame,

@@ -70,6 +70,7 @@ def test_every_preset_of_the_3d_scenes_is_valid_and_stable(name):
     independently of the steppers, before anything is allocated); --set still overrides one knob."""
     import importlib
 
+    from emtaichi.electromechanics import restriction_weights
     from emtaichi.excitation import KarmaParams, check_time_step
     from emtaichi.fibers import Fibers
     from emtaichi.lattice import LatticeParams, gershgorin_rates, stable_dt
@@ -85,7 +86,7 @@ def test_every_preset_of_the_3d_scenes_is_valid_and_stable(name):
         if hasattr(p, "mech_coarsen"):
             m = p.mech_coarsen
             lp = LatticeParams.from_wave_speed(C=p.C, D_e=p.D_e, a=m * p.dx, p_over_E=p.p_over_E)
-            shape = tuple(max(2, round((n - 1) / m) + 1) for n in (p.nx, p.ny, p.nz))
+            shape = tuple(restriction_weights(n - 1, m)[0] + 1 for n in (p.nx, p.ny, p.nz))
             bound = stable_dt(*gershgorin_rates(shape, lp, active=True))
             assert p.dt_mech <= bound, (pname, p.dt_mech, bound)
         q = scene.resolve(overrides={"preset": pname, "dt": "5e-5"})

@@ -296,18 +296,18 @@ def compare(quick: bool, s: Setting, ref: Setting) -> dict:
 METRIC = "E_f fluctuation relative L2"
 
 
-def _rows(quick: bool, name: str, values, ref_value, to_setting, fmt=None, note: str = "") -> list:
+def _rows(quick: bool, name: str, values, ref_value, to_setting, note: str = "") -> list:
     ref = to_setting(ref_value)
     rows = []
     for v in values:
         s = to_setting(v)
         run = mechanics_run(quick, s)
         is_ref = v == ref_value
-        errs = {} if is_ref else compare(quick, s, ref)
         if is_ref:
             a = analysed(quick, s)
-            nT = a["n_frames"]
-            errs = {"filaments_per_frame_mean": len(a["filaments"]) / max(nT, 1)}
+            errs = {"filaments_per_frame_mean": len(a["filaments"]) / max(a["n_frames"], 1)}
+        else:
+            errs = compare(quick, s, ref)
         cost = {"start_s": run["start_s"], "nodes": run["nodes"], "substeps": run["substeps"],
                 "dt_mech_s": run["dt_mech_s"]}
         rows.append(Row(knob=f"mechanics.{name}", value=v, wall_s=run["wall_s"],

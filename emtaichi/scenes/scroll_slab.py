@@ -23,7 +23,8 @@ from emtaichi.scenes.scroll_cube import needs, run
 class Params(CubeParams):
     preset: str = param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics "
                         "at 3a, minutes), balanced (meets the accuracy budget: the single lattice, hours on "
-                        "2 cores) or seed; a --set of one of its parameters overrides it", choices=presets.NAMES)
+                        "2 cores) or seed; a --set of one of its parameters overrides it",
+                        choices=presets.NAMES)
     nx: int = param(150, "nodes along x", ge=8, le=400)
     ny: int = param(150, "nodes along y", ge=8, le=400)
     nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
@@ -35,9 +36,6 @@ class Params(CubeParams):
     t_analysis: float = param(1.1, "first analysed frame; as long before t_end is dropped too (Hilbert "
                               "edge artefacts)", unit="s", ge=0.0)
     t_end: float = param(1.55, "simulated time", unit="s", gt=0.0, le=100.0)
-    pairing_distance: float = param(2.0 * units.MM, "a mechanical filament (surface singularity) is paired "
-                                    "when its median distance to an electrical one is within this",
-                                    unit="m", gt=0.0)
 
 
 Params.PRESETS = presets.SLAB

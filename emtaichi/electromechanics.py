@@ -32,7 +32,8 @@ excitation cube is the mean of its 8 corner nodes (the seed's rule); a mechanics
 the overlap-weighted mean of the excitation cubes it covers, where the slivers of excitation cubes
 outside the mechanics lattice (less than one mechanics cell in all) are added to the nearest mechanics
 cube. So the restriction is conservative: ``sum(Ta_bar) (m a)^3 = sum(Ta_cube) a^3`` exactly, and at
-``m = 1`` it is the identity on cubes (bit for bit the lattice's own 8-corner mean).
+``m = 1`` it is the identity on cubes (the lattice's own 8-corner mean: bit for bit with the ``split``
+and ``gather`` node passes, to round-off with ``fast``, which sums the same weights over nodes).
 
 Fields (beyond those of the parts)
 ----------------------------------
@@ -201,13 +202,17 @@ class ElectroMechanics:
         Keep the excitation's activation times.
     h_table : bool
         The excitation's h(U) lookup table (see :class:`~emtaichi.excitation.Excitation`).
-    node_pass : {"split", "gather"}
+    node_pass : {"fast", "split", "gather"}
         How the lattice forces are summed. ``gather``: every node evaluates its 18 springs and dampers
-        and the penalty of its 8 cubes itself (the standalone Lattice's pass; each spring is computed
-        twice, once from each end). ``split`` (default): a pass computes each spring and damper once,
-        at the end with the lower index, and each cube's 4 penalty diagonals once, into per-node and
-        per-cube force fields that the kick pass then gathers with signs. Same forces up to the order
-        of summation.
+        and the penalty of its 8 cubes itself (the reference Lattice pass; each spring is computed
+        twice, once from each end). ``split``: a pass computes each spring and damper once, at the end
+        with the lower index, and each cube's 4 penalty diagonals once, into per-node and per-cube
+        force fields that the kick pass then gathers with signs. ``fast`` (default): the split pass
+        of the Lattice's fast path (``Lattice(fast=True)``: nodes off the faces without index tests,
+        the next substep's drift fused into the kick, two parallel loops per substep instead of
+        three) and the tension restricted from nodes (``(K + 1)^3`` reads per mechanics cube instead
+        of ``8 K^3``). ``split`` and ``gather`` are kept as references; all three give the same
+        forces and tension up to the order of summation.
     mechanics_mode : {"dynamic", "quasistatic"}
         ``dynamic``: the lattice is stepped with inertia and damping (the seed). ``quasistatic``: no
         substeps; whenever the strain is asked for (:meth:`fiber_strain_nodes`, output frames) the
@@ -220,7 +225,7 @@ class ElectroMechanics:
                  karma: KarmaParams | None = None, lattice: LatticeParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", mech_coarsen: int = 1,
                  dt_mech: float | None = None, track_activation: bool = False,
-                 h_table: bool = True, node_pass: str = "split", mechanics_mode: str = "dynamic") -> None:
+                 h_table: bool = True, node_pass: str = "fast", mechanics_mode: str = "dynamic") -> None:
         self.effects = effects if effects is not None else Effects()
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 3:
@@ -229,8 +234,8 @@ class ElectroMechanics:
             raise ConfigError(f"mech_coarsen must be an integer in [1, 8], got {mech_coarsen!r}")
         if precision not in ("f32", "f64"):
             raise ConfigError(f"precision must be one of f32, f64, got {precision!r}")
-        if node_pass not in ("split", "gather"):
-            raise ConfigError(f"node_pass must be one of split, gather, got {node_pass!r}")
+        if node_pass not in ("fast", "split", "gather"):
+            raise ConfigError(f"node_pass must be one of fast, split, gather, got {node_pass!r}")
         self.node_pass = node_pass
         if mechanics_mode not in ("dynamic", "quasistatic"):
             raise ConfigError(f"mechanics_mode must be one of dynamic, quasistatic, got {mechanics_mode!r}")
@@ -289,7 +294,7 @@ class ElectroMechanics:
                 raise ConfigError(f"mech_coarsen {self.m} leaves fewer than 2 mechanics nodes on an axis "
                                   f"of {shape}")
             self.lat = Lattice(lp, mshape, self.fibers, precision=precision, active=True, drag=True,
-                               cube_tension=True, serial=False)
+                               cube_tension=True, serial=False, fast=node_pass == "fast")
             self.strain = Strain(self.lat)
             self._set_substeps(dt_mech)
             cs = self.mech_cubes
@@ -310,6 +315,22 @@ class ElectroMechanics:
                 self._rw_idx.append(fi)
                 self._rw_w.append(fw)
             self._K = tuple(int(self._W[d].astype(bool).sum(axis=1).max()) for d in range(3))
+            # the same restriction as weights of the excitation nodes (the fast pass's): an excitation
+            # cube's tension is the mean of its corners, so node n carries (W[Q, n-1] + W[Q, n]) / 2
+            self._rn_idx, self._rn_w = [], []
+            for d in range(3):
+                Wd = self._W[d]
+                Wn = np.zeros((Wd.shape[0], Wd.shape[1] + 1))
+                Wn[:, :-1] += 0.5 * Wd
+                Wn[:, 1:] += 0.5 * Wd
+                idx, w = _packed(Wn)
+                fi = ti.field(ti.i32, shape=idx.shape)
+                fw = ti.field(self.dtype, shape=w.shape)
+                fi.from_numpy(idx)
+                fw.from_numpy(w.astype(self.np_dtype))
+                self._rn_idx.append(fi)
+                self._rn_w.append(fw)
+            self._Kn = tuple(self._rn_idx[d].shape[1] for d in range(3))
             if E.prescribed_tension:
                 self.ta_prescribed = ti.field(self.dtype, shape=shape)
         log.info("electromechanics %s dx=%g m, effects: %s, fibers %s, %s%s", shape, self.dx,
@@ -448,6 +469,30 @@ class ElectroMechanics:
         return r
 
     @ti.func
+    def _restrict_nodes(self, ta: ti.template(), Q):
+        """:meth:`_restrict_cube` summed over excitation nodes with the node weights (``(K + 1)^3``
+        reads instead of ``8 K^3``; the same sum in another order)."""
+        r = ti.cast(0.0, self.dtype)
+        for a in ti.static(range(self._Kn[0])):
+            wa = self._rn_w[0][Q[0], a]
+            ia = self._rn_idx[0][Q[0], a]
+            for b in ti.static(range(self._Kn[1])):
+                wb = wa * self._rn_w[1][Q[1], b]
+                ib = self._rn_idx[1][Q[1], b]
+                for c in ti.static(range(self._Kn[2])):
+                    r += (wb * self._rn_w[2][Q[2], c]) * ta[ia, ib, self._rn_idx[2][Q[2], c]]
+        return r
+
+    @ti.func
+    def _restrict_any(self, ta: ti.template(), Q):
+        r = ti.cast(0.0, self.dtype)
+        if ti.static(self.node_pass == "fast"):
+            r = self._restrict_nodes(ta, Q)
+        else:
+            r = self._restrict_cube(ta, Q)
+        return r
+
+    @ti.func
     def _forward_springs(self, I, ks, cs, a):
         """Spring + damper forces on node ``I`` from its 9 forward neighbours into ``_sf[I, b]``."""
         lat = self.lat
@@ -510,7 +555,7 @@ class ElectroMechanics:
     @ti.kernel
     def _restrict(self, ta: ti.template(), out: ti.template()):
         for Q in ti.grouped(out):
-            out[Q] = self._restrict_cube(ta, Q)
+            out[Q] = self._restrict_any(ta, Q)
 
     @ti.kernel
     def _copy_cube(self, src: ti.template(), dst: ti.template()):
@@ -579,6 +624,63 @@ class ElectroMechanics:
                     self._kick_split(ti.Vector([i, j, k]), dt_m)
                 else:
                     lat.kick_node(ti.Vector([i, j, k]), dt_m, ks, cs, a, zero, zero, t_new)
+
+    @ti.kernel
+    def _substep_fast(self, with_exc: ti.template(), first: ti.template(), Us: ti.template(),
+                      Ud: ti.template(), Tas: ti.template(), Tad: ti.template(), tc0: ti.template(),
+                      tc1: ti.template(), dt_e_: ti.f64, t_e_: ti.f64, w_: ti.f64, dt_m_: ti.f64,
+                      t_new_: ti.f64, drift_next: ti.i32, t_next_: ti.f64, ks_: ti.f64, cs_: ti.f64,
+                      p_: ti.f64, e_act_: ti.f64, a_: ti.f64):
+        # node_pass "fast": the drift pass only in the first substep of a step (later ones were
+        # drifted by the previous kick), the Lattice's split pass, the kick with the next drift
+        lat = self.lat
+        dt_e = ti.cast(dt_e_, self.dtype)
+        t_e = ti.cast(t_e_, self.dtype)
+        w = ti.cast(w_, self.dtype)
+        dt_m = ti.cast(dt_m_, self.dtype)
+        t_new = ti.cast(t_new_, self.dtype)
+        t_next = ti.cast(t_next_, self.dtype)
+        ks = ti.cast(ks_, self.dtype)
+        cs = ti.cast(cs_, self.dtype)
+        p = ti.cast(p_, self.dtype)
+        e_act = ti.cast(e_act_, self.dtype)
+        a = ti.cast(a_, self.dtype)
+        zero = ti.cast(0.0, self.dtype)
+        N = ti.static(self.shape)
+        M = ti.static(lat.shape)
+        # pass 1: excitation (first substep of an interval) and drift (first substep of a step)
+        if ti.static(with_exc and first and self.m == 1):
+            for i, j in ti.ndrange(N[0], N[1]):
+                for k in range(N[2]):
+                    self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+                    lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        else:
+            if ti.static(with_exc):
+                for i, j in ti.ndrange(N[0], N[1]):
+                    for k in range(N[2]):
+                        self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+            if ti.static(first):
+                for i, j in ti.ndrange(M[0], M[1]):
+                    for k in range(M[2]):
+                        lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        # pass 2: each bond once; per cube the restricted tension (first substep), its interpolation
+        # in time, the penalty and active force and the penalty diagonals
+        for i, j in ti.ndrange(M[0], M[1]):
+            for k in range(M[2]):
+                I = ti.Vector([i, j, k])
+                lat.forward_springs(I, lat.interior(I), ks, cs, a)
+                if i < M[0] - 1 and j < M[1] - 1 and k < M[2] - 1:
+                    if ti.static(with_exc):
+                        tc1[I] = self._restrict_nodes(Tad, I)
+                    t0 = tc0[I]
+                    lat.cube_forces(I, t0 + w * (tc1[I] - t0), p, e_act, a)
+                    if ti.static(lat.penalty):
+                        lat.penalty_diagonals(I, a)
+        # pass 3: signed gather, kick, and the next substep's drift
+        for i, j in ti.ndrange(M[0], M[1]):
+            for k in range(M[2]):
+                I = ti.Vector([i, j, k])
+                lat.kick_split(I, lat.interior(I), dt_m, zero, zero, t_new, drift_next, t_next)
 
     # -- Python API ---------------------------------------------------------------------------------
     def set_tension(self, ta: np.ndarray, ta_end: np.ndarray | None = None) -> None:
@@ -743,8 +845,15 @@ class ElectroMechanics:
             t_new = t_e + (s + 1) * self.dt_mech
             # the tension at the substep's end time; held at the interval's start without interpolation
             w = (s + 1) / n if self.interpolate_tension else 0.0
-            self._substep(fused and s == 0, Us, Ud, Tas, Tad, tc0, tc1, self.dt, t_e, w, self.dt_mech,
-                          t_new, ks, cs, p, e_act, a)
+            if self.node_pass == "fast":
+                # a hook sees every substep's own state: no drift ahead then
+                ahead = hook is None and s < n - 1
+                self._substep_fast(fused and s == 0, s == 0 or hook is not None, Us, Ud, Tas, Tad, tc0,
+                                   tc1, self.dt, t_e, w, self.dt_mech, t_new, int(ahead),
+                                   t_e + (s + 2) * self.dt_mech, ks, cs, p, e_act, a)
+            else:
+                self._substep(fused and s == 0, Us, Ud, Tas, Tad, tc0, tc1, self.dt, t_e, w, self.dt_mech,
+                              t_new, ks, cs, p, e_act, a)
             if hook is not None:
                 hook(t_new)
         if fused:

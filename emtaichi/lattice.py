@@ -111,6 +111,11 @@ _DIAG = ([(sx, sy, 0) for sx in (1, -1) for sy in (1, -1)]
          + [(0, sy, sz) for sy in (1, -1) for sz in (1, -1)])
 _NEIGHBOURS = [(o, 0.25) for o in _AXIAL] + [(o, 0.5) for o in _DIAG]  # (offset, per-cube share of k)
 _CORNERS = [(sx, sy, sz) for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)]
+#: the 9 forward neighbour offsets (each unordered bond once, at its end with the lower index) and
+#: their per-cube share of k: the split pass's bonds
+_FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
+            + [((1, sy, 0), 0.5) for sy in (1, -1)] + [((1, 0, sz), 0.5) for sz in (1, -1)]
+            + [((0, 1, sz), 0.5) for sz in (1, -1)])
 
 SEED_SLAB_A = 0.03 * units.CM       #: the seed's 3D lattice spacing, m
 SEED_SLAB_C = 500 * units.CM_PER_S  #: the seed's elastic wave speed, m/s
@@ -344,13 +349,19 @@ class Lattice:
         The tension passed to :meth:`step` is cube-indexed, shape ``(nx-1, ny-1, nz-1)``, and read as
         each cube's ``Ta_bar`` directly (a coarse mechanics lattice fed a restricted tension); default:
         node-indexed, ``Ta_bar`` the mean of the 8 corners.
+    fast : bool
+        Step (and :meth:`prime`) by the split pass: each bond and each penalty diagonal evaluated
+        once into ``sf`` / ``pd`` (27 + 12 floats per node) and gathered with signs, nodes off the
+        faces without index tests, the next step's drift fused into the kick; two parallel loops
+        per step instead of three. The same forces as the reference gather (``fast=False``: every
+        node evaluates its 18 bonds itself) up to the order of summation.
     """
 
     def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
                  precision: str | None = None, damping: bool = True, penalty: bool = True,
                  active: bool = False, drag: bool = False,
                  clamp: Mapping[str, str] | None = None, serial: bool | None = None,
-                 cube_tension: bool = False) -> None:
+                 cube_tension: bool = False, fast: bool = True) -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 2:
             raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
@@ -374,6 +385,7 @@ class Lattice:
         self.active = bool(active)
         self.drag = bool(drag)
         self.cube_tension = bool(cube_tension)
+        self.fast = bool(fast)
         self.clamp = clamp
         # static constraint table: ((axis, index, (component mask x, y, z)), ...)
         self._clamp_static = tuple(
@@ -389,6 +401,9 @@ class Lattice:
         self.mass = ti.field(dt, shape=shape)
         self.pen = ti.field(dt, shape=cshape) if self.penalty else None
         self.act = ti.Vector.field(3, dt, shape=cshape) if self.active else None
+        # the split pass's per-bond and per-diagonal forces (fast path only; rewritten every step)
+        self.sf = ti.Vector.field(3, dt, shape=shape + (9,)) if self.fast else None
+        self.pd = ti.Vector.field(3, dt, shape=cshape + (4,)) if self.fast and self.penalty else None
         self.fiber_dir = self.fiber_xi = self.fiber_scale = self.fiber_w = None
         if self.active or (fibers is not None and fibers.kind != "iso"):
             fdir, xi, scale = fiber_layers(fibers, nz, params.active_rule)
@@ -593,6 +608,32 @@ class Lattice:
             self.act[Q] = (T / dvec.norm()) * dvec
 
     @ti.func
+    def _bond(self, I, o: ti.template(), ui, vi, ks, cs, a):
+        """Spring and damper force over the current length, and the current bond vector, from node
+        ``I`` to ``I + o``: ``(f / l, dd)``, the force on ``I`` being ``(f / l) dd``. No index checks."""
+        J = I + ti.Vector(o)
+        L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
+        du = self.u[J] - ui
+        odu = ti.cast(0.0, self.dtype)  # o . du (zero components skipped at compile time), in the
+        # lattice's precision: a bare 0.0 takes ti.init's default_fp (f32 in the scenes)
+        for d in ti.static(range(3)):
+            if ti.static(o[d] != 0):
+                odu += o[d] * du[d]
+        dd = du
+        for d in ti.static(range(3)):
+            if ti.static(o[d] != 0):
+                dd[d] += o[d] * a
+        l = ti.sqrt(dd.dot(dd))
+        # one division: q = 1 / (l (l + L0)); (l - L0) / l = (2 a o.du + du.du) q without
+        # cancellation, and 1 / l = (l + L0) q
+        q = 1.0 / (l * (l + L0))
+        fl = ks * (2.0 * a * odu + du.dot(du)) * q          # spring force / l
+        if ti.static(self.damping):
+            il = (l + L0) * q
+            fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
+        return fl, dd
+
+    @ti.func
     def spring_force(self, I, o: ti.template(), share: ti.template(), ui, vi, ks, cs, a):
         """Spring and damper force (N) on node ``I`` from its neighbour ``I + o`` (``o`` a static offset
         of :data:`_NEIGHBOURS`, ``share`` its per-cube share of ``k``), times the number of existing
@@ -608,28 +649,17 @@ class Lattice:
                 mult *= ti.select(I[d] >= 1, 1, 0)
         f = ti.Vector.zero(self.dtype, 3)
         if mult > 0:
-            J = I + ti.Vector(o)
-            L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
-            du = self.u[J] - ui
-            odu = ti.cast(0.0, self.dtype)  # o . du (zero components skipped at compile time), in the
-            # lattice's precision: a bare 0.0 takes ti.init's default_fp (f32 in the scenes)
-            for d in ti.static(range(3)):
-                if ti.static(o[d] != 0):
-                    odu += o[d] * du[d]
-            dd = du
-            for d in ti.static(range(3)):
-                if ti.static(o[d] != 0):
-                    dd[d] += o[d] * a
-            l = ti.sqrt(dd.dot(dd))
-            # one division: q = 1 / (l (l + L0)); (l - L0) / l = (2 a o.du + du.du) q without
-            # cancellation, and 1 / l = (l + L0) q
-            q = 1.0 / (l * (l + L0))
-            fl = ks * (2.0 * a * odu + du.dot(du)) * q          # spring force / l
-            if ti.static(self.damping):
-                il = (l + L0) * q
-                fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
+            fl, dd = self._bond(I, o, ui, vi, ks, cs, a)
             f = ((share * mult) * fl) * dd
         return f
+
+    @ti.func
+    def spring_force_interior(self, I, o: ti.template(), ui, vi, ks, cs, a):
+        """:meth:`spring_force` at a node off every face: the bond lies in all the cubes it can (4
+        for an edge, 2 for a face diagonal), so its multiplicity times its share is exactly 1 and no
+        index is tested. Bit for bit what :meth:`spring_force` gives there."""
+        fl, dd = self._bond(I, o, ui, vi, ks, cs, a)
+        return fl * dd
 
     @ti.func
     def has_cube(self, I, s: ti.template()):
@@ -710,6 +740,108 @@ class Lattice:
         self.acc[I] = an
         self.v[I] = vn
 
+    # -- the split pass (fast path): each bond and penalty diagonal once --------------------------
+    @ti.func
+    def interior(self, I):
+        """True when node ``I`` lies off every face (all 18 bonds and 8 cubes exist)."""
+        N = ti.static(self.shape)
+        return (1 <= I[0] <= N[0] - 2) and (1 <= I[1] <= N[1] - 2) and (1 <= I[2] <= N[2] - 2)
+
+    @ti.func
+    def forward_springs(self, I, inner, ks, cs, a):
+        """Spring + damper forces on node ``I`` from its 9 forward neighbours into ``sf[I, b]`` (the
+        neighbour gets minus each); ``inner``: :meth:`interior` of ``I`` (no index tests then)."""
+        ui = self.u[I]
+        vi = self.vp[I]
+        if inner:
+            for b in ti.static(range(9)):
+                self.sf[I, b] = self.spring_force_interior(I, _FORWARD[b][0], ui, vi, ks, cs, a)
+        else:
+            for b in ti.static(range(9)):
+                self.sf[I, b] = self.spring_force(I, _FORWARD[b][0], _FORWARD[b][1], ui, vi, ks, cs, a)
+
+    @ti.func
+    def penalty_diagonals(self, Q, a):
+        """Penalty forces of cube ``Q`` on its 4 corners ``(0, sy, sz)`` along their body diagonals
+        into ``pd[Q, 2 sy + sz]`` (the opposite corners get minus these); ``pen[Q]`` must be current."""
+        pen = self.pen[Q]
+        for d in ti.static(range(4)):
+            s = ti.static((0, d >> 1, d & 1))
+            op = ti.static((1, 1 - (d >> 1), 1 - (d & 1)))
+            r = ti.Vector([-a, (s[1] - op[1]) * a, (s[2] - op[2]) * a], self.dtype) \
+                + (self.u[Q + ti.Vector(s)] - self.u[Q + ti.Vector(op)])
+            self.pd[Q, d] = (pen / r.norm()) * r
+
+    @ti.func
+    def split_force(self, I, inner):
+        """Total force on node ``I`` gathered with signs from ``sf``, ``pd`` and the cubes' ``act``
+        (the same sum as :meth:`node_force` in another order); ``inner`` skips the index tests."""
+        N = ti.static(self.shape)
+        f = ti.Vector.zero(self.dtype, 3)
+        for b in ti.static(range(9)):
+            f += self.sf[I, b]
+        if inner:
+            for b in ti.static(range(9)):
+                f -= self.sf[I - ti.Vector(_FORWARD[b][0]), b]
+        else:
+            for b in ti.static(range(9)):
+                o = ti.static(_FORWARD[b][0])
+                inside = 1
+                for d in ti.static(range(3)):
+                    if ti.static(o[d] == 1):
+                        inside *= ti.select(I[d] >= 1, 1, 0)
+                    elif ti.static(o[d] == -1):
+                        inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
+                if inside > 0:
+                    f -= self.sf[I - ti.Vector(o), b]
+        if ti.static(self.penalty or self.active):
+            for n8 in ti.static(range(8)):
+                s = ti.static(_CORNERS[n8])
+                if inner or self.has_cube(I, s) > 0:
+                    Q = I - ti.Vector(s)
+                    if ti.static(self.penalty):
+                        if ti.static(s[0] == 0):
+                            f += self.pd[Q, ti.static(2 * s[1] + s[2])]
+                        else:
+                            f -= self.pd[Q, ti.static(3 - 2 * s[1] - s[2])]
+                    if ti.static(self.active):
+                        f -= self.fiber_w[Q[2]][n8] * self.act[Q]
+        return f
+
+    @ti.func
+    def kick_split(self, I, inner, dt, gamma, omega, t_new, drift_next, t_next):
+        """:meth:`kick_node` with the split pass's force, then (``drift_next`` nonzero) the next
+        step's :meth:`drift_node` to ``t_next`` from the values in registers: the gather reads no
+        neighbour's ``u`` or ``vp``, so both are updated in place in the same pass."""
+        an = self.split_force(I, inner) / self.mass[I]
+        if ti.static(self.drag):
+            an -= gamma * self.vp[I]
+        vn = self.v[I] + (0.5 * dt) * (self.acc[I] + an)
+        if ti.static(len(self._clamp_static) > 0):
+            vn = self._apply_bc(I, vn, False, omega, t_new)
+        self.acc[I] = an
+        self.v[I] = vn
+        if drift_next != 0:
+            un = self.u[I] + dt * vn + (0.5 * dt * dt) * an
+            vp = vn + dt * an
+            if ti.static(len(self._clamp_static) > 0):
+                un = self._apply_bc(I, un, True, omega, t_next)
+                vp = self._apply_bc(I, vp, False, omega, t_next)
+            self.u[I] = un
+            self.vp[I] = vp
+
+    @ti.func
+    def split_node(self, I, ta: ti.template(), ks, cs, p, e_act, a):
+        """The split pass at node ``I``: its forward bonds and, when ``I`` is a cube's first corner,
+        that cube's penalty, active pair and penalty diagonals."""
+        N = ti.static(self.shape)
+        self.forward_springs(I, self.interior(I), ks, cs, a)
+        if ti.static(self.penalty or self.active):
+            if I[0] < N[0] - 1 and I[1] < N[1] - 1 and I[2] < N[2] - 1:
+                self.cube_update(I, ta, p, e_act, a)
+                if ti.static(self.penalty):
+                    self.penalty_diagonals(I, a)
+
     # -- kernels ----------------------------------------------------------------------------------
     @ti.kernel
     def _k_drift(self, dt: float, omega: float, t_new: float):
@@ -746,6 +878,34 @@ class Lattice:
             for I in ti.grouped(ti.ndrange(self.shape[0], self.shape[1], self.shape[2])):
                 self.kick_node(I, dt, ks, cs, a, gamma, omega, t_new)
 
+    @ti.kernel
+    def _k_split(self, ta: ti.template(), dt: float, ks: float, cs: float, p: float, e_act: float,
+                 a: float, gamma: float, omega: float, t_new: float, drift_next: int, t_next: float):
+        # the fast path's step after its first drift: bonds and cubes, then gather, kick and the next
+        # step's drift; two parallel loops in one launch
+        for i, j in ti.ndrange(self.shape[0], self.shape[1]):
+            for k in range(self.shape[2]):
+                self.split_node(ti.Vector([i, j, k]), ta, ks, cs, p, e_act, a)
+        for i, j in ti.ndrange(self.shape[0], self.shape[1]):
+            for k in range(self.shape[2]):
+                I = ti.Vector([i, j, k])
+                self.kick_split(I, self.interior(I), dt, gamma, omega, t_new, drift_next, t_next)
+
+    @ti.kernel
+    def _k_split_serial(self, nsteps: int, dt: float, t0: float, ta: ti.template(), ks: float,
+                        cs: float, p: float, e_act: float, a: float, gamma: float, omega: float):
+        ti.loop_config(serialize=True)
+        for s in range(nsteps):
+            t_new = t0 + (s + 1) * dt
+            if s == 0:
+                for I in ti.grouped(ti.ndrange(self.shape[0], self.shape[1], self.shape[2])):
+                    self.drift_node(I, dt, omega, t_new)
+            for I in ti.grouped(ti.ndrange(self.shape[0], self.shape[1], self.shape[2])):
+                self.split_node(I, ta, ks, cs, p, e_act, a)
+            nxt = ti.select(s < nsteps - 1, 1, 0)
+            for I in ti.grouped(ti.ndrange(self.shape[0], self.shape[1], self.shape[2])):
+                self.kick_split(I, self.interior(I), dt, gamma, omega, t_new, nxt, t0 + (s + 2) * dt)
+
     # -- Python API -------------------------------------------------------------------------------
     def _ta(self, ta):
         if self.active:
@@ -767,7 +927,13 @@ class Lattice:
         length zero, so it reuses the step's compiled kernels; prescribed values are applied at ``t``)."""
         ta_f = self._ta(ta)
         ks, cs, p, e, a = self._values()
-        if self.serial:
+        if self.fast:
+            if self.serial:
+                self._k_split_serial(1, 0.0, self.t, ta_f, ks, cs, p, e, a, self.gamma, self.omega)
+            else:
+                self._k_drift(0.0, self.omega, self.t)
+                self._k_split(ta_f, 0.0, ks, cs, p, e, a, self.gamma, self.omega, self.t, 0, self.t)
+        elif self.serial:
             self._k_serial(1, 0.0, self.t, ta_f, ks, cs, p, e, a, self.gamma, self.omega)
         else:
             self._k_drift(0.0, self.omega, self.t)
@@ -797,11 +963,23 @@ class Lattice:
         self.check_dt(dt)
         ta_f = self._ta(ta)
         ks, cs, p, e, a = self._values()
+        n = int(n)
+        if n < 1:
+            return
         if serial:
-            self._k_serial(int(n), dt, self.t, ta_f, ks, cs, p, e, a, self.gamma, self.omega)
+            k_serial = self._k_split_serial if self.fast else self._k_serial
+            k_serial(n, dt, self.t, ta_f, ks, cs, p, e, a, self.gamma, self.omega)
             self.t += n * dt
             return
-        for _ in range(int(n)):
+        if self.fast:
+            self._k_drift(dt, self.omega, self.t + dt)
+            for s in range(n):
+                t_new = self.t + dt
+                self._k_split(ta_f, dt, ks, cs, p, e, a, self.gamma, self.omega, t_new,
+                              int(s < n - 1), t_new + dt)
+                self.t = t_new
+            return
+        for _ in range(n):
             t_new = self.t + dt
             self._k_drift(dt, self.omega, t_new)
             if self.penalty or self.active:

@@ -305,3 +305,60 @@ def test_quasistatic_mode_follows_the_tension_without_substeps(ti_f64):
     assert em.mech_substeps_done == 0 and em.qs_solves == 2
     with pytest.raises(ConfigError, match="mechanics_mode must be one of"):
         m.ElectroMechanics(shape, 3e-4, 1e-4, mechanics_mode="static")
+
+
+@pytest.mark.parametrize("precision,mc", [("f64", 1), ("f32", 2)])
+def test_fast_node_pass_equals_split(ti_f64, precision, mc):
+    """node_pass "fast" (the Lattice's split pass with its interior fast path, the drift fused into
+    the kick, the tension restricted from nodes) gives the "split" pass's tension,
+    displacement and velocity to round-off, on the single and on a coarse mechanics lattice whose cube
+    counts are not multiples of m (rotating fibers, a wave front driving the tension). Round-off: sums
+    of about 26 force terms and of the restriction's weights taken in another order, a few ulp each,
+    carried over 8 substeps; measured below 50 ulp of the largest value, asserted at 1000."""
+    m = _em()
+    shape = (10, 9, 8)
+    out = {}
+    for mode in ("split", "fast"):
+        em = m.ElectroMechanics(shape, 3e-4, 1e-4, precision=precision, fibers=Fibers.rotating(),
+                                node_pass=mode, mech_coarsen=mc)
+        U0, v0, Ta0 = _initial_state(shape, np.random.default_rng(3))
+        em.ex.set_state(U0, v0, Ta0)
+        em.start_mechanics("rest")
+        em.step(3)
+        assert em.n_sub > 1
+        out[mode] = [em.ta_cube.to_numpy().astype(np.float64), em.lat.u.to_numpy().astype(np.float64),
+                     em.lat.v.to_numpy().astype(np.float64)]
+        assert em.lat.t == em.t
+    eps = float(np.finfo(np.float32 if precision == "f32" else np.float64).eps)
+    assert np.abs(out["split"][1]).max() > 1e-9
+    for name, a, b in zip(("Ta_bar", "u", "v"), out["fast"], out["split"]):
+        err = np.abs(a - b).max() / np.abs(b).max()
+        assert err <= 1000 * eps, (name, err)
+
+
+def test_fast_restriction_equals_cube_restriction(ti_f64):
+    """The fast pass's restriction over excitation nodes equals the overlap-weighted mean of the
+    excitation cubes (the reference) to round-off, at m = 1, 2 and 3 with cube counts that are not
+    multiples of m."""
+    m = _em()
+    import taichi as ti
+
+    shape = (12, 10, 9)
+    rng = np.random.default_rng(4)
+    for mc in (1, 2, 3):
+        em = m.ElectroMechanics(shape, 3e-4, 1e-4, precision="f64", mech_coarsen=mc,
+                                effects=m.Effects.parse("mechanics", prescribed_tension=True))
+        ta = ti.field(ti.f64, shape=shape)
+        ta.from_numpy(rng.uniform(0, 0.2, shape))
+        outs = []
+        for func in (em._restrict_cube, em._restrict_nodes):
+            dst = ti.field(ti.f64, shape=em.mech_cubes)
+
+            @ti.kernel
+            def run(ta: ti.template(), dst: ti.template()):
+                for Q in ti.grouped(dst):
+                    dst[Q] = func(ta, Q)
+
+            run(ta, dst)
+            outs.append(dst.to_numpy())
+        assert np.abs(outs[1] - outs[0]).max() <= 1e-14 * np.abs(outs[0]).max()

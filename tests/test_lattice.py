@@ -620,3 +620,69 @@ def test_f32_and_f64_trajectories_agree():
     scale = np.abs(out["f64"]).max()
     diff = np.abs(out["f32"] - out["f64"]).max()
     assert 0 < diff < 1e-4 * scale
+
+
+# round-off bound of the fast path against the reference: a node's force is a sum of about 26 terms
+# taken in another order (each a few ulp of the largest), and 20 steps of a stable, damped scheme
+# carry that along without amplifying it much; measured below 5 ulp, asserted at 200
+_ULP = {"f32": float(np.finfo(np.float32).eps), "f64": float(np.finfo(np.float64).eps)}
+
+
+def _fast_and_reference(ti, precision, shape, kw, clamp, steps=20, gamma=0.0):
+    L = _lattice_mod()
+    P = L.LatticeParams.seed_slab()
+    rng = np.random.default_rng(11)
+    ta_np = rng.uniform(0, 0.15, shape)
+    u0 = 0.05 * P.a * rng.standard_normal(shape + (3,))
+    v0 = 0.01 * rng.standard_normal(shape + (3,))
+    npd = np.float32 if precision == "f32" else np.float64
+    out = {}
+    for fast in (False, True):
+        for serial in (False, True):
+            lat = L.Lattice(P, shape, Fibers.rotating(), precision=precision, serial=serial, fast=fast,
+                            clamp=clamp, drag=gamma > 0, **kw)
+            if "x-" in clamp:
+                lat.set_boundary("x-", u1=(0.01 * P.a, 0, 0.005 * P.a), omega=2e3)
+            if "y+" in clamp:
+                lat.set_boundary("y+", u0=(0, 0, 0.01 * P.a))
+            ta = None
+            if lat.active:
+                ta = ti.field(lat.dtype, shape=shape)
+                ta.from_numpy(ta_np.astype(npd))
+            lat.set_state(u0, v0, ta)
+            f0 = lat.internal_force()
+            lat.step(0.5 * lat.stability(gamma)["dt_max"], ta=ta, n=steps,
+                     gamma=gamma if gamma else None)
+            out[fast, serial] = {"force": f0, "u": lat.u.to_numpy().astype(np.float64),
+                                 "v": lat.v.to_numpy().astype(np.float64),
+                                 "acc": lat.acc.to_numpy().astype(np.float64), "t": lat.t}
+    return out
+
+
+@pytest.mark.parametrize("precision", ["f32", "f64"])
+def test_fast_path_equals_reference_gather(ti_f64, precision):
+    """The fast path (each bond once, the interior without index tests, the drift fused into the
+    kick) gives the reference gather's forces and trajectory to round-off, in parallel and in one
+    serial launch: dampers, penalty, active force with rotating fibers, a drag, a face clamped with a
+    moving displacement and a roller face, on a lattice whose nodes are mostly on faces."""
+    out = _fast_and_reference(ti_f64, precision, (7, 6, 5), {"active": True},
+                              {"x-": "xyz", "y+": "z"}, gamma=50.0)
+    ref = out[False, False]
+    assert np.abs(ref["u"]).max() > 0
+    tol = 200 * _ULP[precision]
+    for key, got in out.items():
+        assert got["t"] == ref["t"]
+        for name in ("force", "u", "v", "acc"):
+            err = np.abs(got[name] - ref[name]).max() / np.abs(ref[name]).max()
+            assert err <= tol, (key, name, err)
+
+
+def test_fast_path_without_penalty_and_active_force(ti_f64):
+    """Structural switches off (springs and dampers only, free faces): still the reference to
+    round-off."""
+    out = _fast_and_reference(ti_f64, "f64", (6, 5, 4), {"active": False, "penalty": False}, {})
+    ref = out[False, False]
+    for key, got in out.items():
+        for name in ("force", "u", "v"):
+            err = np.abs(got[name] - ref[name]).max() / np.abs(ref[name]).max()
+            assert err <= 200 * _ULP["f64"], (key, name, err)

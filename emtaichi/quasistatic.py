@@ -96,6 +96,7 @@ import scipy.sparse.linalg as spla
 from emtaichi.config import ConfigError
 from emtaichi.fibers import Fibers
 from emtaichi.lattice import FACES, LatticeParams, _corner_weight_diff, fiber_layers
+from emtaichi.supports import choose_pins, rigid_modes
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +121,19 @@ _SPRINGS = [((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25),
 _AMG_OPTS = dict(symmetry="hermitian", max_coarse=500, improve_candidates=None, coarse_solver="splu",
                  presmoother=("gauss_seidel", {"sweep": "forward"}),
                  postsmoother=("gauss_seidel", {"sweep": "backward"}))
+
+
+def _taichi_ready() -> bool:
+    """Whether ``ti.init`` has run in this process (the multigrid needs a Taichi runtime)."""
+    import sys
+
+    ti = sys.modules.get("taichi")
+    if ti is None:
+        return False
+    try:
+        return ti.lang.impl.get_runtime().prog is not None
+    except Exception:  # an API change: treat as not initialised (the numpy paths still work)
+        return False
 
 
 class ConvergenceError(RuntimeError):
@@ -205,13 +219,29 @@ class QuasiStatic:
         ``auto``: GMRES with penalty (non-symmetric tangent), CG without.
     krylov_maxiter : int
         Inner iterations allowed per linear solve.
-    linear_solver : {"auto", "lu", "amg"}
-        How the tangent system is solved: ``lu`` a sparse LU (SuperLU, exact, factorised once per
-        tangent), ``amg`` the Krylov method above with AMG; ``auto``: ``lu`` up to ``lu_max_dofs``
-        degrees of freedom (the LU of a 21^3 lattice: 6 s, 30 M entries, 50 ms per solve), ``amg`` above
-        (the LU's fill grows as ``N^(4/3)`` and its cost as ``N^2`` on a 3D lattice).
+    linear_solver : {"auto", "mg", "lu", "amg"}
+        How the tangent system is solved: ``mg`` the geometric multigrid in Taichi
+        (:class:`~emtaichi.multigrid.LatticeMultigrid`: the tangent probed from the exact matrix-free
+        Jacobian-vector product of an f64 Taichi twin of the lattice, Galerkin coarse levels, Chebyshev
+        smoothing; it needs ``ti.init``), ``lu`` a sparse LU (SuperLU, exact, factorised once per
+        tangent), ``amg`` the Krylov method above with pyamg (numpy/scipy only, the reference path).
+        ``auto``: ``mg`` when Taichi is initialised and the lattice has more than ``lu_max_dofs``
+        degrees of freedom, ``lu`` up to that size (the LU of a 21^3 lattice: 6 s, 30 M entries, 50 ms
+        per solve; its fill grows as ``N^(4/3)`` and its cost as ``N^2`` on a 3D lattice), ``amg`` above
+        it without Taichi.
     lu_max_dofs : int
         Size limit of ``auto``'s LU.
+    mg_precision : {"f32", "f64"}
+        Precision of the multigrid's stencils and V-cycles (its solves only propose steps: the residual
+        is always the f64 force).
+    mg_degree : int
+        Chebyshev degree of the multigrid's smoothing sweeps (4: the best contraction per unit of
+        work measured, docs/quasistatic.md).
+    mg_cycles : int
+        V-cycles per chord step with the multigrid (1: Anderson mixing over single cycles converged in
+        as many steps as 2 cycles per step took, at half the cost).
+    mg_coarse_dofs : int
+        The multigrid coarsens until a level has at most this many unknowns (solved by a sparse LU).
     reuse_tangent : bool
         Keep the tangent (and its LU or AMG hierarchy) across steps and solves: each step is then a
         chord step ``K_kept^-1 F(u)`` on the true residual, accelerated by Anderson mixing, and the
@@ -241,7 +271,8 @@ class QuasiStatic:
                  amg_reuse_tol: float = 0.05, krylov: str = "auto", krylov_maxiter: int = 400,
                  linear_solver: str = "auto", lu_max_dofs: int = 60_000, reuse_tangent: bool = True,
                  anderson: int = 8, max_chord: int = 25, chord_eta: float = 1e-2,
-                 lu_precision: str = "f32", chord_cycles: int = 2) -> None:
+                 lu_precision: str = "f32", chord_cycles: int = 2, mg_precision: str = "f32",
+                 mg_degree: int = 4, mg_cycles: int = 1, mg_coarse_dofs: int = 20_000) -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 2:
             raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
@@ -259,8 +290,22 @@ class QuasiStatic:
             raise ConfigError(f"amg_reuse_tol must be >= 0, got {amg_reuse_tol!r}")
         if krylov not in ("auto", "gmres", "cg"):
             raise ConfigError(f"krylov must be one of auto, gmres, cg, got {krylov!r}")
-        if linear_solver not in ("auto", "lu", "amg"):
-            raise ConfigError(f"linear_solver must be one of auto, lu, amg, got {linear_solver!r}")
+        if linear_solver not in ("auto", "mg", "lu", "amg"):
+            raise ConfigError(f"linear_solver must be one of auto, mg, lu, amg, got {linear_solver!r}")
+        if mg_precision not in ("f32", "f64"):
+            raise ConfigError(f"mg_precision must be one of f32, f64, got {mg_precision!r}")
+        if not (isinstance(mg_degree, int) and mg_degree >= 1):
+            raise ConfigError(f"mg_degree must be an integer >= 1, got {mg_degree!r}")
+        if linear_solver == "mg" and not _taichi_ready():
+            raise ConfigError("linear_solver mg runs in Taichi: call ti.init first (or choose lu, amg)")
+        if not (isinstance(mg_coarse_dofs, int) and mg_coarse_dofs >= 3):
+            raise ConfigError(f"mg_coarse_dofs must be an integer >= 3, got {mg_coarse_dofs!r}")
+        if not (isinstance(mg_cycles, int) and mg_cycles >= 1):
+            raise ConfigError(f"mg_cycles must be an integer >= 1, got {mg_cycles!r}")
+        self.mg_precision = mg_precision
+        self.mg_cycles = mg_cycles
+        self.mg_degree = mg_degree
+        self.mg_coarse_dofs = mg_coarse_dofs
         if not (isinstance(lu_max_dofs, int) and lu_max_dofs >= 0):
             raise ConfigError(f"lu_max_dofs must be an integer >= 0, got {lu_max_dofs!r}")
         if not (isinstance(anderson, int) and anderson >= 0):
@@ -299,8 +344,11 @@ class QuasiStatic:
         self.n_nodes = nx * ny * nz
         self.ndof = 3 * self.n_nodes
         #: ``lu``: sparse LU of the tangent (exact solves; small lattices), ``amg``: GMRES/CG with AMG
-        self.linear_solver = (("lu" if self.ndof <= lu_max_dofs else "amg") if linear_solver == "auto"
-                              else linear_solver)
+        if linear_solver == "auto":
+            linear_solver = "lu" if self.ndof <= lu_max_dofs else ("mg" if _taichi_ready() else "amg")
+        self.linear_solver = linear_solver
+        self._mg = None           # the multigrid (linear_solver mg), built on first use
+        self._twin = None         # (f64 Taichi lattice, its cube tension field) for forces and the tangent
         if self.active:
             _, xi, scale = fiber_layers(fibers, nz, params.active_rule)
             self.fiber_xi = xi
@@ -348,6 +396,8 @@ class QuasiStatic:
         overwritten at each evaluation (``u`` set, ``v`` zero). ``None`` goes back to numpy."""
         if lattice is None:
             self._force_fn = None
+            self._twin = None
+            self._mg = None
             return
         import taichi as ti
 
@@ -372,6 +422,7 @@ class QuasiStatic:
             return lattice.acc.to_numpy() * mass
 
         self._force_fn = forces
+        self._twin = (lattice, ta_f)
 
     # -- structure ----------------------------------------------------------------------------------
     def _face_slice(self, face):
@@ -423,51 +474,13 @@ class QuasiStatic:
     def _rigid_modes(self, x: np.ndarray) -> np.ndarray:
         """The 6 rigid-body modes (translations, rotations about the centroid) at positions ``x``,
         ``(ndof, 6)``."""
-        xc = (x - x.reshape(-1, 3).mean(0)).reshape(-1, 3)
-        R = np.zeros((self.n_nodes, 3, 6))
-        for d in range(3):
-            R[:, d, d] = 1.0
-            e = np.zeros(3)
-            e[d] = 1.0
-            R[:, :, 3 + d] = np.cross(e, xc)
-        return R.reshape(self.ndof, 6)
+        return rigid_modes(x)
 
     def _choose_pins(self) -> list:
-        """Degrees of freedom to pin so that, with the clamps, no rigid mode is left free."""
-        R = self._rigid_modes(self.reference_positions())
-        c = self._clamped.reshape(-1)
-        Rc = R[c]
-        # rigid modes the clamps leave free: null space of the clamped rows
-        _, s, vt = np.linalg.svd(Rc, full_matrices=True) if Rc.shape[0] else (None, np.zeros(0), np.eye(6))
-        rank = int(np.sum(s > 1e-9 * max(s.max() if s.size else 1.0, 1e-300)))
-        N = vt[rank:].T                       # (6, r)
-        r = N.shape[1]
-        if r == 0:
-            return []
-        RN = R @ N                            # free rigid modes, (ndof, r)
-        nx, ny, nz = self.shape
-        i0, j0, k0 = nx // 2, ny // 2, nz // 2
-        # a 3-2-1 support: A all, B (on A's x line) across that line, C (on A's y line) out of the
-        # A-B-C plane, then D (on A's z line). Each constraint is one a rigid motion can meet for ANY
-        # deformation (B only has to stay on a line through A, C in a plane through that line), so the
-        # pins never force a finite rotation; arbitrary pins (e.g. x and y of a corner) would, since
-        # the corner's distance from A changes as the body deforms.
-        cands = [((i0, j0, k0), (0, 1, 2)), ((nx - 1, j0, k0), (1, 2)), ((i0, ny - 1, k0), (2, 0)),
-                 ((i0, j0, nz - 1), (0, 1)), ((0, j0, k0), (1, 2)), ((i0, 0, k0), (2, 0)),
-                 ((i0, j0, 0), (0, 1))]
-        pins, rows = [], []
-        for node, comps in cands:
-            for d in comps:
-                dof = 3 * ((node[0] * ny + node[1]) * nz + node[2]) + d
-                if c[dof] or dof in pins:
-                    continue
-                trial = np.array(rows + [RN[dof]])
-                if np.linalg.matrix_rank(trial, tol=1e-9 * np.abs(RN).max()) > len(rows):
-                    pins.append(dof)
-                    rows.append(RN[dof])
-                if len(pins) == r:
-                    return pins
-        raise ConfigError(f"could not fix the {r} rigid modes left free by clamp {self.clamp}")
+        """Degrees of freedom to pin so that, with the clamps, no rigid mode is left free (a 3-2-1
+        support, :func:`emtaichi.supports.choose_pins`)."""
+        pins, self._rigid_basis = choose_pins(self.reference_positions(), self._clamped, self.clamp)
+        return pins
 
     # -- public helpers -----------------------------------------------------------------------------
     def reference_positions(self) -> np.ndarray:
@@ -708,8 +721,15 @@ class QuasiStatic:
         return s
 
     def residual(self, F) -> float:
-        """Largest force (N) on a free degree of freedom."""
-        return float(np.max(np.abs(F.reshape(-1)[self._free])))
+        """Largest force (N) on a free degree of freedom (inf where a force is not finite: a state past
+        the lattice's range, e.g. an inverted cube, is never taken for progress)."""
+        r = float(np.max(np.abs(F.reshape(-1)[self._free])))
+        return r if math.isfinite(r) else math.inf
+
+    def _fnorm(self, F) -> float:
+        """``|F|_2`` over the free degrees of freedom, inf where not finite."""
+        n = float(np.linalg.norm(F.reshape(-1) * self._free))
+        return n if math.isfinite(n) else math.inf
 
     def solve(self, ta=None, u0: np.ndarray | None = None, tol: float | None = None) -> SolveInfo:
         """Static equilibrium under ``ta``; the solution is left in :attr:`u`.
@@ -770,8 +790,11 @@ class QuasiStatic:
         while r > tol and it < limit:
             if rebuild:
                 tb = time.perf_counter()
-                F, K = self.evaluate(u, tabar, tangent=True)
-                setups += self._build_operator(K, X + u)
+                if self.linear_solver == "mg":
+                    setups += self._build_mg(u, tabar)        # F is already the force at u
+                else:
+                    F, K = self.evaluate(u, tabar, tangent=True)
+                    setups += self._build_operator(K, X + u)
                 builds += 1
                 t_build = time.perf_counter() - tb
                 self._op_cost = {"build_s": t_build, "base_steps": None, "excess_s": 0.0, "stale": False}
@@ -780,7 +803,7 @@ class QuasiStatic:
             b = F.reshape(-1) * self._free
             first = since_build == 0         # a Newton step: the tangent was built at this u
             eta = min(0.1, max(0.1 * r, 0.1 * tol / r)) if (newton or first) else self.chord_eta
-            g, nk, s2 = self._linear_solve(b, eta, X + u, first, newton or first)
+            g, nk, s2 = self._linear_solve(b, eta, X + u, first, newton or first, F=F)
             setups += s2
             kits.append(nk)
             it += 1
@@ -794,7 +817,7 @@ class QuasiStatic:
                     u_try = u + step * du
                     F_try = self.evaluate(u_try, tabar)
                     nforce += 1
-                    if np.linalg.norm(F_try.reshape(-1) * self._free) < n0 or step < 0.01:
+                    if self._fnorm(F_try) < n0 or step < 0.01:
                         break
                     step *= 0.5
                 u, F = u_try, F_try
@@ -823,7 +846,7 @@ class QuasiStatic:
             if first:
                 # a Newton step far from the solution (cold start) may overshoot: backtrack on |F|_2
                 n0, step = np.linalg.norm(b), 1.0
-                while np.linalg.norm(F_try.reshape(-1) * self._free) >= n0 and step > 0.01:
+                while self._fnorm(F_try) >= n0 and step > 0.01:
                     step *= 0.5
                     d = 0.5 * d
                     u_try = u + d.reshape(u.shape)
@@ -832,7 +855,7 @@ class QuasiStatic:
             r_try = self.residual(F_try) / scale
             # progress is judged on |F|_2, the norm Anderson's least squares works in (the largest
             # force, which decides convergence, may stall for a step while the rest still falls)
-            worse = not first and np.linalg.norm(F_try.reshape(-1) * self._free) >= np.linalg.norm(b)
+            worse = not first and self._fnorm(F_try) >= np.linalg.norm(b)
             if worse and hist_g:
                 # Anderson's step did not lower the residual: restart the history (a plain chord step)
                 residuals.append(r)
@@ -895,10 +918,88 @@ class QuasiStatic:
         self._ml_data = Kc.data.copy()
         self._ml_src = Kc
 
-    def _linear_solve(self, b, eta, x, fresh, newton_step=False):
-        """``K du = b`` with the kept operator: exact by LU, or by Krylov to ``eta`` (the hierarchy
-        rebuilt and the solve retried once when a hierarchy built for another tangent fails).
+    # -- the multigrid path -------------------------------------------------------------------------
+    def _mg_twin(self):
+        """The f64 Taichi twin of the lattice and its cube tension field (the one given to
+        :meth:`use_lattice_forces`, else one made here; clamps are not the twin's business: the
+        tangent is that of the unconstrained lattice, the solver applies them)."""
+        if self._twin is None:
+            import taichi as ti
+
+            from emtaichi.lattice import Lattice
+
+            lat = Lattice(self.params, self.shape, self.fibers, precision="f64", damping=False,
+                          penalty=self.penalty, active=self.active, cube_tension=True, serial=False)
+            if self.clamp:
+                ta_f = ti.field(ti.f64, shape=self.cshape) if self.active else None
+                self._twin = (lat, ta_f)
+            else:
+                self.use_lattice_forces(lat)      # its residual forces too: one parallel pass
+        return self._twin
+
+    def _build_mg(self, u, tabar) -> int:
+        """Set the multigrid up for the tangent at ``u``: the twin put at ``u`` (at rest) and primed,
+        the fine stencil probed from its Jacobian-vector product, the coarse levels and the LU."""
+        from emtaichi.multigrid import LatticeMultigrid
+        from emtaichi.tangent import LatticeTangent
+
+        lat, ta_f = self._mg_twin()
+        if self._mg is None:
+            self._mg = LatticeMultigrid(LatticeTangent(lat), clamped=self._clamped, pins=self._pins,
+                                        rigid_basis=self._rigid_basis, precision=self.mg_precision,
+                                        smoother="chebyshev", degree=self.mg_degree,
+                                        coarse_dofs=self.mg_coarse_dofs)
+            log.debug("quasi-static multigrid levels %s", self._mg.level_shapes)
+        if ta_f is not None:
+            ta_f.from_numpy(np.ascontiguousarray(tabar, np.float64))
+        lat.u.from_numpy(np.asarray(u, np.float64))
+        lat.v.fill(0)
+        lat.prime(ta_f)
+        self._mg.build(self.reference_positions() + u)
+        self._op = ("mg", None)
+        return 1
+
+    def _mg_solve(self, b, eta, F, newton_step):
+        """``K du = b`` with the multigrid: V-cycles on the consistent right-hand side ``F`` (the
+        force with its clamped components dropped, not its pinned ones: the multigrid's fine levels are
+        not pinned, and ``F`` has zero resultant and moment) for a chord step; GMRES on the pinned
+        stencil preconditioned by one V-cycle for a Newton step."""
+        mg = self._mg
+        if not newton_step:
+            return mg.solve(F.reshape(-1), self.mg_cycles), self.mg_cycles, 0
+        pins = np.asarray(self._pins, np.int64)
+        ds = mg.levels[0].dscale
+
+        def matvec(x):
+            x = np.asarray(x, np.float64).reshape(-1)
+            xp = x.copy()
+            xp[pins] = 0.0
+            y = mg.apply(xp)
+            y[pins] = ds * x[pins]
+            return y
+
+        A = spla.LinearOperator((self.ndof, self.ndof), matvec=matvec, dtype=np.float64)
+        M = spla.LinearOperator((self.ndof, self.ndof), matvec=lambda r: mg.solve(r, 1), dtype=np.float64)
+        its = [0]
+
+        def cb(_):
+            its[0] += 1
+
+        restart = 30
+        du, info = spla.gmres(A, b, rtol=eta, atol=0.0, restart=restart,
+                              maxiter=max(1, self.krylov_maxiter // restart), M=M, callback=cb,
+                              callback_type="pr_norm")
+        if info != 0:
+            log.debug("multigrid GMRES missed rtol %g after %d iterations", eta, its[0])
+        return du, its[0], 0
+
+    def _linear_solve(self, b, eta, x, fresh, newton_step=False, F=None):
+        """``K du = b`` with the kept operator: exact by LU, by the multigrid, or by Krylov to ``eta``
+        (the hierarchy rebuilt and the solve retried once when a hierarchy built for another tangent
+        fails). ``F`` (the force, node-shaped) is the multigrid's consistent right-hand side.
         Returns ``(du, krylov iterations, hierarchies built)``."""
+        if self.linear_solver == "mg":
+            return self._mg_solve(b, eta, F, newton_step)
         Kc, lu = self._op
         if lu is not None:
             # (the factor's dtype from the solver's setting: SuperLU's .L property copies the factor)

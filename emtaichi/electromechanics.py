@@ -247,6 +247,8 @@ class ElectroMechanics:
         #: residual tolerance of the quasi-static frames (largest free force over the active force
         #: scale; E_f's relative L2 error is below half of it, docs/quasistatic.md)
         self.qs_tol = 1e-4
+        #: linear solver of the quasi-static frames (QuasiStatic's linear_solver: auto, mg, lu, amg)
+        self.qs_solver = "auto"
         self.shape = shape
         self.dx = float(dx)
         self.precision = precision
@@ -711,7 +713,7 @@ class ElectroMechanics:
         if self.lat is None:
             raise ConfigError("mechanics is not among the effects of this run")
         if getattr(self, "_qs", None) is None:
-            qs = QuasiStatic.from_lattice(self.lat, tol=tol)
+            qs = QuasiStatic.from_lattice(self.lat, tol=tol, linear_solver=self.qs_solver)
             # residual forces from a Taichi twin of the lattice in f64: one parallel pass instead of
             # numpy's (which took half of each chord step's time); the tangent stays numpy
             twin = Lattice(self.lat.params, self.lat.shape, self.fibers, precision="f64", active=True,

@@ -68,6 +68,10 @@ def run_case(args):
     qs = em.quasistatic_solver(args.tol)
     if args.linear_solver:
         qs.linear_solver = args.linear_solver
+    if args.chord_cycles is not None:
+        qs.chord_cycles = qs.mg_cycles = args.chord_cycles
+    if args.mg_degree is not None:
+        qs.mg_degree = args.mg_degree
     sched = s1s2(shape, dx, t_s2=t_s2)
     lead = 20
     n_pre = int(round(t_mech / dt)) - lead
@@ -75,7 +79,9 @@ def run_case(args):
     cache = Path(args.cache) / f"exc_{args.case}_{key}.npz"
     row = {"case": args.case, "shape": list(shape), "m": args.m, "fibers": args.fibers, "C": args.C,
            "D_e": args.D_e, "mech_shape": list(em.lat.shape), "n_sub": em.n_sub, "dt_mech": em.dt_mech,
-           "tol": args.tol, "precision": args.precision, "linear_solver": qs.linear_solver}
+           "tol": args.tol, "precision": args.precision, "linear_solver": qs.linear_solver,
+           "chord_cycles": qs.mg_cycles if qs.linear_solver == "mg" else qs.chord_cycles,
+           "mg_degree": qs.mg_degree}
     t_stim_end = sched.t_end + dt
     if cache.exists():
         z = np.load(cache)
@@ -179,8 +185,11 @@ def main(argv=None):
     ap.add_argument("--output-ms", type=float, default=5.0)
     ap.add_argument("--tol", type=float, default=1e-4,
                     help="quasi-static residual tolerance (the mode's qs_tol, 1e-4)")
-    ap.add_argument("--linear-solver", default=None, choices=("lu", "amg"),
+    ap.add_argument("--linear-solver", default=None, choices=("mg", "lu", "amg"),
                     help="override the solver's automatic choice (LU up to 60 000 unknowns)")
+    ap.add_argument("--chord-cycles", type=int, default=None,
+                    help="override the V-cycles per chord step (multigrid and AMG)")
+    ap.add_argument("--mg-degree", type=int, default=None, help="override the multigrid's Chebyshev degree")
     ap.add_argument("--precision", default="f32", choices=("f32", "f64"))
     ap.add_argument("--cache", default="/tmp/qsbench_cache")
     ap.add_argument("--out", default="fields")

@@ -83,6 +83,9 @@ class Params(Config):
     mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed) or quasistatic (the "
                                 "equilibrium under each frame's tension, no substeps)",
                                 choices=("dynamic", "quasistatic"))
+    qs_solver: str = param("auto", "linear solver of the quasi-static frames: mg (the Taichi multigrid), "
+                           "lu (sparse LU), amg (pyamg, the numpy reference) or auto (LU up to 60 000 "
+                           "unknowns, the multigrid above)", choices=("auto", "mg", "lu", "amg"))
     effects: str = param("excitation,tension,mechanics", "simulated effects", check=_check_effects,
                          allowed="a comma-separated subset of excitation, tension, mechanics")
     C: float = param(5.0, "elastic wave speed sqrt(E / rho)", unit="m/s", gt=0.0, le=100.0)
@@ -146,6 +149,7 @@ def run(ctx):
     em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,
                           precision=p.precision, mech_coarsen=p.mech_coarsen,
                           dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=p.mechanics_mode)
+    em.qs_solver = p.qs_solver
     if p.protocol == "s1s2":
         sched = s1s2(shape, dx, t_s2=p.t_s2)
     else:
@@ -305,8 +309,11 @@ def run(ctx):
             cost["kinetic_energy_first_last_J"] = [float(ke[0]), float(ke[-1])]
         summary["node_substeps"] = ns
         if p.mechanics_mode == "quasistatic":
+            qs = em.quasistatic_solver()
             cost.update(quasistatic_solves=em.qs_solves, quasistatic_wall_s=em.qs_wall_s,
-                        quasistatic_newton_iterations=em.qs_newton)
+                        quasistatic_newton_iterations=em.qs_newton, quasistatic_solver=qs.linear_solver)
+            if qs.linear_solver == "mg" and qs._mg is not None:
+                cost["multigrid_levels"] = [list(s) for s in qs._mg.level_shapes]
     summary["cost"] = cost
     ctx.summary.update(summary)
     log.info("scroll_cube: %d frames analysed; run %.1f s, analysis %.1f s", nT, wall_run, wall_an)

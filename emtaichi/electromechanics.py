@@ -675,9 +675,7 @@ class ElectroMechanics:
                     if ti.static(with_exc):
                         tc1[I] = self._restrict_nodes(Tad, I)
                     t0 = tc0[I]
-                    lat.cube_forces(I, t0 + w * (tc1[I] - t0), p, e_act, a)
-                    if ti.static(lat.penalty):
-                        lat.penalty_diagonals(I, a)
+                    lat.cube_forces_split(I, t0 + w * (tc1[I] - t0), p, e_act, a)
         # pass 3: signed gather, kick, and the next substep's drift
         for i, j in ti.ndrange(M[0], M[1]):
             for k in range(M[2]):

@@ -544,6 +544,11 @@ class Lattice:
 
         ``Ta_bar`` is the mean of the cube's 8 corner values of the node-indexed ``ta``, or ``ta[Q]``
         itself when the lattice was built with ``cube_tension=True`` (a cube-indexed tension)."""
+        self.cube_forces(Q, self.tension_bar(Q, ta), p, e_act, a)
+
+    @ti.func
+    def tension_bar(self, Q, ta: ti.template()):
+        """``Ta_bar`` of cube ``Q`` (see :meth:`cube_update`; zero without the active force)."""
         tbar = ti.cast(0.0, self.dtype)
         if ti.static(self.active):
             if ti.static(self.cube_tension):
@@ -553,12 +558,31 @@ class Lattice:
                 for n in ti.static(range(8)):
                     tasum += ta[Q + ti.Vector(_CORNERS[n])]
                 tbar = tasum / 8.0
-        self.cube_forces(Q, tbar, p, e_act, a)
+        return tbar
 
     @ti.func
     def cube_forces(self, Q, tbar, p, e_act, a):
         """Per-cube ``pen[Q]`` and ``act[Q]`` from ``u`` and the cube's mean tension ``tbar`` (a value:
         fused steppers that interpolate or restrict the tension call this directly)."""
+        H0, H1, H2, e_, f_, g_, dvec = self._cube_moments(Q, False)
+        self._cube_store(Q, H0, H1, H2, e_, f_, g_, dvec, tbar, p, e_act, a)
+
+    @ti.func
+    def cube_forces_split(self, Q, tbar, p, e_act, a):
+        """:meth:`cube_forces` with the corner sums taken by butterflies (about half the additions;
+        the same sums in another order) and then, with the penalty, :meth:`penalty_diagonals` from
+        the magnitude in registers: the fast path's cube work."""
+        H0, H1, H2, e_, f_, g_, dvec = self._cube_moments(Q, True)
+        pen = self._cube_store(Q, H0, H1, H2, e_, f_, g_, dvec, tbar, p, e_act, a)
+        if ti.static(self.penalty):
+            self._diagonals(Q, pen, a)
+
+    @ti.func
+    def _cube_moments(self, Q, butterfly: ti.template()):
+        """Signed corner sums of ``u`` over cube ``Q`` (unscaled): ``H_d = sum s_d u`` (s = +-1 by
+        corner), the products ``e = sum s_x s_y u``, ``f = sum s_y s_z u``, ``g = sum s_x s_z u``, and
+        the fiber chord ``dvec = sum (w+ - w-) u``. ``butterfly``: by differences and sums along x,
+        then y and z (24 vector additions instead of 48)."""
         H0 = ti.Vector.zero(self.dtype, 3)
         H1 = ti.Vector.zero(self.dtype, 3)
         H2 = ti.Vector.zero(self.dtype, 3)
@@ -566,21 +590,53 @@ class Lattice:
         f_ = ti.Vector.zero(self.dtype, 3)
         g_ = ti.Vector.zero(self.dtype, 3)
         dvec = ti.Vector.zero(self.dtype, 3)
-        for n in ti.static(range(8)):
-            s = ti.static(_CORNERS[n])
-            uu = self.u[Q + ti.Vector(s)]
-            sx = ti.static(2 * s[0] - 1)
-            sy = ti.static(2 * s[1] - 1)
-            sz = ti.static(2 * s[2] - 1)
-            H0 += sx * uu
-            H1 += sy * uu
-            H2 += sz * uu
+        if ti.static(butterfly):
+            # corners n = 4 sx + 2 sy + sz; x differences dx and sums sx of the 4 (sy, sz) edges
+            u0 = self.u[Q]
+            u1 = self.u[Q + ti.Vector([0, 0, 1])]
+            u2 = self.u[Q + ti.Vector([0, 1, 0])]
+            u3 = self.u[Q + ti.Vector([0, 1, 1])]
+            u4 = self.u[Q + ti.Vector([1, 0, 0])]
+            u5 = self.u[Q + ti.Vector([1, 0, 1])]
+            u6 = self.u[Q + ti.Vector([1, 1, 0])]
+            u7 = self.u[Q + ti.Vector([1, 1, 1])]
+            d0, d1, d2, d3 = u4 - u0, u5 - u1, u6 - u2, u7 - u3
+            s0, s1, s2, s3 = u4 + u0, u5 + u1, u6 + u2, u7 + u3
+            H0 = (d0 + d1) + (d2 + d3)
+            H1 = (s2 - s0) + (s3 - s1)
+            s10 = s1 - s0
+            s32 = s3 - s2
+            H2 = s10 + s32
             if ti.static(self.penalty):
-                e_ += (sx * sy) * uu
-                f_ += (sy * sz) * uu
-                g_ += (sx * sz) * uu
+                e_ = (d2 - d0) + (d3 - d1)
+                f_ = s32 - s10
+                g_ = (d1 - d0) + (d3 - d2)
             if ti.static(self.active):
-                dvec += self.fiber_w[Q[2]][n] * uu
+                w = self.fiber_w[Q[2]]
+                dvec = (w[0] * u0 + w[1] * u1 + w[2] * u2 + w[3] * u3
+                        + w[4] * u4 + w[5] * u5 + w[6] * u6 + w[7] * u7)
+        else:
+            for n in ti.static(range(8)):
+                s = ti.static(_CORNERS[n])
+                uu = self.u[Q + ti.Vector(s)]
+                sx = ti.static(2 * s[0] - 1)
+                sy = ti.static(2 * s[1] - 1)
+                sz = ti.static(2 * s[2] - 1)
+                H0 += sx * uu
+                H1 += sy * uu
+                H2 += sz * uu
+                if ti.static(self.penalty):
+                    e_ += (sx * sy) * uu
+                    f_ += (sy * sz) * uu
+                    g_ += (sx * sz) * uu
+                if ti.static(self.active):
+                    dvec += self.fiber_w[Q[2]][n] * uu
+        return H0, H1, H2, e_, f_, g_, dvec
+
+    @ti.func
+    def _cube_store(self, Q, H0, H1, H2, e_, f_, g_, dvec, tbar, p, e_act, a):
+        """``pen[Q]`` and ``act[Q]`` from the corner sums of :meth:`_cube_moments`; returns ``pen``."""
+        pen = ti.cast(0.0, self.dtype)
         inv4a = 0.25 / a
         H0 *= inv4a
         H1 *= inv4a
@@ -600,12 +656,14 @@ class Lattice:
             f_ *= inv2a
             g_ *= inv2a
             corr = (b.dot(e_.cross(g_)) + e_.dot(c.cross(f_)) + g_.dot(f_.cross(d))) / 12.0
-            self.pen[Q] = ti.static(math.sqrt(3.0) / 4.0) * p * a * a * (-(j1 + corr))
+            pen = ti.static(math.sqrt(3.0) / 4.0) * p * a * a * (-(j1 + corr))
+            self.pen[Q] = pen
         if ti.static(self.active):
             xi = self.fiber_xi[Q[2]]
             dvec += a * (2.0 * xi - 1.0)
             T = tbar * e_act * a * a * self.fiber_scale[Q[2]]
             self.act[Q] = (T / dvec.norm()) * dvec
+        return pen
 
     @ti.func
     def _bond(self, I, o: ti.template(), ui, vi, ks, cs, a):
@@ -764,7 +822,10 @@ class Lattice:
     def penalty_diagonals(self, Q, a):
         """Penalty forces of cube ``Q`` on its 4 corners ``(0, sy, sz)`` along their body diagonals
         into ``pd[Q, 2 sy + sz]`` (the opposite corners get minus these); ``pen[Q]`` must be current."""
-        pen = self.pen[Q]
+        self._diagonals(Q, self.pen[Q], a)
+
+    @ti.func
+    def _diagonals(self, Q, pen, a):
         for d in ti.static(range(4)):
             s = ti.static((0, d >> 1, d & 1))
             op = ti.static((1, 1 - (d >> 1), 1 - (d & 1)))
@@ -838,9 +899,7 @@ class Lattice:
         self.forward_springs(I, self.interior(I), ks, cs, a)
         if ti.static(self.penalty or self.active):
             if I[0] < N[0] - 1 and I[1] < N[1] - 1 and I[2] < N[2] - 1:
-                self.cube_update(I, ta, p, e_act, a)
-                if ti.static(self.penalty):
-                    self.penalty_diagonals(I, a)
+                self.cube_forces_split(I, self.tension_bar(I, ta), p, e_act, a)
 
     # -- kernels ----------------------------------------------------------------------------------
     @ti.kernel

@@ -650,6 +650,11 @@ class LatticeMultigrid:
             raise RuntimeError("LatticeMultigrid.build() must run before solve()")
         fine = self.levels[0]
         b = np.asarray(b, np.float64).reshape(self.shape + (3,)) * (~self.clamped)
+        if self.pins:
+            # the part of b with a resultant or moment along a free rigid mode is what the pins carry:
+            # add those reactions at the pins, so that the unpinned levels see a consistent system
+            bf = b.reshape(-1)
+            bf[self.pins] -= np.linalg.solve(self._RN[self.pins].T, self._RN.T @ bf)
         fine.b.from_numpy(b.astype(self.np_dtype))
         self._vcycle(0)
         x = fine.x.to_numpy().astype(np.float64)
@@ -674,28 +679,27 @@ class LatticeMultigrid:
         return self.levels[level].S.to_numpy()
 
     def contraction(self, cycles: int = 12, seed: int = 0) -> float:
-        """Mean error contraction per V-cycle on ``K x = 0`` from a random start (clamps applied; the
-        rigid component is removed from the error each cycle): ``(|e_n| / |e_0|)^(1/n)`` over the last
-        ``cycles - 2`` cycles. A geometric mean of the asymptotic rate, the h-independence measure."""
-        fine = self.levels[0]
+        """Mean error contraction per V-cycle of the system the quasi-static solver solves (clamps
+        and pins as Dirichlet), ``K_p x = 0`` from a random start: ``(|e_n| / |e_k|)^(1/(n-k))`` over
+        the cycles after the first two (``k = 2``), a geometric mean of the asymptotic rate, the
+        h-independence measure. Without pins the rigid component is removed from the error instead."""
         rng = np.random.default_rng(seed)
-        e = rng.standard_normal(self.shape + (3,)) * (~self.clamped)
-        e = self._project_rigid(e.reshape(-1))
+        e = (rng.standard_normal(self.shape + (3,)) * (~self.clamped)).reshape(-1)
+        e = self._project_rigid(e)
+        e[self.pins] = 0.0
         norms = []
         for _ in range(cycles):
-            # error propagation of one V-cycle: e <- e - M K e
-            Ke = self.apply(e)
-            fine.b.from_numpy(Ke.reshape(self.shape + (3,)).astype(self.np_dtype))
-            self._vcycle(0)
-            e = e - fine.x.to_numpy().astype(np.float64).reshape(-1)
-            e = self._project_rigid(e * (~self.clamped).reshape(-1))
+            Ke = self.apply(e)                       # K_p e: e is zero at the pins and clamps
+            Ke[self.pins] = 0.0
+            e = self._project_rigid(e - self.solve(Ke, 1))
             norms.append(float(np.linalg.norm(e)))
         k = min(2, cycles - 1)
         return (norms[-1] / norms[k - 1]) ** (1.0 / (cycles - k)) if norms[k - 1] > 0 else 0.0
 
     def _project_rigid(self, e):
-        if self.rigid_basis is None or not self.pins:
+        """``e`` less its rigid component, where no pins fix the rigid modes (else ``e`` itself)."""
+        if self.pins:
             return e
-        RN = self._RN
-        Q, _ = np.linalg.qr(RN)
+        g = np.meshgrid(*[np.arange(n) * self.a for n in self.shape], indexing="ij")
+        Q, _ = np.linalg.qr(rigid_modes(np.stack(g, axis=-1)))
         return e - Q @ (Q.T @ e)

@@ -853,6 +853,11 @@ class QuasiStatic:
                     F_try = self.evaluate(u_try, tabar)
                     nforce += 1
             r_try = self.residual(F_try) / scale
+            if first and not math.isfinite(r_try):
+                raise ConvergenceError(
+                    f"quasi-static solve: no step from a residual of {r:.3e} of the force scale "
+                    f"{scale:.3e} N keeps the lattice's forces finite (a cube inverts: the tension is "
+                    "beyond what the lattice can carry)")
             # progress is judged on |F|_2, the norm Anderson's least squares works in (the largest
             # force, which decides convergence, may stall for a step while the rest still falls)
             worse = not first and self._fnorm(F_try) >= np.linalg.norm(b)

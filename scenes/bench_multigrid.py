@@ -1,0 +1,146 @@
+"""bench_multigrid: the quasi-static multigrid's V-cycle, its contraction and its cost against the lattice.
+
+For each lattice (cubes 20^3, 40^3, 80^3 and the seed's slab 150 x 150 x 40 nodes, the seed's material,
+fibers rotating through the thickness, at rest: the tangent of the unloaded lattice, an equilibrium, so
+that its null space is exactly the rigid modes the pins remove)
+and precision of the multigrid (f32, f64), in one process:
+
+- the levels and the set-up time (81 probes of the Jacobian-vector product, Galerkin levels, LU);
+- the mean error contraction per V-cycle on ``K x = 0`` (``LatticeMultigrid.contraction``: 12 cycles
+  from a random start, the rigid component removed, the first two cycles skipped);
+- the wall time of one V-cycle, of one force pass of the f64 twin (``Lattice.prime``) and of one
+  dynamic substep of the f32 lattice of the same size (``Lattice.step``), so that a V-cycle's cost reads
+  in force passes and in substeps whatever the machine's load.
+
+Writes ``OUT/bench_multigrid.json`` and a Markdown table on stdout (and, unless ``--no-docs``, into
+``docs/multigrid_bench.md``). ``--quick``: 16^3 and 20^3 only.
+
+    python scenes/bench_multigrid.py [--quick] [--sizes 20,40,80,slab] [--out DIR] [--no-docs]
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+SIZES = {"16": (16, 16, 16), "20": (20, 20, 20), "40": (40, 40, 40), "80": (80, 80, 80),
+         "slab": (150, 150, 40)}
+
+
+def _timed(fn, reps):
+    import taichi as ti
+
+    fn()
+    ti.sync()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    ti.sync()
+    return (time.perf_counter() - t0) / reps
+
+
+def run_size(name, shape, precisions):
+    import taichi as ti
+
+    from emtaichi.fibers import Fibers
+    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.multigrid import LatticeMultigrid
+    from emtaichi.supports import choose_pins
+    from emtaichi.tangent import LatticeTangent
+
+    P = LatticeParams.seed_slab()
+    fib = Fibers.rotating()
+    cs = tuple(n - 1 for n in shape)
+    twin = Lattice(P, shape, fib, precision="f64", damping=False, active=True, cube_tension=True,
+                   serial=False)
+    ta = ti.field(ti.f64, shape=cs)          # zero: the tangent at rest, whose null space is rigid
+    twin.set_state(None, None, ta)
+    X = np.stack(np.meshgrid(*[np.arange(n) * P.a for n in shape], indexing="ij"), -1)
+    pins, basis = choose_pins(X, np.zeros(shape + (3,), bool))
+    t_force = _timed(lambda: twin.prime(ta), 5)
+    dyn = Lattice(P, shape, fib, precision="f32", active=True, cube_tension=True, serial=False)
+    ta32 = ti.field(ti.f32, shape=cs)
+    ta32.fill(0.05)
+    dyn.set_state(None, None, ta32)
+    dt = 0.9 * dyn.stability()["dt_max"]
+    t_sub = _timed(lambda: dyn.step(dt, ta32, n=5), 2) / 5
+    del dyn
+    rows = []
+    for prec in precisions:
+        mg = LatticeMultigrid(LatticeTangent(twin), pins=pins, rigid_basis=basis, precision=prec)
+        mg.build()                      # compiles; the second build is the one timed
+        t_build = mg.build()
+        rho = mg.contraction(12)
+        b = np.random.default_rng(1).standard_normal(3 * int(np.prod(shape)))
+        t_v = _timed(lambda: mg.solve(b, 1), 3)
+        rows.append({"lattice": name, "shape": list(shape), "precision": prec,
+                     "levels": [list(s) for s in mg.level_shapes], "build_s": t_build,
+                     "contraction": rho, "vcycle_s": t_v, "force_pass_s": t_force, "substep_s": t_sub,
+                     "vcycle_in_force_passes": t_v / t_force, "vcycle_in_substeps": t_v / t_sub})
+        print(f"{name} {prec}: levels {mg.level_shapes}, build {t_build:.2f} s, contraction {rho:.3f}, "
+              f"V-cycle {t_v * 1e3:.1f} ms = {t_v / t_force:.1f} force passes = {t_v / t_sub:.1f} "
+              f"substeps", flush=True)
+        del mg
+    return rows
+
+
+def table(rows, load0, load1):
+    lines = ["# Quasi-static multigrid benchmark", "",
+             f"Written by `scenes/bench_multigrid.py` on {platform.machine()} with {os.cpu_count()} CPU "
+             f"threads; 1-minute load average {load0:.1f} at the start, {load1:.1f} at the end (ratios to "
+             "the force pass and the substep are measured in the same process and are what holds).", "",
+             "The lattice: the seed's material, fibers rotating 0 to 90 degrees through the thickness, the "
+             "tangent at rest, free boundaries (pinned 3-2-1). Contraction: mean "
+             "error reduction per V-cycle on K x = 0 (Chebyshev degree 4 over nodal block Jacobi, "
+             "Galerkin coarse levels, LU below 20 000 unknowns).", "",
+             "| lattice | nodes | precision | levels | set-up s | contraction per V-cycle | V-cycle ms "
+             "| V-cycle in force passes | V-cycle in dynamic substeps |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lv = " > ".join("x".join(str(n) for n in s) for s in r["levels"])
+        lines.append(f"| {r['lattice']} | {int(np.prod(r['shape']))} | {r['precision']} | {lv} | "
+                     f"{r['build_s']:.2f} | {r['contraction']:.3f} | {r['vcycle_s'] * 1e3:.1f} | "
+                     f"{r['vcycle_in_force_passes']:.1f} | {r['vcycle_in_substeps']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="16^3 and 20^3 only (a smoke test)")
+    ap.add_argument("--sizes", default="20,40,80,slab", help="comma-separated of 16, 20, 40, 80, slab")
+    ap.add_argument("--precisions", default="f32,f64")
+    ap.add_argument("--out", default="fields")
+    ap.add_argument("--no-docs", action="store_true")
+    args = ap.parse_args(argv)
+    sizes = ["16", "20"] if args.quick else args.sizes.split(",")
+    bad = [s for s in sizes if s not in SIZES]
+    if bad:
+        ap.error(f"--sizes must be among {', '.join(SIZES)}, got {', '.join(bad)}")
+    import taichi as ti
+
+    ti.init(arch=ti.cpu, default_fp=ti.f32, offline_cache=True, log_level=ti.WARN)
+    load0 = os.getloadavg()[0]
+    rows = []
+    for s in sizes:
+        rows += run_size(s, SIZES[s], args.precisions.split(","))
+    load1 = os.getloadavg()[0]
+    md = table(rows, load0, load1)
+    print(md)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_multigrid.json").write_text(json.dumps({"rows": rows, "load": [load0, load1]}, indent=1))
+    if not args.no_docs and not args.quick:
+        (REPO / "docs" / "multigrid_bench.md").write_text(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,248 @@
+"""The Taichi multigrid of the quasi-static solver (emtaichi.tangent, emtaichi.multigrid): the
+matrix-free Jacobian-vector product against finite differences of the lattice's own forces and against
+the assembled tangent; the probed stencils against the tangent and the explicit Galerkin products
+``P^T K P``; the V-cycle's contraction bounded and independent of the lattice size; multigrid equilibria
+equal to the sparse-LU solver's (free and clamped, fibers x and rotating, f32 and f64, a coarse lattice);
+an unreachable tension refused with ConvergenceError.
+
+Boxes are small; ``coarse_dofs`` is lowered so that they still have two or three levels.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from emtaichi.fibers import Fibers
+from emtaichi.lattice import Lattice, LatticeParams
+from emtaichi.multigrid import LatticeMultigrid, axis_transfer, stencil_to_bsr
+from emtaichi.quasistatic import ConvergenceError, QuasiStatic
+from emtaichi.tangent import LatticeTangent
+
+RNG = np.random.default_rng(2024)
+P = LatticeParams.seed_slab()
+
+
+def _field(ti, values, dtype=None):
+    f = ti.field(dtype or ti.f64, shape=values.shape)
+    f.from_numpy(np.asarray(values))
+    return f
+
+
+def _vec_field(ti, values, dtype):
+    f = ti.Vector.field(3, dtype, shape=values.shape[:3])
+    f.from_numpy(values)
+    return f
+
+
+def _smooth_ta(shape, tmax, phase=0.0):
+    X = np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij"), -1)
+    cx, cy = (shape[0] - 1) / 2, (shape[1] - 1) / 2
+    th = np.arctan2(X[..., 1] - cy, X[..., 0] - cx)
+    r = np.hypot(X[..., 0] - cx, X[..., 1] - cy)
+    return tmax * 0.5 * (1 + np.cos(th - 2 * math.pi * r / max(shape) - phase)) * (1 + 0.1 * X[..., 2])
+
+
+@pytest.mark.parametrize("penalty,active", [(False, False), (True, False), (True, True)])
+def test_tangent_product_is_the_derivative_of_the_lattice_forces(ti_f64, penalty, active):
+    """``J du`` at a random strained state (0.1 a displacements, random cube tension, rotating fibers)
+    equals ``-K du`` of the assembled numpy tangent to round-off (1e-12 of its largest entry: the same
+    terms in another order), and central differences of ``Lattice.forces`` (step 1e-6 of a: truncation
+    ~1e-12, round-off ~1e-10 relative; 1e-7 allowed)."""
+    ti = ti_f64
+    shape = (5, 4, 3)
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, penalty=penalty,
+                  active=active, cube_tension=True, serial=False)
+    tab = RNG.uniform(0, 0.15, (4, 3, 2))
+    ta = _field(ti, tab) if active else None
+    u = 0.1 * P.a * RNG.standard_normal(shape + (3,))
+    v = RNG.standard_normal(shape + (3,))
+    lat.set_state(u, None, ta)
+    tg = LatticeTangent(lat)
+    du = _vec_field(ti, v, ti.f64)
+    out = ti.Vector.field(3, ti.f64, shape=shape)
+    tg.apply(du, out)
+    jv = out.to_numpy().reshape(-1)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), penalty=penalty, active=active)
+    _, K = qs.evaluate(u, tab if active else None, tangent=True)
+    ref = -(K @ v.reshape(-1))
+    assert np.abs(jv - ref).max() < 1e-12 * np.abs(K.data).max() * np.abs(v).max() * 27
+    h = 1e-6 * P.a
+    lat.set_state(u + h * v, None, ta)
+    fp = lat.forces(ta)
+    lat.set_state(u - h * v, None, ta)
+    fm = lat.forces(ta)
+    fd = ((fp - fm) / (2 * h)).reshape(-1)
+    assert np.abs(jv - fd).max() < 1e-7 * np.abs(fd).max()
+
+
+def test_tangent_product_in_f32(ti_f32):
+    """An f32 lattice's product agrees with the f64 tangent to f32 round-off (1e-5 of the largest
+    component; the displacements and the product are stored in f32)."""
+    ti = ti_f32
+    shape = (5, 4, 3)
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f32", damping=False, active=True,
+                  cube_tension=True)
+    tab = RNG.uniform(0, 0.15, (4, 3, 2))
+    ta = _field(ti, tab.astype(np.float32), ti.f32)
+    u = (0.1 * P.a * RNG.standard_normal(shape + (3,))).astype(np.float32)
+    v = RNG.standard_normal(shape + (3,)).astype(np.float32)
+    lat.set_state(u, None, ta)
+    tg = LatticeTangent(lat)
+    out = ti.Vector.field(3, ti.f32, shape=shape)
+    tg.apply(_vec_field(ti, v, ti.f32), out)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
+    _, K = qs.evaluate(u.astype(np.float64), tab.astype(np.float32).astype(np.float64), tangent=True)
+    ref = -(K @ v.reshape(-1).astype(np.float64))
+    assert np.abs(out.to_numpy().reshape(-1) - ref).max() < 1e-5 * np.abs(ref).max()
+
+
+def _prolongation(shape):
+    """The explicit trilinear prolongation of :func:`axis_transfer` for node-major xyz dofs."""
+    mats = []
+    for n in shape:
+        nc, pidx, pw, _, _ = axis_transfer(n)
+        Pm = np.zeros((n, nc))
+        for i in range(n):
+            for a in range(2):
+                Pm[i, pidx[i, a]] += pw[i, a]
+        mats.append(Pm)
+    Pn = np.kron(mats[0], np.kron(mats[1], mats[2]))
+    return sp.csr_matrix(np.kron(Pn, np.eye(3))), tuple(m.shape[1] for m in mats)
+
+
+def test_axis_transfer_reproduces_linear_fields_and_is_its_own_transpose():
+    """Trilinear prolongation is exact for linear fields (so rigid modes stay in the coarse space), on
+    even and odd cell counts, and the restriction tables are its transpose."""
+    for n in (2, 3, 7, 8, 40):
+        nc, pidx, pw, ridx, rw = axis_transfer(n)
+        x_fine = np.arange(n, dtype=float)
+        xc = np.zeros(nc)
+        for i in range(n):
+            if pw[i, 0] == 1.0:
+                xc[pidx[i, 0]] = x_fine[i]
+        interp = (pw * xc[pidx]).sum(1)
+        assert np.allclose(interp, x_fine), n
+        Pm = np.zeros((n, nc))
+        for i in range(n):
+            for a in range(2):
+                Pm[i, pidx[i, a]] += pw[i, a]
+        R = np.zeros((nc, n))
+        for C in range(nc):
+            for a in range(3):
+                R[C, ridx[C, a]] += rw[C, a]
+        assert np.array_equal(R, Pm.T), n
+    assert axis_transfer(40)[0] == 21 and axis_transfer(41)[0] == 21 and axis_transfer(150)[0] == 76
+
+
+def test_probed_stencils_are_the_tangent_and_its_galerkin_products(ti_f64):
+    """Level 0 equals the assembled tangent with the clamped rows and columns Dirichlet (mean diagonal),
+    level 1 equals ``P^T K P`` formed with the explicit prolongation (odd and even cell counts, a
+    clamped face), both to round-off."""
+    ti = ti_f64
+    shape = (7, 6, 5)
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, active=True,
+                  cube_tension=True, serial=False)
+    tab = RNG.uniform(0, 0.1, (6, 5, 4))
+    ta = _field(ti, tab)
+    u = 0.05 * P.a * RNG.standard_normal(shape + (3,))
+    lat.set_state(u, None, ta)
+    clamp = {"x-": "xyz", "y+": "z"}
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, clamp=clamp)
+    mg = LatticeMultigrid(LatticeTangent(lat), clamped=qs._clamped, precision="f64", coarse_dofs=30)
+    assert len(mg.levels) >= 3
+    mg.build()
+    _, K = qs.evaluate(u, tab, tangent=True)
+    K = K.toarray()
+    free = (~qs._clamped).reshape(-1).astype(float)
+    ds = np.mean(np.diag(K))
+    K0 = free[:, None] * K * free[None, :] + np.diag(ds * (1 - free))
+    S0 = stencil_to_bsr(mg.stencil(0)).toarray()
+    assert np.abs(S0 - K0).max() < 1e-12 * np.abs(K0).max()
+    Pm, cshape = _prolongation(shape)
+    assert cshape == mg.levels[1].shape
+    fc = mg.levels[1].mask.to_numpy().reshape(-1)
+    Pm = Pm.toarray() * fc[None, :]
+    K1 = Pm.T @ (free[:, None] * K0 * free[None, :]) @ Pm
+    K1 = K1 + np.diag(np.mean(np.diag(K1)) * (1 - fc))
+    S1 = stencil_to_bsr(mg.stencil(1)).toarray()
+    assert np.abs(S1 - K1).max() < 1e-11 * np.abs(K1).max()
+
+
+@pytest.mark.parametrize("precision", ["f32", "f64"])
+def test_vcycle_contraction_is_bounded_and_independent_of_the_size(ti_f64, precision):
+    """One V-cycle contracts the error of the pinned ``K x = 0`` (the tangent at rest) by at most 0.4 at 9^3
+    and 17^3 nodes (three and four levels, the coarsest 3^3 solved exactly), and the two rates differ by
+    less than 0.1: the rate does not grow as the lattice is refined. Measured: 0.22 to 0.26, f32 and
+    f64 alike (the f32 stencil's rounding is far below one cycle's contraction)."""
+    ti = ti_f64
+    rates = []
+    for n in (9, 17):
+        shape = (n, n, n)
+        lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, active=True,
+                      cube_tension=True, serial=False)
+        ta = _field(ti, np.zeros((n - 1,) * 3))     # at rest: the null space is exactly rigid
+        lat.set_state(None, None, ta)
+        qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
+        mg = LatticeMultigrid(LatticeTangent(lat), pins=qs._pins, rigid_basis=qs._rigid_basis,
+                              precision=precision, coarse_dofs=100)
+        assert mg.level_shapes[-1] == (3, 3, 3)
+        mg.build()
+        rates.append(mg.contraction(10))
+    assert max(rates) < 0.4, rates
+    assert abs(rates[0] - rates[1]) < 0.1, rates
+
+
+CASES = {
+    "free rotating f32": dict(fibers=Fibers.rotating(), mg_precision="f32"),
+    "free fibers x f64": dict(fibers=Fibers.uniform(0.0), mg_precision="f64"),
+    "rollers stretched f32": dict(fibers=Fibers.rotating(), mg_precision="f32",
+                                  clamp={"x-": "x", "x+": "x"}, stretch=0.02),
+    "coarse lattice (2a) f32": dict(fibers=Fibers.rotating(), mg_precision="f32", coarse=True),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_multigrid_equilibria_equal_the_sparse_lu_solver(ti_f32, case):
+    """Two frames of a rotating tension pattern (Ta up to 0.08, strains of a few per cent): the multigrid
+    solver reaches the sparse-LU solver's equilibria. Both converge to 1e-9 of the force scale, which
+    bounds their displacement difference by about 1e-9 scale / k (~1e-8 of max |u|); 1e-6 is allowed.
+    The coarse case is a lattice 2a apart fed a cube-indexed tension (as ``mech_coarsen = 2`` does)."""
+    kw = dict(CASES[case])
+    fibers = kw.pop("fibers")
+    clamp = kw.pop("clamp", None)
+    stretch = kw.pop("stretch", 0.0)
+    coarse = kw.pop("coarse", False)
+    params = LatticeParams.seed_slab(a=2 * P.a) if coarse else P
+    shape = (9, 8, 7)
+    frames = [_smooth_ta(shape, 0.08, phase=0.5 * f) for f in range(2)]
+    if coarse:  # cube-indexed: each cube's mean over its corners
+        frames = [sum(t[i:i + 8, j:j + 7, k:k + 6] for i in (0, 1) for j in (0, 1) for k in (0, 1)) / 8
+                  for t in frames]
+    sols = {}
+    for solver in ("lu", "mg"):
+        qs = QuasiStatic(params, shape, fibers, active=True, clamp=clamp, tol=1e-9, linear_solver=solver,
+                         mg_coarse_dofs=200, **kw)
+        if clamp:
+            qs.set_boundary("x+", (stretch * (shape[0] - 1) * params.a, 0.0, 0.0))
+        sols[solver] = []
+        for ta in frames:
+            info = qs.solve(ta)
+            assert info.residual < 1e-9
+            sols[solver].append(qs.u.copy())
+        if solver == "mg":
+            assert len(qs._mg.levels) >= 2
+    for u_mg, u_lu in zip(sols["mg"], sols["lu"]):
+        assert np.abs(u_mg - u_lu).max() < 1e-6 * np.abs(u_lu).max(), case
+
+
+def test_unreachable_tension_is_a_convergence_error(ti_f32):
+    """A tension far beyond what the lattice carries (Ta = 3, cubes collapse along the fibers) ends in
+    ConvergenceError saying by how much, not in a non-finite state."""
+    shape = (7, 6, 5)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-6, linear_solver="mg",
+                     mg_coarse_dofs=100, max_steps=6)
+    with pytest.raises(ConvergenceError, match="tolerance|cannot carry"):
+        qs.solve(np.full(shape, 3.0))
+    assert np.all(np.isfinite(qs.u))

@@ -23,6 +23,10 @@ One kernel launch per mechanics substep. Its passes share what they can:
    interpolated ``Ta_bar`` and the cube's penalty and active force;
 3. nodes: the lattice's force gather and kick.
 
+With the default ``node_pass="fast"`` pass 2 is the Lattice's fast split pass, pass 3 also drifts the
+nodes for the next substep (so pass 1 runs only in the first substep of an excitation step), and the
+restriction sums over excitation nodes (see ``node_pass``).
+
 Coarser mechanics lattice
 -------------------------
 With ``mech_coarsen = m`` the mechanics lattice has spacing ``m a`` and ``Mc = max(1, round((N - 1) /

@@ -54,6 +54,14 @@ active force from ``u`` and ``Ta``), ``kick`` (per node: gathers ``u`` and ``vp`
 own ``acc`` and ``v``). ``vp`` is the buffer neighbours read for damping while ``v`` is written, so
 velocities are never updated in place under a neighbour's read.
 
+That is the reference step (``fast=False``). The default fast path computes each bond and each penalty
+diagonal once: a split pass (the 9 forward bonds of every node into ``sf``, and per cube its penalty,
+active pair and 4 penalty diagonals into ``pd``) and a kick that gathers them with signs. The kick
+reads no neighbour's ``u`` or ``vp``, so it also performs the next step's drift in place: after the
+first drift a step is two parallel loops. Nodes off the faces skip the index tests (every bond exists at
+full multiplicity there), and the cube's signed corner sums are taken by butterflies. Same forces as
+the reference up to the order of summation.
+
 Stability bound
 ---------------
 :meth:`Lattice.stability` bounds the largest eigenvalue of ``M^-1 K`` (springs, penalty and the active

@@ -110,8 +110,8 @@ def write_docs(path, rows, quick, load=(None, None)):
                    " (an otherwise idle machine).")
                 if load[0] is not None else ""),
              "",
-             "The step: drift, cube pass and kick of the seed's slab (dampers, penalty, active force with"
-             " rotating fibers), free boundaries. numpy: the same step vectorised per cube (without the"
+             "The step (`Lattice.step`'s default, the fast path) of the seed's slab (dampers, penalty,"
+             " active force with rotating fibers), free boundaries. numpy: the same step vectorised per cube (without the"
              " active force). Copy: a Taichi kernel moving the step's state (read 4 vec3, write 4 vec3).", "",
              "| precision | nodes | Taichi M node-substeps/s | ms/step | numpy M node-substeps/s | Taichi/numpy | step/copy |",
              "|---|---|---|---|---|---|---|"]

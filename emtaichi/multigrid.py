@@ -42,7 +42,9 @@ alone, the right-hand side (the lattice's internal force) has zero resultant and
 coarsest level is pinned. After a solve the rigid motion that takes the fine solution to zero at the
 quasi-static solver's own pins is subtracted, so the result is the solution of the pinned system.
 
-Arrays are Taichi ndarrays (one compiled kernel serves every level's shape). Shapes: per level
+Arrays are Taichi fields owned by the solver (its kernels take them as templates: one compiled
+instance per level; with Taichi ndarrays, which one kernel would serve for every shape, a later run in
+the same process crashed after ``ti.init``). Shapes: per level
 ``(nx, ny, nz)`` nodes; stencil ``(nx, ny, nz, 27)`` of 3x3 (N/m), the inverse diagonal blocks
 ``(nx, ny, nz)`` of 3x3 (m/N), vectors ``(nx, ny, nz)`` of vec3 (m or N), clamp mask vec3 (1 free, 0
 clamped).
@@ -73,7 +75,7 @@ _PARITIES = list(itertools.product((0, 1), repeat=3))
 SMOOTHERS = ("gauss-seidel", "chebyshev")
 
 
-# -- kernels (ndarray arguments: compiled once per dtype, shared by all levels) ------------------------
+# -- kernels (fields as templates: one instance per level) --------------------------------------------
 @ti.func
 def _like(c, v):
     """The scalar ``c`` in the element type of ``v`` (f32 levels under an f64 ``ti.init``)."""
@@ -89,42 +91,41 @@ def _inside(J, n0, n1, n2):
 def _stencil_row(S: ti.template(), x: ti.template(), i, j, k):
     n0, n1, n2 = x.shape[0], x.shape[1], x.shape[2]
     acc = x[i, j, k] * 0
+    # a loop, not 27 unrolled blocks: the unrolled kernel took 10 s to compile per level and shape
     if 0 < i < n0 - 1 and 0 < j < n1 - 1 and 0 < k < n2 - 1:
-        # interior: no neighbour test (a test per neighbour is a third of the boundary path's time)
-        for n in ti.static(range(27)):
-            o = ti.static(STENCIL[n])
-            acc += S[i, j, k, n] @ x[i + o[0], j + o[1], k + o[2]]
+        # interior: no neighbour test
+        for n in range(27):
+            acc += S[i, j, k, n] @ x[i + n // 9 - 1, j + (n // 3) % 3 - 1, k + n % 3 - 1]
     else:
-        for n in ti.static(range(27)):
-            o = ti.static(STENCIL[n])
-            J = ti.Vector([i + o[0], j + o[1], k + o[2]])
+        for n in range(27):
+            J = ti.Vector([i + n // 9 - 1, j + (n // 3) % 3 - 1, k + n % 3 - 1])
             if _inside(J, n0, n1, n2):
                 acc += S[i, j, k, n] @ x[J[0], J[1], J[2]]
     return acc
 
 
 @ti.kernel
-def _k_apply(S: ti.types.ndarray(), x: ti.types.ndarray(), y: ti.types.ndarray()):
+def _k_apply(S: ti.template(), x: ti.template(), y: ti.template()):
     for i, j, k in ti.ndrange(x.shape[0], x.shape[1], x.shape[2]):
         y[i, j, k] = _stencil_row(S, x, i, j, k)
 
 
 @ti.kernel
-def _k_residual(S: ti.types.ndarray(), x: ti.types.ndarray(), b: ti.types.ndarray(),
-                r: ti.types.ndarray()):
+def _k_residual(S: ti.template(), x: ti.template(), b: ti.template(),
+                r: ti.template()):
     for i, j, k in ti.ndrange(x.shape[0], x.shape[1], x.shape[2]):
         r[i, j, k] = b[i, j, k] - _stencil_row(S, x, i, j, k)
 
 
 @ti.kernel
-def _k_sub_apply(S: ti.types.ndarray(), d: ti.types.ndarray(), r: ti.types.ndarray()):
+def _k_sub_apply(S: ti.template(), d: ti.template(), r: ti.template()):
     for i, j, k in ti.ndrange(d.shape[0], d.shape[1], d.shape[2]):
         r[i, j, k] -= _stencil_row(S, d, i, j, k)
 
 
 @ti.kernel
-def _k_cheb_first(Dinv: ti.types.ndarray(), r: ti.types.ndarray(), d: ti.types.ndarray(),
-                  x: ti.types.ndarray(), c: ti.f64):
+def _k_cheb_first(Dinv: ti.template(), r: ti.template(), d: ti.template(),
+                  x: ti.template(), c: ti.f64):
     for i, j, k in ti.ndrange(r.shape[0], r.shape[1], r.shape[2]):
         rr = r[i, j, k]
         dd = _like(c, rr) * (Dinv[i, j, k] @ rr)
@@ -133,8 +134,8 @@ def _k_cheb_first(Dinv: ti.types.ndarray(), r: ti.types.ndarray(), d: ti.types.n
 
 
 @ti.kernel
-def _k_cheb_next(Dinv: ti.types.ndarray(), r: ti.types.ndarray(), d: ti.types.ndarray(),
-                 x: ti.types.ndarray(), c1: ti.f64, c2: ti.f64):
+def _k_cheb_next(Dinv: ti.template(), r: ti.template(), d: ti.template(),
+                 x: ti.template(), c1: ti.f64, c2: ti.f64):
     for i, j, k in ti.ndrange(r.shape[0], r.shape[1], r.shape[2]):
         rr = r[i, j, k]
         dd = _like(c1, rr) * d[i, j, k] + _like(c2, rr) * (Dinv[i, j, k] @ rr)
@@ -143,8 +144,8 @@ def _k_cheb_next(Dinv: ti.types.ndarray(), r: ti.types.ndarray(), d: ti.types.nd
 
 
 @ti.kernel
-def _k_gs_colour(S: ti.types.ndarray(), Dinv: ti.types.ndarray(), b: ti.types.ndarray(),
-                 x: ti.types.ndarray(), c0: ti.i32, c1: ti.i32, c2: ti.i32):
+def _k_gs_colour(S: ti.template(), Dinv: ti.template(), b: ti.template(),
+                 x: ti.template(), c0: ti.i32, c1: ti.i32, c2: ti.i32):
     """One nodal block Gauss-Seidel update of the nodes of parity ``(c0, c1, c2)``: no two of them
     share a 27-point stencil, so they update in parallel without a race."""
     for ii, jj, kk in ti.ndrange((x.shape[0] - c0 + 1) // 2, (x.shape[1] - c1 + 1) // 2,
@@ -154,15 +155,15 @@ def _k_gs_colour(S: ti.types.ndarray(), Dinv: ti.types.ndarray(), b: ti.types.nd
 
 
 @ti.kernel
-def _k_dinv_apply(Dinv: ti.types.ndarray(), y: ti.types.ndarray(), z: ti.types.ndarray()):
+def _k_dinv_apply(Dinv: ti.template(), y: ti.template(), z: ti.template()):
     for i, j, k in ti.ndrange(y.shape[0], y.shape[1], y.shape[2]):
         z[i, j, k] = Dinv[i, j, k] @ y[i, j, k]
 
 
 @ti.kernel
-def _k_restrict(rf: ti.types.ndarray(), bc: ti.types.ndarray(), ri0: ti.types.ndarray(),
-                ri1: ti.types.ndarray(), ri2: ti.types.ndarray(), rw0: ti.types.ndarray(),
-                rw1: ti.types.ndarray(), rw2: ti.types.ndarray(), mask: ti.types.ndarray()):
+def _k_restrict(rf: ti.template(), bc: ti.template(), ri0: ti.template(),
+                ri1: ti.template(), ri2: ti.template(), rw0: ti.template(),
+                rw1: ti.template(), rw2: ti.template(), mask: ti.template()):
     """``bc = mask * P^T rf`` (gather over the up to 3 fine nodes per axis of each coarse node)."""
     for i, j, k in ti.ndrange(bc.shape[0], bc.shape[1], bc.shape[2]):
         acc = bc[i, j, k] * 0
@@ -180,9 +181,9 @@ def _k_restrict(rf: ti.types.ndarray(), bc: ti.types.ndarray(), ri0: ti.types.nd
 
 
 @ti.kernel
-def _k_prolong(xc: ti.types.ndarray(), xf: ti.types.ndarray(), pi0: ti.types.ndarray(),
-               pi1: ti.types.ndarray(), pi2: ti.types.ndarray(), pw0: ti.types.ndarray(),
-               pw1: ti.types.ndarray(), pw2: ti.types.ndarray(), mask: ti.types.ndarray(),
+def _k_prolong(xc: ti.template(), xf: ti.template(), pi0: ti.template(),
+               pi1: ti.template(), pi2: ti.template(), pw0: ti.template(),
+               pw1: ti.template(), pw2: ti.template(), mask: ti.template(),
                add: ti.i32):
     """``xf = mask * P xc`` (``add``: ``xf += ...``), trilinear over the 2 coarse nodes per axis."""
     for i, j, k in ti.ndrange(xf.shape[0], xf.shape[1], xf.shape[2]):
@@ -225,13 +226,7 @@ def _probe_body(e: ti.template(), c0, c1, c2, comp):
 
 @ti.kernel
 def _k_probe(e: ti.template(), c0: ti.i32, c1: ti.i32, c2: ti.i32, comp: ti.i32):
-    """Field ``e`` = unit vector ``comp`` on the nodes of colour ``(c0, c1, c2)``, zero elsewhere."""
-    _probe_body(e, c0, c1, c2, comp)
-
-
-@ti.kernel
-def _k_probe_nd(e: ti.types.ndarray(), c0: ti.i32, c1: ti.i32, c2: ti.i32, comp: ti.i32):
-    """:func:`_k_probe` for an ndarray."""
+    """``e`` = unit vector ``comp`` on the nodes of colour ``(c0, c1, c2)``, zero elsewhere."""
     _probe_body(e, c0, c1, c2, comp)
 
 
@@ -249,7 +244,7 @@ def _extract_body(y: ti.template(), S: ti.template(), c0, c1, c2, comp, sign):
 
 
 @ti.kernel
-def _k_extract(y: ti.template(), S: ti.types.ndarray(), c0: ti.i32, c1: ti.i32, c2: ti.i32,
+def _k_extract(y: ti.template(), S: ti.template(), c0: ti.i32, c1: ti.i32, c2: ti.i32,
                comp: ti.i32, sign: ti.f64):
     """Column ``comp`` of the block ``(I, J)`` for every node ``I`` and its neighbour ``J`` of the
     probed colour: ``sign * y[I]`` (``y = A e``, a field)."""
@@ -257,14 +252,7 @@ def _k_extract(y: ti.template(), S: ti.types.ndarray(), c0: ti.i32, c1: ti.i32, 
 
 
 @ti.kernel
-def _k_extract_nd(y: ti.types.ndarray(), S: ti.types.ndarray(), c0: ti.i32, c1: ti.i32, c2: ti.i32,
-                  comp: ti.i32, sign: ti.f64):
-    """:func:`_k_extract` for an ndarray ``y``."""
-    _extract_body(y, S, c0, c1, c2, comp, sign)
-
-
-@ti.kernel
-def _k_diag_mean(S: ti.types.ndarray()) -> ti.f64:
+def _k_diag_mean(S: ti.template()) -> ti.f64:
     """Mean of the diagonal entries of the centre blocks (serial: deterministic)."""
     ti.loop_config(serialize=True)
     s = ti.cast(0.0, ti.f64)
@@ -275,27 +263,25 @@ def _k_diag_mean(S: ti.types.ndarray()) -> ti.f64:
 
 
 @ti.kernel
-def _k_constrain(S: ti.types.ndarray(), mask: ti.types.ndarray(), dscale: ti.f64):
+def _k_constrain(S: ti.template(), mask: ti.template(), dscale: ti.f64):
     """Dirichlet rows and columns of the clamped components, ``dscale`` on their diagonal."""
-    for i, j, k in ti.ndrange(S.shape[0], S.shape[1], S.shape[2]):
+    for i, j, k, n in ti.ndrange(S.shape[0], S.shape[1], S.shape[2], 27):
         mi = mask[i, j, k]
-        for n in ti.static(range(27)):
-            o = ti.static(STENCIL[n])
-            J = ti.Vector([i + o[0], j + o[1], k + o[2]])
-            if _inside(J, S.shape[0], S.shape[1], S.shape[2]):
-                mj = mask[J[0], J[1], J[2]]
-                M = S[i, j, k, n]
+        J = ti.Vector([i + n // 9 - 1, j + (n // 3) % 3 - 1, k + n % 3 - 1])
+        if _inside(J, S.shape[0], S.shape[1], S.shape[2]):
+            mj = mask[J[0], J[1], J[2]]
+            M = S[i, j, k, n]
+            for r in ti.static(range(3)):
+                for c in ti.static(range(3)):
+                    M[r, c] *= mi[r] * mj[c]
+            if n == _CENTRE:
                 for r in ti.static(range(3)):
-                    for c in ti.static(range(3)):
-                        M[r, c] *= mi[r] * mj[c]
-                if ti.static(n == _CENTRE):
-                    for r in ti.static(range(3)):
-                        M[r, r] += _like(dscale, mi) * (1 - mi[r])
-                S[i, j, k, n] = M
+                    M[r, r] += _like(dscale, mi) * (1 - mi[r])
+            S[i, j, k, n] = M
 
 
 @ti.kernel
-def _k_dinv(S: ti.types.ndarray(), Dinv: ti.types.ndarray()):
+def _k_dinv(S: ti.template(), Dinv: ti.template()):
     for i, j, k in ti.ndrange(S.shape[0], S.shape[1], S.shape[2]):
         Dinv[i, j, k] = S[i, j, k, _CENTRE].inverse()
 
@@ -373,14 +359,14 @@ class _Level:
     def __init__(self, shape, mask: np.ndarray, dtype, np_dtype):
         self.shape = tuple(int(n) for n in shape)
         self.n_nodes = int(np.prod(self.shape))
-        self.S = ti.Matrix.ndarray(3, 3, dtype, shape=self.shape + (27,))
-        self.Dinv = ti.Matrix.ndarray(3, 3, dtype, shape=self.shape)
+        self.S = ti.Matrix.field(3, 3, dtype, shape=self.shape + (27,))
+        self.Dinv = ti.Matrix.field(3, 3, dtype, shape=self.shape)
         self.mask_np = mask.astype(np_dtype)
-        self.mask = ti.Vector.ndarray(3, dtype, shape=self.shape)
+        self.mask = ti.Vector.field(3, dtype, shape=self.shape)
         self.mask.from_numpy(self.mask_np)
-        self.x, self.b, self.r, self.d = (ti.Vector.ndarray(3, dtype, shape=self.shape) for _ in range(4))
+        self.x, self.b, self.r, self.d = (ti.Vector.field(3, dtype, shape=self.shape) for _ in range(4))
         self.lam = 1.0
-        self.transfer = None        # to the next coarser level: (P index/weight, R index/weight) ndarrays
+        self.transfer = None        # to the next coarser level: (P index/weight, R index/weight) fields
 
 
 class LatticeMultigrid:
@@ -473,7 +459,7 @@ class LatticeMultigrid:
         self._coarse_pins = None
         self._probe = ti.Vector.field(3, tangent.dtype, shape=self.shape)
         self._jv = ti.Vector.field(3, tangent.dtype, shape=self.shape)
-        self._fine_in = ti.Vector.ndarray(3, self.dtype, shape=self.shape)
+        self._fine_in = ti.Vector.field(3, self.dtype, shape=self.shape)
         self.built = False
         self.build_time_s = 0.0
         log.debug("multigrid levels %s", [lv.shape for lv in self.levels])
@@ -482,10 +468,10 @@ class LatticeMultigrid:
     def _nd(self, arr):
         arr = np.ascontiguousarray(arr)
         if arr.dtype.kind == "i":
-            out = ti.ndarray(ti.i32, shape=arr.shape)
+            out = ti.field(ti.i32, shape=arr.shape)
             out.from_numpy(arr.astype(np.int32))
         else:
-            out = ti.ndarray(self.dtype, shape=arr.shape)
+            out = ti.field(self.dtype, shape=arr.shape)
             out.from_numpy(arr.astype(self.np_dtype))
         return out
 
@@ -528,11 +514,11 @@ class LatticeMultigrid:
             e_c = cv.x
             for c0, c1, c2 in itertools.product(range(3), repeat=3):
                 for comp in range(3):
-                    _k_probe_nd(e_c, c0, c1, c2, comp)
+                    _k_probe(e_c, c0, c1, c2, comp)
                     self._transfer(lv, e_c, lv.d, add=False)
                     _k_apply(lv.S, lv.d, lv.r)
                     self._restrict(lv, lv.r, cv.b, cv.mask)
-                    _k_extract_nd(cv.b, cv.S, c0, c1, c2, comp, 1.0)
+                    _k_extract(cv.b, cv.S, c0, c1, c2, comp, 1.0)
             self._finish_level(cv)
         self._factor_coarsest()
         if self.pins:

@@ -8,6 +8,7 @@ an unreachable tension refused with ConvergenceError.
 Boxes are small; ``coarse_dofs`` is lowered so that they still have two or three levels.
 """
 
+import json
 import math
 
 import numpy as np
@@ -246,3 +247,33 @@ def test_unreachable_tension_is_a_convergence_error(ti_f32):
     with pytest.raises(ConvergenceError, match="tolerance|cannot carry"):
         qs.solve(np.full(shape, 3.0))
     assert np.all(np.isfinite(qs.u))
+
+
+def test_quasistatic_scroll_cube_quick_has_the_same_filaments_with_either_solver(tmp_path, monkeypatch):
+    """``scroll_cube --quick`` in the quasi-static mode, its frames solved by the multigrid (two levels:
+    the quick mechanics lattice of 12 x 12 x 3 nodes is coarsened below 400 unknowns) and by the sparse
+    LU: both solve every frame to the same tolerance (1e-4 of the force scale, E_f within about 5e-5 of
+    the exact equilibrium), so the analysis sees the same fields to that level and finds the same
+    mechanical filaments, paired and unpaired, in every frame."""
+    from emtaichi.scene import find_scene
+
+    init = QuasiStatic.__init__
+
+    def small_coarse(self, *a, **kw):
+        kw.setdefault("mg_coarse_dofs", 400)
+        init(self, *a, **kw)
+
+    monkeypatch.setattr(QuasiStatic, "__init__", small_coarse)
+    scene = find_scene("scroll_cube")
+    runs = {}
+    for solver in ("mg", "lu"):
+        res = scene.execute(tmp_path / solver, quick=True,
+                            overrides={"mechanics_mode": "quasistatic", "qs_solver": solver})
+        runs[solver] = json.loads(res.json.read_text())
+    cost = runs["mg"]["cost"]
+    assert cost["quasistatic_solver"] == "mg" and len(cost["multigrid_levels"]) == 2
+    assert runs["lu"]["cost"]["quasistatic_solver"] == "lu"
+    fm, fl = runs["mg"]["filaments"], runs["lu"]["filaments"]
+    assert fm["elec_per_frame"] == fl["elec_per_frame"]
+    assert fm["mech_paired_per_frame"] == fl["mech_paired_per_frame"]
+    assert fm["mech_unpaired_per_frame"] == fl["mech_unpaired_per_frame"]

@@ -186,7 +186,7 @@ def main(argv=None):
     ap.add_argument("--tol", type=float, default=1e-4,
                     help="quasi-static residual tolerance (the mode's qs_tol, 1e-4)")
     ap.add_argument("--linear-solver", default=None, choices=("mg", "lu", "amg"),
-                    help="override the solver's automatic choice (LU up to 60 000 unknowns)")
+                    help="override the solver's automatic choice (the multigrid)")
     ap.add_argument("--chord-cycles", type=int, default=None,
                     help="override the V-cycles per chord step (multigrid and AMG)")
     ap.add_argument("--mg-degree", type=int, default=None, help="override the multigrid's Chebyshev degree")

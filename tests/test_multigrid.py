@@ -277,3 +277,33 @@ def test_quasistatic_scroll_cube_quick_has_the_same_filaments_with_either_solver
     assert fm["elec_per_frame"] == fl["elec_per_frame"]
     assert fm["mech_paired_per_frame"] == fl["mech_paired_per_frame"]
     assert fm["mech_unpaired_per_frame"] == fl["mech_unpaired_per_frame"]
+
+
+def test_multigrid_on_a_gpu_matches_the_cpu_when_present():
+    """The same source on a GPU backend (CUDA or Vulkan), when this machine has one: the probed
+    stencil and two V-cycles agree with the CPU's to f32 round-off (sums in another order; 1e-4 of the
+    largest value allowed). Skipped where there is none (CI runs on the CPU)."""
+    import taichi as ti
+
+    gpus = [a for a in ("cuda", "vulkan") if ti.lang.misc.is_arch_supported(getattr(ti, a))]
+    if not gpus:
+        pytest.skip("no GPU backend (CUDA, Vulkan) on this machine")
+    shape = (9, 8, 7)
+    b = np.random.default_rng(3).standard_normal(3 * int(np.prod(shape)))
+    out = {}
+    for arch in (gpus[0], "cpu"):
+        ti.init(arch=getattr(ti, arch), default_fp=ti.f32, offline_cache=True, log_level=ti.ERROR)
+        lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, active=True,
+                      cube_tension=True, serial=False)
+        ta = ti.field(ti.f64, shape=tuple(n - 1 for n in shape))
+        ta.fill(0.05)
+        lat.set_state(None, None, ta)
+        qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
+        mg = LatticeMultigrid(LatticeTangent(lat), pins=qs._pins, rigid_basis=qs._rigid_basis,
+                              coarse_dofs=200)
+        mg.build()
+        out[arch] = (mg.stencil(0).astype(np.float64), mg.solve(b, 2))
+        del mg, lat, ta
+        ti.reset()
+    for g, c in zip(out[gpus[0]], out["cpu"]):
+        assert np.abs(g - c).max() <= 1e-4 * np.abs(c).max()

@@ -307,3 +307,32 @@ def test_multigrid_on_a_gpu_matches_the_cpu_when_present():
         ti.reset()
     for g, c in zip(out[gpus[0]], out["cpu"]):
         assert np.abs(g - c).max() <= 1e-4 * np.abs(c).max()
+
+
+def test_scene_stops_with_one_line_when_a_frame_cannot_converge(tmp_path, monkeypatch, capsys):
+    """A quasi-static solve that cannot reach its tolerance (here: one chord step allowed) ends the
+    scene with exit status 1 and one line naming ConvergenceError and by how much, no traceback; the
+    record written so far is kept, marked incomplete, its summary saying why."""
+    import h5py
+
+    from emtaichi.scene import find_scene
+
+    init = QuasiStatic.__init__
+
+    def one_step(self, *a, **kw):
+        kw["max_steps"] = 1
+        init(self, *a, **kw)
+
+    monkeypatch.setattr(QuasiStatic, "__init__", one_step)
+    out = tmp_path / "out"
+    code = find_scene("scroll_cube").main(["--quick", "--out", str(out), "--no-rerun", "--set",
+                                           "mechanics_mode=quasistatic"], exit=False)
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "Traceback" not in err
+    last = [ln for ln in err.strip().splitlines() if "ConvergenceError" in ln]
+    assert len(last) == 1 and "times the tolerance" in last[0]
+    with h5py.File(out / "scroll_cube.h5") as f:
+        assert not f.attrs["complete"]
+    summary = json.loads((out / "scroll_cube.json").read_text())
+    assert summary["complete"] is False and "ConvergenceError" in summary["error"]

@@ -7,8 +7,8 @@ internal forces (the model of :mod:`emtaichi.lattice`: springs ``k/4``, ``k/2`` 
 volumetric penalty on the 4 body diagonals with the exact trilinear volume, the active fiber pair of
 magnitude ``Ta_bar E a^2 fiber_scale`` between the two material points with bilinear corner weights;
 dampers and drag do not act at rest). The outer iteration and the reference linear solvers (sparse LU,
-pyamg) are numpy/scipy; with ``linear_solver="mg"`` (the default once ``ti.init`` has run) the
-tangent is never assembled in numpy: :class:`~emtaichi.multigrid.LatticeMultigrid` reads it
+pyamg) are numpy/scipy; with ``linear_solver="mg"`` (the default above 20 000 unknowns once ``ti.init``
+has run) the tangent is never assembled in numpy: :class:`~emtaichi.multigrid.LatticeMultigrid` reads it
 off the exact Jacobian-vector product of an f64 Taichi twin of the lattice and solves with it in Taichi
 (see that module), and the twin evaluates the residual forces.
 
@@ -228,11 +228,11 @@ class QuasiStatic:
         Jacobian-vector product of an f64 Taichi twin of the lattice, Galerkin coarse levels, Chebyshev
         smoothing; it needs ``ti.init``), ``lu`` a sparse LU (SuperLU, exact, factorised once per
         tangent), ``amg`` the Krylov method above with pyamg (numpy/scipy only, the reference path).
-        ``auto``: ``mg`` when Taichi is initialised (on the coupled cube's frames it was twice as fast as
-        the LU at 21^3 nodes and 4 to 6 times the AMG at 40^3; on a lattice below its coarse size it is
-        one LU of the probed stencil), else ``lu`` up to ``lu_max_dofs`` degrees of freedom (the LU of
-        a 21^3 lattice: 6 s, 30 M entries, 50 ms per solve; its fill grows as ``N^(4/3)`` and its cost
-        as ``N^2`` on a 3D lattice) and ``amg`` above.
+        ``auto``: ``mg`` when Taichi is initialised and the lattice has more than ``mg_coarse_dofs``
+        degrees of freedom, i.e. at least two levels (on the coupled cube's frames it was twice as fast
+        as the LU at 21^3 nodes and 4 to 6 times the AMG at 40^3); else ``lu`` up to ``lu_max_dofs``
+        degrees of freedom (the LU of a 21^3 lattice: 6 s, 30 M entries, 50 ms per solve; its fill grows
+        as ``N^(4/3)`` and its cost as ``N^2`` on a 3D lattice) and ``amg`` above.
     lu_max_dofs : int
         Size limit of ``auto``'s LU.
     mg_precision : {"f32", "f64"}
@@ -349,7 +349,10 @@ class QuasiStatic:
         self.ndof = 3 * self.n_nodes
         #: ``lu``: sparse LU of the tangent (exact solves; small lattices), ``amg``: GMRES/CG with AMG
         if linear_solver == "auto":
-            linear_solver = "mg" if _taichi_ready() else ("lu" if self.ndof <= lu_max_dofs else "amg")
+            if self.ndof > mg_coarse_dofs and _taichi_ready():
+                linear_solver = "mg"
+            else:
+                linear_solver = "lu" if self.ndof <= lu_max_dofs else "amg"
         self.linear_solver = linear_solver
         self._mg = None           # the multigrid (linear_solver mg), built on first use
         self._twin = None         # (f64 Taichi lattice, its cube tension field) for forces and the tangent

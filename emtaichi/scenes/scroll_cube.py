@@ -84,7 +84,8 @@ class Params(Config):
                                 "equilibrium under each frame's tension, no substeps)",
                                 choices=("dynamic", "quasistatic"))
     qs_solver: str = param("auto", "linear solver of the quasi-static frames: mg (the Taichi multigrid), "
-                           "lu (sparse LU), amg (pyamg, the numpy reference) or auto (the multigrid)", choices=("auto", "mg", "lu", "amg"))
+                           "lu (sparse LU), amg (pyamg, the numpy reference) or auto (the multigrid above 20 000 "
+                           "unknowns, the LU below)", choices=("auto", "mg", "lu", "amg"))
     effects: str = param("excitation,tension,mechanics", "simulated effects", check=_check_effects,
                          allowed="a comma-separated subset of excitation, tension, mechanics")
     C: float = param(5.0, "elastic wave speed sqrt(E / rho)", unit="m/s", gt=0.0, le=100.0)

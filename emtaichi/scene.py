@@ -456,13 +456,8 @@ class RunContext:
         """
         if precision not in ("f32", "f64"):
             raise ConfigError(f"precision must be one of f32, f64, got {precision!r}")
-        import gc
-
         import taichi as ti
 
-        # a Taichi ndarray of an earlier run still waiting in a reference cycle would be freed by the
-        # next collection into the new runtime (a crash): collect it while its own runtime lives
-        gc.collect()
         ti.init(arch=getattr(ti, arch), default_fp=getattr(ti, precision), offline_cache=True,
                 log_level=ti.WARN, **kwargs)
         self._taichi = precision

@@ -1,6 +1,5 @@
 """Shared fixtures. Taichi is initialised here (and in the scene runner), never in library modules."""
 
-import gc
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -11,7 +10,6 @@ import pytest
 def _init_taichi(precision: str):
     import taichi as ti
 
-    gc.collect()  # free an earlier test's ndarrays in their own runtime (see Run.init_taichi)
     ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN,
             random_seed=0)
     return ti

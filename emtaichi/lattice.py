@@ -674,9 +674,10 @@ class Lattice:
         return pen
 
     @ti.func
-    def _bond(self, I, o: ti.template(), ui, vi, ks, cs, a):
-        """Spring and damper force over the current length, and the current bond vector, from node
-        ``I`` to ``I + o``: ``(f / l, dd)``, the force on ``I`` being ``(f / l) dd``. No index checks."""
+    def bond_geometry(self, I, o: ti.template(), ui, a):
+        """The bond from node ``I`` to ``I + o`` at the current ``u``: ``(dd, l, s, q)`` with ``dd`` the
+        bond vector, ``l`` its length, and ``(l - L0) / l = s q`` without cancellation (``s = 2 a o.du +
+        du.du``, ``q = 1 / (l (l + L0))``, so ``1 / l = (l + L0) q``). No index checks."""
         J = I + ti.Vector(o)
         L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
         du = self.u[J] - ui
@@ -690,20 +691,13 @@ class Lattice:
             if ti.static(o[d] != 0):
                 dd[d] += o[d] * a
         l = ti.sqrt(dd.dot(dd))
-        # one division: q = 1 / (l (l + L0)); (l - L0) / l = (2 a o.du + du.du) q without
-        # cancellation, and 1 / l = (l + L0) q
-        q = 1.0 / (l * (l + L0))
-        fl = ks * (2.0 * a * odu + du.dot(du)) * q          # spring force / l
-        if ti.static(self.damping):
-            il = (l + L0) * q
-            fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
-        return fl, dd
+        q = 1.0 / (l * (l + L0))                             # the one division
+        return dd, l, 2.0 * a * odu + du.dot(du), q
 
     @ti.func
-    def spring_force(self, I, o: ti.template(), share: ti.template(), ui, vi, ks, cs, a):
-        """Spring and damper force (N) on node ``I`` from its neighbour ``I + o`` (``o`` a static offset
-        of :data:`_NEIGHBOURS`, ``share`` its per-cube share of ``k``), times the number of existing
-        cubes that contain both nodes (zero when none). ``ui``, ``vi``: ``u[I]``, ``vp[I]``."""
+    def bond_multiplicity(self, I, o: ti.template()):
+        """Number of existing cubes that contain node ``I`` and its neighbour ``I + o`` (0 when the
+        neighbour is outside)."""
         N = ti.static(self.shape)
         mult = 1
         for d in ti.static(range(3)):
@@ -713,6 +707,27 @@ class Lattice:
                 mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
             else:
                 mult *= ti.select(I[d] >= 1, 1, 0)
+        return mult
+
+    @ti.func
+    def _bond(self, I, o: ti.template(), ui, vi, ks, cs, a):
+        """Spring and damper force over the current length, and the current bond vector, from node
+        ``I`` to ``I + o``: ``(f / l, dd)``, the force on ``I`` being ``(f / l) dd``. No index checks."""
+        dd, l, s, q = self.bond_geometry(I, o, ui, a)
+        fl = ks * s * q                                      # spring force / l
+        if ti.static(self.damping):
+            J = I + ti.Vector(o)
+            L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
+            il = (l + L0) * q
+            fl += cs * il * il * dd.dot(self.vp[J] - vi)     # damper force / l
+        return fl, dd
+
+    @ti.func
+    def spring_force(self, I, o: ti.template(), share: ti.template(), ui, vi, ks, cs, a):
+        """Spring and damper force (N) on node ``I`` from its neighbour ``I + o`` (``o`` a static offset
+        of :data:`_NEIGHBOURS`, ``share`` its per-cube share of ``k``), times the number of existing
+        cubes that contain both nodes (zero when none). ``ui``, ``vi``: ``u[I]``, ``vp[I]``."""
+        mult = self.bond_multiplicity(I, o)
         f = ti.Vector.zero(self.dtype, 3)
         if mult > 0:
             fl, dd = self._bond(I, o, ui, vi, ks, cs, a)

@@ -161,48 +161,29 @@ def _k_dinv_apply(Dinv: ti.template(), y: ti.template(), z: ti.template()):
 
 
 @ti.kernel
-def _k_restrict(rf: ti.template(), bc: ti.template(), ri0: ti.template(),
-                ri1: ti.template(), ri2: ti.template(), rw0: ti.template(),
-                rw1: ti.template(), rw2: ti.template(), mask: ti.template()):
-    """``bc = mask * P^T rf`` (gather over the up to 3 fine nodes per axis of each coarse node)."""
-    for i, j, k in ti.ndrange(bc.shape[0], bc.shape[1], bc.shape[2]):
-        acc = bc[i, j, k] * 0
-        for a in ti.static(range(3)):
-            wa = rw0[i, a]
+def _k_transfer(src: ti.template(), dst: ti.template(), i0: ti.template(), i1: ti.template(),
+                i2: ti.template(), w0: ti.template(), w1: ti.template(), w2: ti.template(),
+                mask: ti.template(), add: ti.i32):
+    """``dst = mask * T src`` (``add``: ``dst += ...``) for a tensor-product transfer ``T`` given per
+    axis as, for each ``dst`` index, the ``src`` indices ``i_d`` and weights ``w_d`` (weight 0 pads):
+    the prolongation (2 coarse nodes per axis) or the restriction ``P^T`` (up to 3 fine nodes)."""
+    for i, j, k in ti.ndrange(dst.shape[0], dst.shape[1], dst.shape[2]):
+        acc = dst[i, j, k] * 0
+        for a in ti.static(range(i0.shape[1])):
+            wa = w0[i, a]
             if wa != 0.0:
-                for b in ti.static(range(3)):
-                    wb = wa * rw1[j, b]
+                for b in ti.static(range(i1.shape[1])):
+                    wb = wa * w1[j, b]
                     if wb != 0.0:
-                        for c in ti.static(range(3)):
-                            w = wb * rw2[k, c]
+                        for c in ti.static(range(i2.shape[1])):
+                            w = wb * w2[k, c]
                             if w != 0.0:
-                                acc += w * rf[ri0[i, a], ri1[j, b], ri2[k, c]]
-        bc[i, j, k] = mask[i, j, k] * acc
-
-
-@ti.kernel
-def _k_prolong(xc: ti.template(), xf: ti.template(), pi0: ti.template(),
-               pi1: ti.template(), pi2: ti.template(), pw0: ti.template(),
-               pw1: ti.template(), pw2: ti.template(), mask: ti.template(),
-               add: ti.i32):
-    """``xf = mask * P xc`` (``add``: ``xf += ...``), trilinear over the 2 coarse nodes per axis."""
-    for i, j, k in ti.ndrange(xf.shape[0], xf.shape[1], xf.shape[2]):
-        acc = xf[i, j, k] * 0
-        for a in ti.static(range(2)):
-            wa = pw0[i, a]
-            if wa != 0.0:
-                for b in ti.static(range(2)):
-                    wb = wa * pw1[j, b]
-                    if wb != 0.0:
-                        for c in ti.static(range(2)):
-                            w = wb * pw2[k, c]
-                            if w != 0.0:
-                                acc += w * xc[pi0[i, a], pi1[j, b], pi2[k, c]]
+                                acc += w * src[i0[i, a], i1[j, b], i2[k, c]]
         acc = mask[i, j, k] * acc
         if add:
-            xf[i, j, k] += acc
+            dst[i, j, k] += acc
         else:
-            xf[i, j, k] = acc
+            dst[i, j, k] = acc
 
 
 @ti.func
@@ -487,11 +468,11 @@ class LatticeMultigrid:
 
     def _transfer(self, lv, xc, xf, add: bool):
         (p0, w0, _, _), (p1, w1, _, _), (p2, w2, _, _) = lv.transfer
-        _k_prolong(xc, xf, p0, p1, p2, w0, w1, w2, lv.mask, int(add))
+        _k_transfer(xc, xf, p0, p1, p2, w0, w1, w2, lv.mask, int(add))
 
     def _restrict(self, lv, rf, bc, cmask):
         (_, _, r0, v0), (_, _, r1, v1), (_, _, r2, v2) = lv.transfer
-        _k_restrict(rf, bc, r0, r1, r2, v0, v1, v2, cmask)
+        _k_transfer(rf, bc, r0, r1, r2, v0, v1, v2, cmask, 0)
 
     @property
     def level_shapes(self):

@@ -63,31 +63,13 @@ class LatticeTangent:
     @ti.func
     def _spring(self, I, o: ti.template(), share: ti.template(), ui, dui, du: ti.template(), ks, a):
         lat = self.lat
-        N = ti.static(self.shape)
-        mult = 1
-        for d in ti.static(range(3)):
-            if ti.static(o[d] == 0):
-                mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
-            elif ti.static(o[d] == 1):
-                mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
-            else:
-                mult *= ti.select(I[d] >= 1, 1, 0)
+        mult = lat.bond_multiplicity(I, o)
         f = ti.Vector.zero(self.dtype, 3)
         if mult > 0:
             J = I + ti.Vector(o)
             L0 = ti.static(math.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2)) * a
-            u_ = lat.u[J] - ui
-            odu = ti.cast(0.0, self.dtype)
-            for d in ti.static(range(3)):
-                if ti.static(o[d] != 0):
-                    odu += o[d] * u_[d]
-            dd = u_
-            for d in ti.static(range(3)):
-                if ti.static(o[d] != 0):
-                    dd[d] += o[d] * a
-            l = ti.sqrt(dd.dot(dd))
-            q = 1.0 / (l * (l + L0))
-            ext = (2.0 * a * odu + u_.dot(u_)) * q             # 1 - L/l without cancellation
+            dd, l, s, q = lat.bond_geometry(I, o, ui, a)
+            ext = s * q                                        # 1 - L/l without cancellation
             ddu = du[J] - dui
             f = ((share * mult) * ks) * (ext * ddu + (L0 / (l * l * l)) * dd.dot(ddu) * dd)
         return f
@@ -172,7 +154,6 @@ class LatticeTangent:
     @ti.func
     def _node(self, I, du: ti.template(), ks, a):
         lat = self.lat
-        N = ti.static(self.shape)
         ui = lat.u[I]
         dui = du[I]
         f = ti.Vector.zero(self.dtype, 3)
@@ -181,13 +162,7 @@ class LatticeTangent:
         if ti.static(lat.penalty or lat.active):
             for n8 in ti.static(range(8)):
                 s = ti.static(_CORNERS[n8])
-                inside = 1
-                for d in ti.static(range(3)):
-                    if ti.static(s[d] == 1):
-                        inside *= ti.select(I[d] >= 1, 1, 0)
-                    else:
-                        inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
-                if inside > 0:
+                if lat.has_cube(I, s) > 0:
                     Q = I - ti.Vector(s)
                     if ti.static(lat.penalty):
                         op = ti.static((1 - 2 * s[0], 1 - 2 * s[1], 1 - 2 * s[2]))

@@ -9,7 +9,6 @@ Boxes are small; ``coarse_dofs`` is lowered so that they still have two or three
 """
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -20,6 +19,7 @@ from emtaichi.lattice import Lattice, LatticeParams
 from emtaichi.multigrid import LatticeMultigrid, axis_transfer, stencil_to_bsr
 from emtaichi.quasistatic import ConvergenceError, QuasiStatic
 from emtaichi.tangent import LatticeTangent
+from test_quasistatic import _smooth_ta  # the tests folder is on the path (no package)
 
 RNG = np.random.default_rng(2024)
 P = LatticeParams.seed_slab()
@@ -35,14 +35,6 @@ def _vec_field(ti, values, dtype):
     f = ti.Vector.field(3, dtype, shape=values.shape[:3])
     f.from_numpy(values)
     return f
-
-
-def _smooth_ta(shape, tmax, phase=0.0):
-    X = np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij"), -1)
-    cx, cy = (shape[0] - 1) / 2, (shape[1] - 1) / 2
-    th = np.arctan2(X[..., 1] - cy, X[..., 0] - cx)
-    r = np.hypot(X[..., 0] - cx, X[..., 1] - cy)
-    return tmax * 0.5 * (1 + np.cos(th - 2 * math.pi * r / max(shape) - phase)) * (1 + 0.1 * X[..., 2])
 
 
 @pytest.mark.parametrize("penalty,active", [(False, False), (True, False), (True, True)])

@@ -50,9 +50,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "run":
         from emtaichi.scene import find_scene
 
+        usage = "usage: emtaichi run NAME [--quick] [--out DIR] [--set key=value ...] [--help]"
+        if not args.name and ("-h" in rest or "--help" in rest):
+            print(f"{usage}\n\nemtaichi list names the scenes; emtaichi run NAME --help lists one's "
+                  "parameters.")
+            return 0
         if not args.name or args.name.startswith("-"):
-            print("usage: emtaichi run NAME [--quick] [--out DIR] [--set key=value ...] [--help]",
-                  file=sys.stderr)
+            print(usage, file=sys.stderr)
             return 2
         try:
             scene = find_scene(args.name)

@@ -158,6 +158,9 @@ def test_cli_run_list_info(scene_file, tmp_path):
     r = subprocess.run([sys.executable, "-m", "emtaichi", "run", "nosuch"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "scene must be one of" in r.stderr and "tiny" in r.stderr
+    from emtaichi.cli import main as cli_main
+
+    assert cli_main(["run", "--help"]) == 0 and cli_main(["run"]) == 2   # help is not an error
 
 
 def test_execute_in_process(tmp_path):

@@ -1056,14 +1056,16 @@ class QuasiStatic:
         return np.where(self.constrained, -F, 0.0)
 
     # -- free vibration -----------------------------------------------------------------------------
-    def modes(self, n: int = 8, rtol: float = 1e-8, eig_tol: float = 1e-6) -> dict:
+    def modes(self, n: int = 8, rtol: float = 1e-8, eig_tol: float = 1e-6, inverse: str = "amg") -> dict:
         """Lowest ``n`` elastic free-vibration modes at the reference configuration (free boundaries;
         clamped dofs held), with their Kelvin-Voigt damping.
 
         ``K phi = omega^2 M phi`` by eigsh in shift-invert mode about ``sigma = -omega_g^2`` (``omega_g``
         a guess well below the lowest mode, so ``K - sigma M`` is positive definite); the inverse is
-        AMG-preconditioned CG to ``rtol``, with the rigid modes projected out M-orthogonally so that
-        they do not appear; ``eig_tol`` is ARPACK's relative tolerance on the Ritz values.
+        AMG-preconditioned CG to ``rtol`` (``inverse="amg"``) or a sparse LU of ``K - sigma M``
+        (``inverse="lu"``: exact, for small lattices such as the modal check's), with the rigid modes
+        projected out M-orthogonally so that they do not appear; ``eig_tol`` is ARPACK's relative
+        tolerance on the Ritz values.
 
         Returns
         -------
@@ -1096,9 +1098,14 @@ class QuasiStatic:
         if R.shape[1]:
             MR = mdiag[:, None] * R
             G = np.linalg.inv(R.T @ MR)
-        ml = pyamg.smoothed_aggregation_solver(A, B=self._rigid_modes(self.reference_positions()),
-                                               **_AMG_OPTS)
-        Mp = ml.aspreconditioner(cycle="V")
+        if inverse not in ("amg", "lu"):
+            raise ConfigError(f"inverse must be amg or lu, got {inverse!r}")
+        if inverse == "lu":
+            lu = spla.splu(A.tocsc())
+        else:
+            ml = pyamg.smoothed_aggregation_solver(A, B=self._rigid_modes(self.reference_positions()),
+                                                   **_AMG_OPTS)
+            Mp = ml.aspreconditioner(cycle="V")
         stats = {"applies": 0, "cg": 0}
 
         def proj(y):              # remove the M-orthogonal rigid component (y - R G R^T M y)
@@ -1108,8 +1115,11 @@ class QuasiStatic:
             x = np.asarray(x).ravel()
             b = x - MR @ (G @ (R.T @ x)) if R.shape[1] else x      # P^T x
             its = [0]
-            y, info = spla.cg(A, b, rtol=rtol, atol=0.0, maxiter=2000, M=Mp,
-                              callback=lambda _: its.__setitem__(0, its[0] + 1))
+            if inverse == "lu":
+                y = lu.solve(b)
+            else:
+                y, info = spla.cg(A, b, rtol=rtol, atol=0.0, maxiter=2000, M=Mp,
+                                  callback=lambda _: its.__setitem__(0, its[0] + 1))
             stats["applies"] += 1
             stats["cg"] += its[0]
             return proj(y)

@@ -325,13 +325,20 @@ def _knob(name, values, quick_values, ref, to_setting, reference, note=""):
 def preset_setting(name: str) -> Setting:
     """The mechanics of the cube's preset ``name`` (emtaichi.presets) as a setting of this box: the
     substep as a fraction of the bound (0: 0.9; the seed's 3.27 us: its 0.41), the lattice, the
-    precision and the mode."""
+    precision and the mode (``auto`` resolved by the modal check on the full box, as the scenes do)."""
     from emtaichi.presets import CUBE
+
+    from emtaichi import modal
+    from emtaichi.lattice import LatticeParams
 
     p = CUBE[name]
     frac = 0.9 if p["dt_mech"] == 0 else p["dt_mech"] / SEED_BOUND
-    return replace(BASE, dt_frac=frac, mech_coarsen=p["mech_coarsen"], precision=p["precision"],
-                   mode=p["mechanics_mode"])
+    mode = p["mechanics_mode"]
+    if mode == "auto":                 # as the scene resolves it: the modal check on this box
+        b = box_for(False)
+        lp = LatticeParams.from_wave_speed(C=BASE.C, D_e=BASE.D_e, a=b.dx, p_over_E=b.p_over_E)
+        mode, _ = modal.resolve_mode(mode, lp, b.shape, b.dx, 1.0 / modal.SCROLL_PERIOD_S)
+    return replace(BASE, dt_frac=frac, mech_coarsen=p["mech_coarsen"], precision=p["precision"], mode=mode)
 
 
 CM2 = units.CM2_PER_S

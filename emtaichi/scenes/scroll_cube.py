@@ -80,9 +80,11 @@ class Params(Config):
                               "edge artefacts)", unit="s", ge=0.0)
     t_end: float = param(1.0, "simulated time", unit="s", gt=0.0, le=100.0)
     output_dt: float = param(5 * units.MS, "record cadence", unit="s", gt=0.0)
-    mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed) or quasistatic (the "
-                                "equilibrium under each frame's tension, no substeps)",
-                                choices=("dynamic", "quasistatic"))
+    mechanics_mode: str = param("auto", "dynamic (inertia and damping, the seed), quasistatic (the "
+                                "equilibrium under each frame's tension, no substeps) or auto (quasistatic "
+                                "where the tissue's lowest free mode is at least 4.6x the drive frequency, "
+                                "so the error stays within 5 % of the strain; dynamic otherwise)",
+                                choices=("auto", "dynamic", "quasistatic"))
     qs_solver: str = param("auto", "linear solver of the quasi-static frames: mg (the Taichi multigrid), "
                            "lu (sparse LU), amg (pyamg, the numpy reference) or auto (the multigrid above 20 000 "
                            "unknowns, the LU below)", choices=("auto", "mg", "lu", "amg"))
@@ -146,9 +148,19 @@ def run(ctx):
     mech = effects.mechanics
     lp = LatticeParams.from_wave_speed(C=p.C, D_e=p.D_e, a=dx, p_over_E=p.p_over_E,
                                        active_rule=p.active_rule)
+    mode, modal_check = p.mechanics_mode, None
+    if mech:
+        from emtaichi import modal
+
+        drive = 1.0 / modal.SCROLL_PERIOD_S
+        if p.protocol == "focal":   # a paced beat's tension rises and falls over about a rotation period
+            drive = max(drive, 1.0 / p.pacing_period)
+        mode, modal_check = modal.resolve_mode(p.mechanics_mode, lp, shape, dx, drive)
+    else:
+        mode = "dynamic"
     em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,
                           precision=p.precision, mech_coarsen=p.mech_coarsen,
-                          dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=p.mechanics_mode)
+                          dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=mode)
     em.qs_solver = p.qs_solver
     if p.protocol == "s1s2":
         sched = s1s2(shape, dx, t_s2=p.t_s2)
@@ -207,7 +219,7 @@ def run(ctx):
             start_info.update(em.start_mechanics("quasistatic", previous=(prev["u"], prev["t"])))
             ck.release()
 
-        if p.t_mech - lead > 0 and p.mechanics_mode == "dynamic":
+        if p.t_mech - lead > 0 and mode == "dynamic":
             drv.at(p.t_mech - lead, first_equilibrium, name="equilibrium_s")
             drv.at(p.t_mech, start, name="mechanics_start_s")
         else:
@@ -236,7 +248,8 @@ def run(ctx):
     eph, eamp = (a[sl] for a in volume.hilbert_chunked(rec.file["fields/U"]))
     elec = volume.filaments_per_frame(eph, eamp, xe)
     summary = {"effects": effects.describe(), "fibers": fib.describe(), "frames_analysed": int(win.size),
-               "analysis_window_s": [float(win[0]), float(win[-1])]}
+               "analysis_window_s": [float(win[0]), float(win[-1])], "mechanics_mode": mode,
+               "modal_check": modal_check.to_dict() if modal_check is not None else None}
     nT = win.size
     rec.write_dataset("analysis/elec/phase", eph, units="rad", grid="grid", axis_order="t,x,y,z",
                       description="Hilbert phase of the mean-subtracted voltage over the analysis window")
@@ -308,7 +321,7 @@ def run(ctx):
             ke = np.asarray(kinetic)
             cost["kinetic_energy_first_last_J"] = [float(ke[0]), float(ke[-1])]
         summary["node_substeps"] = ns
-        if p.mechanics_mode == "quasistatic":
+        if mode == "quasistatic":
             qs = em.quasistatic_solver()
             cost.update(quasistatic_solves=em.qs_solves, quasistatic_wall_s=em.qs_wall_s,
                         quasistatic_newton_iterations=em.qs_newton, quasistatic_solver=qs.linear_solver)
@@ -317,7 +330,7 @@ def run(ctx):
     summary["cost"] = cost
     ctx.summary.update(summary)
     log.info("scroll_cube: %d frames analysed; run %.1f s, analysis %.1f s", nT, wall_run, wall_an)
-    _figure(ctx, p, em, win, elec, mfil if mech else [], paired if mech else [], top if mech else None,
+    _figure(ctx, p, mode, win, elec, mfil if mech else [], paired if mech else [], top if mech else None,
             first, xe, xm if mech else None)
 
 
@@ -347,7 +360,7 @@ def _straightness(elec, xe, nT):
     }
 
 
-def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
+def _figure(ctx, p, mode, win, elec, mfil, paired, top, first, xe, xm):
     import matplotlib.pyplot as plt
 
     nT = win.size
@@ -418,7 +431,7 @@ def _figure(ctx, p, em, win, elec, mfil, paired, top, first, xe, xm):
     ax.set_title(f"filaments (pairing within {p.pairing_distance * mm:g} mm)")
     ax.legend(fontsize=8)
     fig.suptitle(f"{ctx.scene.name}: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
-                 f"Re = {p.Re:g}, {p.mechanics_mode} mechanics at {p.mech_coarsen} a "
+                 f"Re = {p.Re:g}, {mode} mechanics at {p.mech_coarsen} a "
                  f"(circles: mechanical, x: electrical surface singularities)")
     ctx.save_figure(fig)
 

@@ -36,6 +36,11 @@ class Params(CubeParams):
     t_analysis: float = param(1.1, "first analysed frame; as long before t_end is dropped too (Hilbert "
                               "edge artefacts)", unit="s", ge=0.0)
     t_end: float = param(1.55, "simulated time", unit="s", gt=0.0, le=100.0)
+    mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed; the default here: "
+                                "the slab's plate modes sit near the scroll's frequency), quasistatic or "
+                                "auto (quasistatic where the tissue's lowest free mode is at least 4.6x "
+                                "the drive frequency, dynamic otherwise)",
+                                choices=("auto", "dynamic", "quasistatic"))
 
 
 Params.PRESETS = presets.SLAB

@@ -36,3 +36,23 @@ SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
 EXCITATION = {"fast": {"dt": 0.2 * units.MS, "precision": "f32"},
               "balanced": {"dt": 0.1 * units.MS, "precision": "f32"},
               "seed": {"dt": 0.2 * units.MS, "precision": "f64"}}
+
+#: what the mechanics lattice m a costs in accuracy against the single lattice, as accuracy_cost measured
+#: it (docs/accuracy.md, the study's cube at 0.5 mm; the slab's lattice at 3 a is 0.9 mm apart, near the
+#: box's 2a): E_f's fluctuation error, the fraction of frames whose mechanical filament count is the
+#: single lattice's, and the filaments' median displacement in excitation cells
+COARSEN_COST = {2: {"E_f_fluctuation_error": 0.25, "filament_counts_equal": 0.34, "position_cells": 1.7},
+                3: {"E_f_fluctuation_error": 0.45, "filament_counts_equal": 0.10, "position_cells": 3.7},
+                4: {"E_f_fluctuation_error": 0.59, "filament_counts_equal": 0.05, "position_cells": 4.4}}
+
+
+def accuracy_note(mech_coarsen: int) -> dict | None:
+    """What a run's mechanics lattice costs in accuracy (None on the single lattice, inside the budget)."""
+    c = COARSEN_COST.get(int(mech_coarsen))
+    if c is None:
+        return None
+    return {"within_budget": False, "mech_coarsen": int(mech_coarsen), **c,
+            "text": (f"mechanics at {mech_coarsen} a: outside the accuracy budget; against the single "
+                     f"lattice E_f's fluctuation is {c['E_f_fluctuation_error']:.0%} off, the mechanical "
+                     f"filament count equal in {c['filament_counts_equal']:.0%} of frames and filaments "
+                     f"moved by {c['position_cells']:g} cells (accuracy_cost, docs/accuracy.md)")}

@@ -250,6 +250,10 @@ def run(ctx):
     summary = {"effects": effects.describe(), "fibers": fib.describe(), "frames_analysed": int(win.size),
                "analysis_window_s": [float(win[0]), float(win[-1])], "mechanics_mode": mode,
                "modal_check": modal_check.to_dict() if modal_check is not None else None}
+    if mech:
+        summary["accuracy"] = presets.accuracy_note(p.mech_coarsen) or {
+            "within_budget": True, "mech_coarsen": 1,
+            "text": "the single mechanics lattice: inside the accuracy budget (docs/accuracy.md)"}
     nT = win.size
     rec.write_dataset("analysis/elec/phase", eph, units="rad", grid="grid", axis_order="t,x,y,z",
                       description="Hilbert phase of the mean-subtracted voltage over the analysis window")
@@ -262,6 +266,7 @@ def run(ctx):
                     description="electrical filaments: points in /grid coordinates, per frame of "
                                 "/analysis/time, oriented; ends: closed, boundary, masked or mixed")
     summary["elec_filaments"] = _straightness(elec, xe, nT)
+    summary["elec_filaments"]["bend"] = _bend(elec, nT)
     if mech:
         xm = em.mech_coords()
         mph, mamp = (a[sl] for a in volume.hilbert_chunked(rec.file["fields/E_f"]))
@@ -284,7 +289,18 @@ def run(ctx):
         fs["median_distance_quantiles_m"] = (np.quantile(fin, [0, 0.25, 0.5, 0.75, 1]).tolist()
                                              if fin.size else None)
         fs["median_distances_m"] = np.round(fin, 6).tolist()
+        # from the electrical side: how many electrical filaments have a mechanical partner
+        de = volume.median_distances(elec, mfil)
+        fe = de[np.isfinite(de)]
+        fs["elec_with_mech_partner_fraction"] = (float(np.mean(de <= p.pairing_distance)) if de.size
+                                                 else None)
+        fs["elec_to_mech_distance_quantiles_m"] = (np.quantile(fe, [0, 0.25, 0.5, 0.75, 1]).tolist()
+                                                   if fe.size else None)
+        fs["mech_paired_bend"] = _bend([f for f, q in zip(mfil, paired) if q], nT)
         summary["filaments"] = fs
+        ef = np.asarray(rec.file["fields/E_f"][first:last])
+        summary["E_f_abs_max"] = float(np.abs(ef).max())
+        summary["E_f_fluctuation_abs_max"] = float(np.abs(ef - ef.mean(axis=0)).max())
         # the top and bottom surfaces as 2D records
         for name, k_e, k_m in (("top", -1, -1), ("bottom", 0, 0)):
             sf = volume.analyse_surface(np.asarray(rec.file["fields/E_f"][:last])[..., k_m], xm[:2],
@@ -295,9 +311,15 @@ def run(ctx):
                                         "classified: paired, score (seed), score_r (circle)")
             rec.write_table(f"analysis/elec/surface_{name}/singularities", sf["elec"],
                             description=f"{name} surface electrical singularities (/grid x, y)")
+            if name == "top":   # what the figure draws
+                rec.write_dataset("analysis/mech/surface_top/phase", sf["mech_phase"], units="rad",
+                                  grid="grid_mech", axis_order="t,x,y",
+                                  description="Hilbert phase of E_f on the top surface, analysed frames")
+                rec.write_dataset("analysis/mech/surface_top/amplitude", sf["mech_amplitude"], units="1",
+                                  grid="grid_mech", axis_order="t,x,y",
+                                  description="Hilbert amplitude of E_f on the top surface")
             summary[f"surface_{name}"] = sf["summary"]
-            if name == "top":
-                top = sf
+            summary[f"surface_{name}"]["unpaired_geometry"] = _unpaired_geometry(sf["mech"], sf["elec"], xm)
         rec.write_dataset("mech/kinetic_energy", np.asarray(kinetic), units="J",
                           description="lattice kinetic energy at each recorded frame (from t_mech)")
         rec.write_dataset("mech/time", times, units="s", description="times of the recorded frames")
@@ -329,9 +351,9 @@ def run(ctx):
                 cost["multigrid_levels"] = [list(s) for s in qs._mg.level_shapes]
     summary["cost"] = cost
     ctx.summary.update(summary)
-    log.info("scroll_cube: %d frames analysed; run %.1f s, analysis %.1f s", nT, wall_run, wall_an)
-    _figure(ctx, p, mode, win, elec, mfil if mech else [], paired if mech else [], top if mech else None,
-            first, xe, xm if mech else None)
+    log.info("%s: %d frames analysed; run %.1f s, analysis %.1f s", ctx.scene.name, nT, wall_run, wall_an)
+    rec.flush()
+    ctx.save_figure(_figure(rec.file, ctx.summary, p, ctx.scene.name))
 
 
 def _straightness(elec, xe, nT):
@@ -360,80 +382,199 @@ def _straightness(elec, xe, nT):
     }
 
 
-def _figure(ctx, p, mode, win, elec, mfil, paired, top, first, xe, xm):
-    import matplotlib.pyplot as plt
+def _bend(fils, nT):
+    """The filaments' bend: per filament, the largest horizontal distance of a point from the filament's
+    mean (x, y) (a straight filament along z has 0); the median and largest over all, m."""
+    w = [float(np.max(np.hypot(f.points[:, 0] - f.points[:, 0].mean(), f.points[:, 1] - f.points[:, 1].mean())))
+         for f in fils]
+    return {"lateral_wander_median_m": float(np.median(w)) if w else None,
+            "lateral_wander_max_m": max(w) if w else None, "filaments": len(w)}
 
+
+def _unpaired_geometry(mech, elec, xm):
+    """Where the unpaired mechanical surface singularities sit: each one's distance to the nearest free
+    edge of the surface and to the nearest electrical singularity of its frame (the core), m.
+
+    "The far ones preferentially near the free surfaces" is tested against a uniform scatter: the median
+    edge distance of the unpaired ones farther from the core than their median, against that of points
+    spread uniformly over the surface (a fine grid)."""
+    x0, x1, y0, y1 = xm[0][0], xm[0][-1], xm[1][0], xm[1][-1]
+    un = mech[~mech["paired"]]
+    if not un.size:
+        return {"unpaired": 0}
+    edge = np.minimum.reduce([un["x"] - x0, x1 - un["x"], un["y"] - y0, y1 - un["y"]])
+    core = np.full(un.size, np.inf)
+    for n, r in enumerate(un):
+        e = elec[elec["frame"] == r["frame"]]
+        if e.size:
+            core[n] = float(np.min(np.hypot(e["x"] - r["x"], e["y"] - r["y"])))
+    gx, gy = np.meshgrid(np.linspace(x0, x1, 201), np.linspace(y0, y1, 201), indexing="ij")
+    uniform = float(np.median(np.minimum.reduce([gx - x0, x1 - gx, gy - y0, y1 - gy])))
+    fin = np.isfinite(core)
+    far = fin & (core > np.median(core[fin])) if fin.any() else fin
+    near = fin & ~far
+    med = lambda a: float(np.median(a)) if a.size else None   # noqa: E731
+    return {"unpaired": int(un.size), "edge_distance_median_m": med(edge),
+            "core_distance_median_m": med(core[fin]),
+            "far_half_edge_distance_median_m": med(edge[far]),
+            "near_half_edge_distance_median_m": med(edge[near]),
+            "uniform_edge_distance_median_m": uniform,
+            "no_core_in_frame": int((~fin).sum())}
+
+
+def _fil_lines(table, frame):
+    """The filaments of one frame of a filament table: a list of (points (n, 3), row of its first
+    point), in table order."""
+    rows = table[table["frame"] == frame]
+    out = []
+    for fid in np.unique(rows["filament"]):
+        r = rows[rows["filament"] == fid]
+        r = r[np.argsort(r["point"])]
+        pts = np.stack([r["x"], r["y"], r["z"]], axis=1)
+        if r["closed"][0]:
+            pts = np.vstack([pts, pts[:1]])
+        out.append((pts, r[0]))
+    return out
+
+
+def _sym(img):
+    m = float(np.nanmax(np.abs(img))) or 1.0
+    return -m, m
+
+
+def _figure(f, summary, p, name):
+    """The scene's figure from its record ``f`` (an open HDF5 file or group) and summary: the filaments
+    in 3D at the middle analysed frame, the top surface at that frame (U, Ta, E_f, the mechanical phase
+    and amplitude, singularities by class), filament counts per frame, and the top surface's
+    singularities of the whole window ("elimination")."""
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    mm = 1e3
+    win = f["analysis/time"][()]
     nT = win.size
     k = nT // 2
-    mm = 1e3
-    fig = plt.figure(figsize=(21, 8.5), layout="constrained")
-    gs = fig.add_gridspec(2, 5)
+    first = int(np.searchsorted(f["time"][()], win[0] - 1e-9))
+    xe = [f[f"grid/{a}"][()] for a in "xyz"]
+    mech = "fields/E_f" in f
+    xm = [f[f"grid_mech/{a}"][()] for a in "xyz"] if mech else None
+    mode = summary.get("mechanics_mode", p.mechanics_mode)
+    elec_t = f["analysis/elec/filaments"][()]
+    mech_t = f["analysis/mech/filaments"][()] if mech else None
+
+    fig = plt.figure(figsize=(24, 10), layout="constrained")
+    gs = fig.add_gridspec(2, 6)
     ax3 = fig.add_subplot(gs[:, 0:2], projection="3d")
-    for f in elec:
-        if f.frame == k:
-            ax3.plot(*(f.points.T * mm), color="k", lw=2.5, label="electrical")
-    for f, pr in zip(mfil, paired):
-        if f.frame == k:
-            ax3.plot(*(f.points.T * mm), color="r", lw=1.8, ls="-" if pr else "--",
-                     label="mechanical, paired" if pr else "mechanical, unpaired")
-    h, lab = ax3.get_legend_handles_labels()
-    uniq = dict(zip(lab, h))
-    ax3.legend(uniq.values(), uniq.keys(), loc="upper left")
+    # electrical wide and translucent, mechanical narrow and opaque on top: a mechanical filament
+    # under an electrical one stays visible
+    for pts, _ in _fil_lines(elec_t, k):
+        ax3.plot(*(pts.T * mm), color="k", lw=6, alpha=0.35, solid_capstyle="round")
+    if mech:
+        for pts, r in _fil_lines(mech_t, k):
+            ax3.plot(*(pts.T * mm), color="r", lw=1.6, ls="-" if r["paired"] else "--")
+    ax3.legend([Line2D([], [], color="k", lw=6, alpha=0.35), Line2D([], [], color="r", lw=1.6),
+                Line2D([], [], color="r", lw=1.6, ls="--")],
+               ["electrical", "mechanical, paired", "mechanical, unpaired"], loc="upper left")
     L = [(x[-1] - x[0]) * mm for x in xe]
-    ax3.set_xlim(xe[0][0] * mm, xe[0][-1] * mm)
-    ax3.set_ylim(xe[1][0] * mm, xe[1][-1] * mm)
-    ax3.set_zlim(xe[2][0] * mm, xe[2][-1] * mm)
+    for setl, x in zip((ax3.set_xlim, ax3.set_ylim, ax3.set_zlim), xe):
+        setl(x[0] * mm, x[-1] * mm)
     ax3.set_box_aspect(L)
-    ax3.set_xlabel("x (mm)")
-    ax3.set_ylabel("y (mm)")
-    ax3.set_zlabel("z (mm)")
-    ax3.set_title(f"filaments at t = {win[k]:.3f} s (black: electrical, red: mechanical; dashed: unpaired)")
-    rec = ctx.record.file
+    ax3.set_zticks(np.round(np.linspace(xe[2][0], xe[2][-1], 3) * mm, 1))
+    ax3.set_xlabel("x (mm)", labelpad=8)
+    ax3.set_ylabel("y (mm)", labelpad=8)
+    ax3.set_zlabel("z (mm)", labelpad=2)
+    ax3.set_title(f"filaments at t = {win[k]:.3f} s")
+
     ext_e = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
-    panels = [("U", rec["fields/U"][first + k][..., -1], ext_e, "U top (1)", "viridis", None)]
-    if "fields/Ta" in rec:
-        panels.append(("Ta", rec["fields/Ta"][first + k][..., -1], ext_e, "Ta / E top (1)", "viridis", None))
-    if xm is not None:
+    panels = [("U", f["fields/U"][first + k][..., -1], ext_e, "U, top", "voltage U (1)", "viridis", None)]
+    if "fields/Ta" in f:
+        panels.append(("Ta", f["fields/Ta"][first + k][..., -1], ext_e, "Ta, top", "active tension Ta / E (1)",
+                       "viridis", None))
+    if mech:
         ext_m = [xm[0][0] * mm, xm[0][-1] * mm, xm[1][0] * mm, xm[1][-1] * mm]
-        panels.append(("E_f", rec["fields/E_f"][first + k][..., -1], ext_m, "E_f top (1)", "RdBu_r", None))
-        panels.append(("phase", top["mech_phase"][k], ext_m, "mechanical phase top (rad)", "twilight",
-                       (-np.pi, np.pi)))
-        panels.append(("amp", top["mech_amplitude"][k], ext_m, "mechanical amplitude top (1)", "magma", None))
-    slots = [gs[0, 2], gs[0, 3], gs[0, 4], gs[1, 2], gs[1, 3], gs[1, 4]]
-    for slot, (name, img, ext, title, cmap, lim) in zip(slots, panels):
+        ef = f["fields/E_f"][first + k][..., -1]
+        panels.append(("E_f", ef, ext_m, "E_f, top (blue: shortening)", "fiber strain E_f (1)", "RdBu_r",
+                       _sym(ef)))
+        panels.append(("phase", f["analysis/mech/surface_top/phase"][k], ext_m, "mechanical phase, top",
+                       "phase of E_f (rad)", "twilight", (-np.pi, np.pi)))
+        panels.append(("amp", f["analysis/mech/surface_top/amplitude"][k], ext_m, "mechanical amplitude, top",
+                       "amplitude of E_f (1)", "magma", None))
+        ms = f["analysis/mech/surface_top/singularities"][()]
+        es = f["analysis/elec/surface_top/singularities"][()]
+    slots = [gs[0, 2], gs[0, 3], gs[0, 4], gs[0, 5], gs[1, 2]]
+    for slot, (pn, img, ext, title, cl, cmap, lim) in zip(slots, panels):
         ax = fig.add_subplot(slot)
         kw = {} if lim is None else dict(vmin=lim[0], vmax=lim[1])
         im = ax.imshow(np.asarray(img).T, origin="lower", extent=ext, cmap=cmap, **kw)
-        if top is not None and name in ("amp", "E_f", "phase"):
-            rows = top["mech"][top["mech"]["frame"] == k]
-            for r in rows:
-                ax.plot(r["x"] * mm, r["y"] * mm, "o", mfc="none", mec="w" if name == "amp" else "k",
-                        ms=9, mew=1.5)
-            er = top["elec"][top["elec"]["frame"] == k]
-            ax.plot(er["x"] * mm, er["y"] * mm, "kx", ms=8)
+        if mech and pn in ("E_f", "phase", "amp"):
+            rk = ms[ms["frame"] == k]
+            ek = es[es["frame"] == k]
+            ax.plot(ek["x"] * mm, ek["y"] * mm, "o", mfc="none", mec="k", ms=11, mew=1.6)
+            pr = rk["pred_seed"]
+            ax.plot(rk["x"][pr] * mm, rk["y"][pr] * mm, "o", color="tab:blue", ms=5, mec="w", mew=0.6)
+            ax.plot(rk["x"][~pr] * mm, rk["y"][~pr] * mm, "x", color="tab:red", ms=7, mew=1.8)
         ax.set_title(title)
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        fig.colorbar(im, ax=ax, shrink=0.8, label=title.split(" top ")[-1].strip("()") or "1")
-    # filament counts per frame, in the last slot
-    ax = fig.add_subplot(slots[-1])
-    cnt_e = np.bincount([f.frame for f in elec], minlength=nT)[:nT]
-    ax.plot(win, cnt_e, "k-", lw=2, label="electrical")
-    if mfil:
-        pr = np.asarray(paired, bool)
-        ax.plot(win, np.bincount([f.frame for f, q in zip(mfil, pr) if q], minlength=nT)[:nT], "r-",
-                label="mechanical, paired")
-        ax.plot(win, np.bincount([f.frame for f, q in zip(mfil, pr) if not q], minlength=nT)[:nT], "r--",
-                label="mechanical, unpaired")
+        fig.colorbar(im, ax=ax, shrink=0.8, label=cl)
+
+    # filament counts per frame
+    ax = fig.add_subplot(gs[1, 3])
+    cnt = lambda t, sel=None: np.bincount(   # noqa: E731
+        [fr for fr, fi in {(int(a), int(b)) for a, b in zip(t["frame"][sel], t["filament"][sel])}],
+        minlength=nT)[:nT] if t is not None else np.zeros(nT)
+    ax.plot(win, cnt(elec_t, slice(None)), "k-", lw=5, alpha=0.35, label="electrical")
+    if mech:
+        ax.plot(win, cnt(mech_t, mech_t["paired"]), "r-", lw=1.4, label="mechanical, paired")
+        ax.plot(win, cnt(mech_t, ~mech_t["paired"]), "r--", lw=1.4, label="mechanical, unpaired")
     ax.axvline(win[k], color="0.6", lw=0.8)
+    ax.yaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("filaments per frame")
-    ax.set_title(f"filaments (pairing within {p.pairing_distance * mm:g} mm)")
-    ax.legend(fontsize=8)
-    fig.suptitle(f"{ctx.scene.name}: {p.nx} x {p.ny} x {p.nz} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, "
-                 f"Re = {p.Re:g}, {mode} mechanics at {p.mech_coarsen} a "
-                 f"(circles: mechanical, x: electrical surface singularities)")
-    ctx.save_figure(fig)
+    ax.set_title(f"filaments (paired: within {p.pairing_distance * mm:g} mm)")
+    ax.legend(fontsize=8, loc="best")
+
+    # the seed's "elimination": every top-surface singularity of the window in one plane
+    if mech:
+        ax = fig.add_subplot(gs[1, 4:6])
+        ax.plot(es["x"] * mm, es["y"] * mm, "o", mfc="none", mec="k", ms=7, mew=1.0, label="electrical")
+        pr = ms["pred_seed"]
+        ax.plot(ms["x"][pr] * mm, ms["y"][pr] * mm, "o", color="tab:blue", ms=4, alpha=0.8,
+                label="mechanical, kept as paired")
+        ax.plot(ms["x"][~pr] * mm, ms["y"][~pr] * mm, "x", color="tab:red", ms=5, mew=1.2, alpha=0.8,
+                label="mechanical, eliminated as unpaired")
+        top = summary.get("surface_top", {})
+        cs, cr = top.get("classifier_seed", {}), top.get("classifier_r", {})
+        ax.text(0.01, 0.01, f"score > {cs.get('threshold', float('nan')):g} (seed): precision "
+                f"{cs.get('precision', float('nan')):.2f}, recall {cs.get('recall', float('nan')):.2f}\n"
+                f"circle score > {cr.get('threshold', float('nan')):g}: precision "
+                f"{cr.get('precision', float('nan')):.2f}, recall {cr.get('recall', float('nan')):.2f}",
+                transform=ax.transAxes, fontsize=8, va="bottom", bbox=dict(fc="w", alpha=0.8, lw=0))
+        ax.set_xlim(ext_m[0], ext_m[1])
+        ax.set_ylim(ext_m[2], ext_m[3])
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(f"top-surface singularities, {win[0]:.2f} to {win[-1]:.2f} s (classified by the seed's score)")
+        ax.legend(fontsize=8, loc="upper right", framealpha=0.8)
+    nodes = " x ".join(str(len(x)) for x in xe)
+    fig.suptitle(f"{name}: {nodes} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, Re = {p.Re:g}, "
+                 f"{p.protocol}, {mode} mechanics at {p.mech_coarsen} a (top panels: circles electrical, "
+                 f"blue dots mechanical paired, red crosses mechanical unpaired, by the seed's score)")
+    return fig
+
+
+def plot_for(params_cls):
+    """The ``plot`` of a scene of this family with parameter class ``params_cls`` (``emtaichi plot``
+    redraws the figure from a finished record, as the run drew it)."""
+
+    def plot(rec, summary):
+        p = params_cls.from_overrides({k: v for k, v in rec.config.items() if k in params_cls.field_names()})
+        if "analysis/time" not in rec:
+            raise ValueError("the record has no analysis (the run did not finish its analysis window)")
+        return _figure(rec.file, summary, p, rec.scene)
+
+    return plot
 
 
 def needs(p) -> Needs:
@@ -449,7 +590,7 @@ def needs(p) -> Needs:
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
 
 
-scene = Scene("scroll_cube", Params, run, needs=needs,
+scene = Scene("scroll_cube", Params, run, needs=needs, plot=plot_for(Params),
               quick={"nx": 24, "ny": 24, "nz": 6, "dx": 0.5 * units.MM, "mech_coarsen": 2,
                      "t_mech": 0.5, "t_analysis": 0.52, "t_end": 0.6, "output_dt": 2.5 * units.MS},
               doc="the seed's 1.2 cm cube: one scroll wave, electrical and mechanical filaments, "

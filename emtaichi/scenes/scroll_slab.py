@@ -9,6 +9,8 @@ paper's single lattice is ``--set mech_coarsen=1``, hours of mechanics per simul
 the analysis window 1.1 to 1.5 s. The paper reports for the single scroll a central paired
 electromechanical filament pair, with unpaired mechanical filaments around it (more of them, and bent, with
 rotating fibers), and for Re = 1.0 a multiplication of electrical filaments with mechanical ones beside them.
+The seed's other slab cases are thin presets of this scene: ``scroll_slab_rotating`` (rotating fibers),
+``breakup_slab`` (rotating fibers, Re 1.0) and ``focal_slab`` (rotating fibers, focal pacing).
 """
 
 from dataclasses import dataclass
@@ -17,14 +19,15 @@ from emtaichi import presets, units
 from emtaichi.config import param
 from emtaichi.scene import Scene
 from emtaichi.scenes.scroll_cube import Params as CubeParams
-from emtaichi.scenes.scroll_cube import needs, run
+from emtaichi.scenes.scroll_cube import needs, plot_for, run
 
 @dataclass(frozen=True)
 class Params(CubeParams):
     preset: str = param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics "
-                        "at 3a, minutes), balanced (meets the accuracy budget: the single lattice, hours on "
-                        "2 cores) or seed; a --set of one of its parameters overrides it",
-                        choices=presets.NAMES)
+                        "at 3a, minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single "
+                        "lattice, filaments moved by about 4 cells), balanced (meets the budget: the single "
+                        "lattice, dynamic here, hours on 2 cores) or seed; a --set of one of its parameters "
+                        "overrides it", choices=presets.NAMES)
     nx: int = param(150, "nodes along x", ge=8, le=400)
     ny: int = param(150, "nodes along y", ge=8, le=400)
     nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
@@ -45,9 +48,13 @@ class Params(CubeParams):
 
 Params.PRESETS = presets.SLAB
 
-scene = Scene("scroll_slab", Params, run, needs=needs,
-              quick={"nx": 40, "ny": 40, "nz": 6, "dx": 0.5 * units.MM, "mech_coarsen": 2, "t_s2": 0.25,
-                     "t_mech": 0.5, "t_analysis": 0.52, "t_end": 0.6, "output_dt": 2.5 * units.MS},
+#: the tests' small slab (every scene of the slab family): 9 nodes through the wall, so the coarse
+#: lattice keeps 4 cubes (with 2, rotating fibers curl the thin bilayer so far that the start's
+#: equilibrium does not converge)
+QUICK = {"nx": 40, "ny": 40, "nz": 9, "dx": 0.5 * units.MM, "mech_coarsen": 2, "t_s2": 0.25,
+         "t_mech": 0.5, "t_analysis": 0.52, "t_end": 0.6, "output_dt": 2.5 * units.MS}
+
+scene = Scene("scroll_slab", Params, run, needs=needs, plot=plot_for(Params), quick=QUICK,
               doc="the seed's 4.5 cm slab with mechanics (coarse lattice by default): one scroll (Re 0.8) "
                   "or breakup (Re 1.0), fibers x or rotating")
 

@@ -344,6 +344,26 @@ class ElectroMechanics:
                  f", mechanics {self.lat.shape} at {self.m} dx, {self.n_sub} substeps of "
                  f"{self.dt_mech:.4g} s" if self.lat is not None else "")
 
+    #: the cost model of :meth:`mechanics_cost_ratio` (2 cores, measured: the fused step's 9 M
+    #: node-substeps/s on the slab, the excitation's 115 M node-steps/s on the cube, and a quasi-static
+    #: frame of the multigrid at about 200 node-substep equivalents per node, 0.86 s at 40^3)
+    MECH_RATE = 9e6
+    EXCITATION_RATE = 115e6
+    QS_FRAME_SUBSTEPS = 200
+
+    def mechanics_cost_ratio(self, output_dt: float) -> float:
+        """Expected wall time of a step with mechanics over one without, minus 1 (0 without
+        mechanics): a progress bar's cost model for the phase after the mechanics start. Quasi-static
+        frames every ``output_dt`` (s); a prior, good to about 2x on this machine."""
+        if self.lat is None:
+            return 0.0
+        ex = float(np.prod(self.shape)) / self.EXCITATION_RATE
+        if self.mechanics_mode == "quasistatic":
+            per_step = self.QS_FRAME_SUBSTEPS * self.lat.n_nodes / self.MECH_RATE * self.dt / output_dt
+        else:
+            per_step = self.n_sub * self.lat.n_nodes / self.MECH_RATE
+        return per_step / ex
+
     def _set_substeps(self, dt_mech):
         bound = self.lat.stability(0.0)["dt_max"]
         want = 0.9 * bound if dt_mech is None else dt_mech

@@ -58,10 +58,20 @@ class Progress:
         Wall seconds between log lines when stderr is not a terminal.
     stream : file, optional
         Where the bar goes (stderr by default).
+    work : callable, optional
+        ``work(value)``: the cumulative cost of reaching ``value`` (monotone, any unit), for runs whose
+        cost per unit of ``value`` changes (a phase with mechanics after one without): the bar and the
+        ETA then count work, not ``value``. The ETA uses the rate of the last ``rate_window`` wall
+        seconds, so a wrong cost model only misleads before the costlier phase has begun.
+    rate_window : float
+        Wall seconds over which the ETA's rate is measured.
     """
 
     def __init__(self, total: float, unit: str = "s", label: str = "", start: float = 0.0,
-                 log_every: float = 10.0, stream=None) -> None:
+                 log_every: float = 10.0, stream=None, work=None, rate_window: float = 30.0) -> None:
+        self.work = work
+        self.rate_window = float(rate_window)
+        self._samples: list = []              # (wall time, fraction) of recent updates
         self.total = float(total)
         self.start = float(start)
         self.unit = unit
@@ -95,8 +105,12 @@ class Progress:
 
     @property
     def fraction(self) -> float:
-        span = self.total - self.start
-        return 1.0 if span <= 0 else min(1.0, max(0.0, (self.value - self.start) / span))
+        if self.work is not None:
+            w0, w1 = self.work(self.start), self.work(self.total)
+            span, done = w1 - w0, self.work(self.value) - w0
+        else:
+            span, done = self.total - self.start, self.value - self.start
+        return 1.0 if span <= 0 else min(1.0, max(0.0, done / span))
 
     def _value_text(self) -> str:
         return f"{self.value:.4g}/{self.total:.4g} {self.unit}"
@@ -105,7 +119,15 @@ class Progress:
         """The ETA as text (``"?"`` until enough is done to extrapolate)."""
         if self._first is None:
             return "?"
-        return eta_text(self.fraction, time.perf_counter() - self._first[0], self._first[1])
+        now = time.perf_counter()
+        if self.work is not None and self._samples and now - self._first[0] > self.rate_window:
+            # the rate of the last rate_window seconds: the current phase's
+            t_ref, f_ref = next((s for s in self._samples if now - s[0] <= self.rate_window), self._samples[-1])
+            if self.fraction >= 1.0:
+                return "0:00"
+            done = self.fraction - f_ref
+            return _fmt_seconds((now - t_ref) * (1.0 - self.fraction) / done) if done > 0 else "?"
+        return eta_text(self.fraction, now - self._first[0], self._first[1])
 
     def line(self) -> str:
         f = self.fraction
@@ -124,6 +146,10 @@ class Progress:
         now = time.perf_counter()
         if self._first is None:
             self._first = (now, self.fraction)
+        if self.work is not None and (not self._samples or now - self._samples[-1][0] >= 1.0):
+            self._samples.append((now, self.fraction))
+            while len(self._samples) > 2 and now - self._samples[1][0] > self.rate_window:
+                self._samples.pop(0)
         if self._rich is not None:
             self._rich.update(self._task, completed=self.value - self.start, value=self._value_text(),
                               eta=self.eta())

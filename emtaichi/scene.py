@@ -463,9 +463,11 @@ class RunContext:
         self._taichi = precision
         return ti
 
-    def progress(self, total: float, unit: str = "s", start: float = 0.0) -> Progress:
-        """A progress bar over simulated time (or frames) with an ETA, labelled with the scene."""
-        prog = Progress(total, unit=unit, label=self.scene.name, start=start)
+    def progress(self, total: float, unit: str = "s", start: float = 0.0, work=None) -> Progress:
+        """A progress bar over simulated time (or frames) with an ETA, labelled with the scene;
+        ``work(value)``, when given, is the cumulative cost model the bar and ETA count
+        (:class:`~emtaichi.progress.Progress`)."""
+        prog = Progress(total, unit=unit, label=self.scene.name, start=start, work=work)
         self._progress.append(prog)
         return prog
 

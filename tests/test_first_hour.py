@@ -387,3 +387,39 @@ def test_msm_recording_shows_results_and_plot_redraws_the_figure(tmp_path):
     r = _run(["-m", "emtaichi", "plot", str(res.h5), "--out", str(again)], tmp_path)
     assert r.returncode == 0, r.stderr
     np.testing.assert_array_equal(mpimg.imread(again), mpimg.imread(res.png))
+
+
+def test_progress_counts_work_and_its_eta_follows_the_current_phase(monkeypatch):
+    """A run whose second half (simulated 0.5 to 1 s) costs 10x its first (the mechanics phase): with
+    the work model the bar is at 1/11 when half the simulated time is done; with a model that is wrong
+    by 2x, the ETA once rate_window seconds of the costly phase have passed is the true remaining time
+    (the rate is the current phase's), while the simulated-time ETA is off by about 10x."""
+    import io
+
+    from emtaichi import progress as pg
+
+    clock = [0.0]
+    monkeypatch.setattr(pg.time, "perf_counter", lambda: clock[0])
+
+    def wall(t):   # the true cost: 1 s of wall per 0.1 s simulated, then 10 s per 0.1 s
+        return 10 * t if t <= 0.5 else 5 + 100 * (t - 0.5)
+
+    right = pg.Progress(1.0, stream=io.StringIO(), work=lambda t: t + 9 * max(0.0, t - 0.5), rate_window=30)
+    wrong = pg.Progress(1.0, stream=io.StringIO(), work=lambda t: t + 4.5 * max(0.0, t - 0.5), rate_window=30)
+    plain = pg.Progress(1.0, stream=io.StringIO())
+    t = 0.0
+    while t < 0.8 - 1e-12:
+        t += 0.001
+        clock[0] = wall(t)
+        for p in (right, wrong, plain):
+            p.update(t)
+        if abs(t - 0.5) < 1e-9:
+            assert right.fraction == pytest.approx(0.5 / 5.5)
+    remaining = wall(1.0) - wall(t)                 # 20 s of the 50 s costly phase
+
+    def secs(text):
+        parts = [int(x) for x in text.split(":")]
+        return sum(v * 60 ** i for i, v in enumerate(reversed(parts)))
+    assert secs(right.eta()) == pytest.approx(remaining, abs=1.5)
+    assert secs(wrong.eta()) == pytest.approx(remaining, abs=1.5)
+    assert secs(plain.eta()) < 0.5 * remaining

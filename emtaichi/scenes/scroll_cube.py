@@ -231,7 +231,10 @@ def run(ctx):
                          buffers={"times": times, "kinetic": kinetic, "start_info": start_info})
     t_run = time.perf_counter()
     with ck:   # resuming: the stopped run's state first; a checkpoint on a wall-clock cadence and at a stop
-        timings = drv.run(progress=ctx.progress(p.t_end), stop=ctx._raise_if_stopped)
+        # the bar and its ETA count the mechanics phase at its expected cost, not as simulated time
+        r = em.mechanics_cost_ratio(p.output_dt)
+        timings = drv.run(progress=ctx.progress(p.t_end, work=lambda t: t + r * max(0.0, t - p.t_mech)),
+                          stop=ctx._raise_if_stopped)
     wall_run = time.perf_counter() - t_run
 
     # -- analysis over the window -----------------------------------------------------------------

@@ -1,0 +1,147 @@
+"""The seed's slab experiments: scroll_slab_rotating, breakup_slab and focal_slab (thin presets of
+scroll_slab) end to end at their --quick size, their records and the elimination panel's numbers, and
+the case statistics' geometry on hand-made tables."""
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from emtaichi.analysis.singularities import precision_recall
+from emtaichi.scene import find_scene
+from emtaichi.scenes.scroll_cube import _bend, _unpaired_geometry
+
+SCENES = ("scroll_slab_rotating", "breakup_slab", "focal_slab")
+
+
+@pytest.fixture(scope="module")
+def quick_runs(tmp_path_factory):
+    """Each scene's --quick run, once for the module."""
+    out = {}
+    for name in SCENES:
+        d = tmp_path_factory.mktemp(name)
+        res = find_scene(name).execute(d, quick=True)
+        out[name] = SimpleNamespace(dir=d, h5=res.h5, summary=json.loads(res.json.read_text()), png=res.png)
+    return out
+
+
+def test_thin_presets_change_only_their_case():
+    """Each scene is scroll_slab with the case's parameters: the same fields and defaults elsewhere."""
+    base = find_scene("scroll_slab").params()
+    case = {"scroll_slab_rotating": {"fibers": "rotating"},
+            "breakup_slab": {"fibers": "rotating", "Re": 1.0},
+            "focal_slab": {"fibers": "rotating", "protocol": "focal"}}
+    for name, diff in case.items():
+        p = find_scene(name).params()
+        assert p.field_names() == base.field_names()
+        changed = {k for k in p.field_names() if getattr(p, k) != getattr(base, k)}
+        assert set(diff) <= changed
+        assert changed - set(diff) <= {"pacing_period"}, name
+        for k, v in diff.items():
+            assert getattr(p, k) == v
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_quick_record_holds_the_tables_and_the_elimination_data(quick_runs, name):
+    import h5py
+
+    r = quick_runs[name]
+    s = r.summary
+    assert s["complete"] is True
+    with h5py.File(r.h5) as f:
+        for path in ("analysis/elec/filaments", "analysis/mech/filaments",
+                     "analysis/mech/surface_top/singularities", "analysis/elec/surface_top/singularities",
+                     "analysis/mech/surface_top/phase", "analysis/mech/surface_top/amplitude"):
+            assert path in f, path
+        ms = f["analysis/mech/surface_top/singularities"][()]
+        for col in ("paired", "score", "score_r", "pred_seed", "pred_r"):
+            assert col in ms.dtype.names
+        nT = f["analysis/time"].size
+        assert f["analysis/mech/surface_top/phase"].shape[0] == nT
+        assert np.isfinite(f["fields/E_f"][()]).all()
+    # the coarse lattice of the quick preset says what it costs
+    assert s["accuracy"]["within_budget"] is False and s["accuracy"]["mech_coarsen"] == 2
+    assert r.png.exists()
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_elimination_precision_and_recall_from_the_record_equal_the_summary(quick_runs, name):
+    """The elimination panel's numbers: precision and recall of both scores recomputed from the record's
+    classified table equal those in NAME.json."""
+    import h5py
+
+    r = quick_runs[name]
+    with h5py.File(r.h5) as f:
+        ms = f["analysis/mech/surface_top/singularities"][()]
+    top = r.summary["surface_top"]
+    for col, key in (("pred_seed", "classifier_seed"), ("pred_r", "classifier_r")):
+        pr = precision_recall(ms[col], ms["paired"])
+        for k in ("tp", "fp", "fn", "tn"):
+            assert pr[k] == top[key][k]
+        for k in ("precision", "recall"):
+            if np.isnan(pr[k]):
+                assert top[key][k] is None or np.isnan(top[key][k])
+            else:
+                assert pr[k] == pytest.approx(top[key][k], rel=1e-12)
+
+
+def test_focal_pacing_has_no_electrical_filament(quick_runs):
+    """Target waves from a paced point: no electrical filament in any analysed frame, so no mechanical
+    filament or surface singularity can be paired."""
+    s = quick_runs["focal_slab"].summary
+    assert sum(s["filaments"]["elec_per_frame"]) == 0
+    assert sum(s["filaments"]["mech_paired_per_frame"]) == 0
+    assert sum(s["surface_top"]["mech_paired_per_frame"]) == 0
+
+
+def test_plot_redraws_the_figure_pixel_for_pixel(quick_runs, tmp_path):
+    from matplotlib.image import imread
+
+    from emtaichi.cli import main
+
+    r = quick_runs["scroll_slab_rotating"]
+    out = tmp_path / "redraw.png"
+    assert main(["plot", str(r.h5), "--out", str(out)]) in (0, None)
+    a, b = imread(r.png), imread(out)
+    assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def _table(rows, dtype):
+    return np.array(rows, dtype=dtype)
+
+
+def test_unpaired_geometry_on_a_hand_made_surface():
+    """A 10 x 10 mm surface; electrical singularity (the core) at the centre of frame 0; unpaired
+    mechanical ones at 1 mm from the left edge (4 mm from the core) and at the centre + 2 mm in y
+    (3 mm from the nearest edge, 2 mm from the core), one paired at the core (ignored), one unpaired in
+    frame 1, which has no core."""
+    mm = 1e-3
+    x = np.linspace(0, 10 * mm, 11)
+    xm = [x, x, np.zeros(1)]
+    md = [("frame", "i4"), ("x", "f8"), ("y", "f8"), ("paired", "?")]
+    mech = _table([(0, 1 * mm, 5 * mm, False), (0, 5 * mm, 7 * mm, False), (0, 5 * mm, 5 * mm, True),
+                   (1, 2 * mm, 2 * mm, False)], md)
+    elec = _table([(0, 5 * mm, 5 * mm)], [("frame", "i4"), ("x", "f8"), ("y", "f8")])
+    g = _unpaired_geometry(mech, elec, xm)
+    assert g["unpaired"] == 3 and g["no_core_in_frame"] == 1
+    assert g["edge_distance_median_m"] == pytest.approx(2 * mm)      # 1, 3, 2 mm
+    assert g["core_distance_median_m"] == pytest.approx(3 * mm)      # 4 and 2 mm
+    assert g["far_half_edge_distance_median_m"] == pytest.approx(1 * mm)
+    assert g["near_half_edge_distance_median_m"] == pytest.approx(3 * mm)
+    # a uniform scatter over a square of side L: the distance to the nearest edge has median
+    # (L / 2) (1 - 1 / sqrt 2) (P(d > r) = (1 - 2 r / L)^2 = 1/2)
+    assert g["uniform_edge_distance_median_m"] == pytest.approx(5 * mm * (1 - 2 ** -0.5), rel=0.02)
+
+
+def test_bend_of_straight_and_tilted_filaments():
+    """A filament along z has no lateral wander; one tilted across dx over its height wanders dx / 2
+    from its mean at both ends."""
+    z = np.linspace(0, 1, 11)
+    straight = SimpleNamespace(points=np.stack([np.full(11, 0.3), np.full(11, 0.2), z], axis=1))
+    tilted = SimpleNamespace(points=np.stack([0.4 * z, np.zeros(11), z], axis=1))
+    b = _bend([straight, tilted], 2)
+    assert b["filaments"] == 2
+    assert b["lateral_wander_max_m"] == pytest.approx(0.2)
+    assert b["lateral_wander_median_m"] == pytest.approx(0.1)
+    assert _bend([], 2)["lateral_wander_max_m"] is None

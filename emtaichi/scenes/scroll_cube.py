@@ -467,14 +467,14 @@ def _figure(f, summary, p, name):
 
     fig = plt.figure(figsize=(24, 10), layout="constrained")
     gs = fig.add_gridspec(2, 6)
-    ax3 = fig.add_subplot(gs[:, 0:2], projection="3d")
-    # electrical wide and translucent, mechanical narrow and opaque on top: a mechanical filament
-    # under an electrical one stays visible
+    # electrical wide and translucent, mechanical narrow and opaque, drawn on top whatever the depth
+    # (computed_zorder off): a mechanical filament inside an electrical one stays visible
+    ax3 = fig.add_subplot(gs[:, 0:2], projection="3d", computed_zorder=False)
     for pts, _ in _fil_lines(elec_t, k):
-        ax3.plot(*(pts.T * mm), color="k", lw=6, alpha=0.35, solid_capstyle="round")
+        ax3.plot(*(pts.T * mm), color="k", lw=6, alpha=0.35, solid_capstyle="round", zorder=1)
     if mech:
         for pts, r in _fil_lines(mech_t, k):
-            ax3.plot(*(pts.T * mm), color="r", lw=1.6, ls="-" if r["paired"] else "--")
+            ax3.plot(*(pts.T * mm), color="r", lw=1.6, ls="-" if r["paired"] else "--", zorder=2)
     ax3.legend([Line2D([], [], color="k", lw=6, alpha=0.35), Line2D([], [], color="r", lw=1.6),
                 Line2D([], [], color="r", lw=1.6, ls="--")],
                ["electrical", "mechanical, paired", "mechanical, unpaired"], loc="upper left")

@@ -548,18 +548,24 @@ def _figure(f, summary, p, name):
                 label="mechanical, eliminated as unpaired")
         top = summary.get("surface_top", {})
         cs, cr = top.get("classifier_seed", {}), top.get("classifier_r", {})
-        ax.text(1.03, 0.0, f"score > {cs.get('threshold', float('nan')):g} (seed):\nprecision "
-                f"{cs.get('precision', float('nan')):.2f}, recall {cs.get('recall', float('nan')):.2f}\n\n"
-                f"circle score > {cr.get('threshold', float('nan')):g}:\nprecision "
-                f"{cr.get('precision', float('nan')):.2f}, recall {cr.get('recall', float('nan')):.2f}",
-                transform=ax.transAxes, fontsize=9, va="bottom", ha="left")
+        def num(v):   # undefined (nothing predicted or nothing paired): NaN in the run, null in NAME.json
+            return "n/a" if v is None or v != v else f"{v:.2f}"
+
+        ax.text(1.03, 0.0, f"score > {cs.get('threshold', 0.15):g} (seed):\nprecision "
+                f"{num(cs.get('precision'))}, recall {num(cs.get('recall'))}\n\n"
+                f"circle score > {cr.get('threshold', 0.14):g}:\nprecision "
+                f"{num(cr.get('precision'))}, recall {num(cr.get('recall'))}",
+                transform=ax.transAxes, fontsize=9, va="bottom", ha="left").set_in_layout(False)   # in the
+        # square plane's free room of its two-column slot: kept out of the layout, which would widen the slot
         ax.set_xlim(ext_m[0], ext_m[1])
         ax.set_ylim(ext_m[2], ext_m[3])
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        ax.set_title(f"top-surface singularities, {win[0]:.2f} to {win[-1]:.2f} s (classified by the seed's score)")
-        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+        ax.set_title(f"top-surface singularities, {win[0]:.2f} to {win[-1]:.2f} s (classified by the seed's score)",
+                     pad=22)
+        ax.legend(fontsize=8, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, borderaxespad=0.3,
+                  frameon=False)
     nodes = " x ".join(str(len(x)) for x in xe)
     fig.suptitle(f"{name}: {nodes} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, Re = {p.Re:g}, "
                  f"{p.protocol}, {mode} mechanics at {p.mech_coarsen} a (top panels: circles electrical, "

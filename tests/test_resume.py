@@ -25,8 +25,10 @@ from emtaichi.scene import Terminated, find_scene
 
 # 12 x 12 x 4 nodes, mechanics on a 7 x 7 x 3 lattice from step 100 (t_mech = 10 ms; the first of its two
 # start equilibria at step 80), 500 steps, a frame every 10 steps from step 100.
+# Dynamic mechanics named: at this size the balanced preset's modal check would pick quasi-static, which
+# resumes to within its tolerance, not bit for bit.
 BOX = {"nx": 12, "ny": 12, "nz": 4, "t_s2": 0.01, "t_mech": 0.01, "t_analysis": 0.015, "t_end": 0.05,
-       "output_dt": 0.001, "precision": "f64"}
+       "output_dt": 0.001, "precision": "f64", "mechanics_mode": "dynamic"}
 MECH_STEP = 100
 
 

@@ -27,12 +27,16 @@ and for a scene that writes checkpoints ``[--resume] [--checkpoint-every SECONDS
 
 Before anything is created: the parameters are validated, ``--out`` must be a folder that exists or can
 be created and written, and the scene's estimate of the memory and disk it needs must fit what is
-available. A bad value exits with status 2 and one line on stderr. A run writes its outputs into
+available. A bad value exits with status 2 and one line on stderr. A run holds an OS-level lock on
+its scene's outputs in ``DIR`` (:class:`OutputLock`), so a second run of the same scene into the same
+folder is refused in one line naming the first's process id. It writes its outputs into
 ``DIR/.NAME.partial/`` and, when it ends, replaces the previous run's ``NAME.h5``, ``.rrd``, ``.json``
 and ``.png`` as a set, so a folder never mixes two runs; a check that refuses a value inside ``run``
 before the first output (a time step, say) leaves the folder untouched. A run that fails or is
 interrupted (exception, SIGINT, SIGTERM) closes its record with ``complete = False`` and its observers
-properly, and still writes ``NAME.json`` with ``"complete": false``.
+properly, and still writes ``NAME.json`` with ``"complete": false``; where ``DIR`` already holds a
+complete run of the scene, that set is left as it is and the incomplete run's files stay in
+``DIR/.NAME.partial/`` (``--resume`` continues from there; the next run that completes replaces both).
 """
 
 from __future__ import annotations
@@ -148,6 +152,71 @@ def check_out_dir(out: Path) -> None:
                           f"({exc.strerror or exc} in {str(anc)!r})") from None
 
 
+class OutputLock:
+    """An OS-level lock on one scene's outputs in one folder, held for a whole run.
+
+    ``DIR/.NAME.lock`` is locked with ``flock``: the kernel releases it when the process ends, however it
+    ends, so a killed run never blocks the next. The holder writes its process id into the file, so a
+    second run is refused with the first's id. The holder removes the file before it lets go, so a
+    finished run leaves nothing behind; a run that finds, once it holds the lock, that the file it
+    locked is no longer the one at the path (removed meanwhile) tries again.
+    """
+
+    def __init__(self, out_dir: Path, name: str) -> None:
+        self.out_dir = Path(out_dir)
+        self.name = name
+        self.path = self.out_dir / f".{name}.lock"
+        self._fd: int | None = None
+        self._made = False
+
+    def acquire(self) -> "OutputLock":
+        """Take the lock, or raise :class:`ConfigError` naming the process that holds it."""
+        try:
+            import fcntl
+        except ImportError:            # not a POSIX system: runs are not protected from each other
+            return self
+        self._made = not self.out_dir.exists()      # removed again on release if the run wrote nothing
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise ConfigError(f"--out {self.out_dir} is in use: another run of {self.name} (process "
+                                  f"{holder}) is writing its outputs there; wait for it to end, stop it, "
+                                  "or choose another --out") from None
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)         # locked a file its holder removed on release: lock the path's new one
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            import fcntl
+
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+            if self._made:
+                try:
+                    self.out_dir.rmdir()
+                except OSError:       # the run wrote into it
+                    pass
+
+
 def check_needs(needs: "Needs | None", out: Path, scene: str = "") -> None:
     """Refuse (ConfigError) a run whose estimated memory or disk exceeds what is available."""
     if needs is None:
@@ -253,6 +322,9 @@ class RunContext:
         self._resume = resume        # the stopped run's checkpoint (--resume)
         self.checkpoint_every = float(checkpoint_every)
         self._checkpointer: Checkpointer | None = None
+        #: where an ended run's files are (out_dir, or stage_dir for an incomplete run that left the
+        #: previous complete set in place; None when nothing was written)
+        self.kept_in: Path | None = None
 
     # -- outputs ------------------------------------------------------------------------------------
     def stage(self) -> Path:
@@ -533,7 +605,23 @@ class RunContext:
                 meta["error"] = error
             self.stage()
             write_json(self.json_path, {**meta, **self.summary})
+        if not ok and self._staged and self._complete_set_exists():
+            # the previous complete run's set stays; this run's files stay in the staging folder
+            # (--resume continues from there; the next run that completes replaces both)
+            self.kept_in = self.stage_dir
+            log.info("kept this incomplete run's files in %s; the previous complete run's set in %s is "
+                     "untouched", self.stage_dir, self.out_dir)
+            return []
+        self.kept_in = self.out_dir if self._staged else None
         return self._publish()
+
+    def _complete_set_exists(self) -> bool:
+        """Whether ``out_dir`` holds a complete run of this scene (its NAME.json says so)."""
+        js = self.final_paths[".json"]
+        try:
+            return bool(json.loads(js.read_text()).get("complete")) if js.is_file() else False
+        except (OSError, ValueError, AttributeError):
+            return False
 
 
 @dataclass
@@ -592,6 +680,8 @@ class Scene:
         self.doc = doc
         self.needs = needs
         self.plot = plot
+        #: where the last run's files were left (RunContext.kept_in)
+        self.kept_in: Path | None = None
         #: whether ``run`` writes checkpoints (marked with :func:`emtaichi.checkpoint.resumable`)
         self.resumable = is_resumable(run)
         # Validate the quick preset now: a broken preset is a programming error, found at import.
@@ -734,6 +824,14 @@ class Scene:
         """
         params = self.preflight(out_dir, quick, overrides)
         every = DEFAULT_EVERY_S if checkpoint_every is None else check_every(checkpoint_every)
+        lock = OutputLock(Path(out_dir), self.name).acquire()    # held until the outputs are in place
+        try:
+            return self._execute_locked(params, Path(out_dir), quick, rerun, resume, every)
+        finally:
+            lock.release()
+
+    def _execute_locked(self, params, out_dir: Path, quick, rerun, resume, every) -> RunResult:
+        self.kept_in = None
         ckpt, where = self.find_checkpoint(out_dir, params) if resume else (None, None)
         ctx = RunContext(self, params, Path(out_dir), quick, rerun=rerun, resume=ckpt, checkpoint_every=every)
         log.info("scene %s: %s", self.name, ", ".join(f"{k}={v}" for k, v in params.to_dict().items()))
@@ -768,7 +866,10 @@ class Scene:
                 signal.signal(sig, handler)
             wall = time.perf_counter() - t0
             wrote = ctx._staged or ctx._record is not None
-            ctx._finish(ok, wall, error)
+            try:
+                ctx._finish(ok, wall, error)
+            finally:
+                self.kept_in = ctx.kept_in
             if ok or wrote:
                 log.info("scene %s %s in %.1f s", self.name, "finished" if ok else "FAILED", wall)
         return RunResult(self.name, params, ctx.final_paths[".h5"], ctx.final_paths[".rrd"],
@@ -799,7 +900,13 @@ class Scene:
             _say(f"{self.name}: unrecognised arguments: {' '.join(rest)} (see --help)")
             return 2
         out = Path(args.out).expanduser()
-        where = f"in {out}/.{self.name}.partial moved to {out}"
+        self.kept_in = None
+
+        def where():   # where an ended run's files are, once it has ended
+            if self.kept_in is not None and self.kept_in != out:
+                return f"in {self.kept_in}; the previous complete run's set in {out} is untouched"
+            return f"in {out}"
+
         try:
             overrides = self._parse_sets(args.set)
             if (args.resume or args.checkpoint_every is not None) and not self.resumable:
@@ -811,12 +918,12 @@ class Scene:
             _say(f"{self.name}: {exc}")
             return 2
         except KeyboardInterrupt:
-            _say(f"{self.name}: interrupted; what was written is kept with complete=false ({where})"
-                 + self._resume_hint(out))
+            _say(f"{self.name}: interrupted; what was written is kept with complete=false {where()}"
+                 + self._resume_hint(self.kept_in or out))
             return 130
         except Terminated:
-            _say(f"{self.name}: terminated; what was written is kept with complete=false ({where})"
-                 + self._resume_hint(out))
+            _say(f"{self.name}: terminated; what was written is kept with complete=false {where()}"
+                 + self._resume_hint(self.kept_in or out))
             return 143
         except MemoryError:
             _say(f"{self.name}: ran out of memory; choose smaller sizes (see --help)")
@@ -828,7 +935,7 @@ class Scene:
         except Exception as exc:
             log.debug("the run failed", exc_info=True)
             _say(f"{self.name}: failed: {type(exc).__name__}: {exc}{_where(exc)}; what was written is "
-                 f"kept with complete=false in {out} (the traceback: --log-level DEBUG)")
+                 f"kept with complete=false {where()} (the traceback: --log-level DEBUG)")
             return 1
         for path in (result.h5, result.rrd, result.json, result.png):
             if path.exists():

@@ -148,15 +148,20 @@ def test_new_run_replaces_the_old_set_as_a_whole(tiny, tmp_path):
     r = _run([str(tiny), "--out", str(out)], tmp_path)
     assert r.returncode == 0, r.stderr
     assert {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.rrd", "tiny.json", "tiny.png"}
-    # a run that fails before its figure: the earlier figure must not stay beside the new record
+    # a run that fails before its figure: the complete set stays as it was, the failed run's files
+    # stay in the staging folder (never an earlier figure beside a new record)
     r = _run([str(tiny), "--out", str(out), "--set", "fail_at=3"], tmp_path)
     assert r.returncode == 1
     lines = _user_lines(r.stderr)
     assert len(lines) == 1 and "planned failure" in lines[0] and "Traceback" not in r.stderr
-    assert {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.rrd", "tiny.json"}
-    with h5py.File(out / "tiny.h5") as f:
+    assert "untouched" in lines[0]
+    assert {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.rrd", "tiny.json", "tiny.png", ".tiny.partial"}
+    assert json.loads((out / "tiny.json").read_text())["complete"] is True
+    stage = out / ".tiny.partial"
+    assert {p.name for p in stage.iterdir()} == {"tiny.h5", "tiny.rrd", "tiny.json"}
+    with h5py.File(stage / "tiny.h5") as f:
         assert not f.attrs["complete"] and f["fields/U"].shape[0] == 3
-    assert json.loads((out / "tiny.json").read_text())["complete"] is False
+    assert json.loads((stage / "tiny.json").read_text())["complete"] is False
     # a run without a recording leaves no recording of an earlier run either
     r = _run([str(tiny), "--out", str(out), "--no-rerun"], tmp_path)
     assert r.returncode == 0 and {p.name for p in out.iterdir()} == {"tiny.h5", "tiny.json", "tiny.png"}

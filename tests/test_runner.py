@@ -181,3 +181,103 @@ def test_execute_in_process(tmp_path):
     assert not res.h5.exists()  # the scene never touched the record, so none was written
     with pytest.raises(ConfigError):
         s.execute(tmp_path, overrides={"n": "0"})
+
+
+def _files(out, name="tiny"):
+    return {p.name: p.read_bytes() for p in sorted(Path(out).glob(f"{name}.*")) if p.is_file()}
+
+
+def _start_slow(scene_file, out, cwd):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, str(scene_file), "--out", str(out), "--set", "frames=1000",
+                             "--set", "sleep=0.05"], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
+        time.sleep(0.1)
+    time.sleep(0.5)
+    return proc
+
+
+def test_interrupted_or_failed_run_leaves_the_previous_complete_set(scene_file, tmp_path):
+    """A complete run, then a run of the same scene into the same folder stopped by Ctrl-C, then one that
+    fails: the complete set stays byte for byte, each incomplete run's record and summary are in the
+    staging folder (complete=false) and the message says where; the next complete run replaces both."""
+    out = tmp_path / "out"
+    assert _run([str(scene_file), "--out", str(out), "--set", "frames=3"], tmp_path).returncode == 0
+    before = _files(out)
+    assert set(before) >= {"tiny.h5", "tiny.json", "tiny.png"}
+    proc = _start_slow(scene_file, out, tmp_path)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    line = err.strip().splitlines()[-1]
+    assert ".tiny.partial" in line and "untouched" in line
+    assert _files(out) == before
+    stage = out / ".tiny.partial"
+    with h5py.File(stage / "tiny.h5") as f:
+        assert not f.attrs["complete"] and f["fields/U"].shape[0] >= 1
+    assert json.loads((stage / "tiny.json").read_text())["complete"] is False
+    r = _run([str(scene_file), "--out", str(out), "--set", "fail_at=2", "--set", "frames=6"], tmp_path)
+    assert r.returncode == 1 and "untouched" in r.stderr
+    assert _files(out) == before
+    assert "planned failure" in json.loads((stage / "tiny.json").read_text())["error"]
+    assert _run([str(scene_file), "--out", str(out), "--set", "frames=4"], tmp_path).returncode == 0
+    assert not stage.exists()
+    with h5py.File(out / "tiny.h5") as f:
+        assert f.attrs["complete"] and f["fields/U"].shape[0] == 4
+
+
+def test_second_run_into_the_same_folder_is_refused_and_a_killed_one_blocks_nothing(scene_file, tmp_path):
+    """While a run writes, a second run of the scene into the same folder is refused in one line naming
+    the first's process id and touches nothing (the first's staging folder keeps growing); once the first
+    is killed outright (SIGKILL: no handler runs), the kernel has released its lock and the next run
+    goes ahead, removing the stale staging folder."""
+    out = tmp_path / "out"
+    proc = _start_slow(scene_file, out, tmp_path)
+    try:
+        stage = out / ".tiny.partial"
+        r = _run([str(scene_file), "--out", str(out), "--set", "frames=3"], tmp_path)
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"process {proc.pid}" in lines[0] and "in use" in lines[0]
+        assert stage.is_dir() and not (out / "tiny.json").exists()
+        t0 = (stage / "tiny.h5").stat().st_mtime_ns  # the first run goes on writing (a flush per frame;
+        time.sleep(1.5)                              # opening the file mid-write is not safe)
+        assert (stage / "tiny.h5").stat().st_mtime_ns > t0
+    finally:
+        proc.kill()
+        proc.communicate(timeout=60)
+    r = _run([str(scene_file), "--out", str(out), "--set", "frames=3"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "left by an earlier run" in r.stderr and not (out / ".tiny.partial").exists()
+    assert json.loads((out / "tiny.json").read_text())["complete"] is True
+
+
+def test_info_warns_when_the_summary_beside_a_record_is_another_runs(scene_file, tmp_path):
+    """emtaichi info: no warning for a run's own pair; a NAME.json of another run (other parameters, or
+    an incomplete one) beside the record is named as not describing it."""
+    from emtaichi.record.hdf5 import summarize
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _run([str(scene_file), "--out", str(a), "--set", "frames=3"], tmp_path).returncode == 0
+    assert _run([str(scene_file), "--out", str(b), "--set", "frames=4"], tmp_path).returncode == 0
+    assert "WARNING" not in summarize(a / "tiny.h5")
+    (a / "tiny.json").write_bytes((b / "tiny.json").read_bytes())
+    text = summarize(a / "tiny.h5")
+    warn = [ln for ln in text.splitlines() if "WARNING" in ln]
+    assert len(warn) == 1 and "config" in warn[0] and "complete" not in warn[0]
+    s = json.loads((b / "tiny.json").read_text())
+    s["complete"] = False
+    (a / "tiny.json").write_text(json.dumps(s))
+    assert "complete" in [ln for ln in summarize(a / "tiny.h5").splitlines() if "WARNING" in ln][0]
+
+
+def test_a_value_refused_inside_the_run_leaves_no_folder_and_no_lock(tmp_path):
+    """A time step the stability bound refuses inside run() (after the runner took its lock) into a new
+    --out: exit 2, one line, and neither the folder nor a lock file is left."""
+    from emtaichi.scene import find_scene
+
+    out = tmp_path / "new"
+    code = find_scene("pulse_1d").main(["--quick", "--out", str(out), "--set", "dt=0.01"], exit=False)
+    assert code == 2 and not out.exists()

@@ -574,6 +574,7 @@ def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
         rec.file.visititems(visit)
         cfg = ", ".join(f"{k}={v}" for k, v in sorted(rec.config.items()))
         lines.append(f"  config: {cfg}")
+        rec_complete, rec_config, rec_scene = rec.complete, rec.config, rec.scene
     summary_path = path.with_suffix(".json")
     if with_summary and summary_path.is_file():
         try:
@@ -581,6 +582,14 @@ def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
         except (OSError, ValueError) as exc:
             lines.append(f"  summary {summary_path.name}: unreadable ({exc})")
         else:
+            # a record and a summary of two different runs side by side (e.g. files copied by hand)
+            bad = [what for what, differ in (
+                ("scene", isinstance(data, dict) and "scene" in data and data["scene"] != rec_scene),
+                ("complete", isinstance(data, dict) and "complete" in data and bool(data["complete"]) != rec_complete),
+                ("config", isinstance(data, dict) and "config" in data and data["config"] != rec_config)) if differ]
+            if bad:
+                lines.insert(1, f"  WARNING: {summary_path.name} does not describe this record: its "
+                                f"{', '.join(bad)} differ(s) from the record's (files of two runs side by side?)")
             lines.append(f"  summary ({summary_path.name}):")
 
             def put(d, indent):

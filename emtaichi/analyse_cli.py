@@ -275,7 +275,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         _setup_logging(args.log_level)
         from emtaichi.analysis.movie import analyse_movie, write_movie_analysis
 
-        movie, elec, pre = _prepare(args)
+        try:
+            movie, elec, pre = _prepare(args)
+        except (OSError, RuntimeError) as exc:   # h5py: damaged chunks, headers or object tables
+            raise ConfigError(f"{args.file} cannot be read: the file is damaged or not a readable movie "
+                              f"({type(exc).__name__}: {exc})") from None
         a = analyse_movie(movie, elec, window=args.window, hop=args.hop, floor=args.floor,
                           abs_floor=args.abs_floor, elec_abs_floor=args.elec_abs_floor,
                           radius=args.radius, distance=args.pair_distance, wavelength=args.wavelength,

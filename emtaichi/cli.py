@@ -147,7 +147,14 @@ def _plot(path_text: str, out_text: str | None) -> int:
                   file=sys.stderr)
             return 2
         summary_path = path.with_suffix(".json")
-        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+        try:
+            summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+            if not isinstance(summary, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as exc:
+            print(f"emtaichi: the run's summary {summary_path} is damaged ({exc}); the figure needs it: "
+                  "restore it or run the scene again", file=sys.stderr)
+            return 2
         import matplotlib
 
         matplotlib.use("Agg")
@@ -158,6 +165,13 @@ def _plot(path_text: str, out_text: str | None) -> int:
         except (KeyError, ValueError) as exc:   # a record without what the figure needs
             print(f"emtaichi: cannot redraw the figure of {path_text}: {exc}", file=sys.stderr)
             return 2
+        except (OSError, RuntimeError) as exc:  # h5py: a damaged dataset
+            print(f"emtaichi: {path_text} is damaged: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:   # any other: one line, not a traceback
+            print(f"emtaichi: cannot redraw the figure of {path_text}: {type(exc).__name__}: {exc} (a record "
+                  "and a summary that do not fit this version's figure?)", file=sys.stderr)
+            return 1
         out = Path(out_text) if out_text else path.with_suffix(".png")
         try:
             fig.savefig(out, dpi=110, bbox_inches="tight")

@@ -806,9 +806,10 @@ class Scene:
                     if name not in rec.file or (shape and rec.file[name].shape[0] < shape[0]):
                         raise ConfigError(f"--resume: the record {h5} lacks {name} as its checkpoint "
                                           "counts it (not the record of that checkpoint)")
-        except OSError as exc:
+        except (OSError, RuntimeError) as exc:
             raise ConfigError(f"--resume: the stopped run's record {h5} is missing or unreadable "
-                              f"({exc})") from None
+                              f"({exc}), so its checkpoint cannot be continued; run again without --resume "
+                              "to start over (that removes the stopped run's files)") from None
         return ck, where
 
     def execute(self, out_dir: os.PathLike | str = DEFAULT_OUT, quick: bool = False,

@@ -352,3 +352,23 @@ def test_refuses_a_movie_larger_than_the_memory(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(emtaichi.scene, "available_memory", lambda: 1e6)   # 1 MB left
     _refused(capsys, [str(tmp_path / "good.npy"), "--out", str(tmp_path / "o")],
              "needs about", "GB are available", "--downsample", out=tmp_path / "o")
+
+
+@pytest.mark.parametrize("where", [0.02, 0.1, 0.3, 0.5, 0.7, 0.9, 0.98])
+def test_a_damaged_hdf5_gives_one_line_never_a_traceback(scene_run, tmp_path, capsys, where):
+    """The scene's record with 256 bytes flipped at a fraction of its length (the superblock, object
+    headers, B-trees, compressed chunks or the heap, depending on where): the analysis either reads
+    what it needs and succeeds, or refuses the file in one line naming it; never a traceback."""
+    d, ref, *_ = scene_run
+    data = bytearray(ref.read_bytes())
+    i = int(where * (len(data) - 256))
+    data[i:i + 256] = bytes(b ^ 0xFF for b in data[i:i + 256])
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(bytes(data))
+    capsys.readouterr()
+    rc = main([str(bad), "--out", str(tmp_path / "out")] + SCENE_OPTS)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    if rc != 0:
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1 and "bad.h5" in lines[0], err

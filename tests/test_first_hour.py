@@ -428,3 +428,36 @@ def test_progress_counts_work_and_its_eta_follows_the_current_phase(monkeypatch)
     assert secs(right.eta()) == pytest.approx(remaining, abs=1.5)
     assert secs(wrong.eta()) == pytest.approx(remaining, abs=1.5)
     assert secs(plain.eta()) < 0.5 * remaining
+
+
+@pytest.mark.parametrize("damage", ["json garbage", "json truncated", "json not an object", "h5 flipped"])
+def test_plot_of_a_damaged_set_is_one_line(pulse_run, tmp_path, capsys, damage):
+    """emtaichi plot on a record whose NAME.json is damaged (garbage, cut short by a crash, not an
+    object) or whose HDF5 has its data bytes flipped: exit 2 and one line naming the file, never a
+    traceback (the undamaged set redraws, exit 0)."""
+    import shutil
+
+    from emtaichi.cli import main
+
+    d = tmp_path / "set"
+    shutil.copytree(pulse_run.h5.parent, d)
+    h5, js = d / pulse_run.h5.name, d / pulse_run.json.name
+    assert main(["plot", str(h5), "--out", str(tmp_path / "ok.png")]) == 0
+    if damage == "json garbage":
+        js.write_bytes(b"\x00\xff not json")
+    elif damage == "json truncated":
+        js.write_bytes(js.read_bytes()[: len(js.read_bytes()) // 2])
+    elif damage == "json not an object":
+        js.write_text("[1, 2]")
+    else:
+        data = bytearray(h5.read_bytes())
+        i = len(data) // 2
+        data[i:i + 4096] = bytes(b ^ 0xFF for b in data[i:i + 4096])
+        h5.write_bytes(bytes(data))
+    capsys.readouterr()
+    rc = main(["plot", str(h5), "--out", str(tmp_path / "bad.png")])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert rc in (1, 2) and len(lines) == 1, err
+    assert (js.name if damage.startswith("json") else h5.name) in lines[0]

@@ -247,3 +247,21 @@ def test_checkpoint_file_round_trip_and_hold(tmp_path):
     with pytest.raises(Terminated):
         ck.poll(0.5, 5)
     assert ck.written == 0 and not (tmp_path / f"s{CHECKPOINT_SUFFIX}").exists()
+
+
+def test_resume_with_a_record_left_unreadable_says_what_to_do(tmp_path, monkeypatch):
+    """A stopped run whose record a crash left unreadable (cut to its first kilobyte): --resume is refused
+    in one line that names the record and says to run again without --resume; nothing is touched."""
+    scene = find_scene("scroll_cube")
+    out = tmp_path / "out"
+    _stop_with_signals(monkeypatch, {50: signal.SIGTERM})
+    with pytest.raises(Terminated):
+        scene.execute(out, quick=True, rerun=False, overrides=BOX)
+    h5 = out / "scroll_cube.h5"
+    h5.write_bytes(h5.read_bytes()[:1024])
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir())
+    with pytest.raises(ConfigError) as exc:
+        scene.execute(out, quick=True, rerun=False, overrides=BOX, resume=True)
+    msg = str(exc.value)
+    assert "\n" not in msg and "scroll_cube.h5" in msg and "unreadable" in msg and "without --resume" in msg
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before

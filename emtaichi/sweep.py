@@ -41,9 +41,11 @@ import json
 import logging
 import math
 import os
+import signal
 import re
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -498,6 +500,12 @@ def _has_bokeh() -> bool:
     return True
 
 
+def _quiet_dask() -> None:
+    """Run on a worker (``Client.run``) before an interrupted sweep stops it: its cancelled tasks'
+    warnings are the interruption itself."""
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
+
 def _local_cluster(workers: int):
     """Worker processes with one thread each; scheduler, workers and the scheduler's HTTP server (the
     dashboard, when bokeh is installed) listen on 127.0.0.1 only, on free ports."""
@@ -673,7 +681,16 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
     try:
         if client is None:
             if scheduler is None:
-                cluster = _local_cluster(min(n_local, len(todo)))
+                # the workers start with SIGINT ignored (an ignored signal stays ignored across exec):
+                # Ctrl-C in a terminal reaches the whole process group, and only this process should
+                # act on it, cancelling the points and closing the workers (no worker tracebacks)
+                main = threading.current_thread() is threading.main_thread()
+                prev = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+                try:
+                    cluster = _local_cluster(min(n_local, len(todo)))
+                finally:
+                    if main:
+                        signal.signal(signal.SIGINT, prev)
                 own_client = Client(cluster)
             else:
                 try:
@@ -748,6 +765,12 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                          row["wall_time_s"] or 0.0, _fmt_s(eta))
                 write_table(result.table_json, result.table_h5, meta, rows)
     except KeyboardInterrupt:
+        # what Dask says while its workers are stopped mid-task (tasks failed, nannies killing) is
+        # the interruption itself: the user gets the one line of main()
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        if own_client is not None and cluster is not None:   # and on the workers this sweep started
+            with contextlib.suppress(Exception):
+                own_client.run(_quiet_dask)
         for r in rows:
             if r["status"] == "pending":
                 r["status"] = "cancelled"

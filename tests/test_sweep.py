@@ -328,3 +328,37 @@ def test_singularity_count_sizes_in_worker_processes_give_the_same_record_and_fi
         assert a[name].tobytes() == b[name].tobytes(), name
     assert serial.summary == parallel.summary
     assert (mpimg.imread(serial.png) == mpimg.imread(parallel.png)).all()
+
+
+def test_ctrl_c_on_a_sweep_is_one_line_and_resume_finishes_it(tmp_path):
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group: the sweep and its worker
+    processes) while points run: exit 130 and only the sweep's one line on stderr (no worker
+    tracebacks, no Dask warnings); the table marks the unfinished points, and --resume runs exactly
+    those to the end."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "sw"
+    cmd = [sys.executable, "-m", "emtaichi", "sweep", "pulse_1d", "--quick", "--set",
+           "cells=2000,2100,2200,2300,2400,2500", "--workers", "2", "--out", str(out)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: (signal.signal(signal.SIGINT, signal.SIG_DFL), os.setpgrp()))
+    table = out / "pulse_1d-sweep" / "sweep.json"
+    deadline = time.time() + 120
+    while time.time() < deadline and not table.exists():
+        time.sleep(0.2)
+    time.sleep(3.0)           # the workers are in their first points
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    user = [ln for ln in err.strip().splitlines() if " INFO " not in ln]
+    assert user == ["emtaichi sweep: interrupted; finished points are kept, `--resume` runs the rest"], err
+    rows = json.loads(table.read_text())["points"]
+    left = [r["id"] for r in rows if r["status"] != "ok"]
+    assert left
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(table.read_text())["points"]
+    assert all(r["status"] == "ok" for r in rows) and len(rows) == 6

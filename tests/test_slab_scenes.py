@@ -145,3 +145,24 @@ def test_bend_of_straight_and_tilted_filaments():
     assert b["lateral_wander_max_m"] == pytest.approx(0.2)
     assert b["lateral_wander_median_m"] == pytest.approx(0.1)
     assert _bend([], 2)["lateral_wander_max_m"] is None
+
+
+def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path):
+    """breakup_slab on a small slab (48 x 48 x 9 nodes at 0.6 mm: 2.9 cm, rotating fibers, f32,
+    mechanics at 2a over 0.95 to 1.12 s): the record's E_f is finite in every frame, and at Re = 1.0 the
+    scroll has broken up: at least twice as many electrical filaments per frame (mean) as the same slab
+    at Re = 0.8, where restitution is flatter and the scroll stays whole."""
+    import h5py
+
+    box = {"nx": 48, "ny": 48, "nz": 9, "dx": 0.6e-3, "dt": 0.2e-3, "t_s2": 0.35, "t_mech": 0.95,
+           "t_analysis": 0.97, "t_end": 1.12, "output_dt": 0.005}
+    mean = {}
+    for re in (1.0, 0.8):
+        res = find_scene("breakup_slab").execute(tmp_path / str(re), quick=True, rerun=False,
+                                                 overrides={**box, "Re": re})
+        with h5py.File(res.h5) as f:
+            assert np.isfinite(f["fields/E_f"][()]).all()
+        s = json.loads(res.json.read_text())
+        assert s["config"]["precision"] == "f32"
+        mean[re] = np.mean(s["filaments"]["elec_per_frame"])
+    assert mean[0.8] >= 1 and mean[1.0] >= 2 * mean[0.8], mean

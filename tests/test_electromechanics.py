@@ -127,6 +127,29 @@ def test_free_cube_uniform_tension_through_the_coupled_stepper(ti_f64, angle, mo
     assert em.fiber_strain_cubes().mean() == pytest.approx(e_f, rel=0.01)
 
 
+@pytest.mark.parametrize("mc", [3, 4])
+def test_coarse_lattices_keep_the_uniform_tension_equilibrium(ti_f64, mc):
+    """mech_coarsen 3 and 4: a uniform prescribed Ta restricted conservatively stays uniform on the coarse
+    lattice, whose equilibrium is then the same homogeneous state as the single lattice's (it does not
+    depend on the spacing): fiber strain -Ta E / E_v, transverse nu_v Ta E / E_v (1 %, as above)."""
+    m = _em()
+    shape = (13, 13, 13)
+    em = m.ElectroMechanics(shape, 3e-4, 1e-4, effects=m.Effects.parse("mechanics", prescribed_tension=True),
+                            fibers=Fibers.uniform(0.0), precision="f64", mech_coarsen=mc)
+    assert em.lat.shape == tuple((n - 1) // mc + 1 for n in shape)
+    ta = 1e-3
+    em.set_tension(np.full(shape, ta))
+    assert em.start_mechanics("quasistatic", tol=1e-9)["converged"]
+    em.strain.compute()
+    E = em.strain.tensor()
+    P = em.mech_params
+    e_f = -ta * P.E / P.E_v
+    assert E[..., 0, 0].mean() == pytest.approx(e_f, rel=0.01)
+    assert np.ptp(E[..., 0, 0]) <= 1e-3 * abs(e_f)          # homogeneous
+    assert E[..., 1, 1].mean() == pytest.approx(-P.nu_v * e_f, rel=0.01)
+    assert em.fiber_strain_nodes().mean() == pytest.approx(e_f, rel=0.01)
+
+
 def test_rotating_fibers_free_cube_has_zero_net_force_and_torque(ti_f64):
     """All lattice forces are internal pairs: with rotating fibers and a real, nonuniform tension the
     total force and torque on the free cube vanish to round-off while it deforms."""

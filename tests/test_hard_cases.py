@@ -640,3 +640,40 @@ def test_analysis_pure_roundoff_reports_nothing(kind):
         assert a.mech["singularities"].size == 0 and a.elec["singularities"].size == 0
         assert a.mech["tips"].size == 0 and a.mech["tips_mean"].size == 0
         assert a.summary["mech_count_mean"] == 0.0
+
+
+# ------------------------------------------------------------------------------------------------
+# zero tension everywhere
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("method", ["lu", "amg"])
+def test_zero_tension_2d_gives_exactly_zero_strain(method):
+    """No tension anywhere in the 2D solver (free and fixed edges, fibers at 30 degrees): the load is
+    exactly zero, so is the solution: every strain component is 0.0, with no NaN from a zero norm."""
+    from emtaichi.eigenstrain2d import PlaneStressSolver
+
+    for bc in ("free", "fixed"):
+        s = PlaneStressSolver(20, 3.0, 0.3, Fibers.uniform(math.radians(30)), bc, method)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            r = s.solve(np.zeros((20, 20)))
+        for comp in (r.eps_xx, r.eps_yy, r.eps_xy):
+            assert np.all(comp == 0.0)
+
+
+def test_zero_tension_quasistatic_and_lattice_stay_at_the_reference(ti_f64):
+    """Zero Ta on a free box: the quasi-static solve returns the reference (u = 0) as converged, and the
+    lattice started from rest and stepped stays exactly at rest (no force without tension)."""
+    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.quasistatic import QuasiStatic
+
+    P = LatticeParams.seed_slab()
+    shape = (6, 5, 4)
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
+    info = qs.solve(np.zeros(shape))
+    assert info.converged and np.all(qs.u == 0.0)
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", active=True)
+    ta = ti_f64.field(ti_f64.f64, shape=shape)
+    ta.fill(0.0)
+    dt = lat.stability(0.0)["dt_max"] * 0.9
+    lat.step(dt, ta=ta, n=50)
+    assert np.all(lat.u.to_numpy() == 0.0) and np.all(lat.v.to_numpy() == 0.0)

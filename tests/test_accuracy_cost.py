@@ -33,11 +33,14 @@ def test_quick_study_has_every_knob_with_one_reference(quick_study):
         mine = [r for r in rows if r["knob"] == k.key]
         assert len(mine) >= 2, k.key
         refs = [r for r in mine if r["reference"]]
-        assert len(refs) == 1 and refs[0]["error"] == 0.0, k.key
+        assert len(refs) == 1, k.key
         assert len({json.dumps(r["value"]) for r in mine}) == len(mine), f"{k.key}: a setting twice"
         for r in mine:
             assert r["wall_s"] > 0 and math.isfinite(r["wall_s"]), (k.key, r["value"])
-            assert r["reference"] or (r["error"] >= 0 and math.isfinite(r["error"])), (k.key, r["value"])
+            assert r["reference"] or math.isfinite(r["error"]), (k.key, r["value"])
+        # a knob that changes the numerics changes the result: some setting differs from the reference
+        # (a row wired to the reference's own output would give 0 everywhere)
+        assert any(r["error"] > 0 for r in mine if not r["reference"]), k.key
 
 
 def _row(rows, knob, value):

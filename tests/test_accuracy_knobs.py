@@ -45,15 +45,17 @@ def test_every_knob_gives_each_setting_once_and_one_reference(rows):
     for key, rs in rows.items():
         assert len(rs) >= 2, key
         refs = [r for r in rs if r.reference]
-        assert len(refs) == 1 and refs[0].error == 0.0, key
+        assert len(refs) == 1, key
         values = [r.value for r in rs]
         assert len(set(values)) == len(values), (key, values)
         for r in rs:
             assert r.knob == key and r.metric
-            assert math.isfinite(r.wall_s) and r.wall_s >= 0.0, (key, r.value, r.wall_s)
-            assert math.isfinite(r.error) and r.error >= 0.0, (key, r.value, r.error)
+            assert math.isfinite(r.wall_s) and r.wall_s > 0.0, (key, r.value, r.wall_s)
+            assert math.isfinite(r.error), (key, r.value, r.error)
             d = r.to_dict()
             assert d["knob"] == key and isinstance(d["errors"], dict)
+        # some setting differs from the reference (a row wired to the reference's output gives 0)
+        assert any(r.error > 0 for r in rs if not r.reference), key
 
 
 def test_2d_strain_converges_at_second_order(rows):

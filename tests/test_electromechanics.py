@@ -171,15 +171,18 @@ def test_rotating_fibers_free_cube_has_zero_net_force_and_torque(ti_f64):
 
 @pytest.mark.parametrize("n_cubes, mc", [(9, 2), (12, 3), (13, 4), (7, 1)])
 def test_restriction_weights_are_conservative(n_cubes, mc):
-    """Each excitation cube is shared out completely (columns sum to 1/m: sum Ta_bar (m a) = sum Ta a)
-    and each interior mechanics cube covers exactly m excitation cubes."""
+    """Each excitation cube is shared out completely (columns sum to 1/m: sum Ta_bar (m a) = sum Ta a),
+    each interior mechanics cube covers exactly m excitation cubes, and the restriction is exact for a
+    linear tension: an interior mechanics cube gets the value at its own centre (the mean of a linear
+    function over an interval), the placement (offset) included."""
     m = _em()
     nc, off, W = m.restriction_weights(n_cubes, mc)
-    assert nc == max(1, round(n_cubes / mc))
     assert np.allclose(W.sum(axis=0), 1.0 / mc)
     if nc > 2:
         assert np.allclose(W[1:-1].sum(axis=1), 1.0)
-    assert abs(off) < mc / 2 + 1e-12
+        centres = np.arange(n_cubes) + 0.5              # a linear Ta: its value at each cube's centre
+        coarse = W @ centres
+        assert np.allclose(coarse[1:-1], off + mc * (np.arange(1, nc - 1) + 0.5), atol=1e-12)
 
 
 def test_coarse_restriction_conserves_total_tension(ti_f64):

@@ -9,6 +9,8 @@ independent uniform phases on a plaquette wind with probability 1/3 (the wrapped
 sum to +-2 pi with probability 1/6 each), the density of singularities of the Hilbert phase of pure
 white noise.
 """
+import math
+
 import numpy as np
 import pytest
 
@@ -82,11 +84,20 @@ def test_downsample_block_mean_of_a_linear_field():
 
 
 def test_degrade_resolution_is_psf_then_voxels():
-    xs = np.arange(40) * 0.1
-    s = np.random.default_rng(1).normal(size=(2, 40, 40))
-    out, c, _ = degrade_resolution(s, (xs, xs), 4)
-    ref, rc, _ = downsample(spatial_filter(s, (xs, xs), 0.4 / FWHM_PER_SIGMA), (xs, xs), 4)
-    assert np.array_equal(out, ref) and np.array_equal(c[0], rc[0])
+    """A cosine of wavelength 32 samples along x through a 4-sample resolution: its amplitude away from
+    the edges is the Gaussian PSF's transfer exp(-k^2 sigma^2 / 2) (sigma = 4 h / FWHM_PER_SIGMA) times
+    the 4-sample block mean's |sin(2 k h) / (4 sin(k h / 2))|, and the voxel centres are the blocks'
+    mean coordinates (analytic; 1e-3 allows the sampled Gaussian against the continuous one)."""
+    h, n, lam = 0.1, 160, 3.2
+    xs = np.arange(n) * h
+    k = 2 * np.pi / lam
+    s = np.broadcast_to(np.cos(k * xs)[None, :, None], (2, n, 8)).copy()
+    out, c, _ = degrade_resolution(s, (xs, xs[:8]), 4)
+    sigma = 4 * h / FWHM_PER_SIGMA
+    amp = math.exp(-0.5 * (k * sigma) ** 2) * abs(math.sin(2 * k * h) / (4 * math.sin(0.5 * k * h)))
+    np.testing.assert_allclose(c[0], xs.reshape(-1, 4).mean(axis=1), atol=1e-12)
+    inner = slice(4, -4)                 # blocks away from the filter's edges
+    np.testing.assert_allclose(out[0, inner, 0], amp * np.cos(k * c[0][inner]), atol=1e-3)
 
 
 def test_white_noise_has_the_requested_snr():

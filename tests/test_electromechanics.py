@@ -96,7 +96,12 @@ def test_effects_are_validated(text, message):
     with pytest.raises(ConfigError, match=message):
         m.Effects.parse(text)
     assert m.Effects.check_text(text) is not None
-    assert m.Effects.check_text("excitation,tension,mechanics") is None
+
+
+def test_effects_accept_every_valid_combination():
+    m = _em()
+    for text in ("excitation", "excitation,tension", "excitation,tension,mechanics", "tension,mechanics,excitation"):
+        assert m.Effects.check_text(text) is None, text
 
 
 @pytest.mark.parametrize("angle, mode", [(0.0, "relax"), (math.pi / 2, "quasistatic")])

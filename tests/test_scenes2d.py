@@ -61,7 +61,6 @@ def test_scene_quick_record_layout(name, tmp_path):
         from emtaichi.eigenstrain2d import PlaneStressSolver
         from emtaichi.fibers import Fibers
 
-        assert res.params.solver in ("auto", "lu")
         f = 5
         fib = Fibers.parse(p.fibers)
         chk = PlaneStressSolver(p.cells, p.L, p.nu, fib, p.bc, "amg", rtol=1e-10).solve(

@@ -119,8 +119,8 @@ def test_taichi_reduction_counts_exactly(ti_any, kind):
 
 
 def test_lattice_blow_up_is_caught(ti_f64):
-    """A lattice stepped at 1.3x its true stability limit (the step check bypassed) grows
-    exponentially and overflows; the watchdog on u and v stops it, naming a node of the lattice at its
+    """A lattice stepped at 2x its Gershgorin bound (above its true stability limit, which is below
+    1.5x the bound; the step check bypassed) grows exponentially and overflows; the watchdog on u and v stops it, naming a node of the lattice at its
     position index * a. The same lattice at 0.9x the bound runs clean through the same number of steps."""
     from emtaichi.lattice import Lattice, LatticeParams
 

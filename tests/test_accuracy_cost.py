@@ -59,11 +59,17 @@ def test_mechanics_rows_obey_their_error_bounds(quick_study):
     # is two f32 runs' round-off (each its own sequence); a first-order error, ~2 pi 14 Hz dt ~ 1e-3,
     # would fail this
     assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 2e-4
-    # quasi-static against dynamic: the inertial correction of a mode of frequency f0 driven at f is
-    # (f / f0)^2; the quick box (12 x 12 x 2 mm, C 5 m/s) has its lowest (plate) mode near
-    # 50 Hz by thin-plate theory (lower with shear), so the error is below (14 / 35)^2 ~ 0.2 whatever the
-    # modal participation
-    assert _row(rows, "mechanics.mode", "quasistatic")["error"] < 0.2
+    # quasi-static against dynamic: a mode of frequency f0 driven at f is amplified by
+    # 1 / (1 - (f / f0)^2), so even a fully driven lowest mode errs by (f/f0)^2 / (1 - (f/f0)^2); the
+    # quick box's lowest mode (a plate's, 12 x 12 x 2 mm) from the modal estimate, the drive the
+    # scroll's at most 16.7 Hz
+    from emtaichi import modal
+    from emtaichi.accuracy.mechanics import QUICK_BOX as b
+    from emtaichi.lattice import LatticeParams
+
+    lp = LatticeParams.from_wave_speed(C=5.0, D_e=11e-4, a=b.dx, p_over_E=b.p_over_E)
+    r2 = (1.0 / modal.SCROLL_PERIOD_S / modal.lowest_modes(lp, b.shape, b.dx, n=1)[0][0]) ** 2
+    assert _row(rows, "mechanics.mode", "quasistatic")["error"] < r2 / (1 - r2)
 
 
 @pytest.mark.parametrize("name", ["scroll_cube", "scroll_slab", "scroll_3d_ep"])

@@ -317,7 +317,8 @@ def test_unconverged_solve_says_by_how_much_and_bad_input_is_refused():
 def test_modes_match_dense_eigensolver_and_kelvin_voigt_rates(penalty):
     """Lowest elastic modes of a free box by shift-invert eigsh with the AMG-CG inverse == scipy's dense
     generalized eigensolver (its first 6 eigenvalues are the rigid modes, ~0); without penalty the
-    dampers are c/k times the springs, so each mode decays at gamma = (c/k) omega^2 exactly."""
+    dampers are c/k times the springs, so each mode decays at gamma = (c/k) omega^2 exactly, and with it
+    strictly more slowly (the penalty stiffens without damping)."""
     import scipy.linalg as sla
 
     P = LatticeParams.seed_slab()
@@ -330,7 +331,11 @@ def test_modes_match_dense_eigensolver_and_kelvin_voigt_rates(penalty):
     assert res["omega"] ** 2 == pytest.approx(w2[6:11], rel=1e-7)
     if not penalty:
         assert res["gamma"] == pytest.approx(P.c / P.k * res["omega"] ** 2, rel=1e-7)
-    assert np.all(res["zeta"] > 0)
+    else:
+        # the dampers are c/k times the springs only, and the penalty adds stiffness without damping:
+        # phi^T C phi = (c/k) phi^T K_springs phi lies strictly between 0 and (c/k) phi^T K phi
+        assert np.all(res["gamma"] > 0)
+        assert np.all(res["gamma"] < P.c / P.k * res["omega"] ** 2)
 
 
 @pytest.mark.slow

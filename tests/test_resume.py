@@ -12,7 +12,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
+import textwrap
 
 import h5py
 import numpy as np
@@ -86,7 +86,8 @@ def _stop_with_signals(monkeypatch, plan):
 def test_stopped_by_sigterm_then_killed_resumes_bit_for_bit(tmp_path, monkeypatch, capsys, reference):
     """Stopped twice. SIGTERM in the excitation-only stretch (step 50): a checkpoint at that step,
     published with the stopped run's set. ``emtaichi run --resume`` in a subprocess, a checkpoint every
-    0.3 s of wall time, killed with SIGKILL after its first checkpoint with the lattice on: the staged
+    0.1 s of wall time, killed by SIGKILL as soon as its first such checkpoint with the lattice on is
+    written (the subprocess sends it itself: no timing to race): the staged
     record and that checkpoint survive. A resume with another parameter is refused in one line, touching
     nothing; ``--resume`` then continues from the last checkpoint (the frames the killed run wrote after
     it are cut and written again) to the uninterrupted run's record, and the checkpoint is gone."""
@@ -103,26 +104,27 @@ def test_stopped_by_sigterm_then_killed_resumes_bit_for_bit(tmp_path, monkeypatc
     stage = out / ".scroll_cube.partial"
     ck_path = stage / f"scroll_cube{CHECKPOINT_SUFFIX}"
     sets = [a for k, v in BOX.items() for a in ("--set", f"{k}={v}")]
-    cmd = [sys.executable, "-m", "emtaichi", "run", "scroll_cube", "--quick", "--out", str(out), "--no-rerun",
-           "--resume", "--checkpoint-every", "0.3", *sets]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    step = -1
-    deadline = time.time() + 240
-    try:
-        while time.time() < deadline and proc.poll() is None:
-            if ck_path.exists():
-                step = read_checkpoint(ck_path).step
-                if step > MECH_STEP:
-                    break
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.kill()
-        err = proc.communicate(timeout=60)[1]
-    assert step > MECH_STEP, err
+    # event-driven, not timed: the run kills itself (SIGKILL: no handler, no cleanup) right after it
+    # has written its first interval checkpoint with the lattice on
+    killer = textwrap.dedent(f"""
+        import os, signal, sys
+        from emtaichi.checkpoint import Checkpointer
+        save = Checkpointer.save
+        def save_then_die(self, t, step, why="interval"):
+            save(self, t, step, why)
+            if why == "interval" and step > {MECH_STEP}:
+                os.kill(os.getpid(), signal.SIGKILL)
+        Checkpointer.save = save_then_die
+        from emtaichi.cli import main
+        sys.exit(main(sys.argv[1:]))
+    """)
+    cmd = [sys.executable, "-c", killer, "run", "scroll_cube", "--quick", "--out", str(out), "--no-rerun",
+           "--resume", "--checkpoint-every", "0.1", *sets]
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600,
+                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
     ck = read_checkpoint(ck_path)
-    assert ck.step >= step and ck.meta["why"] == "interval" and ck.state["parts"]["em"]["mech_on"]
+    assert ck.step > MECH_STEP and ck.meta["why"] == "interval" and ck.state["parts"]["em"]["mech_on"]
     before = {p.name: p.stat().st_mtime_ns for p in stage.iterdir()}
 
     argv = ["--quick", "--out", str(out), "--no-rerun", "--resume", *sets]

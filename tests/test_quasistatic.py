@@ -356,3 +356,26 @@ def test_bar_bending_modes_match_euler_bernoulli():
     qc = QuasiStatic(P, shape, None, active=False, clamp={"x-": "xyz"})
     f_c = qc.modes(n=2)["freq_hz"]
     assert f_c == pytest.approx([f_eb * (1.8751 / 4.730) ** 2] * 2, rel=0.05)
+
+
+def test_fibers_rotating_minus_60_to_60_give_the_half_turn_symmetric_equilibrium():
+    """Fibers rotating from -60 to +60 degrees through the wall: the fiber field maps onto itself under
+    the half turn about the x axis through the box's centre (y -> -y, z -> -z turns the angle at height
+    z into minus the angle at -z, which is the same fiber there), and so must the equilibrium under a
+    uniform tension: every edge's deformed length equals its image's (rigid motion does not enter).
+    The seed's 0 to 90 degrees has no such symmetry, and its lengths differ (the check can fail)."""
+    P = LatticeParams.seed_slab()
+    shape = (7, 6, 6)
+
+    def edge_lengths(fibers):
+        qs = QuasiStatic(P, shape, fibers, active=True)
+        assert qs.solve(np.full(shape, 0.05), tol=1e-10).converged
+        x = qs.reference_positions() + qs.u
+        return [np.linalg.norm(np.diff(x, axis=ax), axis=-1) - P.a for ax in range(3)]
+
+    for L in edge_lengths(Fibers.parse("rotating:-60:60")):
+        scale = np.abs(L).max()
+        assert scale > 1e-3 * P.a
+        np.testing.assert_allclose(L, L[:, ::-1, ::-1], atol=1e-7 * scale)
+    L = edge_lengths(Fibers.rotating())[0]
+    assert np.abs(L - L[:, ::-1, ::-1]).max() > 1e-2 * np.abs(L).max()

@@ -71,8 +71,9 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     """The quick cube (24 x 24 x 6 nodes at 0.5 mm, mechanics at 1 mm over 0.1 s, 0.52 to 0.58 s analysed):
     one straight
     electrical filament along z in every analysed frame, staying inside the box, and a mechanical
-    filament within the pairing distance of it in most frames; the record holds both grids and the
-    tables, the recording the filaments as line strips."""
+    filament within the pairing distance of it in most frames; the top and bottom surfaces classified
+    alike (mirror symmetry); the record holds both grids and the tables, the recording the filaments as
+    line strips."""
     from emtaichi.record.rerun_log import read_rrd_summary
 
     scene = find_scene("scroll_cube")
@@ -88,6 +89,16 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     paired = np.array(s["filaments"]["mech_paired_per_frame"])
     assert np.mean(paired >= 1) >= 0.8
     assert s["cost"]["start"]["converged"]
+    # the surfaces: with fibers x and a z-uniform stimulus the cube is mirror-symmetric about its
+    # mid-plane, so the top and bottom surfaces' singularities and classifications are the same; the
+    # electrical core is on each surface in every frame, and a mechanical singularity paired with it
+    # in most (as the filaments)
+    top, bottom = s["surface_top"], s["surface_bottom"]
+    for k in ("elec_per_frame", "mech_per_frame", "mech_paired_per_frame", "classifier_seed", "classifier_r"):
+        assert top[k] == bottom[k], k
+    assert top["elec_per_frame"] == [1] * n
+    assert np.mean(np.array(top["mech_paired_per_frame"]) >= 1) >= 0.8
+    assert top["classifier_seed"]["tp"] + top["classifier_seed"]["fn"] == sum(top["mech_paired_per_frame"])
     with open_record(res.h5) as r:
         f = r.file
         assert f["fields/E_f"].attrs["grid"] == "grid_mech"

@@ -270,17 +270,18 @@ def _lattice_unstable(lat, nsteps, amp=1e-6, seed=4):
     return unstable
 
 
-@pytest.mark.parametrize("damping", [False, True])
-def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping):
+@pytest.mark.parametrize("damping, p_over_E", [(False, 3.0), (True, 3.0), (False, 10.0)])
+def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping, p_over_E):
     """The true limit of the lattice step, found by bisection on runs of 10 000 steps, agrees within
     0.2 % with theory: undamped 2 / w_max, damped the step at which the amplification matrix of the
     linearised scheme (M^-1 K and M^-1 C from the independent numpy forces) reaches spectral
     radius 1; it lies above the Gershgorin bound. At 0.95 of it, 20 000 steps (over 100 periods of the slowest mode) stay within
     the energy bound of the scheme, E <= E0 / (1 - (dt w_max)^2 / 4) undamped, with damping the
-    energy decays; at 1.05 the state grows by the predicted factor rho per step (within 5 %)."""
+    energy decays; at 1.05 the state grows by the predicted factor rho per step (within 5 %). Also at
+    p/E = 10 (nu_v = 13/27, the stiffest penalty the scenes allow), where the penalty sets w_max."""
     from emtaichi.lattice import Lattice, LatticeParams
 
-    P = LatticeParams.seed_slab()
+    P = LatticeParams.seed_slab(p_over_E=p_over_E)
     shape = (4, 3, 3)
     lat = Lattice(P, shape, damping=damping, penalty=True)
     lat.check_dt = lambda dt, gamma=None: None  # this test steps past the bound on purpose

@@ -379,3 +379,27 @@ def test_fibers_rotating_minus_60_to_60_give_the_half_turn_symmetric_equilibrium
         np.testing.assert_allclose(L, L[:, ::-1, ::-1], atol=1e-7 * scale)
     L = edge_lengths(Fibers.rotating())[0]
     assert np.abs(L - L[:, ::-1, ::-1]).max() > 1e-2 * np.abs(L).max()
+
+
+@pytest.mark.parametrize("linear_solver", ["lu", "amg"])
+def test_stiffest_penalty_uniform_tension_equilibrium(linear_solver):
+    """p/E = 10 (nu_v = 13/27, near-incompressible: the penalty dominates the tangent): a free box under
+    a uniform Ta = 1e-3 along x reaches the lattice's homogeneous equilibrium, fiber strain
+    -Ta E / E_v and transverse -nu_v times it (Eqs. youngvol, nuvol; 1 % for the O(Ta) nonlinearity),
+    with either linear solver."""
+    from emtaichi.lattice import poisson_ratio_v
+
+    P = LatticeParams.seed_slab(p_over_E=10.0)
+    assert poisson_ratio_v(P.k, P.p, P.a) == pytest.approx(13 / 27, rel=1e-12)
+    shape = (7, 6, 5)
+    qs = QuasiStatic(P, shape, Fibers.uniform(0.0), active=True, linear_solver=linear_solver)
+    ta = 1e-3
+    assert qs.solve(np.full(shape, ta), tol=1e-10).converged
+    x = qs.reference_positions() + qs.u
+    # the mean deformation gradient F[c, ax] = d x_c / d X_ax (homogeneous: any edge gives it)
+    F = np.array([[np.diff(x, axis=ax)[..., c].mean() / P.a for ax in range(3)] for c in range(3)])
+    E = 0.5 * (F.T @ F - np.eye(3))
+    e_f = -ta * P.E / P.E_v
+    assert E[0, 0] == pytest.approx(e_f, rel=0.01)
+    assert E[1, 1] == pytest.approx(-P.nu_v * e_f, rel=0.01)
+    assert E[2, 2] == pytest.approx(-P.nu_v * e_f, rel=0.01)

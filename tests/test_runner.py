@@ -281,3 +281,24 @@ def test_a_value_refused_inside_the_run_leaves_no_folder_and_no_lock(tmp_path):
     out = tmp_path / "new"
     code = find_scene("pulse_1d").main(["--quick", "--out", str(out), "--set", "dt=0.01"], exit=False)
     assert code == 2 and not out.exists()
+
+
+def test_a_scene_started_with_sigint_ignored_still_stops_on_it(scene_file, tmp_path):
+    """Started from a script that ignores SIGINT (the disposition a child inherits, e.g. from a shell's
+    background job): the runner installs its own handler, so SIGINT still stops the run cleanly (exit
+    130, record kept with complete=false) instead of being ignored."""
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, str(scene_file), "--out", str(out), "--set", "frames=1000",
+                             "--set", "sleep=0.05"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    with h5py.File(out / "tiny.h5") as f:
+        assert not f.attrs["complete"] and 1 <= f["fields/U"].shape[0] < 1000

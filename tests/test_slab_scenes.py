@@ -166,3 +166,23 @@ def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path):
         assert s["config"]["precision"] == "f32"
         mean[re] = np.mean(s["filaments"]["elec_per_frame"])
     assert mean[0.8] >= 1 and mean[1.0] >= 2 * mean[0.8], mean
+
+
+def test_plot_redraws_a_record_of_an_earlier_version(quick_runs, tmp_path):
+    """A record written before the top surface's phase and amplitude were stored: the figure falls back
+    on the volume transform's top layer and is drawn (exit 0), not refused."""
+    import shutil
+
+    import h5py
+
+    from emtaichi.cli import main
+
+    r = quick_runs["scroll_slab_rotating"]
+    d = tmp_path / "old"
+    d.mkdir()
+    for p in (r.h5, r.h5.with_suffix(".json")):
+        shutil.copy(p, d / p.name)
+    with h5py.File(d / r.h5.name, "a") as f:
+        del f["analysis/mech/surface_top/phase"], f["analysis/mech/surface_top/amplitude"]
+    assert main(["plot", str(d / r.h5.name), "--out", str(tmp_path / "old.png")]) in (0, None)
+    assert (tmp_path / "old.png").stat().st_size > 10_000

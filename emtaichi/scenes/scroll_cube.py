@@ -498,10 +498,13 @@ def _figure(f, summary, p, name):
         ef = f["fields/E_f"][first + k][..., -1]
         panels.append(("E_f", ef, ext_m, "E_f, top (blue: shortening)", "fiber strain E_f (1)", "RdBu_r",
                        _sym(ef)))
-        panels.append(("phase", f["analysis/mech/surface_top/phase"][k], ext_m, "mechanical phase, top",
-                       "phase of E_f (rad)", "twilight", (-np.pi, np.pi)))
-        panels.append(("amp", f["analysis/mech/surface_top/amplitude"][k], ext_m, "mechanical amplitude, top",
-                       "amplitude of E_f (1)", "magma", None))
+        # the surface's own transform; records of earlier versions have only the volume's (its top layer)
+        sp = "analysis/mech/surface_top/" if "analysis/mech/surface_top/phase" in f else None
+        ph = f[sp + "phase"][k] if sp else f["analysis/mech/phase"][k][..., -1]
+        am = f[sp + "amplitude"][k] if sp else f["analysis/mech/amplitude"][k][..., -1]
+        panels.append(("phase", ph, ext_m, "mechanical phase, top", "phase of E_f (rad)", "twilight",
+                       (-np.pi, np.pi)))
+        panels.append(("amp", am, ext_m, "mechanical amplitude, top", "amplitude of E_f (1)", "magma", None))
         ms = f["analysis/mech/surface_top/singularities"][()]
         es = f["analysis/elec/surface_top/singularities"][()]
     slots = [gs[0, 2], gs[0, 3], gs[0, 4], gs[0, 5], gs[1, 2]]

@@ -919,20 +919,23 @@ def _figure(a: MovieAnalysis, path: Path) -> None:
     if m.tissue is not None:
         sig = np.where(top(m.tissue), sig, np.nan)
     ax = axes[0, 0]
-    im = ax.imshow(sig.T, origin="lower", extent=ext, cmap="RdBu_r", aspect="auto")
+    # a diverging map centred on 0, so red is stretch and blue shortening whatever the frame's mean
+    lim = float(np.nanmax(np.abs(sig))) if np.isfinite(sig).any() else 1.0
+    im = ax.imshow(sig.T, origin="lower", extent=ext, cmap="RdBu_r", aspect="auto", vmin=-(lim or 1.0),
+                   vmax=lim or 1.0)
     ax.set_title(f"movie, frame {f} (t = {m.times[f]:.4g} {m.time_units})" + (", top slice" if m.ndim == 3 else ""))
-    fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.colorbar(im, ax=ax, shrink=0.8, label=f"signal ({m.units})")
     ax = axes[0, 1]
     im = ax.imshow(top(res.mech["phase"][f]).T, origin="lower", extent=ext, cmap="twilight",
                    vmin=-np.pi, vmax=np.pi, aspect="auto")
     ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)")
-    fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
     ax2 = axes[0, 2]
     amp = top(res.mech["amplitude"][f])
     mx = float(np.nanmax(amp)) or 1.0
     im = ax2.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1, aspect="auto")
     ax2.set_title("amplitude / frame max")
-    fig.colorbar(im, ax=ax2, shrink=0.8)
+    fig.colorbar(im, ax=ax2, shrink=0.8, label="amplitude / its frame maximum (1)")
     r = cls[cls["frame"] == f]
     for a_ in (ax, ax2):
         for sel, mk in ((r["pred_r"], "o"), (~r["pred_r"], "X")):
@@ -961,8 +964,17 @@ def _figure(a: MovieAnalysis, path: Path) -> None:
         ax.step(np.arange(nt), counts_per_frame(res.elec["singularities"], nt), where="mid",
                 label="electrical")
     ax.set_xlabel("frame")
+    ax.set_ylabel("singularities")
     ax.set_title("singularities per frame")
     ax.legend(fontsize=8)
+    from matplotlib.ticker import MaxNLocator
+
+    for a_ in axes[1]:                 # frames and counts are whole numbers
+        a_.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylim(0, max(1, int(counts_per_frame(full, nt).max(initial=0)),
+                       int(counts_per_frame(res.elec["singularities"], nt).max(initial=0))
+                       if res.elec is not None else 0) + 0.5)
     for ax, key, thr, lab in ((axes[1, 1], "score", a.params["threshold_seed"], "seed's 4-corner score"),
                               (axes[1, 2], "score_r", a.params["threshold_r"], "circle score")):
         vals = full[key]

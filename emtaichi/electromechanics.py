@@ -406,10 +406,9 @@ class ElectroMechanics:
     def state_dict(self) -> dict:
         """Everything a checkpoint needs to continue: the excitation's and the lattice's
         ``state_dict``, the coupling's tension buffers (and which is current), the split pass's force
-        fields, the step and substep counters, and the quasi-static solver's warm start when it was
-        used. Its algebraic multigrid hierarchy is not saved (it is rebuilt at the next solve), so a
-        run that solves an equilibrium after a resume (``mechanics_mode="quasistatic"``) continues to
-        within the solver's tolerance rather than bit for bit; dynamic mechanics continue bit for bit."""
+        fields, the step and substep counters, and the quasi-static solver's state when it was used
+        (its last solutions, where its operators were built and its rebuild counters: the operators are
+        rebuilt there on load, so quasi-static mechanics continue bit for bit too)."""
         from emtaichi.checkpoint import fields_state
 
         d = {k: getattr(self, k) for k in self._STATE_SCALARS}
@@ -419,7 +418,7 @@ class ElectroMechanics:
             d.update(fields_state(self, self._STATE_FIELDS), lat=self.lat.state_dict(), tc_cur=self._tc_cur)
         qs = getattr(self, "_qs", None)
         if qs is not None:
-            d["qs"] = {"u": qs.u.copy(), "u_prev": None if qs._u_prev is None else qs._u_prev.copy()}
+            d["qs"] = qs.state_dict()
         return d
 
     def load_state_dict(self, d: dict) -> None:
@@ -436,12 +435,11 @@ class ElectroMechanics:
             self.lat.load_state_dict(d["lat"])
             self._tc_cur = int(d["tc_cur"])
         if "qs" in d:
-            if self.mechanics_mode == "quasistatic" and self.mech_on:
-                log.warning("resumed quasi-static mechanics: the solver's multigrid hierarchy is rebuilt, "
-                            "so the strain continues to within the solver's tolerance, not bit for bit")
-            qs = self.quasistatic_solver()
-            qs.u = np.array(d["qs"]["u"], np.float64)
-            qs._u_prev = None if d["qs"]["u_prev"] is None else np.array(d["qs"]["u_prev"], np.float64)
+            if "op_cost" not in d["qs"] and self.mechanics_mode == "quasistatic" and self.mech_on:
+                log.warning("resumed quasi-static mechanics from a checkpoint of an earlier version: the "
+                            "solver's operators are rebuilt where it stands, so the strain continues to "
+                            "within the solver's tolerance, not bit for bit")
+            self.quasistatic_solver().load_state_dict(d["qs"])
 
     # -- geometry -----------------------------------------------------------------------------------
     def coords(self):

@@ -256,6 +256,12 @@ class QuasiStatic:
         Anderson history depth of the chord steps (0: plain chord iteration).
     max_chord : int
         Chord steps with one tangent before it is rebuilt.
+    rebuild_steps : int
+        What rebuilding the kept tangent costs, in chord steps (measured: the multigrid's set-up 2.6 s
+        against about 0.13 s per chord step at 40^3; the LU's assembly and factorisation a similar
+        multiple of its solves): it is rebuilt at the next solve once the steps the solves took beyond
+        those of the first solve after its build add up to this (a ski-rental rule). Counting steps,
+        not seconds, makes every solve, and so a resumed run, reproducible bit for bit.
     chord_eta : float
         Relative tolerance of the inner Krylov solve of a chord step (``amg``; the LU is exact).
     chord_cycles : int
@@ -276,7 +282,8 @@ class QuasiStatic:
                  linear_solver: str = "auto", lu_max_dofs: int = 60_000, reuse_tangent: bool = True,
                  anderson: int = 8, max_chord: int = 25, chord_eta: float = 1e-2,
                  lu_precision: str = "f32", chord_cycles: int = 2, mg_precision: str = "f32",
-                 mg_degree: int = 4, mg_cycles: int = 1, mg_coarse_dofs: int = 20_000) -> None:
+                 mg_degree: int = 4, mg_cycles: int = 1, mg_coarse_dofs: int = 20_000,
+                 rebuild_steps: int = 20) -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 2:
             raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
@@ -324,6 +331,9 @@ class QuasiStatic:
         if not (isinstance(chord_cycles, int) and chord_cycles >= 0):
             raise ConfigError(f"chord_cycles must be an integer >= 0, got {chord_cycles!r}")
         self.chord_cycles = chord_cycles
+        if not (isinstance(rebuild_steps, int) and rebuild_steps >= 1):
+            raise ConfigError(f"rebuild_steps must be an integer >= 1, got {rebuild_steps!r}")
+        self.rebuild_steps = rebuild_steps
         self._force_fn = None
         self.params = params
         self.shape = shape
@@ -383,8 +393,12 @@ class QuasiStatic:
         self._ml_data = None
         self._op = None          # the tangent last built: (Kc, LU or None), reused across solves
         # ski rental: the kept tangent is rebuilt once the steps it costs beyond those of its first
-        # solve add up to the time its build took
-        self._op_cost = {"build_s": 0.0, "base_steps": None, "excess_s": 0.0, "stale": False}
+        # solve add up to rebuild_steps
+        self._op_cost = {"base_steps": None, "excess_steps": 0, "stale": False}
+        # where the kept operator (and the AMG hierarchy) were built: (u, tabar), for state_dict
+        self._built_at = None
+        self._ml_at = None
+        self._restore = None     # (built_at, ml_at) of a loaded state, rebuilt at the next solve
         log.debug("quasistatic %s: penalty=%s active=%s clamp=%s pins=%s krylov=%s", shape,
                   penalty, active, clamp, self._pins, self.krylov)
 
@@ -788,23 +802,23 @@ class QuasiStatic:
         residuals, kits, setups, builds = [r], [], 0, 0
         it = 0
         newton = not self.reuse_tangent
+        if self._restore is not None:
+            setups += self._restore_operator()
         rebuild = newton or self._op is None or self._op_cost["stale"]
-        t_build = 0.0
         hist_u, hist_g = [], []             # Anderson: the last steps and preconditioned residuals
         g_prev = None
         since_build = 0 if rebuild else 1   # steps with the tangent; 0: it was built at this u
         limit = self.max_newton if newton else self.max_steps
         while r > tol and it < limit:
             if rebuild:
-                tb = time.perf_counter()
+                self._built_at = (u.copy(), np.array(tabar, np.float64, copy=True) if tabar is not None else None)
                 if self.linear_solver == "mg":
                     setups += self._build_mg(u, tabar)        # F is already the force at u
                 else:
                     F, K = self.evaluate(u, tabar, tangent=True)
                     setups += self._build_operator(K, X + u)
                 builds += 1
-                t_build = time.perf_counter() - tb
-                self._op_cost = {"build_s": t_build, "base_steps": None, "excess_s": 0.0, "stale": False}
+                self._op_cost = {"base_steps": None, "excess_steps": 0, "stale": False}
                 rebuild, since_build = False, 0
                 hist_u, hist_g, g_prev = [], [], None
             b = F.reshape(-1) * self._free
@@ -896,15 +910,60 @@ class QuasiStatic:
         if not newton and it:
             c = self._op_cost
             steps = since_build
-            t_step = (elapsed - t_build) / max(it, 1)
             if c["base_steps"] is None:
                 c["base_steps"] = steps
             else:
-                c["excess_s"] += max(0, steps - c["base_steps"]) * t_step
-            c["stale"] = c["excess_s"] > c["build_s"]
+                c["excess_steps"] += max(0, steps - c["base_steps"])
+            c["stale"] = c["excess_steps"] > self.rebuild_steps
         self._u_prev = self.u if u0 is None else None
         self.u = u
         return SolveInfo(True, r, scale, it, kits, residuals, setups, elapsed, builds, nforce)
+
+    def state_dict(self) -> dict:
+        """What the next solves depend on: the last two solutions (warm start, extrapolation), where
+        the kept operator and the AMG hierarchy were built, and the rebuild rule's counters. Loaded
+        into a solver of the same parameters (:meth:`load_state_dict`), the operators are rebuilt at
+        the same states, so the solves continue bit for bit."""
+        def cp(at):
+            return None if at is None else [np.array(a, copy=True) if a is not None else None for a in at]
+        return {"u": self.u.copy(), "u_prev": None if self._u_prev is None else self._u_prev.copy(),
+                "built_at": cp(self._built_at), "ml_at": cp(self._ml_at), "op_cost": dict(self._op_cost)}
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore :meth:`state_dict`; the operators are rebuilt at their states at the next solve."""
+        self.u = np.array(d["u"], np.float64)
+        self._u_prev = None if d.get("u_prev") is None else np.array(d["u_prev"], np.float64)
+        if "op_cost" not in d:           # a checkpoint of an earlier version: warm start only
+            return
+        tup = lambda at: None if at is None else tuple(at)   # noqa: E731
+        self._built_at, self._ml_at = tup(d["built_at"]), tup(d["ml_at"])
+        self._op, self._ml, self._ml_data = None, None, None
+        self._op_cost = {"base_steps": d["op_cost"]["base_steps"],
+                         "excess_steps": int(d["op_cost"]["excess_steps"]), "stale": bool(d["op_cost"]["stale"])}
+        if self._op_cost["base_steps"] is not None:
+            self._op_cost["base_steps"] = int(self._op_cost["base_steps"])
+        self._restore = (self._built_at, self._ml_at) if self._built_at is not None else None
+
+    def _restore_operator(self) -> int:
+        """Rebuild the loaded state's AMG hierarchy and kept operator where they were built."""
+        built_at, ml_at = self._restore
+        self._restore = None
+        X = self.reference_positions()
+        n = 0
+        same = ml_at is not None and all(
+            (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
+            for a, b in zip(ml_at, built_at))
+        if self.linear_solver == "amg" and ml_at is not None and not same:
+            # a hierarchy kept from an earlier tangent (reused while the tangent changed little)
+            _, K = self.evaluate(ml_at[0], ml_at[1], tangent=True)
+            self._built_at = ml_at
+            self._amg_for(self._constrain(K), X + ml_at[0])
+            n += 1
+        self._built_at = built_at
+        if self.linear_solver == "mg":
+            return n + self._build_mg(built_at[0], built_at[1])
+        _, K = self.evaluate(built_at[0], built_at[1], tangent=True)
+        return n + self._build_operator(K, X + built_at[0])
 
     def _build_operator(self, K, x) -> int:
         """Keep the tangent ``K`` (built at positions ``x``) as the Newton/chord operator: constrained,
@@ -926,6 +985,7 @@ class QuasiStatic:
         return 0
 
     def _amg_for(self, Kc, x):
+        self._ml_at = self._built_at       # the hierarchy is built for the kept tangent's state
         self._ml = self._amg(Kc, x)
         self._ml_data = Kc.data.copy()
         self._ml_src = Kc

@@ -267,3 +267,39 @@ def test_resume_with_a_record_left_unreadable_says_what_to_do(tmp_path, monkeypa
     msg = str(exc.value)
     assert "\n" not in msg and "scroll_cube.h5" in msg and "unreadable" in msg and "without --resume" in msg
     assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
+
+
+@pytest.mark.parametrize("solver", ["lu", "mg"])
+def test_quasistatic_mechanics_resume_bit_for_bit(tmp_path, monkeypatch, solver):
+    """Quasi-static mechanics (a frame's equilibrium every 10 steps from step 100) stopped by SIGTERM at
+    step 250 and resumed: the record equals the uninterrupted run's bit for bit, because the
+    checkpoint carries the solver's state (the last solutions, where its operator was built, its
+    rebuild counters) and the operator is rebuilt there; with the sparse LU and with the multigrid
+    (its coarsest level made small enough for two levels on this lattice)."""
+    from emtaichi.quasistatic import QuasiStatic
+
+    init = QuasiStatic.__init__
+
+    def small_coarse(self, *a, **kw):
+        kw.setdefault("mg_coarse_dofs", 60)
+        init(self, *a, **kw)
+
+    monkeypatch.setattr(QuasiStatic, "__init__", small_coarse)
+    box = {**BOX, "mechanics_mode": "quasistatic", "qs_solver": solver}
+    scene = find_scene("scroll_cube")
+    ref_res = scene.execute(tmp_path / "ref", quick=True, rerun=False, overrides=box)
+    s = json.loads(ref_res.json.read_text())
+    assert s["cost"]["quasistatic_solver"] == solver and s["cost"]["quasistatic_solves"] > 10
+    import taichi as ti
+
+    ti.reset()
+    ref, _ = _datasets(ref_res.h5)
+    out = tmp_path / "out"
+    _stop_with_signals(monkeypatch, {250: signal.SIGTERM})
+    with pytest.raises(Terminated):
+        scene.execute(out, quick=True, rerun=False, overrides=box)
+    ck = read_checkpoint(out / f"scroll_cube{CHECKPOINT_SUFFIX}")
+    assert ck.step == 250 and "op_cost" in ck.state["parts"]["em"]["qs"]
+    ti.reset()
+    scene.execute(out, quick=True, rerun=False, overrides=box, resume=True)
+    _assert_same_record(out / "scroll_cube.h5", ref)

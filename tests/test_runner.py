@@ -125,14 +125,7 @@ def test_failure_keeps_readable_incomplete_record(scene_file, tmp_path):
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_closes_record_cleanly(scene_file, tmp_path, sig, code):
     out = tmp_path / "out"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, str(scene_file), "--out", str(out), "--set", "frames=1000",
-                             "--set", "sleep=0.05"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
-        time.sleep(0.1)
-    time.sleep(1.0)
+    proc = _start_slow(scene_file, out, tmp_path, settle=1.0)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
@@ -187,15 +180,17 @@ def _files(out, name="tiny"):
     return {p.name: p.read_bytes() for p in sorted(Path(out).glob(f"{name}.*")) if p.is_file()}
 
 
-def _start_slow(scene_file, out, cwd):
+def _start_slow(scene_file, out, cwd, settle=0.5, preexec_fn=None):
+    """The tiny scene on 1000 slow frames in a subprocess, returned once it writes its record (and
+    ``settle`` seconds more)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, str(scene_file), "--out", str(out), "--set", "frames=1000",
-                             "--set", "sleep=0.05"], cwd=cwd, env=env,
+                             "--set", "sleep=0.05"], cwd=cwd, env=env, preexec_fn=preexec_fn,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
         time.sleep(0.1)
-    time.sleep(0.5)
+    time.sleep(settle)
     return proc
 
 
@@ -288,15 +283,8 @@ def test_a_scene_started_with_sigint_ignored_still_stops_on_it(scene_file, tmp_p
     background job): the runner installs its own handler, so SIGINT still stops the run cleanly (exit
     130, record kept with complete=false) instead of being ignored."""
     out = tmp_path / "out"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, str(scene_file), "--out", str(out), "--set", "frames=1000",
-                             "--set", "sleep=0.05"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    deadline = time.time() + 60
-    while time.time() < deadline and not (out / ".tiny.partial" / "tiny.h5").exists():
-        time.sleep(0.1)
-    time.sleep(0.5)
+    proc = _start_slow(scene_file, out, tmp_path,
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

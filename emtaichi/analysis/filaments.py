@@ -30,7 +30,7 @@ from emtaichi.analysis.singularities import DEFAULT_FLOOR, _bilinear_roots, _wra
 log = logging.getLogger(__name__)
 
 __all__ = ["Filament", "face_windings", "find_filaments", "filaments_table", "median_distances",
-           "pair_filaments"]
+           "pair_filaments", "table_lines"]
 
 
 @dataclass
@@ -278,6 +278,20 @@ def filaments_table(filaments) -> np.ndarray:
         out["x"][sl], out["y"][sl], out["z"][sl] = f.points.T
         out["closed"][sl] = f.closed
         r += m
+    return out
+
+
+def table_lines(rows):
+    """The filaments of a :func:`filaments_table`-like table (one frame's rows, or any selection) as
+    polylines, in table order: a list of ``(points (n, 3), first row)``, the points in ``point`` order,
+    a closed filament's first point repeated at its end (what a line plot needs)."""
+    out = []
+    for fid in np.unique(rows["filament"]):
+        r = np.sort(rows[rows["filament"] == fid], order="point")
+        pts = np.stack([r["x"], r["y"], r["z"]], axis=-1)
+        if r["closed"][0]:
+            pts = np.vstack([pts, pts[:1]])
+        out.append((pts, r[0]))
     return out
 
 

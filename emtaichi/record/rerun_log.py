@@ -50,6 +50,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
+from emtaichi.analysis.filaments import table_lines
 from emtaichi.observer import Observer, StreamedAnalysis
 
 __all__ = ["RerunRecorder", "CLASS_COLORS", "DEFAULT_FIELDS", "colormap_image", "read_rrd_summary"]
@@ -344,16 +345,12 @@ class RerunRecorder(Observer):
         for mechanical ones, ``paired``) as line strips in millimetres: electrical white, mechanical
         red when paired and orange when not."""
         strips, colors = [], []
-        for fid in np.unique(rows["filament"]):
-            r = np.sort(rows[rows["filament"] == fid], order="point")
-            pts = np.stack([r["x"], r["y"], r["z"]], axis=-1) * 1e3
-            if r.size and r["closed"][0]:
-                pts = np.vstack([pts, pts[:1]])
-            strips.append(pts)
+        for pts, r in table_lines(rows):
+            strips.append(pts * 1e3)
             if kind == "elec":
                 colors.append((235, 235, 235))
             else:
-                paired = "paired" in (rows.dtype.names or ()) and bool(r["paired"][0])
+                paired = "paired" in (rows.dtype.names or ()) and bool(r["paired"])
                 colors.append((230, 40, 40) if paired else (255, 160, 0))
         self.stream.log(f"filaments/{kind}", self._rr.LineStrips3D(strips, colors=colors,
                                                                   radii=0.04 if kind == "elec" else 0.03))

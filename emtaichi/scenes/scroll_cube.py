@@ -425,21 +425,6 @@ def _unpaired_geometry(mech, elec, xm):
             "no_core_in_frame": int((~fin).sum())}
 
 
-def _fil_lines(table, frame):
-    """The filaments of one frame of a filament table: a list of (points (n, 3), row of its first
-    point), in table order."""
-    rows = table[table["frame"] == frame]
-    out = []
-    for fid in np.unique(rows["filament"]):
-        r = rows[rows["filament"] == fid]
-        r = r[np.argsort(r["point"])]
-        pts = np.stack([r["x"], r["y"], r["z"]], axis=1)
-        if r["closed"][0]:
-            pts = np.vstack([pts, pts[:1]])
-        out.append((pts, r[0]))
-    return out
-
-
 def _sym(img):
     m = float(np.nanmax(np.abs(img))) or 1.0
     return -m, m
@@ -452,6 +437,8 @@ def _figure(f, summary, p, name):
     singularities of the whole window ("elimination")."""
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
+
+    from emtaichi.analysis.filaments import table_lines
 
     mm = 1e3
     win = f["analysis/time"][()]
@@ -470,10 +457,10 @@ def _figure(f, summary, p, name):
     # electrical wide and translucent, mechanical narrow and opaque, drawn on top whatever the depth
     # (computed_zorder off): a mechanical filament inside an electrical one stays visible
     ax3 = fig.add_subplot(gs[:, 0:2], projection="3d", computed_zorder=False)
-    for pts, _ in _fil_lines(elec_t, k):
+    for pts, _ in table_lines(elec_t[elec_t["frame"] == k]):
         ax3.plot(*(pts.T * mm), color="k", lw=6, alpha=0.35, solid_capstyle="round", zorder=1)
     if mech:
-        for pts, r in _fil_lines(mech_t, k):
+        for pts, r in table_lines(mech_t[mech_t["frame"] == k]):
             ax3.plot(*(pts.T * mm), color="r", lw=1.6, ls="-" if r["paired"] else "--", zorder=2)
     ax3.legend([Line2D([], [], color="k", lw=6, alpha=0.35), Line2D([], [], color="r", lw=1.6),
                 Line2D([], [], color="r", lw=1.6, ls="--")],

@@ -3,6 +3,10 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Dense linear algebra in the tests is small (eigenvalues of matrices of a few hundred rows): OpenBLAS's
+# threads only contend with each other and with other processes there (a 324-row eig took 4 s with its
+# default threads on a loaded 2-core machine, 0.04 s with one). Set before numpy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest
 

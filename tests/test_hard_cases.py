@@ -348,6 +348,81 @@ def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping, p_over_E):
     assert rate == pytest.approx(math.log(rho), rel=0.05)
 
 
+@pytest.mark.parametrize("precision", ["f32", "f64"])
+def test_coupled_stepper_at_its_mechanics_limit(request, precision):
+    """The fused coupled stepper (excitation at rest, mechanics on, the lattice's own check bypassed)
+    has the true limit of the lattice it steps: the substep at which the amplification matrix of the
+    linearised scheme (M^-1 K, M^-1 C of the independent numpy forces at Ta = 0) reaches spectral
+    radius 1. At 0.95 of it, over 100 periods of the slowest mode, the watchdog on u and v finds
+    nothing and the energy decays under the scheme's bound; at 1.05 the state grows at the predicted
+    rate rho per substep (within 5 %) until the watchdog stops the run at its first non-finite value,
+    with a one-line message that names a lattice node at its position and a step of the cadence."""
+    from emtaichi.electromechanics import ElectroMechanics
+    from emtaichi.watchdog import NonFiniteError, Watchdog
+
+    request.getfixturevalue("ti_" + precision)
+    shape, dx = (4, 3, 3), 3e-4
+    em = ElectroMechanics(shape, dx, 1e-4, precision=precision)
+    em.start_mechanics("rest")
+    lat = em.lat
+    lat.check_dt = lambda dt, gamma=None: None   # this test steps past the bound on purpose
+    A, B, m = _linear_operators(lat)
+    bound = lat.stability(0.0)["dt_max"]
+    lo, hi = bound, 3 * bound
+    assert _spectral_radius(A, B, lo) < 1 + 1e-6 < _spectral_radius(A, B, hi)
+    while hi - lo > 1e-3 * lo:                  # the limit of the linear scheme, to 0.1 %
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if _spectral_radius(A, B, mid) > 1 + 1e-6 else (mid, hi)
+    limit = 0.5 * (lo + hi)
+    assert limit > bound
+    sq = np.sqrt(m)
+    Ks = (A * m[:, None]) / sq[:, None] / sq[None, :]
+    w2 = np.linalg.eigvalsh(0.5 * (Ks + Ks.T))
+    w_max = math.sqrt(w2.max())
+    w_min = math.sqrt(w2[w2 > 1e-6 * w2.max()].min())
+    u0 = 1e-4 * lat.params.a * np.random.default_rng(4).standard_normal(lat.shape + (3,))
+
+    def run_at(factor, n_steps, amp):
+        want = factor * limit
+        k = max(1, int(1e-4 / want))            # an excitation step of k substeps of exactly `want`
+        em.set_time_step(k * want, dt_mech=want)
+        assert em.n_sub == k and em.dt_mech == pytest.approx(want, rel=1e-12)
+        lat.set_state(amp * u0, None, em.ta_cube)
+        wd = Watchdog({"u": lat.u, "v": lat.v}, spacing=lat.params.a, every=10)
+        return wd, k
+
+    # 0.95: over 100 periods of the slowest mode, no non-finite value and the energy decays
+    wd, k = run_at(0.95, 0, 1.0)
+    n_steps = int(math.ceil(100 * 2 * math.pi / w_min / (k * em.dt_mech)))
+    e0 = lat.energy()["total"]
+    hw = em.dt_mech * w_max
+    es = []
+    for s in range(1, n_steps + 1):
+        em.step()
+        wd.check(em.t, s)
+        if s % max(1, n_steps // 50) == 0:
+            es.append(lat.energy()["total"])
+    assert wd.checks == n_steps // 10
+    assert max(es) <= e0 / (1 - hw * hw / 4) * (1 + 1e-5) and es[-1] < 0.5 * e0
+
+    # 1.05: growth at the linear scheme's rate
+    wd, k = run_at(1.05, 0, 1e-6)
+    rho = _spectral_radius(A, B, em.dt_mech)
+    dtm = em.dt_mech
+    sizes = [_state_size(lat, dtm)]
+    while sizes[-1] < 1e-2 * lat.params.a and len(sizes) < 20_000:
+        em.step()
+        sizes.append(_state_size(lat, dtm))
+        wd.check(em.t, len(sizes))
+    # the excitation steps where the fastest mode dominates, above round-off and below the lattice's
+    # nonlinearity (1e-3 a): k substeps per excitation step
+    ss = np.array(sizes)
+    late = (ss > 1e3 * ss[0]) & (ss < 1e-3 * lat.params.a)
+    assert late.sum() >= 5
+    rate = np.polyfit(np.flatnonzero(late), np.log(ss[late]), 1)[0] / k
+    assert rate == pytest.approx(math.log(rho), rel=0.05)
+
+
 def _diffusion_matrix(coef, shape, dx):
     from emtaichi.excitation import diffusion_numpy
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from emtaichi.cli import main
+from emtaichi.apps.cli import main
 
 sys.exit(main())

@@ -28,9 +28,9 @@ from emtaichi.analysis.pipeline import analyse  # noqa: E402
 
 
 def make_record(cells: int, frames: int):
-    from emtaichi import patterns
-    from emtaichi.eigenstrain2d import PlaneStressSolver
-    from emtaichi.fibers import Fibers
+    from emtaichi.plane2d import patterns
+    from emtaichi.plane2d.eigenstrain import PlaneStressSolver
+    from emtaichi.core.fibers import Fibers
 
     L = 3.0
     fib = Fibers.parse("x")

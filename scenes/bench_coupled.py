@@ -23,9 +23,9 @@ def _one(prec, shape, repeat, steps):
     import taichi as ti
 
     ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
-    from emtaichi.electromechanics import Effects, ElectroMechanics
-    from emtaichi.excitation import Excitation
-    from emtaichi.fibers import Fibers
+    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
+    from emtaichi.excitation.karma import Excitation
+    from emtaichi.core.fibers import Fibers
 
     fib = Fibers.rotating()
     ems = {}

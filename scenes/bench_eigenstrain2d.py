@@ -63,9 +63,9 @@ def run_case(cells: int, method: str, frames: int) -> dict:
     """One (cells, method) case in this process; returns its measurements."""
     import numpy as np
 
-    from emtaichi import patterns
-    from emtaichi.eigenstrain2d import PlaneStressSolver
-    from emtaichi.fibers import Fibers
+    from emtaichi.plane2d import patterns
+    from emtaichi.plane2d.eigenstrain import PlaneStressSolver
+    from emtaichi.core.fibers import Fibers
 
     # CPU seconds: the solvers are single-threaded (BLAS pinned to 1 thread below), so on a shared
     # machine process time tracks the idle wall time far better than the wall clock does.

@@ -3,9 +3,9 @@
 For f32 and f64, and for fibers along x (no cross terms: a 7-point stencil) and
 rotating fibers (the 11-point stencil with the off-diagonal terms), it measures in the same process:
 
-- the Taichi step (:class:`emtaichi.excitation.Excitation`, h(U) from its table) and, for reference, the
+- the Taichi step (:class:`emtaichi.excitation.karma.Excitation`, h(U) from its table) and, for reference, the
   same step with the exact ``exp`` (``h_table=False``);
-- the vectorised numpy step of the same scheme (:class:`emtaichi.excitation.NumpyKarma`, same formulas
+- the vectorised numpy step of the same scheme (:class:`emtaichi.excitation.karma.NumpyKarma`, same formulas
   and precision, v^M by repeated squaring, exact exp);
 - a STREAM triad ``a = b + s c`` in a Taichi kernel over 3 x 3.6 M elements (the machine's bandwidth as
   the kernels see it) and in numpy;
@@ -76,8 +76,8 @@ def bench_precision(prec, shape, reps, steps):
     import taichi as ti
 
     ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
-    from emtaichi.excitation import Excitation, NumpyKarma
-    from emtaichi.fibers import Fibers
+    from emtaichi.excitation.karma import Excitation, NumpyKarma
+    from emtaichi.core.fibers import Fibers
 
     npd = np.float32 if prec == "f32" else np.float64
     ncell = int(np.prod(shape))
@@ -134,7 +134,7 @@ def bench_precision(prec, shape, reps, steps):
               f"({100 * (ncell / ti_s) / (bw_med / nbytes):4.1f} %)", flush=True)
         del ex, exx
     # accuracy cost of the h(U) table on the seed's pulse
-    from emtaichi.cable import run_cable
+    from emtaichi.experiments.cable import run_cable
 
     acc = {}
     for tab in (True, False):

@@ -50,8 +50,8 @@ def _interleaved(fns, repeat):
 
 
 def bench_lattice(ti, prec, shape, steps, repeat, serial_too=False):
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
 
     P = LatticeParams.seed_slab()
     npd = np.float32 if prec == "f32" else np.float64
@@ -93,8 +93,8 @@ def bench_lattice(ti, prec, shape, steps, repeat, serial_too=False):
 
 
 def bench_coupled(ti, prec, shape, m, steps, repeat):
-    from emtaichi.electromechanics import ElectroMechanics
-    from emtaichi.fibers import Fibers
+    from emtaichi.coupled.electromechanics import ElectroMechanics
+    from emtaichi.core.fibers import Fibers
 
     ems, fns = {}, {}
     for mode in ("split", "fast"):

@@ -4,7 +4,7 @@ For each lattice size (40^3 and the seed's 150 x 150 x 40 slab) and precision (f
 
 - the Taichi step (three parallel passes: drift, cubes, kick) of the seed's slab: dampers, penalty and
   the active force with rotating fibers and a Ta field, free boundaries;
-- the same step vectorised in numpy (:class:`emtaichi.lattice_numpy.NumpyLattice`, per-cube
+- the same step vectorised in numpy (:class:`emtaichi.mechanics.lattice_numpy.NumpyLattice`, per-cube
   construction; without the active force, which only makes numpy slower);
 - a Taichi copy kernel moving the same state (read u, v, acc, vp; write four vec3 fields): the
   memory-bound floor of one step.
@@ -45,9 +45,9 @@ def bench_precision(precision, sizes, steps, np_steps, np_max_nodes):
     import taichi as ti
 
     ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN)
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import Lattice, LatticeParams, SEED_SLAB_DT
-    from emtaichi.lattice_numpy import NumpyLattice
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams, SEED_SLAB_DT
+    from emtaichi.mechanics.lattice_numpy import NumpyLattice
 
     P = LatticeParams.seed_slab()
     dtype = ti.f32 if precision == "f32" else ti.f64

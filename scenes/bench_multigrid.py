@@ -50,11 +50,11 @@ def _timed(fn, reps):
 def run_size(name, shape, precisions):
     import taichi as ti
 
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import Lattice, LatticeParams
-    from emtaichi.multigrid import LatticeMultigrid
-    from emtaichi.supports import choose_pins
-    from emtaichi.tangent import LatticeTangent
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
+    from emtaichi.mechanics.multigrid import LatticeMultigrid
+    from emtaichi.mechanics.supports import choose_pins
+    from emtaichi.mechanics.tangent import LatticeTangent
 
     P = LatticeParams.seed_slab()
     fib = Fibers.rotating()

@@ -1,6 +1,6 @@
 """bench_qs_vs_dynamic: quasi-static against dynamic mechanics on one excitation, cost and E_f error.
 
-One :class:`emtaichi.electromechanics.ElectroMechanics` run of ``scroll_cube`` (or the slab of
+One :class:`emtaichi.coupled.electromechanics.ElectroMechanics` run of ``scroll_cube`` (or the slab of
 ``scroll_slab``) with the scene's protocol (S1-S2, Karma Re 0.8, the scene's lattice material): the
 excitation alone up to ``t_mech``, then the mechanics starts as the scene starts it (static equilibrium
 under the tension of that moment, quasi-static start velocity from an equilibrium 20 steps earlier).
@@ -49,11 +49,11 @@ CASES = {  # shape, dx, t_s2, t_mech (the scenes' defaults)
 def run_case(args):
     import taichi as ti
 
-    from emtaichi.electromechanics import Effects, ElectroMechanics
-    from emtaichi.excitation import KarmaParams
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import LatticeParams
-    from emtaichi.stimulus import s1s2
+    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
+    from emtaichi.excitation.karma import KarmaParams
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import LatticeParams
+    from emtaichi.excitation.stimulus import s1s2
 
     shape, dx, t_s2, t_mech = CASES[args.case]
     if args.shape:
@@ -135,7 +135,7 @@ def run_case(args):
         u_dyn = em.lat.u.to_numpy()
         em.lat.u.from_numpy(u.astype(em.np_dtype))
         em.strain.compute()
-        from emtaichi.strain import Strain
+        from emtaichi.mechanics.strain import Strain
         e_qs = Strain.node_average(em.strain.fiber_strain()).astype(np.float64)
         em.lat.u.from_numpy(u_dyn)
         Ed.append(e_dyn)

@@ -1,9 +1,9 @@
 """bench_quasistatic: cost of a quasi-static lattice solve (cold and warm) and the free-vibration modes.
 
 For each lattice (the seed's 40^3 cube and 150 x 150 x 40 slab, at spacings a, 2a, 3a with the seed's
-material, :func:`emtaichi.quasistatic.coarse_shape`), in one process:
+material, :func:`emtaichi.mechanics.quasistatic.coarse_shape`), in one process:
 
-- a cold solve: a fresh :class:`emtaichi.quasistatic.QuasiStatic` (pattern set-up included) from the
+- a cold solve: a fresh :class:`emtaichi.mechanics.quasistatic.QuasiStatic` (pattern set-up included) from the
   reference configuration under a scroll-like tension (a one-armed spiral of ``Ta`` up to ``--ta-max``,
   straight filament along z, rotating fibers 0 to 90 degrees);
 - warm solves: the next output frames (the spiral turned by ``2 pi f dt_frame`` each, ``f`` the scroll
@@ -14,7 +14,7 @@ material, :func:`emtaichi.quasistatic.coarse_shape`), in one process:
 - with ``--modes`` (at the spacings ``--mode-spacings``): the lowest free-vibration modes and their
   Kelvin-Voigt damping, the dynamic amplification ``1 / |1 - r^2 + 2 i zeta r|`` (``r = f / f_mode``) a
   harmonic drive at the scroll frequency sees, and the quasi-static error of the scroll's first harmonic
-  (:meth:`emtaichi.quasistatic.QuasiStatic.harmonic_error`) with rotating and with uniform fibers.
+  (:meth:`emtaichi.mechanics.quasistatic.QuasiStatic.harmonic_error`) with rotating and with uniform fibers.
 
 Prints a table and writes ``OUT/bench_quasistatic.json``. ``--quick``: small lattices (smoke test).
 
@@ -58,8 +58,8 @@ def dynamic_frame_cost(P, shape, frame_s, reps=20):
     """Seconds of the Taichi lattice (f64, parallel step) per frame interval at dt_max and seed dt."""
     import taichi as ti
 
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import SEED_SLAB_DT, Lattice
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import SEED_SLAB_DT, Lattice
 
     lat = Lattice(P, shape, Fibers.rotating(), precision="f64", active=True, serial=False)
     ta = ti.field(ti.f64, shape=shape)
@@ -78,9 +78,9 @@ def dynamic_frame_cost(P, shape, frame_s, reps=20):
 
 
 def bench_case(name, shape0, m, args):
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import LatticeParams
-    from emtaichi.quasistatic import QuasiStatic, coarse_shape
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import LatticeParams
+    from emtaichi.mechanics.quasistatic import QuasiStatic, coarse_shape
 
     P = LatticeParams.seed_slab(a=3e-4 * m)
     shape = coarse_shape(shape0, m)

@@ -27,7 +27,7 @@ import h5py
 import numpy as np
 
 from emtaichi.record import hdf5
-from emtaichi.scene import find_scene
+from emtaichi.apps.registry import find_scene
 
 FILTERS = [("none", None), ("lzf", ("lzf", None, False)), ("lzf+shuffle", ("lzf", None, True))] + [
     (f"gzip{lvl}{'+shuffle' if sh else ''}", ("gzip", lvl, sh)) for lvl in (1, 4, 9) for sh in (False, True)]

@@ -2,7 +2,7 @@
 
 The sweep is the seed's count study split into one point per tissue size: ``singularity_count_2d`` with
 ``Ls`` swept over single sizes (``--quick`` unless ``--full``: 16 cells per lambda_s, 16 frames), each point one run of the
-scene in its own worker process (emtaichi.sweep, docs/sweep.md). Sweeps on a LocalCluster of 1 and of 2
+scene in its own worker process (emtaichi.apps.sweep, docs/sweep.md). Sweeps on a LocalCluster of 1 and of 2
 workers are interleaved (1, 2, 1, 2, ...) so that a change in the machine's load hits both alike; each is
 timed from the call (cluster start included) and from the first submission to the last point's end (the
 points' own timestamps, without the cluster's start and stop).
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emtaichi import sweep
+from emtaichi.apps import sweep
 
 SCENE = "singularity_count_2d"
 

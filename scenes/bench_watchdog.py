@@ -47,10 +47,10 @@ def main(argv=None):
 
     ti.init(arch=ti.cpu, default_fp=getattr(ti, args.precision), offline_cache=True,
             log_level=ti.WARN)
-    from emtaichi.excitation import Excitation
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import Lattice, LatticeParams
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.excitation.karma import Excitation
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
+    from emtaichi.core.watchdog import Watchdog
 
     shape = (40, 40, 10) if args.quick else (150, 150, 40)
     reps = 5 if args.quick else 15

@@ -1,6 +1,6 @@
 """Which focal pacing periods pace the seed's slab 1:1 from rest.
 
-For each period, :func:`emtaichi.focal.pace` paces the centre of the top surface of a resting slab
+For each period, :func:`emtaichi.experiments.focal.pace` paces the centre of the top surface of a resting slab
 (150 x 150 x 40 nodes at dx = 0.3 mm, dt = 0.1 ms, rotating fibers, Re = 0.8, f32; the stimulus of
 ``scroll_cube``'s focal protocol) and judges from probes at the pacing site, below it at mid-depth and
 at the corners of the top and bottom surfaces whether every stimulus produced one wave that crossed the
@@ -35,7 +35,7 @@ def _fmt(x, spec=".1f"):
 
 
 def table(rows) -> str:
-    """Markdown table of :class:`emtaichi.focal.PacingResult` rows."""
+    """Markdown table of :class:`emtaichi.experiments.focal.PacingResult` rows."""
     head = ("| period (ms) | stimuli | had time to arrive (far) | activations (far) | ratio | 1:1 "
             "| late ratio | response period (ms) | delay first / last beat (ms) | far probe | capture "
             "| wall (s) |")
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not args.verbose:
-        logging.getLogger("emtaichi.focal").setLevel(logging.WARNING)
+        logging.getLogger("emtaichi.experiments.focal").setLevel(logging.WARNING)
     try:
         periods = [float(x) for x in args.periods.split(",") if x.strip()]
     except ValueError:
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     import taichi as ti
 
     ti.init(arch=ti.cpu, default_fp=ti.f32, offline_cache=True, log_level=ti.WARN)
-    from emtaichi.focal import pace
+    from emtaichi.experiments.focal import pace
 
     if args.quick:
         shape, dx = (40, 40, 8), 0.5e-3

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from emtaichi.config import ConfigError
+from emtaichi.core.config import ConfigError
 from emtaichi.scenes import accuracy_cost
 
 
@@ -63,9 +63,9 @@ def test_mechanics_rows_obey_their_error_bounds(quick_study):
     # 1 / (1 - (f / f0)^2), so even a fully driven lowest mode errs by (f/f0)^2 / (1 - (f/f0)^2); the
     # quick box's lowest mode (a plate's, 12 x 12 x 2 mm) from the modal estimate, the drive the
     # scroll's at most 16.7 Hz
-    from emtaichi import modal
+    from emtaichi.mechanics import modal
     from emtaichi.accuracy.mechanics import QUICK_BOX as b
-    from emtaichi.lattice import LatticeParams
+    from emtaichi.mechanics.lattice import LatticeParams
 
     lp = LatticeParams.from_wave_speed(C=5.0, D_e=11e-4, a=b.dx, p_over_E=b.p_over_E)
     r2 = (1.0 / modal.SCROLL_PERIOD_S / modal.lowest_modes(lp, b.shape, b.dx, n=1)[0][0]) ** 2
@@ -79,10 +79,10 @@ def test_every_preset_of_the_3d_scenes_is_valid_and_stable(name):
     independently of the steppers, before anything is allocated); --set still overrides one knob."""
     import importlib
 
-    from emtaichi.electromechanics import restriction_weights
-    from emtaichi.excitation import KarmaParams, check_time_step
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import LatticeParams, gershgorin_rates, stable_dt
+    from emtaichi.coupled.electromechanics import restriction_weights
+    from emtaichi.excitation.karma import KarmaParams, check_time_step
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import LatticeParams, gershgorin_rates, stable_dt
 
     scene = importlib.import_module(f"emtaichi.scenes.{name}").scene
     presets = scene.params.PRESETS

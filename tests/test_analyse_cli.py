@@ -13,14 +13,14 @@ import h5py
 import numpy as np
 import pytest
 
-from emtaichi.analyse_cli import main
-from emtaichi.scene import find_scene
+from emtaichi.apps.analyse import main
+from emtaichi.apps.registry import find_scene
 
 TABLES = ("analysis/mech/singularities", "analysis/mech/tips", "analysis/mech/tips_mean",
           "analysis/elec/singularities")
 ARRAYS = ("analysis/mech/phase", "analysis/mech/amplitude", "analysis/elec/phase",
           "analysis/elec/amplitude", "analysis/mech/masked")
-# the scene's parameters (emtaichi.scenes2d: radius 0.15, pair_distance 0.3 lambda_s, absolute floors
+# the scene's parameters (emtaichi.experiments.scenes2d: radius 0.15, pair_distance 0.3 lambda_s, absolute floors
 # 1e-6 of the Ta amplitude 0.15)
 SCENE_OPTS = ["--radius", "0.15", "--pair-distance", "0.3", "--abs-floor", "1.5e-7",
               "--elec-abs-floor", "1.5e-7", "--no-rerun", "--no-figure", "--log-level", "WARNING"]
@@ -298,7 +298,7 @@ def test_refusals(tmp_path, capsys):
 
 
 def test_emtaichi_cli_delegates(tmp_path, capsys):
-    from emtaichi.cli import main as cli_main
+    from emtaichi.apps.cli import main as cli_main
 
     assert cli_main(["analyse", str(tmp_path / "missing.npy")]) == 2
     assert "emtaichi analyse: FILE must be an existing" in capsys.readouterr().err
@@ -346,10 +346,10 @@ def test_preprocessing_recovers_the_core_of_a_noisy_movie(scene_run, tmp_path):
 
 
 def test_refuses_a_movie_larger_than_the_memory(tmp_path, capsys, monkeypatch):
-    import emtaichi.scene
+    import emtaichi.run.scene
 
     np.save(tmp_path / "good.npy", _movie(_vortex(0.1, 0.2)))
-    monkeypatch.setattr(emtaichi.scene, "available_memory", lambda: 1e6)   # 1 MB left
+    monkeypatch.setattr(emtaichi.run.scene, "available_memory", lambda: 1e6)   # 1 MB left
     _refused(capsys, [str(tmp_path / "good.npy"), "--out", str(tmp_path / "o")],
              "needs about", "GB are available", "--downsample", out=tmp_path / "o")
 

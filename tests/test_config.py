@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import pytest
 
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.fibers import Fibers
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.core.fibers import Fibers
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi import patterns
-from emtaichi.eigenstrain2d import (PlaneStressSolver, SolverError, assemble_operator, eigenstrain,
+from emtaichi.plane2d import patterns
+from emtaichi.plane2d.eigenstrain import (PlaneStressSolver, SolverError, assemble_operator, eigenstrain,
                                     lame, rigid_body_modes, choose_solver)
-from emtaichi.fibers import Fibers
+from emtaichi.core.fibers import Fibers
 
 NU = 0.4
 

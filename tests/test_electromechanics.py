@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
-from emtaichi.fibers import Fibers
+from emtaichi.core.config import ConfigError
+from emtaichi.core.fibers import Fibers
 
 
 def _em():
-    from emtaichi import electromechanics as m
+    from emtaichi.coupled import electromechanics as m
 
     return m
 
@@ -28,8 +28,8 @@ def test_fused_step_equals_excitation_then_lattice_substeps(ti_f64, fibers):
     """One fused kernel per substep gives what "excitation step, then n lattice substeps with the
     tension interpolated linearly in time" gives with the standalone Excitation and Lattice (round-off)."""
     m = _em()
-    from emtaichi.excitation import Excitation
-    from emtaichi.lattice import Lattice
+    from emtaichi.excitation.karma import Excitation
+    from emtaichi.mechanics.lattice import Lattice
 
     ti = ti_f64
     shape, dx, dt = (8, 7, 5), 3e-4, 1e-4
@@ -67,7 +67,7 @@ def test_fused_step_equals_excitation_then_lattice_substeps(ti_f64, fibers):
 def test_excitation_only_run_is_excitation_alone_without_lattice_fields(ti_f32):
     """effects=excitation,tension: bit for bit Excitation.step, and nothing of the mechanics exists."""
     m = _em()
-    from emtaichi.excitation import Excitation
+    from emtaichi.excitation.karma import Excitation
 
     shape, dx, dt = (9, 8, 4), 3e-4, 1e-4
     fib = Fibers.rotating()

@@ -1,4 +1,4 @@
-"""Physics tests of the Karma excitation subsystem (emtaichi.excitation, emtaichi.stimulus).
+"""Physics tests of the Karma excitation subsystem (emtaichi.excitation.karma, emtaichi.excitation.stimulus).
 
 Tolerances are justified next to each assertion. Grids are small; the long checks are marked slow.
 """
@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi import units
-from emtaichi.config import ConfigError
-from emtaichi.excitation import (Excitation, KarmaParams, NumpyKarma, diffusion_coefficients,
+from emtaichi.core import units
+from emtaichi.core.config import ConfigError
+from emtaichi.excitation.karma import (Excitation, KarmaParams, NumpyKarma, diffusion_coefficients,
                                  diffusion_numpy, gershgorin_bound, point_model_rhs)
-from emtaichi.fibers import Fibers
-from emtaichi.stimulus import Stimulus, StimulusSchedule, focal_pacing, s1s2, top_centre
+from emtaichi.core.fibers import Fibers
+from emtaichi.excitation.stimulus import Stimulus, StimulusSchedule, focal_pacing, s1s2, top_centre
 
 DX = 0.3 * units.MM
 P = KarmaParams()
@@ -292,7 +292,7 @@ def test_suprathreshold_fires_one_action_potential(ti_f64):
 # conduction velocity
 # ------------------------------------------------------------------------------------------------
 def _cv(dx, dt, fibers, L, precision="f64", h_table=True):
-    from emtaichi.cable import run_cable
+    from emtaichi.experiments.cable import run_cable
 
     cells = int(round(L / dx))
     speed = 0.3 if fibers.angle == 0 else 0.13

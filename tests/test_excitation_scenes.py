@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
+from emtaichi.core.config import ConfigError
 from emtaichi.record.hdf5 import open_record
-from emtaichi.scene import find_scene
+from emtaichi.apps.registry import find_scene
 
 
 @pytest.fixture(autouse=True)
@@ -22,8 +22,8 @@ def _numpy_pulse(cells, dx, dt, t_end, probe):
     """The same cable run by the independent numpy implementation (f64, exact h(U)): the stimulus
     (U >= 3 on x < 0.9 mm for the steps that start within the first 2 ms), activation times by
     linear interpolation of the upward crossing of U_v, APD = time with U >= U_v at the probe."""
-    from emtaichi.cable import conduction_velocity
-    from emtaichi.excitation import KarmaParams, NumpyKarma
+    from emtaichi.experiments.cable import conduction_velocity
+    from emtaichi.excitation.karma import KarmaParams, NumpyKarma
 
     kp = KarmaParams()
     nk = NumpyKarma((cells,), dx, kp, dtype=np.float64)

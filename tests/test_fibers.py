@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
-from emtaichi.fibers import Fibers
+from emtaichi.core.config import ConfigError
+from emtaichi.core.fibers import Fibers
 
 
 def test_parse_forms():

@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
-from emtaichi.progress import Progress, eta_text
+from emtaichi.run.progress import Progress, eta_text
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,8 +23,8 @@ TINY = textwrap.dedent('''
     """A tiny scene for these tests: a rotating vortex sampled frame by frame."""
     from dataclasses import dataclass
     import numpy as np
-    from emtaichi.config import Config, param
-    from emtaichi.scene import Needs, Scene
+    from emtaichi.core.config import Config, param
+    from emtaichi.run.scene import Needs, Scene
 
     @dataclass(frozen=True)
     class Params(Config):
@@ -68,7 +68,7 @@ TINY = textwrap.dedent('''
 @pytest.fixture(scope="module")
 def pulse_run(tmp_path_factory):
     """One finished pulse_1d --quick run (with its recording), shared by the tests that read it."""
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     return find_scene("pulse_1d").execute(tmp_path_factory.mktemp("pulse") / "D", quick=True)
 
@@ -76,7 +76,7 @@ def pulse_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def spiral_run(tmp_path_factory):
     """One finished iso_spiral_2d --quick run, shared by the record and figure tests."""
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     return find_scene("iso_spiral_2d").execute(tmp_path_factory.mktemp("spiral"), quick=True, rerun=False)
 
@@ -186,8 +186,8 @@ def test_bad_command_lines_are_one_line(tiny, tmp_path, args, expect):
 
 
 def test_memory_refusal_gives_estimate_and_available():
-    from emtaichi.config import ConfigError
-    from emtaichi.scene import find_scene
+    from emtaichi.core.config import ConfigError
+    from emtaichi.apps.registry import find_scene
 
     with pytest.raises(ConfigError, match=r"needs about .* of memory, .* available"):
         find_scene("aniso_spiral_2d").preflight("fields", overrides={"cells": "4096", "frames": "4096"})
@@ -242,9 +242,9 @@ def test_sigterm_summary_names_the_signal(tiny, tmp_path):
 def test_streamed_analysis_reaches_the_record(tiny, tmp_path):
     """The windows the recording shows are in the record: one vortex at the centre in every frame."""
     from emtaichi.record.rerun_log import read_rrd_summary
-    from emtaichi.scene import _load_module
+    from emtaichi.apps.registry import load_module
 
-    scene = _load_module(tiny).scene
+    scene = load_module(tiny).scene
     res = scene.execute(tmp_path / "o", overrides={"stream": "true", "frames": "24"})
     with h5py.File(res.h5) as f:
         sing = f["analysis/live/singularities"][()]
@@ -262,7 +262,7 @@ def test_streamed_analysis_reaches_the_record(tiny, tmp_path):
 
 def test_1d_scene_recording_shows_data(pulse_run):
     from emtaichi.record.rerun_log import read_rrd_summary
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     res = pulse_run
     info = read_rrd_summary(res.rrd)
@@ -307,8 +307,8 @@ def test_plot_redraws_the_figure_from_the_record(spiral_run, tmp_path):
 
 
 def test_observer_module_below_runner_and_recorder():
-    code = ("import sys, emtaichi.record.rerun_log, emtaichi.observer; "
-            "assert 'emtaichi.scene' not in sys.modules, 'rerun_log imports the runner'")
+    code = ("import sys, emtaichi.record.rerun_log, emtaichi.record.observer; "
+            "assert 'emtaichi.run.scene' not in sys.modules, 'rerun_log imports the runner'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
 
@@ -382,7 +382,7 @@ def test_msm_recording_shows_results_and_plot_redraws_the_figure(tmp_path):
     import matplotlib.image as mpimg
 
     from emtaichi.record.rerun_log import read_rrd_summary
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     res = find_scene("msm_viscoelastic").execute(tmp_path, quick=True)
     runs = json.loads(res.json.read_text())["runs"]
@@ -401,7 +401,7 @@ def test_progress_counts_work_and_its_eta_follows_the_current_phase(monkeypatch)
     (the rate is the current phase's), while the simulated-time ETA is off by about 10x."""
     import io
 
-    from emtaichi import progress as pg
+    from emtaichi.run import progress as pg
 
     clock = [0.0]
     monkeypatch.setattr(pg.time, "perf_counter", lambda: clock[0])
@@ -437,7 +437,7 @@ def test_plot_of_a_damaged_set_is_one_line(pulse_run, tmp_path, capsys, damage):
     traceback (the undamaged set redraws, exit 0)."""
     import shutil
 
-    from emtaichi.cli import main
+    from emtaichi.apps.cli import main
 
     d = tmp_path / "set"
     shutil.copytree(pulse_run.h5.parent, d)

@@ -1,4 +1,4 @@
-"""Focal pacing from rest (emtaichi.focal.pace) on a small slab: 1:1 at a long period, block at a short one.
+"""Focal pacing from rest (emtaichi.experiments.focal.pace) on a small slab: 1:1 at a long period, block at a short one.
 
 The slab is 40 x 40 x 8 nodes at dx = 0.5 mm (2 x 2 x 0.4 cm), dt = 0.1 ms, rotating fibers, Re = 0.8,
 f32. Karma's action potential from rest lasts about 208 ms (U >= U_v, docs/excitation.md), so a period
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
+from emtaichi.core.config import ConfigError
 
 SHAPE, DX, DT = (40, 40, 8), 0.5e-3, 1e-4
 
@@ -30,7 +30,7 @@ def test_long_period_paces_one_to_one(ti_f32):
     little more slowly) changes single intervals by about 2 ms, which the median over the beats
     absorbs in a 1:1 response but not in any other pattern (2:1 would give 2 T).
     """
-    from emtaichi.focal import pace
+    from emtaichi.experiments.focal import pace
 
     T, t_end = 0.3, 1.5
     r = pace(SHAPE, DX, DT, T, t_end)
@@ -56,7 +56,7 @@ def test_short_period_does_not_pace_one_to_one(ti_f32):
     """Pacing every 0.03 s, far below the ~0.2 s refractory period from rest: most stimuli fall into
     refractory tissue, so the far probe activates less often than the stimuli come (ratio < 1) and
     never twice within one pacing period (no wave can follow another that closely)."""
-    from emtaichi.focal import pace
+    from emtaichi.experiments.focal import pace
 
     T, t_end = 0.03, 0.6
     r = pace(SHAPE, DX, DT, T, t_end)
@@ -77,7 +77,7 @@ def test_short_period_does_not_pace_one_to_one(ti_f32):
 ])
 def test_bad_input_raises_config_error(kwargs, name, allowed):
     """Refused before anything is allocated; the message names the parameter, the value and the rule."""
-    from emtaichi.focal import pace
+    from emtaichi.experiments.focal import pace
 
     with pytest.raises(ConfigError) as exc:
         pace(SHAPE, DX, DT, **kwargs)
@@ -90,7 +90,7 @@ def test_bad_input_raises_config_error(kwargs, name, allowed):
 def test_verdict_counts_synthetic_patterns():
     """The verdict on hand-made activation trains: 1:1 gives 1, 2:1 gives 1/2, a wave per stimulus
     plus one extra gives more than 1; the wave of a stimulus without time to arrive is not counted."""
-    from emtaichi.focal import verdict
+    from emtaichi.experiments.focal import verdict
 
     T, d, t_end = 0.1, 0.15, 1.0
     s = np.arange(10) * T                                  # stimuli at 0 .. 0.9 s

@@ -20,8 +20,8 @@ import warnings
 import numpy as np
 import pytest
 
-from emtaichi.fibers import Fibers
-from emtaichi.lattice_numpy import corner_jacobians
+from emtaichi.core.fibers import Fibers
+from emtaichi.mechanics.lattice_numpy import corner_jacobians
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -31,7 +31,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 # ------------------------------------------------------------------------------------------------
 def _cube_volumes(lat) -> np.ndarray:
     """Exact volumes of the trilinear cubes of the current state (m^3)."""
-    from emtaichi.lattice_numpy import cube_corners, hex_volume
+    from emtaichi.mechanics.lattice_numpy import cube_corners, hex_volume
 
     x = lat.reference_positions() + lat.u.to_numpy().astype(np.float64)
     return hex_volume(cube_corners(x))
@@ -41,7 +41,7 @@ def _linear_operators(lat):
     """``M^-1 K``, ``M^-1 C`` and the diagonal of ``M`` of the lattice linearised at the reference state (numerical Jacobian
     of the independent per-cube numpy forces, central differences: exact to round-off for the
     quadratic-free linear part at this amplitude)."""
-    from emtaichi.lattice_numpy import forces
+    from emtaichi.mechanics.lattice_numpy import forces
 
     P = lat.params
     shape = lat.shape
@@ -65,7 +65,7 @@ def _linear_operators(lat):
 
 def _amplification(A, B, dt):
     """Amplification matrix of the predicted-velocity Verlet step on ``(u, v, acc)`` for
-    ``acc = -A u - B v`` (A = M^-1 K, B = M^-1 C): the scheme of emtaichi.lattice, written out."""
+    ``acc = -A u - B v`` (A = M^-1 K, B = M^-1 C): the scheme of emtaichi.mechanics.lattice, written out."""
     n = A.shape[0]
     I = np.eye(n)
     Z = np.zeros((n, n))
@@ -104,8 +104,8 @@ def test_2d_nu_049_eshelby_inclusion():
     -Ta (1 + nu) / 2 per axis (plane-stress Eshelby; the finite free square adds about
     (1 - nu)/(1 + nu) (2 R / L)^2 = 1.4 %, under the 3 % tolerance), with no checkerboard inside: the
     (pi, pi) grid mode of the strain is below 0.1 % of it."""
-    from emtaichi import patterns
-    from emtaichi.eigenstrain2d import PlaneStressSolver
+    from emtaichi.plane2d import patterns
+    from emtaichi.plane2d.eigenstrain import PlaneStressSolver
 
     n, L, Ta0 = 160, 3.0, 0.1
     x = patterns.cell_centres(n, L)
@@ -128,8 +128,8 @@ def test_2d_nu_049_grid_convergence_no_locking():
     cells converges at second order (successive differences, 2 x 2 cell averages against the coarser
     grid, fall by about 4: more than 3), as at nu = 0.4; a locking or checkerboarding discretisation
     would not converge (ratio near 1)."""
-    from emtaichi import patterns
-    from emtaichi.eigenstrain2d import PlaneStressSolver
+    from emtaichi.plane2d import patterns
+    from emtaichi.plane2d.eigenstrain import PlaneStressSolver
 
     fib = Fibers.uniform(0.0)
     sols = {}
@@ -158,8 +158,8 @@ def test_lattice_largest_penalty_matches_seed_moduli(ti_f64, strain):
     """p/E = 10, the largest penalty msm_bar allows: the bar's E and nu at 0.1 % strain (tension and
     compression) within 2 % of Eqs. (youngvol) and (nuvol), nu = 13/27 = 0.4815 (near-incompressible),
     and the relaxation converges to 1e-6 of the load."""
-    from emtaichi.characterize import bar_lattice, bar_tension
-    from emtaichi.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
+    from emtaichi.experiments.characterize import bar_lattice, bar_tension
+    from emtaichi.mechanics.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
 
     P = LatticeParams.seed_bar(p_over_E=10.0).replace(c=0.0)
     # Eq. (nuvol) at p = 10 E = 25 k / a: (25 + 1) / (50 + 4) = 13/27
@@ -183,8 +183,8 @@ def test_lattice_15_percent_dynamic_no_inverted_cube_energy_bounded(ti_f64, stra
     end the dynamic state has settled onto the quasi-static one found independently by dynamic
     relaxation: the same reaction stress within 2 % and the same energy within 5 %; in compression the
     cubes lost volume, in extension they gained it (nu < 1/2)."""
-    from emtaichi.characterize import bar_lattice, bar_tension
-    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.experiments.characterize import bar_lattice, bar_tension
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
 
     P = LatticeParams.seed_bar(p_over_E=3.0)
     P = P.replace(c=P.c / 10)
@@ -279,7 +279,7 @@ def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping, p_over_E):
     the energy bound of the scheme, E <= E0 / (1 - (dt w_max)^2 / 4) undamped, with damping the
     energy decays; at 1.05 the state grows by the predicted factor rho per step (within 5 %). Also at
     p/E = 10 (nu_v = 13/27, the stiffest penalty the scenes allow), where the penalty sets w_max."""
-    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
 
     P = LatticeParams.seed_slab(p_over_E=p_over_E)
     shape = (4, 3, 3)
@@ -357,8 +357,8 @@ def test_coupled_stepper_at_its_mechanics_limit(request, precision):
     nothing and the energy decays under the scheme's bound; at 1.05 the state grows at the predicted
     rate rho per substep (within 5 %) until the watchdog stops the run at its first non-finite value,
     with a one-line message that names a lattice node at its position and a step of the cadence."""
-    from emtaichi.electromechanics import ElectroMechanics
-    from emtaichi.watchdog import NonFiniteError, Watchdog
+    from emtaichi.coupled.electromechanics import ElectroMechanics
+    from emtaichi.core.watchdog import NonFiniteError, Watchdog
 
     request.getfixturevalue("ti_" + precision)
     shape, dx = (4, 3, 3), 3e-4
@@ -424,7 +424,7 @@ def test_coupled_stepper_at_its_mechanics_limit(request, precision):
 
 
 def _diffusion_matrix(coef, shape, dx):
-    from emtaichi.excitation import diffusion_numpy
+    from emtaichi.excitation.karma import diffusion_numpy
 
     N = int(np.prod(shape))
     A = np.empty((N, N))
@@ -444,8 +444,8 @@ def test_excitation_true_limit_095_stable_105_grows(ti_f64, beats):
     from the x = 0 edge for 4 beats (25 in the slow run): every stimulus fires one action potential at the far corner, the
     tissue is back at rest before the next, v stays in its range (the upstroke's steeper reaction is transient and does not
     destabilise); at 1.05 the growth is detected in the first rest phase (U past 10 or non-finite)."""
-    from emtaichi.excitation import Excitation, KarmaParams, diffusion_coefficients
-    from emtaichi.stimulus import Stimulus, StimulusSchedule
+    from emtaichi.excitation.karma import Excitation, KarmaParams, diffusion_coefficients
+    from emtaichi.excitation.stimulus import Stimulus, StimulusSchedule
 
     dx = 3e-4
     shape = (16, 16)
@@ -535,9 +535,9 @@ def _breakup_run(ti, precision, t_end):
     Returns the sample times and the number of filaments of the state-space phase every 20 ms; the
     watchdog checks U, v and Ta every 100 steps."""
     from emtaichi.analysis.filaments import find_filaments
-    from emtaichi.excitation import Excitation, KarmaParams
-    from emtaichi.stimulus import s1s2
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.excitation.karma import Excitation, KarmaParams
+    from emtaichi.excitation.stimulus import s1s2
+    from emtaichi.core.watchdog import Watchdog
 
     shape, dx, dt = (48, 48, 6), 0.6e-3, 0.2e-3
     ex = Excitation(shape, dx, params=KarmaParams(Re=1.0), fibers=Fibers.rotating(),
@@ -609,7 +609,7 @@ def test_heavy_damping_creep_at_the_bound(ti_f64, t_end_tau):
     (at p = 0 the dampers are the springs times c/k, so every quasi-static mode creeps with the same
     tau). Inertia enters at (L C / (pi D_e))^2 ~ 3e-4 and the geometric nonlinearity at O(Ta): 0.5 %
     tolerance of the final strain."""
-    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
 
     P = LatticeParams.seed_bar(p_over_E=0.0)          # D_e / (C a) = 100
     shape = (6, 4, 4)
@@ -722,7 +722,7 @@ def test_analysis_pure_roundoff_reports_nothing(kind):
 def test_zero_tension_2d_gives_exactly_zero_strain(method):
     """No tension anywhere in the 2D solver (free and fixed edges, fibers at 30 degrees): the load is
     exactly zero, so is the solution: every strain component is 0.0, with no NaN from a zero norm."""
-    from emtaichi.eigenstrain2d import PlaneStressSolver
+    from emtaichi.plane2d.eigenstrain import PlaneStressSolver
 
     for bc in ("free", "fixed"):
         s = PlaneStressSolver(20, 3.0, 0.3, Fibers.uniform(math.radians(30)), bc, method)
@@ -736,8 +736,8 @@ def test_zero_tension_2d_gives_exactly_zero_strain(method):
 def test_zero_tension_quasistatic_and_lattice_stay_at_the_reference(ti_f64):
     """Zero Ta on a free box: the quasi-static solve returns the reference (u = 0) as converged, and the
     lattice started from rest and stepped stays exactly at rest (no force without tension)."""
-    from emtaichi.lattice import Lattice, LatticeParams
-    from emtaichi.quasistatic import QuasiStatic
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
+    from emtaichi.mechanics.quasistatic import QuasiStatic
 
     P = LatticeParams.seed_slab()
     shape = (6, 5, 4)

@@ -10,15 +10,15 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
-from emtaichi.fibers import Fibers
-from emtaichi.lattice_numpy import corner_jacobians
+from emtaichi.core.config import ConfigError
+from emtaichi.core.fibers import Fibers
+from emtaichi.mechanics.lattice_numpy import corner_jacobians
 
 RNG = np.random.default_rng(1234)
 
 
 def _lattice_mod():
-    from emtaichi import lattice
+    from emtaichi.mechanics import lattice
 
     return lattice
 
@@ -33,7 +33,7 @@ def test_forces_match_per_cube_reference_and_balance(ti_f64):
     """Per-node gather == the seed's per-cube construction (numpy, independent code), with springs,
     dampers, penalty and active forces on random states; total force and torque vanish."""
     L = _lattice_mod()
-    from emtaichi.lattice_numpy import forces
+    from emtaichi.mechanics.lattice_numpy import forces
 
     P = L.LatticeParams.seed_slab()
     shape = (5, 4, 3)
@@ -126,7 +126,7 @@ def test_bar_small_strain_matches_seed_moduli(ti_f64, p_over_E):
     the seed gives the same digits; see scenes/msm_bar.py). The 0.1 % strain adds a geometric
     nonlinearity of order 1e-3."""
     L = _lattice_mod()
-    from emtaichi.characterize import bar_lattice, bar_tension
+    from emtaichi.experiments.characterize import bar_lattice, bar_tension
 
     P = L.LatticeParams.seed_bar(p_over_E=p_over_E).replace(c=0.0)
     lat = bar_lattice(P, (8, 4, 4))
@@ -163,7 +163,7 @@ def test_large_compression_stays_stable(ti_f64):
     x = lat.reference_positions() + lat.u.to_numpy()
     assert np.all(np.isfinite(lat.u.to_numpy())) and np.all(np.isfinite(lat.v.to_numpy()))
     assert corner_jacobians(x).min() > 0
-    from emtaichi.characterize import bar_tension
+    from emtaichi.experiments.characterize import bar_tension
 
     qs = lat.__class__(P, shape, damping=False, drag=True, clamp={"x-": "x", "x+": "x"})
     r = bar_tension(qs, -0.15)
@@ -262,7 +262,7 @@ def test_uniform_tension_contracts_along_fibers(ti_f64, angle):
     The uniform uniaxial stress state is an exact equilibrium of the linear lattice; at Ta = 1e-3 the
     geometric nonlinearity and the Green-Lagrange quadratic term are O(1e-3) relative: tolerance 1 %."""
     L = _lattice_mod()
-    from emtaichi.strain import Strain
+    from emtaichi.mechanics.strain import Strain
 
     P = L.LatticeParams.seed_slab()
     shape = (7, 6, 4)
@@ -291,7 +291,7 @@ def test_uniform_tension_contracts_along_fibers(ti_f64, angle):
 def _omega_max(lat):
     """Largest eigenfrequency (rad/s) of the lattice linearised at rest, from the independent numpy
     per-cube forces (central differences) and the node masses: sqrt(max eig M^-1/2 K M^-1/2)."""
-    from emtaichi.lattice_numpy import forces
+    from emtaichi.mechanics.lattice_numpy import forces
 
     P = lat.params
     n = 3 * lat.n_nodes
@@ -368,8 +368,8 @@ def test_f32_resolves_a_1e6_strain(ti_f32):
     1e-4 relative (positions would leave ~6e-8 / 1e-6 = 6 % error), and the spring/penalty forces to
     1e-4 relative of the f64 per-cube reference."""
     L = _lattice_mod()
-    from emtaichi.lattice_numpy import forces
-    from emtaichi.strain import Strain
+    from emtaichi.mechanics.lattice_numpy import forces
+    from emtaichi.mechanics.strain import Strain
 
     P = L.LatticeParams.seed_slab()
     shape = (9, 5, 4)
@@ -395,7 +395,7 @@ def test_strain_of_affine_deformation(ti_f64):
     """Green-Lagrange (F^T F - I)/2 is exact per cube for an affine map (a finite rotation times a
     stretch), and E_f = f . E f with the rotating fibers' reference directions."""
     L = _lattice_mod()
-    from emtaichi.strain import Strain
+    from emtaichi.mechanics.strain import Strain
 
     P = L.LatticeParams.seed_slab()
     shape = (4, 4, 5)
@@ -453,7 +453,7 @@ def test_oblique_fibers_active_stress_rule(ti_f64, rule):
     1 / cos(30) larger (model note in docs/lattice.md). Across the fiber in-plane and along z: -nu times
     that; no shear in the fiber frame. Tolerance 1 % (O(Ta) nonlinearity at Ta = 1e-3)."""
     L = _lattice_mod()
-    from emtaichi.strain import Strain
+    from emtaichi.mechanics.strain import Strain
 
     P = L.LatticeParams.seed_slab(active_rule=rule)
     shape = (7, 6, 4)
@@ -506,7 +506,7 @@ def test_funcs_from_an_external_kernel_reproduce_the_step(ti_f64):
     import taichi as ti
 
     L = _lattice_mod()
-    from emtaichi.lattice_numpy import forces
+    from emtaichi.mechanics.lattice_numpy import forces
 
     P = L.LatticeParams.seed_slab()
     shape = (6, 5, 4)

@@ -1,4 +1,4 @@
-"""The modal check (emtaichi.modal): the coarse estimate of the lowest free mode against a full
+"""The modal check (emtaichi.mechanics.modal): the coarse estimate of the lowest free mode against a full
 eigensolve, the budget's arithmetic, and the mode a scene runs."""
 
 import json
@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from emtaichi import modal
-from emtaichi.lattice import LatticeParams
-from emtaichi.quasistatic import QuasiStatic
+from emtaichi.mechanics import modal
+from emtaichi.mechanics.lattice import LatticeParams
+from emtaichi.mechanics.quasistatic import QuasiStatic
 
 A = 0.5e-3
 P = LatticeParams.from_wave_speed(C=5.0, D_e=11e-4, a=A, p_over_E=3.0)
@@ -63,17 +63,17 @@ def test_resolve_mode_cube_quasistatic_plate_dynamic(caplog):
     a thin plate of the same material (bending near the scroll's frequency) dynamic, each said in one
     line; an explicit quasistatic on the plate is kept, with a warning; dynamic needs no check."""
     drive = 1.0 / modal.SCROLL_PERIOD_S
-    with caplog.at_level(logging.INFO, logger="emtaichi.modal"):
+    with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
         mode, chk = modal.resolve_mode("auto", P, (25, 25, 25), A, drive)
     assert mode == "quasistatic" and chk.holds and chk.ratio > modal.MODE_RATIO
     assert sum("mechanics quasistatic" in r.message for r in caplog.records) == 1
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="emtaichi.modal"):
+    with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
         mode, chk = modal.resolve_mode("auto", P, (31, 31, 4), A, drive)
     assert mode == "dynamic" and not chk.holds
     assert sum("mechanics dynamic" in r.message for r in caplog.records) == 1
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="emtaichi.modal"):
+    with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
         mode, _ = modal.resolve_mode("quasistatic", P, (31, 31, 4), A, drive)
     assert mode == "quasistatic"
     assert [r.levelname for r in caplog.records] == ["WARNING"]
@@ -83,7 +83,7 @@ def test_resolve_mode_cube_quasistatic_plate_dynamic(caplog):
 def test_scene_records_the_resolved_mode(tmp_path):
     """scroll_cube --quick at its balanced preset (mechanics_mode auto): the 24 x 24 x 6 slab of the
     quick preset fails the check (its plate modes), so it runs dynamic and says why in NAME.json."""
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     res = find_scene("scroll_cube").execute(tmp_path / "q", quick=True, overrides={"t_end": 0.57,
                                                                                   "t_analysis": 0.51})

@@ -36,7 +36,7 @@ def test_msm_bar_quick(tmp_path):
         else:
             assert r["youngs_modulus"] > r["youngs_modulus_analytic"]
             assert r["poisson_ratio"] < r["poisson_ratio_analytic"] + 1e-3
-    from emtaichi.lattice import youngs_modulus_v
+    from emtaichi.mechanics.lattice import youngs_modulus_v
 
     E = data["reference_E_Pa"]
     a = data["config"]["a"]

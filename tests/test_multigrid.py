@@ -1,4 +1,4 @@
-"""The Taichi multigrid of the quasi-static solver (emtaichi.tangent, emtaichi.multigrid): the
+"""The Taichi multigrid of the quasi-static solver (emtaichi.mechanics.tangent, emtaichi.mechanics.multigrid): the
 matrix-free Jacobian-vector product against finite differences of the lattice's own forces and against
 the assembled tangent; the probed stencils against the tangent and the explicit Galerkin products
 ``P^T K P``; the V-cycle's contraction bounded and independent of the lattice size; multigrid equilibria
@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from emtaichi.fibers import Fibers
-from emtaichi.lattice import Lattice, LatticeParams
-from emtaichi.multigrid import LatticeMultigrid, axis_transfer, stencil_to_bsr
-from emtaichi.quasistatic import ConvergenceError, QuasiStatic
-from emtaichi.tangent import LatticeTangent
+from emtaichi.core.fibers import Fibers
+from emtaichi.mechanics.lattice import Lattice, LatticeParams
+from emtaichi.mechanics.multigrid import LatticeMultigrid, axis_transfer, stencil_to_bsr
+from emtaichi.mechanics.quasistatic import ConvergenceError, QuasiStatic
+from emtaichi.mechanics.tangent import LatticeTangent
 from test_quasistatic import _smooth_ta  # the tests folder is on the path (no package)
 
 RNG = np.random.default_rng(2024)
@@ -247,7 +247,7 @@ def test_quasistatic_scroll_cube_quick_has_the_same_filaments_with_either_solver
     LU: both solve every frame to the same tolerance (1e-4 of the force scale, E_f within about 5e-5 of
     the exact equilibrium), so the analysis sees the same fields to that level and finds the same
     mechanical filaments, paired and unpaired, in every frame."""
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     init = QuasiStatic.__init__
 
@@ -307,7 +307,7 @@ def test_scene_stops_with_one_line_when_a_frame_cannot_converge(tmp_path, monkey
     record written so far is kept, marked incomplete, its summary saying why."""
     import h5py
 
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     init = QuasiStatic.__init__
 

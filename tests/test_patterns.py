@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi import patterns
-from emtaichi.fibers import Fibers
+from emtaichi.plane2d import patterns
+from emtaichi.core.fibers import Fibers
 
 
 def grid(n=96, L=3.0):

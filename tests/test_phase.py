@@ -5,7 +5,7 @@ import pytest
 from emtaichi.analysis.phase import StreamingHilbert, hilbert_phase, window_plan
 
 
-def _wrap(a):
+def wrap_angle(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -18,7 +18,7 @@ def test_pure_cosine_exact_phase():
     c = 0.7
     s = 2.5 * np.cos(w * t + c) + 4.0  # offset removed by the mean subtraction
     ph, amp = hilbert_phase(s[:, None, None] * np.ones((1, 3, 2)))
-    assert np.allclose(_wrap(ph[:, 0, 0] - (w * t + c)), 0, atol=1e-12)
+    assert np.allclose(wrap_angle(ph[:, 0, 0] - (w * t + c)), 0, atol=1e-12)
     assert np.allclose(amp, 2.5, atol=1e-12)
     assert ph.shape == (n, 3, 2)
 
@@ -30,7 +30,7 @@ def test_float32_and_3d_shapes():
     ph, amp = hilbert_phase(s)
     assert ph.dtype == np.float32 and ph.shape == (n, 4, 5, 3)
     # float32 rounding: 1e-5 is ~100 ulp of values of order 1 after two FFTs of 32 points
-    assert np.allclose(_wrap(ph[:, 1, 2, 0] - 2 * np.pi * t / n), 0, atol=1e-5)
+    assert np.allclose(wrap_angle(ph[:, 1, 2, 0] - 2 * np.pi * t / n), 0, atol=1e-5)
     assert np.allclose(amp, 1, atol=1e-5)
 
 
@@ -70,7 +70,7 @@ def test_windowed_tone_is_exact_in_window_of_whole_periods():
     t = np.arange(n)
     s = np.cos(2 * np.pi * t / 20)
     ph, amp = hilbert_phase(s[:, None], window=20, hop=10)
-    assert np.allclose(_wrap(ph[:, 0] - 2 * np.pi * t / 20), 0, atol=1e-12)
+    assert np.allclose(wrap_angle(ph[:, 0] - 2 * np.pi * t / 20), 0, atol=1e-12)
 
 
 def test_bad_window_rejected():

@@ -17,7 +17,7 @@ import pytest
 from emtaichi.analysis.preprocess import (FWHM_PER_SIGMA, Preprocess, decimate_frames,
                                           degrade_resolution, downsample, signal_power,
                                           spatial_filter, temporal_filter, white_noise)
-from emtaichi.config import ConfigError
+from emtaichi.core.config import ConfigError
 
 
 def test_gaussian_attenuates_a_wave_as_its_fourier_transform():
@@ -156,7 +156,7 @@ def test_noise_robustness_quick(tmp_path):
 
     import h5py
 
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     res = find_scene("noise_robustness").execute(tmp_path, quick=True, rerun=False)
     s = json.loads(res.json.read_text())

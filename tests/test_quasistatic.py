@@ -1,4 +1,4 @@
-"""Quasi-static lattice mechanics (emtaichi.quasistatic): forces and tangent against the Taichi lattice
+"""Quasi-static lattice mechanics (emtaichi.mechanics.quasistatic): forces and tangent against the Taichi lattice
 and finite differences, equilibrium against the dynamic lattice relaxed to rest, the analytic uniform
 contraction and bar moduli, Newton's quadratic convergence, vanishing reactions of the rigid-mode
 supports, and the free-vibration modes against a dense eigensolver and the Kelvin-Voigt relation.
@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
-from emtaichi.fibers import Fibers
-from emtaichi.lattice import LatticeParams
-from emtaichi.lattice_numpy import green_lagrange
-from emtaichi.quasistatic import ConvergenceError, QuasiStatic
+from emtaichi.core.config import ConfigError
+from emtaichi.core.fibers import Fibers
+from emtaichi.mechanics.lattice import LatticeParams
+from emtaichi.mechanics.lattice_numpy import green_lagrange
+from emtaichi.mechanics.quasistatic import ConvergenceError, QuasiStatic
 
 RNG = np.random.default_rng(4321)
 
@@ -52,7 +52,7 @@ def test_forces_match_taichi_lattice_and_tangent_matches_finite_differences(ti_f
     fibers, for node- and cube-indexed tension; the assembled tangent == central differences of the
     forces (step 1e-7 a: truncation ~1e-14, round-off ~1e-9 relative); the tangent is symmetric at the
     reference and not at finite strain (why the penalty needs GMRES)."""
-    from emtaichi.lattice import Lattice
+    from emtaichi.mechanics.lattice import Lattice
 
     P = LatticeParams.seed_slab()
     shape = (5, 4, 3)
@@ -107,7 +107,7 @@ def test_equals_dynamic_lattice_relaxed_to_rest(ti_f64):
     dynamic lattice relaxed with drag to a residual of 1e-9 of the active force, up to a rigid motion.
     The relaxed state's residual bounds its displacement error by about 1e-9 scale / k ~ 1e-10 a, far
     below the 1e-6 of max |u| allowed."""
-    from emtaichi.lattice import Lattice
+    from emtaichi.mechanics.lattice import Lattice
 
     P = LatticeParams.seed_slab().replace(c=0.0)
     shape = (6, 5, 4)
@@ -161,11 +161,11 @@ def test_uniform_tension_contracts_along_fibers(angle, rule):
 
 @pytest.mark.parametrize("p_over_E", [0.0, 3.0])
 def test_bar_moduli_of_the_characterization(p_over_E):
-    """The characterization's bar (emtaichi.characterize: roller ends x-: x, x+: x pulled apart by
+    """The characterization's bar (emtaichi.experiments.characterize: roller ends x-: x, x+: x pulled apart by
     -+ eps L / 2): E from the x+ reaction over the cross-section and nu from the middle section's width
     change equal Eqs. (youngvol), (nuvol) within 2 % at eps = 1e-3 (the roller bar's linear state is
     affine, so exact up to the O(eps) geometric nonlinearity); the reactions balance."""
-    from emtaichi.characterize import _width_strain
+    from emtaichi.experiments.characterize import _width_strain
 
     P = LatticeParams.seed_bar(p_over_E=p_over_E).replace(c=0.0)
     shape = (8, 4, 4)
@@ -387,7 +387,7 @@ def test_stiffest_penalty_uniform_tension_equilibrium(linear_solver):
     a uniform Ta = 1e-3 along x reaches the lattice's homogeneous equilibrium, fiber strain
     -Ta E / E_v and transverse -nu_v times it (Eqs. youngvol, nuvol; 1 % for the O(Ta) nonlinearity),
     with either linear solver."""
-    from emtaichi.lattice import poisson_ratio_v
+    from emtaichi.mechanics.lattice import poisson_ratio_v
 
     P = LatticeParams.seed_slab(p_over_E=10.0)
     assert poisson_ratio_v(P.k, P.p, P.a) == pytest.approx(13 / 27, rel=1e-12)

@@ -9,9 +9,9 @@ import pytest
 
 from emtaichi.analysis.phase import hilbert_phase
 from emtaichi.analysis.singularities import find_singularities
-from emtaichi.config import Config, param
+from emtaichi.core.config import Config, param
 from emtaichi.record.rerun_log import RerunRecorder, read_rrd_summary
-from emtaichi.scene import Scene
+from emtaichi.run.scene import Scene
 
 XS = np.linspace(-1, 1, 21)
 YS = np.linspace(-0.5, 1.0, 16)

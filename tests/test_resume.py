@@ -18,10 +18,11 @@ import h5py
 import numpy as np
 import pytest
 
-from emtaichi.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, read_checkpoint, write_checkpoint
-from emtaichi.config import ConfigError
+from emtaichi.run.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, read_checkpoint, write_checkpoint
+from emtaichi.core.config import ConfigError
 from emtaichi.record.hdf5 import RecordWriter
-from emtaichi.scene import Terminated, find_scene
+from emtaichi.run.scene import Terminated
+from emtaichi.apps.registry import find_scene
 
 # 12 x 12 x 4 nodes, mechanics on a 7 x 7 x 3 lattice from step 100 (t_mech = 10 ms; the first of its two
 # start equilibria at step 80), 500 steps, a frame every 10 steps from step 100.
@@ -108,14 +109,14 @@ def test_stopped_by_sigterm_then_killed_resumes_bit_for_bit(tmp_path, monkeypatc
     # has written its first interval checkpoint with the lattice on
     killer = textwrap.dedent(f"""
         import os, signal, sys
-        from emtaichi.checkpoint import Checkpointer
+        from emtaichi.run.checkpoint import Checkpointer
         save = Checkpointer.save
         def save_then_die(self, t, step, why="interval"):
             save(self, t, step, why)
             if why == "interval" and step > {MECH_STEP}:
                 os.kill(os.getpid(), signal.SIGKILL)
         Checkpointer.save = save_then_die
-        from emtaichi.cli import main
+        from emtaichi.apps.cli import main
         sys.exit(main(sys.argv[1:]))
     """)
     cmd = [sys.executable, "-c", killer, "run", "scroll_cube", "--quick", "--out", str(out), "--no-rerun",
@@ -236,7 +237,7 @@ def test_checkpoint_file_round_trip_and_hold(tmp_path):
     class Ctx:
         _stop_signal = signal.SIGTERM
 
-        def _raise_if_stopped(self):
+        def raise_if_stopped(self):
             raise Terminated("terminated by SIGTERM")
 
     class Scene:
@@ -276,7 +277,7 @@ def test_quasistatic_mechanics_resume_bit_for_bit(tmp_path, monkeypatch, solver)
     checkpoint carries the solver's state (the last solutions, where its operator was built, its
     rebuild counters) and the operator is rebuilt there; with the sparse LU and with the multigrid
     (its coarsest level made small enough for two levels on this lattice)."""
-    from emtaichi.quasistatic import QuasiStatic
+    from emtaichi.mechanics.quasistatic import QuasiStatic
 
     init = QuasiStatic.__init__
 

@@ -13,8 +13,8 @@ import h5py
 import numpy as np
 import pytest
 
-from emtaichi.config import Config, ConfigError, dataclass, param
-from emtaichi.scene import Scene
+from emtaichi.core.config import Config, ConfigError, dataclass, param
+from emtaichi.run.scene import Scene
 
 SCENE_SOURCE = textwrap.dedent('''
     """A tiny scene for the runner tests: a decaying exponential sampled on a cadence."""
@@ -22,8 +22,8 @@ SCENE_SOURCE = textwrap.dedent('''
     import time
     from dataclasses import dataclass
     import numpy as np
-    from emtaichi.config import Config, param
-    from emtaichi.scene import Scene
+    from emtaichi.core.config import Config, param
+    from emtaichi.run.scene import Scene
 
     @dataclass(frozen=True)
     class Params(Config):
@@ -151,7 +151,7 @@ def test_cli_run_list_info(scene_file, tmp_path):
     r = subprocess.run([sys.executable, "-m", "emtaichi", "run", "nosuch"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "scene must be one of" in r.stderr and "tiny" in r.stderr
-    from emtaichi.cli import main as cli_main
+    from emtaichi.apps.cli import main as cli_main
 
     assert cli_main(["run", "--help"]) == 0 and cli_main(["run"]) == 2   # help is not an error
 
@@ -271,7 +271,7 @@ def test_info_warns_when_the_summary_beside_a_record_is_another_runs(scene_file,
 def test_a_value_refused_inside_the_run_leaves_no_folder_and_no_lock(tmp_path):
     """A time step the stability bound refuses inside run() (after the runner took its lock) into a new
     --out: exit 2, one line, and neither the folder nor a lock file is left."""
-    from emtaichi.scene import find_scene
+    from emtaichi.apps.registry import find_scene
 
     out = tmp_path / "new"
     code = find_scene("pulse_1d").main(["--quick", "--out", str(out), "--set", "dt=0.01"], exit=False)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
+from emtaichi.core.config import ConfigError
 from emtaichi.record.hdf5 import open_record
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,8 +58,8 @@ def test_scene_quick_record_layout(name, tmp_path):
         # the recorded strain is the equilibrium of the recorded Ta: an independent solve of one
         # frame by the other solver (AMG against the scene's LU at 64 cells, rtol 1e-10) agrees to the
         # f32 rounding of the record (1e-6 of the strain scale)
-        from emtaichi.eigenstrain2d import PlaneStressSolver
-        from emtaichi.fibers import Fibers
+        from emtaichi.plane2d.eigenstrain import PlaneStressSolver
+        from emtaichi.core.fibers import Fibers
 
         f = 5
         fib = Fibers.parse(p.fibers)

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
+from emtaichi.core.config import ConfigError
 from emtaichi.record.hdf5 import open_record
-from emtaichi.scene import find_scene
+from emtaichi.apps.registry import find_scene
 
 
 @pytest.fixture(autouse=True)

@@ -8,7 +8,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scenes"))
 from singularity_count_2d import _parse_ls, scene  # noqa: E402
 
-from emtaichi.config import ConfigError  # noqa: E402
+from emtaichi.core.config import ConfigError  # noqa: E402
 from emtaichi.record.rerun_log import read_rrd_summary  # noqa: E402
 
 

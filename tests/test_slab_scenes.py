@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from emtaichi.analysis.singularities import precision_recall
-from emtaichi.scene import find_scene
+from emtaichi.apps.registry import find_scene
 from emtaichi.scenes.scroll_cube import _bend, _unpaired_geometry
 
 SCENES = ("scroll_slab_rotating", "breakup_slab", "focal_slab")
@@ -98,7 +98,7 @@ def test_focal_pacing_has_no_electrical_filament(quick_runs):
 def test_plot_redraws_the_figure_pixel_for_pixel(quick_runs, tmp_path):
     from matplotlib.image import imread
 
-    from emtaichi.cli import main
+    from emtaichi.apps.cli import main
 
     r = quick_runs["scroll_slab_rotating"]
     out = tmp_path / "redraw.png"
@@ -175,7 +175,7 @@ def test_plot_redraws_a_record_of_an_earlier_version(quick_runs, tmp_path):
 
     import h5py
 
-    from emtaichi.cli import main
+    from emtaichi.apps.cli import main
 
     r = quick_runs["scroll_slab_rotating"]
     d = tmp_path / "old"

@@ -1,4 +1,4 @@
-"""Parameter sweeps on Dask (emtaichi.sweep, docs/sweep.md).
+"""Parameter sweeps on Dask (emtaichi.apps.sweep, docs/sweep.md).
 
 One LocalCluster of 2 worker processes (the sweep's own ``_local_cluster``) serves the module; the scene is
 pulse_1d --quick cut to 0.04 s on 20-30 nodes (a point takes well under a second once compiled).
@@ -16,9 +16,9 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from emtaichi import sweep  # noqa: E402
-from emtaichi.config import ConfigError  # noqa: E402
-from emtaichi.scene import find_scene  # noqa: E402
+from emtaichi.apps import sweep  # noqa: E402
+from emtaichi.core.config import ConfigError  # noqa: E402
+from emtaichi.apps.registry import find_scene  # noqa: E402
 
 SCENE = "pulse_1d"
 BASE = {"t_end": ["0.04"]}
@@ -126,7 +126,7 @@ def test_resume_runs_only_the_missing_points(swept, client, tmp_path):
 
 def test_resume_of_a_complete_sweep_from_the_command_line_draws_the_figure(swept, tmp_path, capsys, caplog):
     """Nothing left to run: no cluster is started; the table and the figure are rewritten."""
-    caplog.set_level("INFO", logger="emtaichi.sweep")
+    caplog.set_level("INFO", logger="emtaichi.apps.sweep")
     out = tmp_path / "cli"
     shutil.copytree(swept.root, out / f"{SCENE}-sweep")
     argv = [SCENE, "--quick", "--out", str(out), "--resume"]
@@ -207,8 +207,8 @@ def test_zip_pairs_the_lists_and_ids_are_safe_file_names():
 
 PROBE = """
 from dataclasses import dataclass
-from emtaichi.config import Config, param
-from emtaichi.scene import Scene
+from emtaichi.core.config import Config, param
+from emtaichi.run.scene import Scene
 
 @dataclass(frozen=True)
 class Params(Config):

@@ -12,8 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
-from emtaichi.config import ConfigError
-from emtaichi.watchdog import NonFiniteError, Watchdog, first_nonfinite
+from emtaichi.core.config import ConfigError
+from emtaichi.core.watchdog import NonFiniteError, Watchdog, first_nonfinite
 
 
 def test_numpy_arrays_first_entry_index_position_time_step():
@@ -122,7 +122,7 @@ def test_lattice_blow_up_is_caught(ti_f64):
     """A lattice stepped at 2x its Gershgorin bound (above its true stability limit, which is below
     1.5x the bound; the step check bypassed) grows exponentially and overflows; the watchdog on u and v stops it, naming a node of the lattice at its
     position index * a. The same lattice at 0.9x the bound runs clean through the same number of steps."""
-    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
 
     P = LatticeParams.seed_slab()
     shape = (6, 5, 4)
@@ -154,9 +154,9 @@ def test_lattice_blow_up_is_caught(ti_f64):
 
 BLOW_UP = textwrap.dedent("""
     import sys
-    import emtaichi.excitation as E
+    import emtaichi.excitation.karma as E
     E._refuse = lambda *a, **k: None      # bypass the step check (test only)
-    from emtaichi.cli import main
+    from emtaichi.apps.cli import main
     sys.exit(main(sys.argv[1:]))
 """)
 
@@ -165,7 +165,7 @@ def test_scene_blow_up_one_line_and_record_kept(tmp_path):
     """pulse_1d through ``emtaichi run`` at 1.6x the step bound (the check bypassed): exit status 2,
     one line on stderr naming the field, node, position, time and step; the record keeps the frames
     written before the check with complete = false, and NAME.json says complete false with the error."""
-    from emtaichi.excitation import KarmaParams, check_time_step
+    from emtaichi.excitation.karma import KarmaParams, check_time_step
 
     dx = 3e-4
     dt = 1.6 * check_time_step(0.1e-3, dx, 1, KarmaParams())["dt_max"]
@@ -195,11 +195,11 @@ def test_scene_blow_up_one_line_and_record_kept(tmp_path):
 
 
 def test_watchdog_as_a_driver_handler(ti_f64):
-    """The shared time loop (emtaichi.driver.Driver) takes the watchdog as a handler: it checks on the
+    """The shared time loop (emtaichi.run.driver.Driver) takes the watchdog as a handler: it checks on the
     driver's cadence, and a lattice stepped at twice its bound (the check bypassed) stops the run
     with the NonFiniteError at a step of that cadence, before the run's end."""
-    from emtaichi.driver import Driver
-    from emtaichi.lattice import Lattice, LatticeParams
+    from emtaichi.run.driver import Driver
+    from emtaichi.mechanics.lattice import Lattice, LatticeParams
 
     P = LatticeParams.seed_slab()
     shape = (5, 4, 3)

@@ -11,7 +11,11 @@ and the errors against the reference. The knob modules are
 
 The scene ``accuracy_cost`` gathers every knob's rows into one table, a Pareto figure (the primary error
 against wall time, one curve per knob) and the presets' accuracy budget (docs/accuracy.md).
+
+Layer rule (checked by tests/test_layers.py): it may import from emtaichi only: ``core``, ``excitation``, ``mechanics``, ``plane2d``, ``coupled``, ``analysis``, ``record``, ``run``, ``experiments``.
 """
+
+MAY_IMPORT = ('core', 'excitation', 'mechanics', 'plane2d', 'coupled', 'analysis', 'record', 'run', 'experiments')
 
 import dataclasses
 import math

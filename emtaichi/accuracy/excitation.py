@@ -1,11 +1,11 @@
 """Excitation knobs of the accuracy/cost study: dx, dt, f32 against f64, the h(U) table.
 
-Every setting runs up to four problems of the Karma model (:class:`~emtaichi.excitation.Excitation`,
+Every setting runs up to four problems of the Karma model (:class:`~emtaichi.excitation.karma.Excitation`,
 forward Euler, the seed's parameters with Re = 0.8), each on the setting's lattice:
 
-- **cables** (1D, as :func:`emtaichi.cable.run_cable`: stimulated at the left end, ``x < 0.9 mm`` for
+- **cables** (1D, as :func:`emtaichi.experiments.cable.run_cable`: stimulated at the left end, ``x < 0.9 mm`` for
   2 ms): along the fibers (``D_par``, 8.4 mm) and across (``D_perp``, 4.8 mm), the conduction velocity
-  from :func:`~emtaichi.cable.conduction_velocity`; on the long run of the along cable (0.26 s) the APD
+  from :func:`~emtaichi.experiments.cable.conduction_velocity`; on the long run of the along cable (0.26 s) the APD
   at its middle node (from the activation to the downward crossing of ``U_v``, both interpolated);
 - **activation map** (2D): a square of 10.8 mm, fibers at 30 deg from x, stimulated on the central
   1.2 mm box for 2 ms; ``t_act`` at every node until all have activated. The box's edges are on cell
@@ -54,7 +54,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from emtaichi import units
+from emtaichi.core import units
 from emtaichi.accuracy import Knob, Row, Stopwatch, init_taichi, relative_l2
 
 log = logging.getLogger(__name__)
@@ -123,10 +123,10 @@ def _nodes(length: float, dx: float) -> int:
 
 
 def _excitation(shape, dx, fibers, precision="f64", h_table=True, dt=None, kind="cable"):
-    """An :class:`~emtaichi.excitation.Excitation` with activation tracking and without the tension
+    """An :class:`~emtaichi.excitation.karma.Excitation` with activation tracking and without the tension
     (it does not act back on U and v), its kernels compiled by a warm-up (two steps, one per buffer
     order, the stimulus kernel on both buffers and the reads ``kind`` makes), then reset."""
-    from emtaichi.excitation import Excitation
+    from emtaichi.excitation.karma import Excitation
 
     ex = Excitation(shape, dx, fibers=fibers, precision=precision, tension=False, track_activation=True,
                     h_table=h_table)
@@ -149,15 +149,15 @@ def _excitation(shape, dx, fibers, precision="f64", h_table=True, dt=None, kind=
 # the runs
 # ------------------------------------------------------------------------------------------------
 def cable(ex, dt: float, t_end: float, apd: bool = False) -> dict:
-    """One pulse down a cable (the :func:`~emtaichi.cable.run_cable` protocol) on a reset Excitation.
+    """One pulse down a cable (the :func:`~emtaichi.experiments.cable.run_cable` protocol) on a reset Excitation.
 
     The CV comes from the activation map; with ``apd`` the probe (middle node) is sampled every
     0.05 ms (or every step when ``dt`` is longer) and the APD runs from its activation (interpolated
     within the step) to the downward crossing of ``U_v`` (interpolated between samples). The run stops
     once the far end has activated (CV only) or at ``t_end``. Returns ``cv``, ``apd``, ``wall``.
     """
-    from emtaichi.cable import conduction_velocity
-    from emtaichi.stimulus import Stimulus, StimulusSchedule
+    from emtaichi.experiments.cable import conduction_velocity
+    from emtaichi.excitation.stimulus import Stimulus, StimulusSchedule
 
     ex.reset()
     n = ex.shape[0]
@@ -231,12 +231,12 @@ def spiral(ex, dt: float, pb: Problems) -> dict:
     Returns ``period`` (s: the mean interval between activations at four probes after
     ``spiral_t_analysis``, each activation time interpolated within its step), ``tips`` (list per frame
     of the phase singularities of the state-space phase ``atan2(v - <v>, U - <U>)`` of
-    :mod:`emtaichi.ep_measure`, located inside their plaquette by
+    :mod:`emtaichi.analysis.ep_measure`, located inside their plaquette by
     :func:`~emtaichi.analysis.singularities.find_singularities`, tissue coordinates in m), ``times``
     and ``wall``.
     """
     from emtaichi.analysis.singularities import find_singularities
-    from emtaichi.stimulus import s1s2
+    from emtaichi.excitation.stimulus import s1s2
 
     ex.reset()
     n = ex.shape[0]
@@ -368,7 +368,7 @@ def _setting(dx: float, dt: float, pb: Problems, precision: str = "f64", h_table
              spiral_run: bool = False, cache: dict | None = None) -> dict:
     """All the problems of one setting. ``cache`` keeps the compiled Excitations by lattice, so a
     knob that only changes dt reuses them (dt is a kernel argument)."""
-    from emtaichi.fibers import Fibers
+    from emtaichi.core.fibers import Fibers
 
     cache = {} if cache is None else cache
 
@@ -406,8 +406,8 @@ def _setting(dx: float, dt: float, pb: Problems, precision: str = "f64", h_table
 
 def _stability_bound(dx: float) -> float:
     """The tightest forward-Euler bound of the problems at ``dx`` (the map's: 2D, fibers at 30 deg)."""
-    from emtaichi.excitation import KarmaParams, diffusion_coefficients, stable_dt
-    from emtaichi.fibers import Fibers
+    from emtaichi.excitation.karma import KarmaParams, diffusion_coefficients, stable_dt
+    from emtaichi.core.fibers import Fibers
 
     p = KarmaParams()
     bounds = [stable_dt(diffusion_coefficients(p, f, 1), dx, nd, p)["dt_max"]
@@ -444,7 +444,7 @@ def run_dx(quick: bool) -> list[Row]:
     if spiral_dx:
         dx = spiral_ref_dx * units.MM
         n = _nodes(pb.spiral_L, dx)
-        from emtaichi.fibers import Fibers
+        from emtaichi.core.fibers import Fibers
 
         ex = _excitation((n, n), dx, Fibers.uniform(0.0), dt=dt_fixed_diffusion(dx), kind="spiral")
         ref_spiral = spiral(ex, dt_fixed_diffusion(dx), pb)

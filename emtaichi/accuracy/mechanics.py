@@ -42,7 +42,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from emtaichi import units
+from emtaichi.core import units
 from emtaichi.accuracy import Knob, Row, Stopwatch, init_taichi, relative_l2
 
 log = logging.getLogger(__name__)
@@ -106,10 +106,10 @@ def box_for(quick: bool) -> Box:
 def excitation_record(quick: bool) -> dict:
     """The excitation run every setting replays: ``Ta`` at every step from ``t_mech - 20 dt`` to
     ``t_end`` (float32, node-indexed), ``U`` at every frame, and the excitation grid."""
-    from emtaichi.electromechanics import Effects, ElectroMechanics
-    from emtaichi.excitation import KarmaParams
-    from emtaichi.fibers import Fibers
-    from emtaichi.stimulus import s1s2
+    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
+    from emtaichi.excitation.karma import KarmaParams
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.excitation.stimulus import s1s2
 
     b = box_for(quick)
     init_taichi("f64")
@@ -151,9 +151,9 @@ def excitation_record(quick: bool) -> dict:
 def mechanics_run(quick: bool, s: Setting) -> dict:
     """Run the lattice of setting ``s`` over the window on the recorded tension: ``E_f`` per frame at the
     mechanics nodes, the mechanics grid, and the wall time of the window (the start separately)."""
-    from emtaichi.electromechanics import Effects, ElectroMechanics
-    from emtaichi.fibers import Fibers
-    from emtaichi.lattice import LatticeParams
+    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
+    from emtaichi.core.fibers import Fibers
+    from emtaichi.mechanics.lattice import LatticeParams
 
     b = box_for(quick)
     rec = excitation_record(quick)
@@ -323,13 +323,13 @@ def _knob(name, values, quick_values, ref, to_setting, reference, note=""):
 
 
 def preset_setting(name: str) -> Setting:
-    """The mechanics of the cube's preset ``name`` (emtaichi.presets) as a setting of this box: the
+    """The mechanics of the cube's preset ``name`` (emtaichi.core.presets) as a setting of this box: the
     substep as a fraction of the bound (0: 0.9; the seed's 3.27 us: its 0.41), the lattice, the
     precision and the mode (``auto`` resolved by the modal check on the full box, as the scenes do)."""
-    from emtaichi.presets import CUBE
+    from emtaichi.core.presets import CUBE
 
-    from emtaichi import modal
-    from emtaichi.lattice import LatticeParams
+    from emtaichi.mechanics import modal
+    from emtaichi.mechanics.lattice import LatticeParams
 
     p = CUBE[name]
     frac = 0.9 if p["dt_mech"] == 0 else p["dt_mech"] / SEED_BOUND
@@ -361,6 +361,6 @@ KNOBS = [
           note="quasistatic: the lattice's equilibrium at each frame, no substeps"),
     _knob("preset", ("seed", "balanced", "fast"), ("seed", "balanced", "fast"), "seed", preset_setting,
           "the seed preset (the seed's substep, one lattice, f64)",
-          note="the mechanics of the 3D scenes' presets (emtaichi.presets); their excitation steps are the "
+          note="the mechanics of the 3D scenes' presets (emtaichi.core.presets); their excitation steps are the "
                "excitation dt knob's rows"),
 ]

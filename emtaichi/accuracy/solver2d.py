@@ -1,9 +1,9 @@
 """2D quasi-static solver knobs of the accuracy/cost study: cells, solver tolerance, frames per period.
 
 One problem for every knob: the anisotropic spiral of ``aniso_spiral_2d`` (fibers along x, free edges,
-L = 3 lambda_s, sigma = amplitude = 0.15, nu = 0.4; :mod:`emtaichi.scenes2d`), the fiber strain
+L = 3 lambda_s, sigma = amplitude = 0.15, nu = 0.4; :mod:`emtaichi.experiments.scenes2d`), the fiber strain
 ``eps_ff`` solved at ``frames`` frames of one period by
-:class:`~emtaichi.eigenstrain2d.PlaneStressSolver`, and the scene's analysis
+:class:`~emtaichi.plane2d.eigenstrain.PlaneStressSolver`, and the scene's analysis
 (:func:`emtaichi.analysis.pipeline.analyse` with the scene's floors, circle radius, pairing distance and
 thresholds, without the contour tips, which the metrics do not use).
 
@@ -72,7 +72,7 @@ class Problem:
 
     def params(self, cells: int, frames: int):
         """The scene's parameter set for this grid (its analysis defaults, validated)."""
-        from emtaichi.scenes2d import Params2D
+        from emtaichi.experiments.scenes2d import Params2D
 
         return Params2D(pattern=self.pattern, fibers=self.fibers, bc=self.bc, L=self.L, sigma=self.sigma,
                         amplitude=self.amplitude, nu=self.nu, cells=cells, frames=frames)
@@ -95,9 +95,9 @@ class Frames:
 
 
 def make_solver(cells: int, method: str, rtol: float, problem: Problem = PROBLEM):
-    """A :class:`~emtaichi.eigenstrain2d.PlaneStressSolver` for the problem; returns ``(solver, s)``."""
-    from emtaichi.eigenstrain2d import PlaneStressSolver
-    from emtaichi.fibers import Fibers
+    """A :class:`~emtaichi.plane2d.eigenstrain.PlaneStressSolver` for the problem; returns ``(solver, s)``."""
+    from emtaichi.plane2d.eigenstrain import PlaneStressSolver
+    from emtaichi.core.fibers import Fibers
 
     with Stopwatch() as sw:
         solver = PlaneStressSolver(cells, problem.L, problem.nu, Fibers.parse(problem.fibers), problem.bc,
@@ -107,9 +107,9 @@ def make_solver(cells: int, method: str, rtol: float, problem: Problem = PROBLEM
 
 def solve_frames(solver, frames: int, problem: Problem = PROBLEM, setup_s: float = 0.0) -> Frames:
     """Ta of the pattern and the solved ``eps_ff`` at ``t = f / frames``, f = 0 .. frames - 1 (the scene's
-    frame loop, :func:`emtaichi.scenes2d.run`, without the record)."""
-    from emtaichi import patterns
-    from emtaichi.fibers import Fibers
+    frame loop, :func:`emtaichi.experiments.scenes2d.run`, without the record)."""
+    from emtaichi.plane2d import patterns
+    from emtaichi.core.fibers import Fibers
 
     n = solver.cells
     fibers = Fibers.parse(problem.fibers)
@@ -133,7 +133,7 @@ def analyse_frames(fr: Frames, problem: Problem = PROBLEM):
     """The scene's singularity analysis (:func:`emtaichi.scenes2d.analyse`'s call, no contour tips);
     returns ``(mechanical table with classes, wall s)``."""
     from emtaichi.analysis.pipeline import analyse
-    from emtaichi.scenes2d import ABS_FLOOR_REL
+    from emtaichi.experiments.scenes2d import ABS_FLOOR_REL
 
     p = problem.params(len(fr.xs), fr.strain.shape[0])
     abs_floor = ABS_FLOOR_REL * p.amplitude

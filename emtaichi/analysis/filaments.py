@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi.analysis.singularities import DEFAULT_FLOOR, _bilinear_roots, _wrap
+from emtaichi.analysis.singularities import DEFAULT_FLOOR, bilinear_roots, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -62,9 +62,9 @@ def face_windings(phase):
     p = np.asarray(phase, dtype=np.float64)
     if p.ndim != 4:
         raise ValueError(f"phase must be indexed [t, x, y, z], got shape {p.shape}")
-    dX = _wrap(np.diff(p, axis=1))
-    dY = _wrap(np.diff(p, axis=2))
-    dZ = _wrap(np.diff(p, axis=3))
+    dX = wrap_angle(np.diff(p, axis=1))
+    dY = wrap_angle(np.diff(p, axis=2))
+    dZ = wrap_angle(np.diff(p, axis=3))
     two_pi = 2 * np.pi
     Wz = dX[:, :, :-1, :] + dY[:, 1:, :, :] - dX[:, :, 1:, :] - dY[:, :-1, :, :]
     Wx = dY[:, :, :, :-1] + dZ[:, :, 1:, :] - dY[:, :, :, 1:] - dZ[:, :, :-1, :]
@@ -87,7 +87,7 @@ def _face_points(ph, a, idx, coords):
     off[2, v_ax] = 1
     off[3, u_ax] = off[3, v_ax] = 1
     z = [np.exp(1j * ph[tuple((idx + o).T)]) for o in off]
-    us, vs, ok = _bilinear_roots(z[0], z[1], z[2], z[3])
+    us, vs, ok = bilinear_roots(z[0], z[1], z[2], z[3])
     d = np.where(ok, (us - 0.5) ** 2 + (vs - 0.5) ** 2, np.inf)
     k = np.argmin(d, axis=1)
     rows = np.arange(n)

@@ -63,7 +63,7 @@ def tip_agreement(sing, tips, cell: float) -> float:
     return hit / sing.size
 
 
-def _hist(counts) -> dict[str, int]:
+def count_histogram(counts) -> dict[str, int]:
     vals, n = np.unique(counts, return_counts=True)
     return {str(int(v)): int(k) for v, k in zip(vals, n)}
 
@@ -140,7 +140,7 @@ def analyse(signal, coords, times=None, elec_signal=None, window=None, hop=None,
         "noise_floor_absolute": abs_floor,
         "mech_count_per_frame": counts.tolist(),
         "mech_count_mean": float(counts.mean()) if nt else float("nan"),
-        "mech_count_hist": _hist(counts),
+        "mech_count_hist": count_histogram(counts),
         "mech_charge_sum_per_frame_range": _range([cls["charge"][cls["frame"] == f].sum() for f in range(nt)]),
         "mech_masked_per_frame_max": int(np.max(masked)) if nt else 0,
         "classifier_seed": {"threshold": threshold_seed},
@@ -152,7 +152,7 @@ def analyse(signal, coords, times=None, elec_signal=None, window=None, hop=None,
         for key, tab in (("tips", mech["tips"]), ("tips_mean", mech["tips_mean"])):
             tc = counts_per_frame(tab, nt)
             s[f"{key}_count_mean"] = float(tc.mean())
-            s[f"{key}_count_hist"] = _hist(tc)
+            s[f"{key}_count_hist"] = count_histogram(tc)
             for k in (1, 3):
                 s[f"{key}_agree_within_{k}_cells"] = tip_agreement(cls, tab, k * cell)
     if esing is not None:
@@ -162,7 +162,7 @@ def analyse(signal, coords, times=None, elec_signal=None, window=None, hop=None,
             "pairing_distance": distance,
             "elec_count_per_frame": ec.tolist(),
             "elec_count_mean": float(ec.mean()),
-            "elec_count_hist": _hist(ec),
+            "elec_count_hist": count_histogram(ec),
             "elec_masked_per_frame_max": int(np.max(elec["masked"])) if nt else 0,
             "mech_paired_per_frame_mean": float(counts_per_frame(cls[paired], nt).mean()),
             "mech_unpaired_per_frame_mean": float(counts_per_frame(cls[~paired], nt).mean()),

@@ -38,7 +38,7 @@ Degradation (what a measurement does; used by the ``noise_robustness`` scene)
     An imaging system of resolution ``r``: a Gaussian point-spread function of FWHM ``r`` then voxels
     of side ``r`` (block mean, :func:`downsample`).
 
-:class:`Preprocess` holds the filters' parameters (a validated :class:`~emtaichi.config.Config`) and
+:class:`Preprocess` holds the filters' parameters (a validated :class:`~emtaichi.core.config.Config`) and
 :meth:`Preprocess.apply` applies them in the order spatial filter, temporal filter, downsampling,
 frame decimation.
 """
@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi.config import Config, ConfigError, param
+from emtaichi.core.config import Config, ConfigError, param
 
 log = logging.getLogger(__name__)
 

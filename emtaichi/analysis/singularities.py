@@ -87,7 +87,7 @@ def sing_dtype(three_d: bool = False, extra=()):
     return np.dtype(fields)
 
 
-def _wrap(d):
+def wrap_angle(d):
     return (d + np.pi) % _TWO_PI - np.pi
 
 
@@ -185,7 +185,7 @@ def masked_counts(phase, amplitude, floor=DEFAULT_FLOOR, abs_floor=0.0):
 
 
 # ------------------------------------------------------------------------------------ bilinear roots
-def _bilinear_roots(z00, z10, z01, z11):
+def bilinear_roots(z00, z10, z01, z11):
     """Roots (u, v) in [0, 1]^2 of the complex bilinear interpolant of four corner values.
 
     ``z(u, v) = a + b u + c v + d u v``. Returns ``(u, v, ok)`` with shape (N, 2): up to two roots per
@@ -297,7 +297,7 @@ def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, 
     zs = _zcoords(coords, nz)
     tstar, i, j = np.nonzero(ch)
     e = np.exp(1j * ph[tstar[:, None], i[:, None] + np.array([0, 1, 0, 1]), j[:, None] + np.array([0, 0, 1, 1])])
-    us, vs, ok = _bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
+    us, vs, ok = bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
     # one root expected; choose the valid root nearest the centre, else the centre
     dist = np.where(ok, (us - 0.5) ** 2 + (vs - 0.5) ** 2, np.inf)
     k = np.argmin(dist, axis=1) if dist.size else np.zeros(0, dtype=int)
@@ -370,7 +370,7 @@ def find_tips(signal, coords=None, times=None, amplitude=None, floor=DEFAULT_FLO
     z = F + 1j * G
     z00, z10 = z[tstar, i, j], z[tstar, i + 1, j]
     z01, z11 = z[tstar, i, j + 1], z[tstar, i + 1, j + 1]
-    us, vs, ok = _bilinear_roots(z00, z10, z01, z11)
+    us, vs, ok = bilinear_roots(z00, z10, z01, z11)
     # Jacobian sign at each root: Im(conj(dz/du) dz/dv)
     b = z10 - z00
     c = z01 - z00

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from emtaichi.analysis.filaments import filaments_table, find_filaments, median_distances
-from emtaichi.analysis.pipeline import _hist
+from emtaichi.analysis.pipeline import count_histogram
 from emtaichi.analysis.phase import analytic_signal
 from emtaichi.analysis.singularities import (
     DEFAULT_FLOOR, DEFAULT_THRESHOLD_R, SEED_THRESHOLD, classify, counts_per_frame, find_singularities,
@@ -110,9 +110,9 @@ def filament_stats(elec, mech, paired, n_frames: int) -> dict[str, Any]:
         "elec_per_frame": ec.tolist(),
         "mech_paired_per_frame": pm.tolist(),
         "mech_unpaired_per_frame": um.tolist(),
-        "elec_count_hist": _hist(ec),
-        "mech_paired_hist": _hist(pm),
-        "mech_unpaired_hist": _hist(um),
+        "elec_count_hist": count_histogram(ec),
+        "mech_paired_hist": count_histogram(pm),
+        "mech_unpaired_hist": count_histogram(um),
         "elec_length_min_median_max_m": lengths(elec),
         "mech_paired_length_min_median_max_m": lengths(mech, list(paired)),
         "mech_unpaired_length_min_median_max_m": lengths(mech, unp),

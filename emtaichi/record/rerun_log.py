@@ -1,6 +1,6 @@
 """Streaming rerun recording of a running scene (``NAME.rrd``), for review while it runs and after.
 
-The :class:`RerunRecorder` is an :class:`emtaichi.observer.Observer`: the runner creates one for every
+The :class:`RerunRecorder` is an :class:`emtaichi.record.observer.Observer`: the runner creates one for every
 scene (unless ``--no-rerun``) and shows it each frame, each finished analysis window and each scalar
 result. It writes to a file sink only (no viewer is started), opened at the first thing it logs (a run
 refused before its first frame leaves no file); open it with ``rerun fields/NAME.rrd``.
@@ -51,7 +51,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 from emtaichi.analysis.filaments import table_lines
-from emtaichi.observer import Observer, StreamedAnalysis
+from emtaichi.record.observer import Observer, StreamedAnalysis
 
 __all__ = ["RerunRecorder", "CLASS_COLORS", "DEFAULT_FIELDS", "colormap_image", "read_rrd_summary"]
 

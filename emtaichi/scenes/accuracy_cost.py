@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.scene import Needs, Scene
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,7 @@ def run(ctx):
     t0 = time.perf_counter()
     try:
         for i, k in enumerate(knobs):
-            ctx._raise_if_stopped()
+            ctx.raise_if_stopped()
             log.info("accuracy_cost: knob %s (%d of %d; reference: %s)", k.key, i + 1, len(knobs),
                      k.reference or "see its rows")
             t_k = time.perf_counter()

@@ -10,9 +10,9 @@ still selects the paired surface singularities "reasonably". The run, records, a
 
 from dataclasses import dataclass
 
-from emtaichi.config import param
-from emtaichi.scene import Scene
-from emtaichi.scenes.scroll_cube import _check_fibers
+from emtaichi.core.config import param
+from emtaichi.run.scene import Scene
+from emtaichi.scenes.scroll_cube import check_fibers
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
 from emtaichi.scenes.scroll_slab import QUICK
 from emtaichi.scenes.scroll_slab import Params as SlabParams
@@ -21,7 +21,7 @@ from emtaichi.scenes.scroll_slab import Params as SlabParams
 @dataclass(frozen=True)
 class Params(SlabParams):
     fibers: str = param("rotating", "fiber architecture: x, y, degrees or rotating[:B:T] (here: rotating, x "
-                        "at the bottom to y at the top)", check=_check_fibers, allowed="x, y, degrees, rotating[:B:T]")
+                        "at the bottom to y at the top)", check=check_fibers, allowed="x, y, degrees, rotating[:B:T]")
     Re: float = param(1.0, "restitution parameter (1.0: breakup; 0.8: one stable scroll)", unit="1", gt=0.0,
                       le=20.0)
 

@@ -2,7 +2,7 @@
 
 Seed appendix "Mechanical Properties of the MSM" (its bar: 60 x 6 x 6 nodes, a = 1 cm, k = 5e5 N/m,
 E = 125 MPa): equal and opposite displacements along x at the two end faces (rollers), quasi-static
-state by dynamic relaxation (:func:`emtaichi.characterize.bar_tension`), ``E = sigma / eps`` from the
+state by dynamic relaxation (:func:`emtaichi.experiments.characterize.bar_tension`), ``E = sigma / eps`` from the
 reaction force over the engineering cross-section ``5a x 5a`` and ``nu = -eps_yy / eps_xx`` at the
 middle, at 0.1 % and 15 % strain against p/E from 0 to 3 beside Eqs. (youngvol) and (nuvol); stress-strain
 curves for several p/E by continuation in strain. Docs: docs/lattice.md.
@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.scene import Needs, Scene
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -61,9 +61,9 @@ class Params(Config):
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.characterize import bar_lattice, bar_tension as _bar_tension
-    from emtaichi.watchdog import Watchdog
-    from emtaichi.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
+    from emtaichi.experiments.characterize import bar_lattice, bar_tension as _bar_tension
+    from emtaichi.core.watchdog import Watchdog
+    from emtaichi.mechanics.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
 
     base = LatticeParams.from_moduli(p.E, 0.0, p.rho, p.a, p_over_E=0.0)
     shape = (p.nx, p.ny, p.nz)
@@ -163,7 +163,7 @@ def run(ctx):
 def _figure(p, runs, curves, base):
     import matplotlib.pyplot as plt
 
-    from emtaichi.lattice import poisson_ratio_v, youngs_modulus_v
+    from emtaichi.mechanics.lattice import poisson_ratio_v, youngs_modulus_v
 
     fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
     qq = np.linspace(0, max(max(p.p_over_E), 1e-9), 100)
@@ -196,7 +196,7 @@ def _figure(p, runs, curves, base):
 def plot(rec, summary):
     """The figure from a finished record (``emtaichi plot``): the moduli from ``/analysis/mech/bar_runs``,
     the curves from ``/analysis/mech/stress_strain``."""
-    from emtaichi.lattice import LatticeParams
+    from emtaichi.mechanics.lattice import LatticeParams
 
     p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
     base = LatticeParams.from_moduli(p.E, 0.0, p.rho, p.a, p_over_E=0.0)

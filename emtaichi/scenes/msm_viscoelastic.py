@@ -5,7 +5,7 @@ of 1D cable": a bar fixed along x at ``x-`` and displaced ``A sin(omega t)`` alo
 (rollers), strain amplitude 0.1 %; the complex modulus ``E* = sigma~ / eps~`` from the Fourier
 coefficients at omega of the stress (reaction force at ``x+`` over the cross-section, elastic plus
 damping forces) and of the strain, over whole periods after one period of transient
-(:func:`emtaichi.characterize.bar_oscillation`). ``E_s = Re E*``, ``E_l = Im E*``; ``E_l / E_s`` against
+(:func:`emtaichi.experiments.characterize.bar_oscillation`). ``E_s = Re E*``, ``E_l = Im E*``; ``E_l / E_s`` against
 the dimensionless damping ``delta = eta omega / E`` (= ``D_e omega / C^2``), beside the seed's
 ``delta`` (quasi-static 1D cable), the quasi-static lattice's complex Lame constants (penalty
 included) and the 1D cable with inertia.
@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.scene import Needs, Scene
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -56,9 +56,9 @@ class Params(Config):
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.characterize import bar_lattice, bar_oscillation, cable_modulus, complex_modulus
-    from emtaichi.lattice import LatticeParams
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.experiments.characterize import bar_lattice, bar_oscillation, cable_modulus, complex_modulus
+    from emtaichi.mechanics.lattice import LatticeParams
+    from emtaichi.core.watchdog import Watchdog
 
     shape = (p.nx, p.ny, p.nz)
     L = (p.nx - 1) * p.a

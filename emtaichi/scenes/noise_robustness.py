@@ -3,7 +3,7 @@
 The seed proposes to locate electrical rotor cores from a mechanical measurement (ultrasound strain) by
 classifying mechanical phase singularities as paired or unpaired. Its 2D results are noise-free; this
 scene measures what a measurement does to them. On the 2D analytic-pattern scenes (``iso_spiral_2d``,
-``aniso_spiral_2d``, ``aniso_target_2d``: :mod:`emtaichi.scenes2d`, the seed's "Two-dimensional FEM
+``aniso_spiral_2d``, ``aniso_target_2d``: :mod:`emtaichi.experiments.scenes2d`, the seed's "Two-dimensional FEM
 computations"; ``iso_target`` and ``plane_wave`` with free edges can be added to ``scenes``: patterns
 without a rotor, for the false-positive rate) the strain movie of one rotation is degraded by
 
@@ -51,15 +51,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import patterns
+from emtaichi.plane2d import patterns
 from emtaichi.analysis.pipeline import analyse
 from emtaichi.analysis.preprocess import (decimate_frames, degrade_resolution, spatial_filter,
                                           temporal_filter, white_noise)
 from emtaichi.analysis.singularities import DEFAULT_RADIUS, pair
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.eigenstrain2d import PlaneStressSolver, choose_solver, lu_memory_estimate_mb
-from emtaichi.fibers import Fibers
-from emtaichi.scene import Needs, Scene
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.plane2d.eigenstrain import PlaneStressSolver, choose_solver, lu_memory_estimate_mb
+from emtaichi.core.fibers import Fibers
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -523,7 +523,7 @@ def _figure(agg, p, scenes, resolutions, fprs, fpr_snrs):
 
 def needs(p) -> Needs:
     """Memory and disk, estimated before the run: the solver of one noise-free movie (LU: the fit of
-    :func:`~emtaichi.eigenstrain2d.lu_memory_estimate_mb`; AMG 1.1 kB per unknown), Ta and the strain
+    :func:`~emtaichi.plane2d.eigenstrain.lu_memory_estimate_mb`; AMG 1.1 kB per unknown), Ta and the strain
     (float32) and the analysis of a degraded copy of both (about 64 B per sample: the float64 copies,
     the complex analytic signal, phase and amplitude of two signals); the record holds only the table."""
     n, F = p.cells, p.frames

@@ -1,13 +1,13 @@
 """plane_wave_2d: plane wave in +y with fibers along x: free edges break the eps_ff wave; with bc=fixed the strain vanishes.
 
 Seed section "Two-dimensional FEM computations with analytically prescribed spiral and target wave
-active force fields"; run logic and figure in :mod:`emtaichi.scenes2d`, docs in docs/eigenstrain2d.md.
+active force fields"; run logic and figure in :mod:`emtaichi.experiments.scenes2d`, docs in docs/eigenstrain2d.md.
 """
 
 from dataclasses import dataclass
 
-from emtaichi import scenes2d
-from emtaichi.scene import Scene
+from emtaichi.experiments import scenes2d
+from emtaichi.run.scene import Scene
 
 
 @dataclass(frozen=True)

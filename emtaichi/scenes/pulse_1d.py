@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import units
-from emtaichi.config import Config, param
-from emtaichi.scene import Needs, Scene
+from emtaichi.core import units
+from emtaichi.core.config import Config, param
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -39,9 +39,9 @@ class Params(Config):
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.cable import run_cable
-    from emtaichi.excitation import KarmaParams, check_time_step
-    from emtaichi.fibers import Fibers
+    from emtaichi.experiments.cable import run_cable
+    from emtaichi.excitation.karma import KarmaParams, check_time_step
+    from emtaichi.core.fibers import Fibers
 
     kp = KarmaParams(Re=p.Re, D_par=p.D)
     check_time_step(p.dt, p.dx, 1, kp)          # refuse before the record is opened
@@ -54,7 +54,7 @@ def run(ctx):
                              ("Ta", "1", "active tension Ta/E (strain units)")):
         ctx.record.add_field(name, (p.cells,), units=unit, description=desc)
     prog = ctx.progress(total=p.t_end, unit="s")
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.core.watchdog import Watchdog
 
     # checks the frame's copies every 50 steps and at the end, before they are written: 0.4 % of
     # the step time (docs/hard_cases.md)
@@ -111,7 +111,7 @@ def _figure(times, U, v, Ta, x_probe, summary, U_v, p):
 
 def plot(rec, summary):
     """The figure from a finished record: the probe's time series of U, v and Ta (``emtaichi plot``)."""
-    from emtaichi.excitation import KarmaParams
+    from emtaichi.excitation.karma import KarmaParams
 
     p = Params.from_overrides({k: v for k, v in rec.config.items() if k != "quick"})
     x = np.asarray(rec.grid["x"])

@@ -15,11 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import presets, units
-from emtaichi.checkpoint import resumable
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.fibers import Fibers
-from emtaichi.scene import Needs, Scene
+from emtaichi.core import presets
+from emtaichi.core import units
+from emtaichi.run.checkpoint import resumable
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.core.fibers import Fibers
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -78,9 +79,9 @@ class _Loop:
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.ep_measure import rotation_period, state_phase_tips
-    from emtaichi.excitation import Excitation, KarmaParams
-    from emtaichi.stimulus import s1s2
+    from emtaichi.analysis.ep_measure import rotation_period, state_phase_tips
+    from emtaichi.excitation.karma import Excitation, KarmaParams
+    from emtaichi.excitation.stimulus import s1s2
 
     shape = (p.nx, p.ny, p.nz)
     dx, dt = p.dx, p.dt
@@ -101,7 +102,7 @@ def run(ctx):
     times, probe_U, tips_top, tips_bottom = [], [], [], []
     prog = ctx.progress(total=p.t_end, unit="s")
     t_stim_end = sched.t_end + dt
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.core.watchdog import Watchdog
 
     # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
     watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)

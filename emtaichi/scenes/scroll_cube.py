@@ -26,18 +26,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import presets, units
-from emtaichi.checkpoint import resumable
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.fibers import Fibers
-from emtaichi.scene import Needs, Scene
+from emtaichi.core import presets
+from emtaichi.core import units
+from emtaichi.run.checkpoint import resumable
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.core.fibers import Fibers
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
 ARCHS = ("cpu", "cuda", "vulkan", "metal")   # not opengl: its probe crashes on some headless machines
 
 
-def _check_fibers(text):
+def check_fibers(text):
     err = Fibers.check_text(text)
     if err:
         return err
@@ -47,7 +48,7 @@ def _check_fibers(text):
 
 
 def _check_effects(text):
-    from emtaichi.electromechanics import Effects
+    from emtaichi.coupled.electromechanics import Effects
 
     return Effects.check_text(text)
 
@@ -67,7 +68,7 @@ class Params(Config):
                            "bound", unit="s", ge=0.0)
     mech_coarsen: int = param(1, "mechanics lattice spacing in excitation spacings (1: the seed's one "
                               "lattice)", unit="1", ge=1, le=4)
-    fibers: str = param("x", "fiber architecture: x, y, degrees or rotating[:B:T]", check=_check_fibers,
+    fibers: str = param("x", "fiber architecture: x, y, degrees or rotating[:B:T]", check=check_fibers,
                         allowed="x, y, degrees, rotating[:B:T]")
     Re: float = param(0.8, "restitution parameter (0.8: one stable scroll)", unit="1", gt=0.0, le=20.0)
     protocol: str = param("s1s2", "s1s2 (a scroll wave) or focal (pacing at the top surface's centre: "
@@ -134,12 +135,12 @@ def run(ctx):
     p = ctx.params
     ti = _init_arch(ctx, p)
     from emtaichi.analysis import volume
-    from emtaichi.driver import Driver
-    from emtaichi.electromechanics import Effects, ElectroMechanics
-    from emtaichi.excitation import KarmaParams
-    from emtaichi.lattice import LatticeParams
-    from emtaichi.stimulus import s1s2
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.run.driver import Driver
+    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
+    from emtaichi.excitation.karma import KarmaParams
+    from emtaichi.mechanics.lattice import LatticeParams
+    from emtaichi.excitation.stimulus import s1s2
+    from emtaichi.core.watchdog import Watchdog
 
     shape = (p.nx, p.ny, p.nz)
     dx, dt = p.dx, p.dt
@@ -150,7 +151,7 @@ def run(ctx):
                                        active_rule=p.active_rule)
     mode, modal_check = p.mechanics_mode, None
     if mech:
-        from emtaichi import modal
+        from emtaichi.mechanics import modal
 
         drive = 1.0 / modal.SCROLL_PERIOD_S
         if p.protocol == "focal":   # a paced beat's tension rises and falls over about a rotation period
@@ -165,7 +166,7 @@ def run(ctx):
     if p.protocol == "s1s2":
         sched = s1s2(shape, dx, t_s2=p.t_s2)
     else:
-        from emtaichi.stimulus import StimulusSchedule, focal_pacing, top_centre
+        from emtaichi.excitation.stimulus import StimulusSchedule, focal_pacing, top_centre
 
         sched = StimulusSchedule([focal_pacing(top_centre(shape, dx), p.pacing_period,
                                                count=int(p.t_end / p.pacing_period) + 1, radius=3 * dx)])
@@ -234,7 +235,7 @@ def run(ctx):
         # the bar and its ETA count the mechanics phase at its expected cost, not as simulated time
         r = em.mechanics_cost_ratio(p.output_dt)
         timings = drv.run(progress=ctx.progress(p.t_end, work=lambda t: t + r * max(0.0, t - p.t_mech)),
-                          stop=ctx._raise_if_stopped)
+                          stop=ctx.raise_if_stopped)
     wall_run = time.perf_counter() - t_run
 
     # -- analysis over the window -----------------------------------------------------------------
@@ -361,7 +362,7 @@ def run(ctx):
 
 def _straightness(elec, xe, nT):
     """Electrical filaments per frame; of the longest: span in z, lateral wander, distance to the sides."""
-    from emtaichi.analysis.pipeline import _hist
+    from emtaichi.analysis.pipeline import count_histogram
 
     cnt = np.bincount([f.frame for f in elec], minlength=nT)[:nT]
     Lz = xe[2][-1] - xe[2][0]
@@ -378,7 +379,7 @@ def _straightness(elec, xe, nT):
                               P[:, 1].min() - xe[1][0], xe[1][-1] - P[:, 1].max())))
     return {
         "count_per_frame": cnt.tolist(),
-        "count_hist": _hist(cnt),
+        "count_hist": count_histogram(cnt),
         "longest_z_span_fraction_min": min(spans) if spans else None,
         "longest_lateral_wander_max_m": max(wander) if wander else None,
         "longest_distance_to_side_min_m": min(side) if side else None,

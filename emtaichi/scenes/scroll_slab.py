@@ -15,9 +15,10 @@ The seed's other slab cases are thin presets of this scene: ``scroll_slab_rotati
 
 from dataclasses import dataclass
 
-from emtaichi import presets, units
-from emtaichi.config import param
-from emtaichi.scene import Scene
+from emtaichi.core import presets
+from emtaichi.core import units
+from emtaichi.core.config import param
+from emtaichi.run.scene import Scene
 from emtaichi.scenes.scroll_cube import Params as CubeParams
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
 

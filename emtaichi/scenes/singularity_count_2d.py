@@ -12,7 +12,7 @@ range) sweeps L = 1..15 in about 2.5 minutes on the shared 2-core machine (142 s
 lambda_s gives the same counts except one frame pair at L = 9 and 11. At L = 3 the counts equal those at
 80 to 320 cells (docs/analysis.md).
 ``--quick``: L = 1, 2, 3 at 16 cells per lambda_s and 16 frames. ``--set workers=N`` computes the sizes in
-N Dask worker processes (``emtaichi.sweep.map_in_processes``, docs/sweep.md) while this run records them
+N Dask worker processes (``emtaichi.apps.sweep.map_in_processes``, docs/sweep.md) while this run records them
 in order: the record, summary and figure are the same bit for bit (tests/test_sweep.py); inside a sweep's
 point (already a worker) the sizes run in the point's process.
 
@@ -28,13 +28,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import patterns, scenes2d
+from emtaichi.plane2d import patterns
+from emtaichi.experiments import scenes2d
 from emtaichi.analysis.pipeline import analyse
 from emtaichi.analysis.singularities import DEFAULT_FLOOR, counts_per_frame
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.eigenstrain2d import PlaneStressSolver
-from emtaichi.fibers import Fibers
-from emtaichi.scene import Needs, Scene
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.plane2d.eigenstrain import PlaneStressSolver
+from emtaichi.core.fibers import Fibers
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +81,7 @@ class Params(Config):
     nu: float = param(0.4, "Poisson's ratio", unit="1", ge=0.0, lt=0.5)
     amplitude: float = param(0.15, "peak Ta / E", unit="1", gt=0.0, le=1.0)
     floor: float = param(DEFAULT_FLOOR, "relative amplitude noise floor", unit="1", ge=0.0, lt=1.0)
-    workers: int = param(1, "worker processes computing the sizes in parallel (emtaichi.sweep; 1: in this "
+    workers: int = param(1, "worker processes computing the sizes in parallel (emtaichi.apps.sweep; 1: in this "
                             "process)", unit="-", ge=1, le=64)
 
     def check(self) -> None:
@@ -126,7 +127,7 @@ def run(ctx) -> None:
     prog = ctx.progress(total=float(total), unit="cell-frames")
     done = 0
     counts, ecounts, rows = [], [], []
-    from emtaichi.sweep import map_in_processes
+    from emtaichi.run.pool import map_in_processes
 
     # each size is independent: computed in worker processes with workers > 1, recorded here in order
     for L, n, xs, a in map_in_processes(_size, [(L, p, times) for L in Ls], p.workers, label="size"):
@@ -221,9 +222,9 @@ def plot(rec, summary):
 
 
 def needs(p) -> Needs:
-    """Memory before the run: the largest size's 2D problem (see :func:`emtaichi.scenes2d.needs`: the
+    """Memory before the run: the largest size's 2D problem (see :func:`emtaichi.experiments.scenes2d.needs`: the
     solver, the frames and their phase analysis); the record holds tables and counts only."""
-    from emtaichi.eigenstrain2d import choose_solver, lu_memory_estimate_mb
+    from emtaichi.plane2d.eigenstrain import choose_solver, lu_memory_estimate_mb
 
     n = max(max(8, int(round(L * p.cells_per_lambda))) for L in _parse_ls(p.Ls))
     method = choose_solver(n, p.frames)

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi import units
-from emtaichi.config import Config, ConfigError, param
-from emtaichi.fibers import Fibers
-from emtaichi.scene import Needs, Scene
+from emtaichi.core import units
+from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.core.fibers import Fibers
+from emtaichi.run.scene import Needs, Scene
 
 log = logging.getLogger(__name__)
 
@@ -48,9 +48,9 @@ class Params(Config):
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.ep_measure import rotation_period, state_phase_tips, wavelength_along
-    from emtaichi.excitation import Excitation, KarmaParams
-    from emtaichi.stimulus import s1s2
+    from emtaichi.analysis.ep_measure import rotation_period, state_phase_tips, wavelength_along
+    from emtaichi.excitation.karma import Excitation, KarmaParams
+    from emtaichi.excitation.stimulus import s1s2
 
     n, dx, dt = p.cells, p.dx, p.dt
     fib = Fibers.parse(p.fibers)
@@ -84,7 +84,7 @@ def run(ctx):
         pos, q = state_phase_tips(st["U"], st["v"], dx)
         tips_online.append(len(q))
 
-    from emtaichi.watchdog import Watchdog
+    from emtaichi.core.watchdog import Watchdog
 
     # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
     watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)

@@ -1,0 +1,310 @@
+"""``emtaichi analyse FILE [options]``: the phase-singularity analysis of any strain movie.
+
+Loading, validation and the analysis are in :mod:`emtaichi.analysis.movie`, the preprocessing in
+:mod:`emtaichi.analysis.preprocess`; this module parses the command line, runs them in order and
+reports. Every input problem ends the command with one line on stderr and status 2, before any file
+is written. Docs: docs/analyse.md.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from emtaichi.core.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["main", "build_parser"]
+
+PROG = "emtaichi analyse"
+
+DESCRIPTION = """\
+Phase-singularity analysis of a strain movie (2D: T, x, y; 3D: T, x, y, z) from an HDF5 dataset, a
+NumPy .npy/.npz or an emtaichi record: Hilbert phase and amplitude, line-integral singularities with
+the seed's 4-corner score and the circle score and their classification, contour tips (2D, per slice
+in 3D), 3D filaments. With --electrical (voltage, activation or tension on the same grid) the
+mechanical singularities are paired with the electrical ones and both classifiers get a precision and
+recall. Writes DIR/NAME_analysis.h5 (the layout of a scene's /analysis), NAME_analysis.json,
+NAME_analysis.png and NAME_analysis.rrd. Negative numbers take the = form: --origin=-12e-3,-12e-3.
+Docs: docs/analyse.md."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block)."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        raise ConfigError(f"{message} (see emtaichi analyse --help)")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if not v.is_integer():
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
+    return int(v)
+
+
+def _number(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def _lowpass(text: str):
+    if text.strip().lower() == "auto":
+        return "auto"
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 or auto, got {text!r}")
+    return v
+
+
+#: ``--lowpass auto``: the cutoff in units of the dominant (rotation) frequency, the noise study's.
+AUTO_LOWPASS_HARMONICS = 2.5
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from emtaichi.analysis.singularities import DEFAULT_FLOOR, DEFAULT_THRESHOLD_R, SEED_THRESHOLD
+    from emtaichi.run.scene import DEFAULT_OUT
+
+    p = _Parser(prog=PROG, description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("file", metavar="FILE", help="movie: .h5/.hdf5 (any dataset), .npy, .npz or an emtaichi record")
+    g = p.add_argument_group("input")
+    g.add_argument("--dataset", metavar="PATH", help="HDF5 dataset path or npz array name (default: "
+                   "fields/strain in a record, else the only dataset of rank 3 or 4)")
+    g.add_argument("--axes", metavar="t,x,y[,z]", help="axis order of the stored array (default: the "
+                   "file's axes/axis_order attribute, else t,x,y[,z])")
+    g.add_argument("--dx", metavar="M", help="spacing, one number or x,y[,z] (default: the file's dx/"
+                   "spacing attribute or record grid, else 1 sample)")
+    g.add_argument("--origin", metavar="X0,Y0[,Z0]", help="position of the first sample (default 0)")
+    g.add_argument("--dt", metavar="S", type=_number, help="time step (default: the file's dt/fps "
+                   "attribute or record /time, else 1 frame)")
+    g.add_argument("--t0", type=_number, help="time of the first frame (default 0)")
+    g.add_argument("--length-units", help="label of the coordinate units (default m with --dx)")
+    g.add_argument("--time-units", help="label of the time units (default s with --dt)")
+    g.add_argument("--mask", metavar="FILE[:PATH]", help="tissue mask, non-zero = tissue, shaped like "
+                   "the movie's spatial axes; no singularity is reported on or next to a masked point")
+    g.add_argument("--margin", type=_positive_int, default=1, metavar="N",
+                   help="samples next to a non-tissue point that are not analysed either (default 1)")
+    g.add_argument("--fill", choices=("refuse", "interpolate"), default="refuse",
+                   help="non-finite values in the tissue: refuse (default) or interpolate in time "
+                        "(a point finite in no frame leaves the tissue)")
+    g.add_argument("--electrical", metavar="FILE[:PATH]", help="electrical movie (voltage, activation, "
+                   "tension) on the same grid: pairing, precision and recall")
+    g = p.add_argument_group("preprocessing (docs/analyse.md; off by default)")
+    g.add_argument("--smooth", type=_number, default=0.0, metavar="SIGMA",
+                   help="Gaussian smoothing in space, standard deviation in coordinate units")
+    g.add_argument("--lowpass", type=_lowpass, default=0.0, metavar="F",
+                   help="low-pass in time, cutoff frequency in 1/time units (about 2-3x the rotation "
+                        "frequency), or auto: 2.5x the dominant frequency of the movie")
+    g.add_argument("--lowpass-mode", choices=("butter", "periodic"), default="butter",
+                   help="butter: zero-phase Butterworth; periodic: FFT, for a movie of whole periods")
+    g.add_argument("--lowpass-order", type=_positive_int, default=4, help="Butterworth order (default 4)")
+    g.add_argument("--downsample", type=_positive_int, default=1, metavar="K",
+                   help="block mean over K samples per spatial axis (movie and electrical)")
+    g.add_argument("--frame-step", type=_positive_int, default=1, metavar="K",
+                   help="keep every K-th frame (movie and electrical)")
+    g = p.add_argument_group("analysis")
+    g.add_argument("--window", type=_positive_int, metavar="N", help="Hilbert window in frames "
+                   "(default: the whole movie)")
+    g.add_argument("--hop", type=_positive_int, metavar="N", help="hop between windows (default --window)")
+    g.add_argument("--floor", type=_number, default=DEFAULT_FLOOR,
+                   help=f"relative amplitude noise floor (default {DEFAULT_FLOOR:g})")
+    g.add_argument("--abs-floor", type=_number, default=0.0, help="absolute amplitude floor, signal units")
+    g.add_argument("--elec-abs-floor", type=_number, default=0.0,
+                   help="absolute amplitude floor of the electrical movie")
+    g.add_argument("--wavelength", type=_number, help="pattern wavelength, coordinate units (default: "
+                   "estimated from the phase gradient)")
+    g.add_argument("--radius", type=_number, help="circle-score radius (default 0.15 wavelengths)")
+    g.add_argument("--pair-distance", type=_number, help="pairing distance (default 0.3 wavelengths)")
+    g.add_argument("--threshold-seed", type=_number, default=SEED_THRESHOLD,
+                   help=f"seed's 4-corner score threshold (default {SEED_THRESHOLD:g})")
+    g.add_argument("--threshold-r", type=_number, default=DEFAULT_THRESHOLD_R,
+                   help=f"circle score threshold (default {DEFAULT_THRESHOLD_R:g})")
+    g.add_argument("--no-tips", action="store_true", help="skip the contour-intersection tips")
+    g = p.add_argument_group("output")
+    g.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT}/)")
+    g.add_argument("--name", help="output name (default: FILE's stem): DIR/NAME_analysis.h5 ...")
+    g.add_argument("--no-figure", action="store_true", help="do not write NAME_analysis.png")
+    g.add_argument("--no-rerun", action="store_true", help="do not write NAME_analysis.rrd")
+    g.add_argument("--log-level", default="INFO", help="DEBUG, INFO (default), WARNING")
+    return p
+
+
+def _prepare(args):
+    """Load, validate and preprocess: (movie, elec) ready for the analysis; raises ConfigError."""
+    from dataclasses import replace
+
+    from emtaichi.analysis.movie import check_finite, check_same_grid, check_window, fill_nonfinite
+    from emtaichi.record.movie_files import load_mask, load_movie, split_spec
+    import numpy as np
+
+    from emtaichi.analysis.preprocess import Preprocess
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out must be a folder, got {args.out!r} (a file)")
+    opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
+                length_units=args.length_units, time_units=args.time_units)
+    movie = load_movie(args.file, args.dataset, **opts)
+    if args.mask:
+        movie = replace(movie, tissue=load_mask(args.mask, movie))
+    elec = None
+    if args.electrical:
+        path, key = split_spec(args.electrical, "--electrical")
+        elec = load_movie(path, key, **opts)
+        check_same_grid(movie, elec)
+        elec = replace(elec, tissue=movie.tissue)
+    if args.fill == "interpolate":
+        movie = fill_nonfinite(movie)
+        if elec is not None:
+            elec = fill_nonfinite(replace(elec, tissue=movie.tissue))
+            movie = replace(movie, tissue=elec.tissue)
+    check_finite(movie, "the movie")
+    if elec is not None:
+        check_finite(elec, "the electrical movie")
+    cutoff = args.lowpass
+    if cutoff == "auto":
+        from emtaichi.analysis.preprocess import dominant_frequency
+
+        f_dom = dominant_frequency(movie.signal, movie.times, movie.tissue)
+        cutoff = AUTO_LOWPASS_HARMONICS * f_dom
+        nyq = 0.5 / float(np.mean(np.diff(movie.times)))
+        if cutoff >= nyq:
+            log.info("--lowpass auto: %g x the dominant frequency %.4g is above Nyquist %.4g: no "
+                     "low-pass", AUTO_LOWPASS_HARMONICS, f_dom, nyq)
+            cutoff = 0.0
+        else:
+            log.info("--lowpass auto: dominant frequency %.4g, cutoff %.4g 1/%s", f_dom, cutoff,
+                     movie.time_units)
+    pre = Preprocess.from_overrides(dict(spatial_sigma=args.smooth, temporal_cutoff=cutoff,
+                                         temporal_mode=args.lowpass_mode,
+                                         temporal_order=args.lowpass_order, downsample=args.downsample,
+                                         frame_step=args.frame_step))
+    if pre.active:
+        s, c, t, tis = pre.apply(movie.signal, movie.coords, movie.times, movie.tissue)
+        movie = replace(movie, signal=s, coords=c, times=t, tissue=tis)
+        if elec is not None:
+            s, c, t, _ = pre.apply(elec.signal, elec.coords, elec.times, None, filters=False)
+            elec = replace(elec, signal=s, coords=c, times=t, tissue=tis)
+        from emtaichi.analysis.movie import MIN_FRAMES
+
+        if movie.signal.shape[0] < MIN_FRAMES:
+            raise ConfigError(f"--frame-step {args.frame_step} leaves {movie.signal.shape[0]} frames; the "
+                              f"analysis needs at least {MIN_FRAMES}")
+    check_window(movie.signal.shape[0], args.window, args.hop)
+    _check_memory(movie, args.no_tips)
+    return movie, elec, pre
+
+
+#: Peak bytes per movie sample of the analysis (measured, docs/analyse.md: 101 with an electrical movie
+#: and tips, 37 without tips), with a margin.
+BYTES_PER_SAMPLE = {True: 120.0, False: 50.0}
+
+
+def _check_memory(movie, no_tips: bool) -> None:
+    from emtaichi.core.machine import available_memory
+
+    need = movie.signal.size * BYTES_PER_SAMPLE[not no_tips]
+    have = available_memory()
+    if need > have:
+        raise ConfigError(f"the analysis of {movie.source} ({movie.signal.shape}) needs about "
+                          f"{need / 1e9:.3g} GB, {have / 1e9:.3g} GB are available; crop it, --downsample "
+                          f"it, --frame-step it or add --no-tips")
+
+
+def _report(a, paths) -> str:
+    s = a.summary
+    wl = a.params.get("wavelength")
+    parts = [f"{a.movie.source}: {s['shape_t_x_y_z']} (t, x, y{', z' if a.movie.ndim == 3 else ''})"]
+    if wl is not None:
+        parts.append(f"wavelength {wl:.4g} {a.movie.length_units}"
+                     + (" (estimated)" if a.params.get("wavelength_estimated") else ""))
+    parts.append(f"radius {a.params['radius']:.4g}, pairing distance {a.params['pair_distance']:.4g} "
+                 f"{a.movie.length_units}")
+    lines = [", ".join(parts)]
+    lines.append(f"  mechanical singularities per frame: mean {s['mech_count_mean']:.2f}, histogram "
+                 f"{s['mech_count_hist']}")
+    if "elec_count_mean" in s:
+        lines.append(f"  electrical singularities per frame: mean {s['elec_count_mean']:.2f}; paired "
+                     f"mechanical {s['mech_paired_total']}, unpaired {s['mech_unpaired_total']}")
+        for key, lab in (("classifier_seed", "seed's 4-corner score"), ("classifier_r", "circle score")):
+            c = s[key]
+            lines.append(f"  {lab} > {c['threshold']:g}: precision {_fmt(c.get('precision'))}, recall "
+                         f"{_fmt(c.get('recall'))} (tp {c['tp']}, fp {c['fp']}, fn {c['fn']}, tn {c['tn']})")
+        lines.append(f"  electrical singularities with a mechanical one within the pairing distance: "
+                     f"{_fmt(s['elec_found_fraction'])}")
+    else:
+        for key, lab in (("classifier_seed", "seed's 4-corner score"), ("classifier_r", "circle score")):
+            c = s[key]
+            lines.append(f"  {lab}: {c['predicted_paired_total']} classified paired, "
+                         f"{c['predicted_unpaired_total']} unpaired")
+    if "mech_filaments_per_frame_mean" in s:
+        lines.append(f"  mechanical filaments per frame: {s['mech_filaments_per_frame_mean']:.2f}")
+    for k in ("h5", "json", "png", "rrd"):
+        if k in paths:
+            lines.append(f"  wrote {paths[k]}")
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``emtaichi analyse``; returns the exit status (0 ok, 2 refused input)."""
+    from emtaichi.run.scene import setup_logging
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help
+            return int(exc.code or 0)
+        setup_logging(args.log_level)
+        from emtaichi.analysis.movie import analyse_movie
+        from emtaichi.record.movie_files import write_movie_analysis
+
+        try:
+            movie, elec, pre = _prepare(args)
+        except (OSError, RuntimeError) as exc:   # h5py: damaged chunks, headers or object tables
+            raise ConfigError(f"{args.file} cannot be read: the file is damaged or not a readable movie "
+                              f"({type(exc).__name__}: {exc})") from None
+        a = analyse_movie(movie, elec, window=args.window, hop=args.hop, floor=args.floor,
+                          abs_floor=args.abs_floor, elec_abs_floor=args.elec_abs_floor,
+                          radius=args.radius, distance=args.pair_distance, wavelength=args.wavelength,
+                          margin=args.margin, threshold_seed=args.threshold_seed,
+                          threshold_r=args.threshold_r, tips=not args.no_tips)
+        if pre.active:
+            a.summary["preprocess"] = pre.to_dict()
+        name = args.name or Path(args.file).stem
+        config = {k: v for k, v in vars(args).items() if v is not None}
+        paths = write_movie_analysis(a, args.out, name, figure=not args.no_figure,
+                                     rerun=not args.no_rerun, config=config)
+    except ConfigError as exc:
+        sys.stderr.write(f"{PROG}: {exc}\n")
+        return 2
+    except OSError as exc:   # the output folder or a file in it cannot be written
+        sys.stderr.write(f"{PROG}: cannot write the outputs in {getattr(args, 'out', '?')!r}: {exc}\n")
+        return 2
+    except MemoryError:
+        sys.stderr.write(f"{PROG}: the movie does not fit in memory; crop it, --downsample it or "
+                         f"--frame-step it\n")
+        return 2
+    print(_report(a, paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

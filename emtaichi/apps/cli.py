@@ -1,0 +1,188 @@
+"""``emtaichi run NAME | list | info FILE.h5 | plot FILE.h5 | analyse FILE``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Sequence
+
+from emtaichi import __version__
+from emtaichi.core.config import ConfigError
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(
+        prog="emtaichi", description="Taichi lattice simulator of cardiac electromechanics.")
+    parser.add_argument("--version", action="version", version=f"emtaichi {__version__}")
+    sub = parser.add_subparsers(dest="command")
+    run = sub.add_parser("run", help="run a scene: emtaichi run NAME [--quick] [--out DIR] [--set k=v] "
+                                     "[--resume]",
+                         add_help=False)
+    run.add_argument("name", nargs="?")
+    sub.add_parser("list", help="list the scenes")
+    info = sub.add_parser("info", help="summarise a record and its run: emtaichi info FILE.h5")
+    info.add_argument("path")
+    plot = sub.add_parser("plot", help="redraw a scene's figure from its record: emtaichi plot FILE.h5 "
+                                       "[--out PNG]")
+    plot.add_argument("path")
+    plot.add_argument("--out", default=None, help="figure file (default: FILE.png beside the record)")
+    sub.add_parser("analyse", help="analyse a strain movie: emtaichi analyse FILE [options] (--help)",
+                   add_help=False)
+    sub.add_parser("sweep", help="a parameter sweep of a scene on Dask: emtaichi sweep NAME --set k=v1,v2 "
+                                 "(--help)", add_help=False)
+    if not argv:
+        parser.print_help()
+        return 2
+    if argv[0] == "sweep":  # its own parser (emtaichi.apps.sweep) takes every option after it
+        from emtaichi.apps.sweep import main as sweep_main
+
+        return sweep_main(argv[1:])
+    if argv[0] == "analyse":  # its own parser (emtaichi.apps.analyse) takes every option after it
+        from emtaichi.apps.analyse import main as analyse_main
+
+        return analyse_main(argv[1:])
+    args, rest = parser.parse_known_args(argv)
+    if args.command in ("list", "info", "plot"):
+        # a scene module may import Taichi, whose banner would land in the middle of the listing
+        os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+    if args.command == "run":
+        from emtaichi.apps.registry import find_scene
+
+        usage = "usage: emtaichi run NAME [--quick] [--out DIR] [--set key=value ...] [--help]"
+        if not args.name and ("-h" in rest or "--help" in rest):
+            print(f"{usage}\n\nemtaichi list names the scenes; emtaichi run NAME --help lists one's "
+                  "parameters.")
+            return 0
+        if not args.name or args.name.startswith("-"):
+            print(usage, file=sys.stderr)
+            return 2
+        try:
+            scene = find_scene(args.name)
+        except ConfigError as exc:
+            print(f"emtaichi: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # a scene module that does not import: one line, not a traceback
+            print(f"emtaichi: scene {args.name} fails to load: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
+            return 1
+        return scene.main(rest, exit=False)
+    if rest:
+        parser.error(f"unrecognised arguments: {' '.join(rest)}")
+    if args.command == "list":
+        from emtaichi.apps.registry import list_scenes
+
+        scenes = list_scenes()
+        width = max((len(n) for n, _ in scenes), default=4)
+        try:
+            for name, doc in scenes:
+                print(f"{name:<{width}}  {doc}")
+            sys.stdout.flush()
+        except BrokenPipeError:   # `emtaichi list | head`: the reader left; not an error
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    if args.command == "info":
+        from pathlib import Path
+
+        from emtaichi.record.hdf5 import summarize
+
+        path = Path(args.path)
+        if not path.is_file():
+            print(f"emtaichi: FILE.h5 must be an existing record, got {args.path!r}", file=sys.stderr)
+            return 2
+        from emtaichi.record.hdf5 import NotARecordError
+
+        try:
+            print(summarize(path))
+        except NotARecordError:
+            print(f"emtaichi: {args.path} is not an emtaichi record (an HDF5 file without the 'scene' "
+                  "and 'emtaichi_version' attributes emtaichi writes)", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            print(f"emtaichi: {args.path} is not a readable HDF5 record ({exc})", file=sys.stderr)
+            return 2
+        return 0
+    if args.command == "plot":
+        return _plot(args.path, args.out)
+    parser.print_help()
+    return 2
+
+
+def _plot(path_text: str, out_text: str | None) -> int:
+    """``emtaichi plot FILE.h5``: the scene's figure from its record and summary, without rerunning."""
+    import json
+    import logging
+    from pathlib import Path
+
+    from emtaichi.record.hdf5 import NotARecordError, open_record
+    from emtaichi.apps.registry import find_scene
+
+    logging.basicConfig(level=logging.WARNING)
+    path = Path(path_text)
+    if not path.is_file():
+        print(f"emtaichi: FILE.h5 must be an existing record, got {path_text!r}", file=sys.stderr)
+        return 2
+    try:
+        rec = open_record(path)
+    except NotARecordError:
+        print(f"emtaichi: {path_text} is not an emtaichi record", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"emtaichi: {path_text} is not a readable HDF5 record ({exc})", file=sys.stderr)
+        return 2
+    with rec:
+        try:
+            scene = find_scene(rec.scene)
+        except ConfigError as exc:
+            print(f"emtaichi: the record's scene {rec.scene!r} is not available here ({exc})",
+                  file=sys.stderr)
+            return 2
+        if scene.plot is None:
+            print(f"emtaichi: scene {rec.scene} cannot redraw its figure from a record; its figure is "
+                  f"{path.with_suffix('.png')} (written by the run)", file=sys.stderr)
+            return 2
+        if not rec.complete:
+            print(f"emtaichi: {path_text} is incomplete (complete=false): the figure needs a finished run",
+                  file=sys.stderr)
+            return 2
+        summary_path = path.with_suffix(".json")
+        try:
+            summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+            if not isinstance(summary, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as exc:
+            print(f"emtaichi: the run's summary {summary_path} is damaged ({exc}); the figure needs it: "
+                  "restore it or run the scene again", file=sys.stderr)
+            return 2
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        try:
+            fig = scene.plot(rec, summary)
+        except (KeyError, ValueError) as exc:   # a record without what the figure needs
+            print(f"emtaichi: cannot redraw the figure of {path_text}: {exc}", file=sys.stderr)
+            return 2
+        except (OSError, RuntimeError) as exc:  # h5py: a damaged dataset
+            print(f"emtaichi: {path_text} is damaged: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:   # any other: one line, not a traceback
+            print(f"emtaichi: cannot redraw the figure of {path_text}: {type(exc).__name__}: {exc} (a record "
+                  "and a summary that do not fit this version's figure?)", file=sys.stderr)
+            return 1
+        out = Path(out_text) if out_text else path.with_suffix(".png")
+        try:
+            fig.savefig(out, dpi=110, bbox_inches="tight")
+        except OSError as exc:
+            print(f"emtaichi: cannot write {out} ({exc.strerror or exc})", file=sys.stderr)
+            return 1
+        finally:
+            plt.close(fig)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

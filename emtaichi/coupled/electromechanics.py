@@ -1,0 +1,923 @@
+"""Coupled 3D electromechanics: Karma excitation and tension driving the mass-spring lattice, one way.
+
+:class:`ElectroMechanics` owns an :class:`~emtaichi.excitation.karma.Excitation`, a
+:class:`~emtaichi.mechanics.lattice.Lattice` (with its :class:`~emtaichi.mechanics.strain.Strain`) and the coupling between
+them, and advances them together. Which of them exist is decided by :class:`Effects`: a field of an
+absent effect is never allocated and its code is never compiled.
+
+Time stepping (multirate)
+-------------------------
+The excitation advances by ``dt`` (forward Euler, stable up to about 40 times the mechanics' step);
+the lattice by ``n`` substeps of ``dt_mech = dt / n`` inside each excitation step. The excitation
+runs one step ahead: at the first substep of the interval ``[t, t + dt]`` it writes ``U`` and ``Ta`` at
+``t + dt`` into its next buffers, and the tension the lattice sees at substep time ``t + s dt_mech`` is
+interpolated linearly in time between the two buffers. (A tension held constant over the interval and
+then jumping would kick the lattice once per excitation step.)
+
+One kernel launch per mechanics substep. Its passes share what they can:
+
+1. nodes: the excitation's node update (only in the first substep of an interval, a compile-time
+   variant of the kernel) fused with the lattice's drift at the same node (``mech_coarsen = 1``;
+   on a coarser mechanics lattice the two index spaces differ and run as two loops);
+2. cubes: the restriction of the new tension onto the mechanics cubes (first substep only), the
+   interpolated ``Ta_bar`` and the cube's penalty and active force;
+3. nodes: the lattice's force gather and kick.
+
+With the default ``node_pass="fast"`` pass 2 is the Lattice's fast split pass, pass 3 also drifts the
+nodes for the next substep (so pass 1 runs only in the first substep of an excitation step), and the
+restriction sums over excitation nodes (see ``node_pass``).
+
+Coarser mechanics lattice
+-------------------------
+With ``mech_coarsen = m`` the mechanics lattice has spacing ``m a`` and ``Mc = max(1, round((N - 1) /
+m))`` cubes per axis, centred on the excitation lattice's ``N - 1`` node cubes (its first node at
+``x0 = ((N - 1) - m Mc) a / 2``; exact cover when ``N - 1`` is a multiple of ``m``). The tension of an
+excitation cube is the mean of its 8 corner nodes (the seed's rule); a mechanics cube's ``Ta_bar`` is
+the overlap-weighted mean of the excitation cubes it covers, where the slivers of excitation cubes
+outside the mechanics lattice (less than one mechanics cell in all) are added to the nearest mechanics
+cube. So the restriction is conservative: ``sum(Ta_bar) (m a)^3 = sum(Ta_cube) a^3`` exactly, and at
+``m = 1`` it is the identity on cubes (the lattice's own 8-corner mean: bit for bit with the ``split``
+and ``gather`` node passes, to round-off with ``fast``, which sums the same weights over nodes).
+
+Fields (beyond those of the parts)
+----------------------------------
+- ``ta_cube``: two ``ti.field`` of shape ``(Mc_x, Mc_y, Mc_z)`` (the mechanics lattice's cubes), the
+  precision's dtype, dimensionless (``Ta / E``): ``Ta_bar`` at the start and at the end of the current
+  excitation interval (only with ``mechanics``);
+- ``rw_idx`` / ``rw_w``: per axis, the restriction's excitation-cube indices (i32) and weights
+  (fraction of the mechanics cube's length), shape ``(Mc_d, K)`` with ``K`` the most excitation cubes
+  any mechanics cube overlaps along that axis.
+"""
+
+
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import taichi as ti
+
+from emtaichi.core.config import ConfigError
+from emtaichi.core.precision import check_precision, dtypes
+from emtaichi.excitation.karma import Excitation, KarmaParams
+from emtaichi.core.fibers import Fibers
+from emtaichi.mechanics.lattice import Lattice, LatticeParams
+from emtaichi.mechanics.strain import Strain
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Effects", "ElectroMechanics", "restriction_weights", "EFFECTS"]
+
+EFFECTS = ("excitation", "tension", "mechanics")
+
+#: the 9 forward neighbour offsets (each unordered spring once) and their per-cube share of k
+_FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
+            + [((1, sy, 0), 0.5) for sy in (1, -1)] + [((1, 0, sz), 0.5) for sz in (1, -1)]
+            + [((0, 1, sz), 0.5) for sz in (1, -1)])
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Which physical effects a run simulates (structural: resolved at compile time).
+
+    ``excitation``: Karma U and v; ``tension``: the active tension Ta driven by U; ``mechanics``: the
+    mass-spring lattice driven by Ta. ``tension`` needs ``excitation``; ``mechanics`` needs
+    ``tension`` or a tension the caller prescribes (:meth:`ElectroMechanics.set_tension`).
+    """
+
+    excitation: bool = True
+    tension: bool = True
+    mechanics: bool = True
+    prescribed_tension: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.excitation or self.tension or self.mechanics):
+            raise ConfigError("effects must name at least one of excitation, tension, mechanics, got none")
+        if self.tension and not self.excitation:
+            raise ConfigError("effects: tension needs excitation (the tension is driven by the voltage U), "
+                              "got tension without excitation")
+        if self.mechanics and not (self.tension or self.prescribed_tension):
+            raise ConfigError("effects: mechanics needs tension (or a prescribed tension field), got "
+                              "mechanics without tension")
+        if self.prescribed_tension and (self.tension or not self.mechanics):
+            raise ConfigError("effects: a prescribed tension replaces the tension effect and drives "
+                              "mechanics; use it with mechanics and without tension")
+
+    @classmethod
+    def parse(cls, text: str, prescribed_tension: bool = False) -> "Effects":
+        """From a comma-separated subset of ``excitation, tension, mechanics``."""
+        items = [s.strip() for s in str(text).split(",") if s.strip()]
+        bad = [s for s in items if s not in EFFECTS]
+        if bad or not items:
+            raise ConfigError(f"effects must be a comma-separated subset of {', '.join(EFFECTS)}, "
+                              f"got {text!r}")
+        return cls(*(name in items for name in EFFECTS), prescribed_tension=prescribed_tension)
+
+    @staticmethod
+    def check_text(text: str):
+        """Validator for a scene parameter (None when ``text`` is a valid effect list)."""
+        try:
+            Effects.parse(text)
+        except ConfigError as exc:
+            return str(exc).split(", got")[0].replace("effects: ", "").replace("effects must be ", "")
+        return None
+
+    def describe(self) -> str:
+        names = [n for n in EFFECTS if getattr(self, n)]
+        if self.prescribed_tension:
+            names.append("prescribed tension")
+        return ", ".join(names)
+
+
+def restriction_weights(n_fine_cubes: int, m: int):
+    """1D restriction from ``n_fine_cubes`` excitation cubes onto mechanics cubes of ``m`` of them.
+
+    Returns
+    -------
+    n_coarse : int
+        Mechanics cubes along the axis, ``max(1, round(n_fine_cubes / m))``.
+    offset : float
+        Position of the first mechanics node in excitation spacings (``(n_fine - m n_coarse) / 2``).
+    W : ndarray (n_coarse, n_fine_cubes)
+        ``W[Q, i]``: the share of excitation cube ``i`` in mechanics cube ``Q``, as a fraction of the
+        mechanics cube's length (the part of ``i`` outside the mechanics lattice goes to the nearest end
+        cube). Each column sums to ``1 / m`` (so the restriction conserves ``sum Ta V``), each row to 1
+        when the cover is exact.
+    """
+    if m < 1:
+        raise ConfigError(f"mech_coarsen must be an integer >= 1, got {m}")
+    nc = max(1, int(round(n_fine_cubes / m)))
+    off = 0.5 * (n_fine_cubes - m * nc)
+    W = np.zeros((nc, n_fine_cubes))
+    for i in range(n_fine_cubes):
+        lo, hi = float(i), float(i + 1)
+        for Q in range(nc):
+            clo, chi = off + m * Q, off + m * (Q + 1)
+            if Q == 0:
+                clo = -math.inf
+            if Q == nc - 1:
+                chi = math.inf
+            ov = min(hi, chi) - max(lo, clo)
+            if ov > 0:
+                W[Q, i] = ov / m
+    return nc, off, W
+
+
+def _packed(W: np.ndarray):
+    """Rows of ``W`` as (index, weight) pairs padded to the longest row: ``(idx (n, K), w (n, K))``."""
+    rows = [np.nonzero(r)[0] for r in W]
+    K = max(len(r) for r in rows)
+    idx = np.zeros((W.shape[0], K), np.int32)
+    w = np.zeros((W.shape[0], K))
+    for Q, r in enumerate(rows):
+        idx[Q, :len(r)] = r
+        w[Q, :len(r)] = W[Q, r]
+    return idx, w
+
+
+@ti.data_oriented
+class ElectroMechanics:
+    """Excitation, tension and mass-spring mechanics on a 3D lattice, coupled one way.
+
+    Parameters
+    ----------
+    shape : (nx, ny, nz)
+        Excitation nodes per axis (the tissue's lattice, spacing ``dx``).
+    dx : float
+        Excitation lattice spacing ``a`` (m).
+    dt : float
+        Excitation time step (s), checked against the forward-Euler bound.
+    effects : Effects
+    karma : KarmaParams, optional
+    lattice : LatticeParams, optional
+        Material of the mechanics (its spacing ``a`` is replaced by ``mech_coarsen * dx``; the material
+        moduli ``E = 5 k / (2 a)`` and ``eta`` are kept). Default: the seed's slab material.
+    fibers : Fibers, optional
+        One fiber architecture for the diffusion tensor and the active force (default along x).
+    precision : {"f32", "f64"}
+        One precision for the whole state.
+    mech_coarsen : int
+        ``m``: mechanics lattice spacing ``m dx`` (1: both on one lattice, as the seed).
+    dt_mech : float, optional
+        Largest mechanics substep wanted (s); the substep is ``dt / n`` with the smallest ``n`` that
+        meets it. Default: 0.9 of the lattice's stability bound.
+    track_activation : bool
+        Keep the excitation's activation times.
+    h_table : bool
+        The excitation's h(U) lookup table (see :class:`~emtaichi.excitation.karma.Excitation`).
+    node_pass : {"fast", "split", "gather"}
+        How the lattice forces are summed. ``gather``: every node evaluates its 18 springs and dampers
+        and the penalty of its 8 cubes itself (the reference Lattice pass; each spring is computed
+        twice, once from each end). ``split``: a pass computes each spring and damper once, at the end
+        with the lower index, and each cube's 4 penalty diagonals once, into per-node and per-cube
+        force fields that the kick pass then gathers with signs. ``fast`` (default): the split pass
+        of the Lattice's fast path (``Lattice(fast=True)``: nodes off the faces without index tests,
+        the next substep's drift fused into the kick, two parallel loops per substep instead of
+        three) and the tension restricted from nodes (``(K + 1)^3`` reads per mechanics cube instead
+        of ``8 K^3``). ``split`` and ``gather`` are kept as references; all three give the same
+        forces and tension up to the order of summation.
+    mechanics_mode : {"dynamic", "quasistatic"}
+        ``dynamic``: the lattice is stepped with inertia and damping (the seed). ``quasistatic``: no
+        substeps; whenever the strain is asked for (:meth:`fiber_strain_nodes`, output frames) the
+        lattice is put at its static equilibrium under the tension of that moment (Newton-Krylov,
+        warm-started from the previous frame). Valid when the tissue's lowest free modes are well
+        above the excitation's frequency (docs/quasistatic.md).
+    """
+
+    def __init__(self, shape: Sequence[int], dx: float, dt: float, effects: Effects | None = None,
+                 karma: KarmaParams | None = None, lattice: LatticeParams | None = None,
+                 fibers: Fibers | None = None, precision: str = "f32", mech_coarsen: int = 1,
+                 dt_mech: float | None = None, track_activation: bool = False,
+                 h_table: bool = True, node_pass: str = "fast", mechanics_mode: str = "dynamic") -> None:
+        self.effects = effects if effects is not None else Effects()
+        shape = tuple(int(s) for s in shape)
+        if len(shape) != 3 or min(shape) < 3:
+            raise ConfigError(f"shape must be three node counts >= 3, got {shape}")
+        if not isinstance(mech_coarsen, int) or not 1 <= mech_coarsen <= 8:
+            raise ConfigError(f"mech_coarsen must be an integer in [1, 8], got {mech_coarsen!r}")
+        check_precision(precision)
+        if node_pass not in ("fast", "split", "gather"):
+            raise ConfigError(f"node_pass must be one of fast, split, gather, got {node_pass!r}")
+        self.node_pass = node_pass
+        if mechanics_mode not in ("dynamic", "quasistatic"):
+            raise ConfigError(f"mechanics_mode must be one of dynamic, quasistatic, got {mechanics_mode!r}")
+        self.mechanics_mode = mechanics_mode
+        self._qs_t = None
+        self.qs_solves = 0
+        self.qs_wall_s = 0.0
+        self.qs_newton = 0
+        #: residual tolerance of the quasi-static frames (largest free force over the active force
+        #: scale; E_f's relative L2 error is below half of it, docs/quasistatic.md)
+        self.qs_tol = 1e-4
+        #: linear solver of the quasi-static frames (QuasiStatic's linear_solver: auto, mg, lu, amg)
+        self.qs_solver = "auto"
+        self.shape = shape
+        self.dx = float(dx)
+        self.precision = precision
+        self.dtype, self.np_dtype = dtypes(precision)
+        self.fibers = fibers if fibers is not None else Fibers.uniform(0.0)
+        self.karma = karma if karma is not None else KarmaParams()
+        self.m = int(mech_coarsen)
+        self.t = 0.0
+        self.steps = 0
+        self.mech_on = False
+        self.mech_substeps_done = 0
+        #: interpolate the tension linearly in time between excitation steps (False: hold it over the
+        #: interval, then jump; kept only to show what interpolation removes)
+        self.interpolate_tension = True
+        E = self.effects
+        if E.mechanics and self.fibers.kind == "iso":
+            raise ConfigError("fibers must be uniform or rotating when mechanics is simulated (the active "
+                              "force acts along the fibers), got iso")
+
+        # -- excitation ---------------------------------------------------------------------------
+        self.ex = None
+        if E.excitation:
+            self.ex = Excitation(shape, dx, params=self.karma, fibers=self.fibers, precision=precision,
+                                 tension=E.tension, track_activation=track_activation, h_table=h_table)
+            self.ex.check_dt(dt)
+        self.dt = float(dt)
+
+        # -- mechanics ----------------------------------------------------------------------------
+        self.lat = self.strain = None
+        self.n_sub = 0
+        self.dt_mech = None
+        if E.mechanics:
+            base = lattice if lattice is not None else LatticeParams.seed_slab()
+            am = self.m * self.dx
+            lp = LatticeParams.from_moduli(base.E, base.eta, base.rho, am, base.p_bar, ta_max=base.ta_max,
+                                           active_rule=base.active_rule)
+            self.mech_params = lp
+            geo = [restriction_weights(n - 1, self.m) for n in shape]
+            self.mech_cubes = tuple(g[0] for g in geo)
+            self.mech_offset = tuple(g[1] * self.dx for g in geo)    # m, first mechanics node
+            self._W = [g[2] for g in geo]
+            mshape = tuple(c + 1 for c in self.mech_cubes)
+            if min(mshape) < 2:
+                raise ConfigError(f"mech_coarsen {self.m} leaves fewer than 2 mechanics nodes on an axis "
+                                  f"of {shape}")
+            self.lat = Lattice(lp, mshape, self.fibers, precision=precision, active=True, drag=True,
+                               cube_tension=True, serial=False, fast=node_pass == "fast")
+            self.strain = Strain(self.lat)
+            self._set_substeps(dt_mech)
+            cs = self.mech_cubes
+            self._tc = [ti.field(self.dtype, shape=cs), ti.field(self.dtype, shape=cs)]
+            if node_pass == "split":
+                # spring + damper force on node I from its forward neighbour I + o_b (9 per node), and
+                # the penalty force on the 4 corners with x index 0 of each cube along their diagonals
+                self._sf = ti.Vector.field(3, self.dtype, shape=mshape + (9,))
+                self._pd = ti.Vector.field(3, self.dtype, shape=cs + (4,))
+            self._tc_cur = 0
+            self._rw_idx, self._rw_w = [], []
+            for d in range(3):
+                idx, w = _packed(self._W[d])
+                fi = ti.field(ti.i32, shape=idx.shape)
+                fw = ti.field(self.dtype, shape=w.shape)
+                fi.from_numpy(idx)
+                fw.from_numpy(w.astype(self.np_dtype))
+                self._rw_idx.append(fi)
+                self._rw_w.append(fw)
+            self._K = tuple(int(self._W[d].astype(bool).sum(axis=1).max()) for d in range(3))
+            # the same restriction as weights of the excitation nodes (the fast pass's): an excitation
+            # cube's tension is the mean of its corners, so node n carries (W[Q, n-1] + W[Q, n]) / 2
+            self._rn_idx, self._rn_w = [], []
+            for d in range(3):
+                Wd = self._W[d]
+                Wn = np.zeros((Wd.shape[0], Wd.shape[1] + 1))
+                Wn[:, :-1] += 0.5 * Wd
+                Wn[:, 1:] += 0.5 * Wd
+                idx, w = _packed(Wn)
+                fi = ti.field(ti.i32, shape=idx.shape)
+                fw = ti.field(self.dtype, shape=w.shape)
+                fi.from_numpy(idx)
+                fw.from_numpy(w.astype(self.np_dtype))
+                self._rn_idx.append(fi)
+                self._rn_w.append(fw)
+            self._Kn = tuple(self._rn_idx[d].shape[1] for d in range(3))
+            if E.prescribed_tension:
+                self.ta_prescribed = ti.field(self.dtype, shape=shape)
+        log.info("electromechanics %s dx=%g m, effects: %s, fibers %s, %s%s", shape, self.dx,
+                 E.describe(), self.fibers.describe(), precision,
+                 f", mechanics {self.lat.shape} at {self.m} dx, {self.n_sub} substeps of "
+                 f"{self.dt_mech:.4g} s" if self.lat is not None else "")
+
+    #: the cost model of :meth:`mechanics_cost_ratio` (2 cores, measured: the fused step's 9 M
+    #: node-substeps/s on the slab, the excitation's 115 M node-steps/s on the cube, and a quasi-static
+    #: frame of the multigrid at about 200 node-substep equivalents per node, 0.86 s at 40^3)
+    MECH_RATE = 9e6
+    EXCITATION_RATE = 115e6
+    QS_FRAME_SUBSTEPS = 200
+
+    def mechanics_cost_ratio(self, output_dt: float) -> float:
+        """Expected wall time of a step with mechanics over one without, minus 1 (0 without
+        mechanics): a progress bar's cost model for the phase after the mechanics start. Quasi-static
+        frames every ``output_dt`` (s); a prior, good to about 2x on this machine."""
+        if self.lat is None:
+            return 0.0
+        ex = float(np.prod(self.shape)) / self.EXCITATION_RATE
+        if self.mechanics_mode == "quasistatic":
+            per_step = self.QS_FRAME_SUBSTEPS * self.lat.n_nodes / self.MECH_RATE * self.dt / output_dt
+        else:
+            per_step = self.n_sub * self.lat.n_nodes / self.MECH_RATE
+        return per_step / ex
+
+    def _set_substeps(self, dt_mech):
+        bound = self.lat.stability(0.0)["dt_max"]
+        want = 0.9 * bound if dt_mech is None else dt_mech
+        if not (isinstance(want, (int, float)) and math.isfinite(want) and want > 0):
+            raise ConfigError(f"dt_mech must be a number > 0 s, got {dt_mech!r}")
+        self.n_sub = max(1, int(math.ceil(self.dt / want - 1e-9)))
+        self.dt_mech = self.dt / self.n_sub
+        self.lat.check_dt(self.dt_mech)
+
+    def set_time_step(self, dt: float, dt_mech: float | None = None) -> None:
+        """Change the excitation step (and the mechanics substep wanted) without recompiling."""
+        if self.ex is not None:
+            self.ex.check_dt(dt)
+        elif not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"dt must be a number > 0 s, got {dt!r}")
+        self.dt = float(dt)
+        if self.lat is not None:
+            self._set_substeps(dt_mech)
+
+    def reset(self) -> None:
+        """Back to rest at t = 0: excitation at rest, lattice undeformed and still, no tension."""
+        if self.ex is not None:
+            self.ex.reset()
+        if self.lat is not None:
+            for f in self._tc:
+                f.fill(0)
+            self.lat.gamma = 0.0
+            self.lat.t = 0.0
+            self.lat.set_state(None, None, self.ta_cube)
+        self.t = 0.0
+        self.steps = 0
+        self.mech_on = False
+        self.mech_substeps_done = 0
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    _STATE_FIELDS = ("_tc", "_sf", "_pd", "ta_prescribed")
+    _STATE_SCALARS = ("t", "steps", "mech_on", "mech_substeps_done", "dt", "n_sub", "dt_mech",
+                      "interpolate_tension", "_qs_t", "qs_solves", "qs_wall_s", "qs_newton")
+
+    def state_dict(self) -> dict:
+        """Everything a checkpoint needs to continue: the excitation's and the lattice's
+        ``state_dict``, the coupling's tension buffers (and which is current), the split pass's force
+        fields, the step and substep counters, and the quasi-static solver's state when it was used
+        (its last solutions, where its operators were built and its rebuild counters: the operators are
+        rebuilt there on load, so quasi-static mechanics continue bit for bit too)."""
+        from emtaichi.core.state import fields_state
+
+        d = {k: getattr(self, k) for k in self._STATE_SCALARS}
+        if self.ex is not None:
+            d["ex"] = self.ex.state_dict()
+        if self.lat is not None:
+            d.update(fields_state(self, self._STATE_FIELDS), lat=self.lat.state_dict(), tc_cur=self._tc_cur)
+        qs = getattr(self, "_qs", None)
+        if qs is not None:
+            d["qs"] = qs.state_dict()
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore :meth:`state_dict` into an ElectroMechanics built with the same parameters."""
+        from emtaichi.core.state import load_fields_state
+
+        for k in self._STATE_SCALARS:
+            setattr(self, k, d[k])
+        self.t, self.dt = float(self.t), float(self.dt)
+        if self.ex is not None:
+            self.ex.load_state_dict(d["ex"])
+        if self.lat is not None:
+            load_fields_state(self, d, self._STATE_FIELDS)
+            self.lat.load_state_dict(d["lat"])
+            self._tc_cur = int(d["tc_cur"])
+        if "qs" in d:
+            if "op_cost" not in d["qs"] and self.mechanics_mode == "quasistatic" and self.mech_on:
+                log.warning("resumed quasi-static mechanics from a checkpoint of an earlier version: the "
+                            "solver's operators are rebuilt where it stands, so the strain continues to "
+                            "within the solver's tolerance, not bit for bit")
+            self.quasistatic_solver().load_state_dict(d["qs"])
+
+    # -- geometry -----------------------------------------------------------------------------------
+    def coords(self):
+        """Excitation node coordinates ``(x, y, z)`` (m)."""
+        return tuple(np.arange(n) * self.dx for n in self.shape)
+
+    def mech_coords(self):
+        """Mechanics node coordinates ``(x, y, z)`` (m), in the excitation lattice's frame."""
+        if self.lat is None:
+            raise ConfigError("mechanics is not among the effects of this run")
+        return tuple(self.mech_offset[d] + np.arange(self.lat.shape[d]) * self.m * self.dx
+                     for d in range(3))
+
+    @property
+    def ta_cube(self):
+        """Current ``Ta_bar`` per mechanics cube (the start of the current excitation interval)."""
+        return self._tc[self._tc_cur]
+
+    # -- kernels ------------------------------------------------------------------------------------
+    @ti.func
+    def _exc_node(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
+                  i, j, k, dt, t):
+        ex = self.ex
+        nx, ny = ti.static(self.shape[0], self.shape[1])
+        lap = ti.cast(0.0, self.dtype)
+        if 0 < i < nx - 1 and 0 < j < ny - 1:
+            lap = ex.diffusion_interior(Us, i, j, k)
+        else:
+            lap = ex.diffusion_boundary(Us, i, j, k)
+        ex.update_node(Us, Ud, Tas, Tad, ti.Vector([i, j, k]), lap, dt, t)
+
+    @ti.func
+    def _restrict_cube(self, ta: ti.template(), Q):
+        """Overlap-weighted mean of the excitation cubes' 8-corner tension over mechanics cube ``Q``."""
+        r = ti.cast(0.0, self.dtype)
+        for a in ti.static(range(self._K[0])):
+            wa = self._rw_w[0][Q[0], a]
+            ia = self._rw_idx[0][Q[0], a]
+            for b in ti.static(range(self._K[1])):
+                wb = wa * self._rw_w[1][Q[1], b]
+                ib = self._rw_idx[1][Q[1], b]
+                for c in ti.static(range(self._K[2])):
+                    w = wb * self._rw_w[2][Q[2], c]
+                    if w != 0.0:
+                        F = ti.Vector([ia, ib, self._rw_idx[2][Q[2], c]])
+                        s = ti.cast(0.0, self.dtype)
+                        for n in ti.static(range(8)):
+                            cn = ti.static(((n >> 2) & 1, (n >> 1) & 1, n & 1))
+                            s += ta[F + ti.Vector(cn)]
+                        r += w * (s / 8.0)
+        return r
+
+    @ti.func
+    def _restrict_nodes(self, ta: ti.template(), Q):
+        """:meth:`_restrict_cube` summed over excitation nodes with the node weights (``(K + 1)^3``
+        reads instead of ``8 K^3``; the same sum in another order)."""
+        r = ti.cast(0.0, self.dtype)
+        for a in ti.static(range(self._Kn[0])):
+            wa = self._rn_w[0][Q[0], a]
+            ia = self._rn_idx[0][Q[0], a]
+            for b in ti.static(range(self._Kn[1])):
+                wb = wa * self._rn_w[1][Q[1], b]
+                ib = self._rn_idx[1][Q[1], b]
+                for c in ti.static(range(self._Kn[2])):
+                    r += (wb * self._rn_w[2][Q[2], c]) * ta[ia, ib, self._rn_idx[2][Q[2], c]]
+        return r
+
+    @ti.func
+    def _restrict_any(self, ta: ti.template(), Q):
+        r = ti.cast(0.0, self.dtype)
+        if ti.static(self.node_pass == "fast"):
+            r = self._restrict_nodes(ta, Q)
+        else:
+            r = self._restrict_cube(ta, Q)
+        return r
+
+    @ti.func
+    def _forward_springs(self, I, ks, cs, a):
+        """Spring + damper forces on node ``I`` from its 9 forward neighbours into ``_sf[I, b]``."""
+        lat = self.lat
+        ui = lat.u[I]
+        vi = lat.vp[I]
+        for b in ti.static(range(9)):
+            self._sf[I, b] = lat.spring_force(I, _FORWARD[b][0], _FORWARD[b][1], ui, vi, ks, cs, a)
+
+    @ti.func
+    def _penalty_diagonals(self, Q, a):
+        """Penalty forces of cube ``Q`` on its corners (0, sy, sz) along their body diagonals (the
+        opposite corners get minus these); ``pen[Q]`` must be current."""
+        lat = self.lat
+        pen = lat.pen[Q]
+        for d in ti.static(range(4)):
+            s = ti.static((0, d >> 1, d & 1))
+            op = ti.static((1, 1 - (d >> 1), 1 - (d & 1)))
+            r = ti.Vector([-a, (s[1] - op[1]) * a, (s[2] - op[2]) * a], self.dtype) \
+                + (lat.u[Q + ti.Vector(s)] - lat.u[Q + ti.Vector(op)])
+            self._pd[Q, d] = (pen / r.norm()) * r
+
+    @ti.func
+    def _split_force(self, I):
+        """Total force on node ``I`` from the split pass's fields and the cubes' active pairs."""
+        lat = self.lat
+        N = ti.static(lat.shape)
+        f = ti.Vector.zero(self.dtype, 3)
+        for b in ti.static(range(9)):
+            f += self._sf[I, b]
+        for b in ti.static(range(9)):
+            o = ti.static(_FORWARD[b][0])
+            inside = 1
+            for d in ti.static(range(3)):
+                if ti.static(o[d] == 1):
+                    inside *= ti.select(I[d] >= 1, 1, 0)
+                elif ti.static(o[d] == -1):
+                    inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
+            if inside > 0:
+                f -= self._sf[I - ti.Vector(o), b]
+        for n8 in ti.static(range(8)):
+            s = ti.static(((n8 >> 2) & 1, (n8 >> 1) & 1, n8 & 1))
+            if lat.has_cube(I, s) > 0:
+                Q = I - ti.Vector(s)
+                if ti.static(lat.penalty):
+                    if ti.static(s[0] == 0):
+                        f += self._pd[Q, ti.static(2 * s[1] + s[2])]
+                    else:
+                        f -= self._pd[Q, ti.static(3 - 2 * s[1] - s[2])]
+                f -= lat.fiber_w[Q[2]][n8] * lat.act[Q]
+        return f
+
+    @ti.func
+    def _kick_split(self, I, dt):
+        """``acc = F / m``, ``v += dt/2 (acc_old + acc)`` (Lattice.kick_node with the split force)."""
+        lat = self.lat
+        an = self._split_force(I) / lat.mass[I]
+        lat.v[I] = lat.v[I] + (0.5 * dt) * (lat.acc[I] + an)
+        lat.acc[I] = an
+
+    @ti.kernel
+    def _restrict(self, ta: ti.template(), out: ti.template()):
+        for Q in ti.grouped(out):
+            out[Q] = self._restrict_any(ta, Q)
+
+    @ti.kernel
+    def _copy_cube(self, src: ti.template(), dst: ti.template()):
+        for Q in ti.grouped(src):
+            dst[Q] = src[Q]
+
+    @ti.kernel
+    def _substep(self, with_exc: ti.template(), Us: ti.template(), Ud: ti.template(),
+                 Tas: ti.template(), Tad: ti.template(), tc0: ti.template(), tc1: ti.template(),
+                 dt_e_: ti.f64, t_e_: ti.f64, w_: ti.f64, dt_m_: ti.f64, t_new_: ti.f64,
+                 ks_: ti.f64, cs_: ti.f64, p_: ti.f64, e_act_: ti.f64, a_: ti.f64):
+        lat = self.lat
+        dt_e = ti.cast(dt_e_, self.dtype)
+        t_e = ti.cast(t_e_, self.dtype)
+        w = ti.cast(w_, self.dtype)
+        dt_m = ti.cast(dt_m_, self.dtype)
+        t_new = ti.cast(t_new_, self.dtype)
+        ks = ti.cast(ks_, self.dtype)
+        cs = ti.cast(cs_, self.dtype)
+        p = ti.cast(p_, self.dtype)
+        e_act = ti.cast(e_act_, self.dtype)
+        a = ti.cast(a_, self.dtype)
+        zero = ti.cast(0.0, self.dtype)
+        N = ti.static(self.shape)
+        M = ti.static(lat.shape)
+        # pass 1: excitation (first substep of an interval) and drift
+        if ti.static(with_exc and self.m == 1):
+            for i, j in ti.ndrange(N[0], N[1]):
+                for k in range(N[2]):
+                    self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+                    lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        else:
+            if ti.static(with_exc):
+                for i, j in ti.ndrange(N[0], N[1]):
+                    for k in range(N[2]):
+                        self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+            for i, j in ti.ndrange(M[0], M[1]):
+                for k in range(M[2]):
+                    lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        # pass 2: tension restriction (first substep), interpolation in time, cube forces (and, split,
+        # the forward springs of every node)
+        if ti.static(self.node_pass == "split"):
+            for i, j in ti.ndrange(M[0], M[1]):
+                for k in range(M[2]):
+                    I = ti.Vector([i, j, k])
+                    self._forward_springs(I, ks, cs, a)
+                    if i < M[0] - 1 and j < M[1] - 1 and k < M[2] - 1:
+                        if ti.static(with_exc):
+                            tc1[I] = self._restrict_cube(Tad, I)
+                        t0 = tc0[I]
+                        lat.cube_forces(I, t0 + w * (tc1[I] - t0), p, e_act, a)
+                        if ti.static(lat.penalty):
+                            self._penalty_diagonals(I, a)
+        else:
+            for i, j in ti.ndrange(M[0] - 1, M[1] - 1):
+                for k in range(M[2] - 1):
+                    Q = ti.Vector([i, j, k])
+                    if ti.static(with_exc):
+                        tc1[Q] = self._restrict_cube(Tad, Q)
+                    t0 = tc0[Q]
+                    lat.cube_forces(Q, t0 + w * (tc1[Q] - t0), p, e_act, a)
+        # pass 3: force gather and kick
+        for i, j in ti.ndrange(M[0], M[1]):
+            for k in range(M[2]):
+                if ti.static(self.node_pass == "split"):
+                    self._kick_split(ti.Vector([i, j, k]), dt_m)
+                else:
+                    lat.kick_node(ti.Vector([i, j, k]), dt_m, ks, cs, a, zero, zero, t_new)
+
+    @ti.kernel
+    def _substep_fast(self, with_exc: ti.template(), first: ti.template(), Us: ti.template(),
+                      Ud: ti.template(), Tas: ti.template(), Tad: ti.template(), tc0: ti.template(),
+                      tc1: ti.template(), dt_e_: ti.f64, t_e_: ti.f64, w_: ti.f64, dt_m_: ti.f64,
+                      t_new_: ti.f64, drift_next: ti.i32, t_next_: ti.f64, ks_: ti.f64, cs_: ti.f64,
+                      p_: ti.f64, e_act_: ti.f64, a_: ti.f64):
+        # node_pass "fast": the drift pass only in the first substep of a step (later ones were
+        # drifted by the previous kick), the Lattice's split pass, the kick with the next drift
+        lat = self.lat
+        dt_e = ti.cast(dt_e_, self.dtype)
+        t_e = ti.cast(t_e_, self.dtype)
+        w = ti.cast(w_, self.dtype)
+        dt_m = ti.cast(dt_m_, self.dtype)
+        t_new = ti.cast(t_new_, self.dtype)
+        t_next = ti.cast(t_next_, self.dtype)
+        ks = ti.cast(ks_, self.dtype)
+        cs = ti.cast(cs_, self.dtype)
+        p = ti.cast(p_, self.dtype)
+        e_act = ti.cast(e_act_, self.dtype)
+        a = ti.cast(a_, self.dtype)
+        zero = ti.cast(0.0, self.dtype)
+        N = ti.static(self.shape)
+        M = ti.static(lat.shape)
+        # pass 1: excitation (first substep of an interval) and drift (first substep of a step)
+        if ti.static(with_exc and first and self.m == 1):
+            for i, j in ti.ndrange(N[0], N[1]):
+                for k in range(N[2]):
+                    self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+                    lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        else:
+            if ti.static(with_exc):
+                for i, j in ti.ndrange(N[0], N[1]):
+                    for k in range(N[2]):
+                        self._exc_node(Us, Ud, Tas, Tad, i, j, k, dt_e, t_e)
+            if ti.static(first):
+                for i, j in ti.ndrange(M[0], M[1]):
+                    for k in range(M[2]):
+                        lat.drift_node(ti.Vector([i, j, k]), dt_m, zero, t_new)
+        # pass 2: each bond once; per cube the restricted tension (first substep), its interpolation
+        # in time, the penalty and active force and the penalty diagonals
+        for i, j in ti.ndrange(M[0], M[1]):
+            for k in range(M[2]):
+                I = ti.Vector([i, j, k])
+                lat.forward_springs(I, lat.interior(I), ks, cs, a)
+                if i < M[0] - 1 and j < M[1] - 1 and k < M[2] - 1:
+                    if ti.static(with_exc):
+                        tc1[I] = self._restrict_nodes(Tad, I)
+                    t0 = tc0[I]
+                    lat.cube_forces_split(I, t0 + w * (tc1[I] - t0), p, e_act, a)
+        # pass 3: signed gather, kick, and the next substep's drift
+        for i, j in ti.ndrange(M[0], M[1]):
+            for k in range(M[2]):
+                I = ti.Vector([i, j, k])
+                lat.kick_split(I, lat.interior(I), dt_m, zero, zero, t_new, drift_next, t_next)
+
+    # -- Python API ---------------------------------------------------------------------------------
+    def set_tension(self, ta: np.ndarray, ta_end: np.ndarray | None = None) -> None:
+        """Prescribe the node-indexed tension (``Ta / E``, shape ``shape``; effects with
+        ``prescribed_tension``).
+
+        Without ``ta_end`` it is held until set again; with ``ta_end`` the next :meth:`step` goes
+        linearly from ``ta`` to ``ta_end`` over its interval and then holds ``ta_end``.
+        """
+        if not self.effects.prescribed_tension:
+            raise ConfigError("set_tension needs effects with a prescribed tension (no tension effect)")
+        cur, nxt = self._tc[self._tc_cur], self._tc[1 - self._tc_cur]
+        for arr, dst in ((ta, cur), (ta if ta_end is None else ta_end, nxt)):
+            arr = np.asarray(arr, self.np_dtype)
+            if arr.shape != self.shape:
+                raise ConfigError(f"Ta must have the excitation lattice's shape {self.shape}, got {arr.shape}")
+            self.ta_prescribed.from_numpy(arr)
+            self._restrict(self.ta_prescribed, dst)
+
+    def _restrict_now(self) -> None:
+        if self.effects.tension:
+            self._restrict(self.ex.Ta, self._tc[self._tc_cur])
+
+    def quasistatic_solver(self, tol: float = 1e-6):
+        """The lattice's :class:`~emtaichi.mechanics.quasistatic.QuasiStatic` solver (built on first use)."""
+        from emtaichi.mechanics.quasistatic import QuasiStatic
+
+        if self.lat is None:
+            raise ConfigError("mechanics is not among the effects of this run")
+        if getattr(self, "_qs", None) is None:
+            qs = QuasiStatic.from_lattice(self.lat, tol=tol, linear_solver=self.qs_solver)
+            # residual forces from a Taichi twin of the lattice in f64: one parallel pass instead of
+            # numpy's (which took half of each chord step's time); the tangent stays numpy
+            twin = Lattice(self.lat.params, self.lat.shape, self.fibers, precision="f64", active=True,
+                           cube_tension=True, serial=False)
+            qs.use_lattice_forces(twin)
+            self._qs = qs
+        return self._qs
+
+    def equilibrium(self, tol: float = 1e-6):
+        """Static equilibrium displacement (m, ``(nx, ny, nz, 3)`` of the mechanics lattice) under the
+        current tension, by Newton-Krylov (:class:`~emtaichi.mechanics.quasistatic.QuasiStatic`, warm-started
+        from its previous solve). Returns ``(u, info)``; the lattice itself is not changed."""
+        self._restrict_now()
+        qs = self.quasistatic_solver(tol)
+        info = qs.solve(self.ta_cube.to_numpy().astype(np.float64), tol=tol)
+        return qs.u.copy(), info
+
+    def start_mechanics(self, mode: str = "quasistatic", tol: float = 1e-6, previous=None,
+                        max_steps: int = 200_000) -> dict:
+        """Switch the mechanics on at the current time, without a jolt.
+
+        Parameters
+        ----------
+        mode : {"quasistatic", "relax", "rest"}
+            ``quasistatic``: start from the static equilibrium under the current tension (Newton-Krylov,
+            :meth:`equilibrium`); ``relax``: reach it by dynamic relaxation with a drag (the lattice's
+            :meth:`~emtaichi.mechanics.lattice.Lattice.relax`, slower on large lattices); ``rest``: undeformed.
+        tol : float
+            Largest nodal force left, relative to the active force scale ``Ta_max E a_m^2``.
+        previous : (u, t), optional
+            An equilibrium displacement at an earlier time ``t`` (from :meth:`equilibrium`): the start
+            velocity is then the quasi-static one, ``(u_now - u) / (t_now - t)``, so the lattice does
+            not start at rest while its quasi-static state moves (which would ring at its lowest modes).
+
+        Returns
+        -------
+        dict
+            What the start did: ``mode``, ``converged``, ``residual``, iterations or steps, ``wall_s``.
+        """
+        import time
+
+        if self.lat is None:
+            raise ConfigError("mechanics is not among the effects of this run")
+        if mode not in ("quasistatic", "relax", "rest"):
+            raise ConfigError(f"mode must be one of quasistatic, relax, rest, got {mode!r}")
+        self._restrict_now()
+        lat = self.lat
+        lat.t = self.t
+        lat.gamma = 0.0
+        t0 = time.perf_counter()
+        info: dict = {"mode": mode, "converged": True}
+        u = None
+        if mode == "quasistatic":
+            u, qi = self.equilibrium(tol)
+            info.update(residual=qi.residual, newton_iterations=qi.newton_iterations,
+                        krylov_iterations=list(qi.krylov_iterations), force_scale_N=qi.force_scale)
+        elif mode == "relax":
+            lat.set_state(None, None, self.ta_cube)
+            P = lat.params
+            ta_max = max(float(np.abs(self.ta_cube.to_numpy()).max()), 1e-6)
+            scale = ta_max * P.E * P.a ** 2
+            Cv = math.sqrt(P.E_v / P.rho)
+            # about the critical drag 2 w of the lowest stretching mode of a free block, w = pi C / L_max
+            # (a drag far above a mode's critical value relaxes it only at w^2 / gamma)
+            gamma = 2.0 * math.pi * Cv / ((max(lat.shape) - 1) * P.a)
+            r = lat.relax(tol * scale, gamma=gamma, ta=self.ta_cube, max_steps=max_steps, chunk=500)
+            lat.gamma = 0.0
+            u = lat.u.to_numpy()
+            info.update(r, force_scale_N=scale, residual=r["residual"] / scale)
+            if not r["converged"]:
+                log.warning("mechanics start: relaxation reached %.3g of the active force scale after "
+                            "%d steps, not %.3g", r["residual"] / scale, r["steps"], tol)
+        v = None
+        if previous is not None and u is not None:
+            u_prev, t_prev = previous
+            if not self.t > t_prev:
+                raise ConfigError(f"previous equilibrium must be earlier than t = {self.t:g} s, got {t_prev!r}")
+            v = (u - np.asarray(u_prev)) / (self.t - t_prev)
+            info["start_speed_max_m_per_s"] = float(np.abs(v).max())
+        lat.set_state(u, v, self.ta_cube, t=self.t)
+        info["wall_s"] = time.perf_counter() - t0
+        self.mech_on = True
+        self._qs_t = self.t if mode == "quasistatic" else None
+        log.info("mechanics on at t = %.4g s (%s start, %.2f s)", self.t, mode, info["wall_s"])
+        return info
+
+    def step(self, n: int = 1, substep_hook=None) -> None:
+        """Advance ``n`` excitation steps of ``dt`` (each with its mechanics substeps when mechanics is on).
+
+        ``substep_hook(t)``, if given, is called after every mechanics substep with its time (a
+        diagnostic for looking inside an excitation step; it costs a Python call per substep).
+        """
+        n = int(n)
+        if self.ex is not None and not (self.lat is not None and self.mech_on
+                                        and self.mechanics_mode == "dynamic"):
+            # excitation only (so far): the excitation's own loop, without a Python call per step
+            self.ex.step(self.dt, n)
+            self.t = self.ex.t
+            self.steps += n
+            if self.lat is not None:
+                self.lat.t = self.t
+            return
+        for _ in range(n):
+            self._step_one(substep_hook)
+
+    def _step_one(self, hook=None) -> None:
+        ex, lat = self.ex, self.lat
+        mech = lat is not None and self.mech_on and self.mechanics_mode == "dynamic"
+        if not mech:
+            if ex is not None:
+                ex.step(self.dt)
+            self.t += self.dt
+            self.steps += 1
+            if lat is not None:
+                lat.t = self.t
+            return
+        P = lat.params
+        ks, cs, p, e_act, a = P.k, P.c, P.p, P.E, P.a
+        tc0 = self._tc[self._tc_cur]
+        tc1 = self._tc[1 - self._tc_cur]
+        fused = self.effects.tension
+        if fused:
+            Us, Ud, Tas, Tad = ex.buffers()
+        else:       # prescribed tension: both interval ends hold the same restriction
+            Us = Ud = Tas = Tad = self.ta_prescribed
+            if ex is not None:
+                ex.step(self.dt)
+        t_e = self.t
+        n = self.n_sub
+        for s in range(n):
+            t_new = t_e + (s + 1) * self.dt_mech
+            # the tension at the substep's end time; held at the interval's start without interpolation
+            w = (s + 1) / n if self.interpolate_tension else 0.0
+            if self.node_pass == "fast":
+                # a hook sees every substep's own state: no drift ahead then
+                ahead = hook is None and s < n - 1
+                self._substep_fast(fused and s == 0, s == 0 or hook is not None, Us, Ud, Tas, Tad, tc0,
+                                   tc1, self.dt, t_e, w, self.dt_mech, t_new, int(ahead),
+                                   t_e + (s + 2) * self.dt_mech, ks, cs, p, e_act, a)
+            else:
+                self._substep(fused and s == 0, Us, Ud, Tas, Tad, tc0, tc1, self.dt, t_e, w, self.dt_mech,
+                              t_new, ks, cs, p, e_act, a)
+            if hook is not None:
+                hook(t_new)
+        if fused:
+            ex.swap()
+            ex.t += self.dt
+            self._tc_cur = 1 - self._tc_cur
+        else:       # a prescribed tension holds its end value until set again
+            self._copy_cube(tc1, tc0)
+        self.t = t_e + self.dt
+        lat.t = self.t
+        self.steps += 1
+        self.mech_substeps_done += n
+
+    # -- observations ---------------------------------------------------------------------------------
+    def _quasistatic_now(self) -> None:
+        """In quasi-static mode, put the lattice at its equilibrium under the current tension (once per
+        time)."""
+        if self.mechanics_mode != "quasistatic" or not self.mech_on or self._qs_t == self.t:
+            return
+        u, info = self.equilibrium(self.qs_tol)
+        self.lat.u.from_numpy(u.astype(self.np_dtype))
+        self._qs_t = self.t
+        self.qs_solves += 1
+        self.qs_wall_s += info.time_s
+        self.qs_newton += info.newton_iterations
+
+    def fiber_strain_nodes(self) -> np.ndarray:
+        """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes)."""
+        self._quasistatic_now()
+        self.strain.compute()
+        return Strain.node_average(self.strain.fiber_strain()).astype(self.np_dtype)
+
+    def fiber_strain_cubes(self) -> np.ndarray:
+        """``E_f`` per mechanics cube."""
+        self._quasistatic_now()
+        self.strain.compute()
+        return self.strain.fiber_strain()
+
+    def net_force_torque(self):
+        """Sum of the internal forces (N) and their torque about the centroid (N m), f64 (free body: 0)."""
+        f = self.lat.internal_force()
+        x = self.lat.reference_positions() + self.lat.u.to_numpy().astype(np.float64)
+        xc = x.reshape(-1, 3).mean(axis=0)
+        F = f.reshape(-1, 3).sum(axis=0)
+        T = np.cross(x.reshape(-1, 3) - xc, f.reshape(-1, 3)).sum(axis=0)
+        return F, T

@@ -1,0 +1,84 @@
+"""Rigid-body modes of a lattice and the statically determinate support that removes them (numpy).
+
+A free lattice's stiffness is singular along its 6 rigid-body modes (3 translations, 3 rotations); clamps
+remove some of them. :func:`choose_pins` picks, among the degrees of freedom the clamps leave free, a
+3-2-1 support (all of a centre node A, across the line of a node B on A's x line, out of the plane of a
+node C on A's y line, then the same on the far side and along z where clamps took some of these) that
+pins exactly the rigid modes left free. Each pin is one that a rigid motion can meet for any deformation
+(B only has to stay on a line through A, C in a plane through that line), so at equilibrium the pins carry
+no reaction and never force a finite rotation. Used by the quasi-static solver at its lattice and by the
+multigrid at its coarsest level.
+"""
+
+import numpy as np
+
+from emtaichi.core.config import ConfigError
+
+__all__ = ["rigid_modes", "choose_pins"]
+
+
+def rigid_modes(x: np.ndarray) -> np.ndarray:
+    """The 6 rigid-body modes (translations, rotations about the centroid) at node positions ``x``
+    ``(nx, ny, nz, 3)``, as columns of a ``(3 n_nodes, 6)`` array (dof order: node-major, xyz)."""
+    xc = (x - x.reshape(-1, 3).mean(0)).reshape(-1, 3)
+    R = np.zeros((xc.shape[0], 3, 6))
+    for d in range(3):
+        R[:, d, d] = 1.0
+        e = np.zeros(3)
+        e[d] = 1.0
+        R[:, :, 3 + d] = np.cross(e, xc)
+    return R.reshape(-1, 6)
+
+
+def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None):
+    """Degrees of freedom to pin so that, with the clamps, no rigid mode is left free.
+
+    Parameters
+    ----------
+    x : ndarray (nx, ny, nz, 3)
+        Node positions (the reference configuration).
+    clamped : bool ndarray (nx, ny, nz, 3)
+        Degrees of freedom the clamps prescribe.
+    clamp_desc : object, optional
+        Named in the error message.
+
+    Returns
+    -------
+    pins : list of int
+        Flat dof indices (``3 node + component``), as many as rigid modes the clamps leave free.
+    N : ndarray (6, r)
+        Basis of the free rigid modes in the coordinates of :func:`rigid_modes` (``R @ N``).
+    """
+    shape = x.shape[:3]
+    R = rigid_modes(x)
+    c = clamped.reshape(-1)
+    Rc = R[c]
+    # rigid modes the clamps leave free: null space of the clamped rows
+    if Rc.shape[0]:
+        _, s, vt = np.linalg.svd(Rc, full_matrices=True)
+    else:
+        s, vt = np.zeros(0), np.eye(6)
+    rank = int(np.sum(s > 1e-9 * max(s.max() if s.size else 1.0, 1e-300)))
+    N = vt[rank:].T
+    r = N.shape[1]
+    if r == 0:
+        return [], N
+    RN = R @ N
+    nx, ny, nz = shape
+    i0, j0, k0 = nx // 2, ny // 2, nz // 2
+    cands = [((i0, j0, k0), (0, 1, 2)), ((nx - 1, j0, k0), (1, 2)), ((i0, ny - 1, k0), (2, 0)),
+             ((i0, j0, nz - 1), (0, 1)), ((0, j0, k0), (1, 2)), ((i0, 0, k0), (2, 0)),
+             ((i0, j0, 0), (0, 1))]
+    pins, rows = [], []
+    for node, comps in cands:
+        for d in comps:
+            dof = 3 * ((node[0] * ny + node[1]) * nz + node[2]) + d
+            if c[dof] or dof in pins:
+                continue
+            trial = np.array(rows + [RN[dof]])
+            if np.linalg.matrix_rank(trial, tol=1e-9 * np.abs(RN).max()) > len(rows):
+                pins.append(dof)
+                rows.append(RN[dof])
+            if len(pins) == r:
+                return pins, N
+    raise ConfigError(f"could not fix the {r} rigid modes left free by clamp {clamp_desc}")

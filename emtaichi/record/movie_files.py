@@ -1,0 +1,613 @@
+"""Movie files for ``emtaichi analyse``: reading a strain movie, and writing its analysis.
+
+Analyse any strain movie: loading, validation, masking and the analysis of ``emtaichi analyse``.
+
+A *movie* is a real array with one time axis and two or three spatial axes, from
+
+- an HDF5 dataset at any path (``--dataset``). Its attributes, or those of the groups above it, may
+  give the axis order (``axes``, ``axis_order`` or ``dimension_order``: ``"t,x,y"``, ``"x,y,t"``...), the
+  spacing (``dx``, ``spacing`` or ``voxel_size``: one number, or one per spatial axis in x, y, z order),
+  the first sample's position (``origin``, x, y, z order), the time step (``dt``, ``time_step`` or
+  ``frame_interval``; or ``fps``/``frame_rate``), the first sample's time (``t0``) and units
+  (``units`` of the signal, ``length_units``, ``time_units``);
+- an emtaichi record (``/fields/NAME``, default ``fields/strain``): coordinates from ``/grid`` (or the
+  group named by the field's ``grid`` attribute) and times from ``/time``;
+- a NumPy ``.npy`` array, or a ``.npz`` archive (``--dataset`` names the array; scalar entries ``dx``,
+  ``dt``, ``origin``, ``axes`` are read as the attributes above).
+
+Options (:func:`load_movie` arguments) take precedence over attributes (a difference is logged as a
+warning). Without any spacing or time step the coordinates are sample indices (units ``samples``,
+``frames``). The movie is transposed to ``[t, x, y(, z)]``, the layout of :mod:`emtaichi.analysis`.
+
+Every input problem raises :class:`~emtaichi.core.config.ConfigError` with one line: a missing file or
+dataset (listing the datasets the file has), a wrong rank, an axis order that does not match the
+shape, coordinates that do not match it, a non-real or non-finite movie (how many values, at how many
+points, in how many frames, and the first), a movie too short for one analysis window, a mask or an
+electrical movie on another grid.
+
+:func:`write_movie_analysis` writes ``NAME_analysis.h5`` (the layout of a scene's ``/analysis``),
+``NAME_analysis.json``, the figure ``NAME_analysis.png`` and the rerun recording ``NAME_analysis.rrd``.
+The analysis itself is :mod:`emtaichi.analysis.movie`'s. This module uses numpy and h5py (matplotlib and
+rerun for the figure and recording); never taichi.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from emtaichi.analysis.movie import MIN_FRAMES, Movie, MovieAnalysis
+from emtaichi.analysis.singularities import counts_per_frame
+from emtaichi.core.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis"]
+
+
+_AXES_KEYS = ("axes", "axis_order", "dimension_order")
+
+
+_DX_KEYS = ("dx", "spacing", "voxel_size", "pixel_spacing")
+
+
+_DT_KEYS = ("dt", "time_step", "frame_interval")
+
+
+_FPS_KEYS = ("fps", "frame_rate")
+
+
+def split_spec(spec: str, what: str = "FILE") -> tuple[Path, str | None]:
+    """``FILE`` or ``FILE:PATH`` -> (file, path or None). The file must exist."""
+    spec = str(spec)
+    if os.path.isfile(spec):
+        return Path(spec), None
+    if ":" in spec:
+        head, tail = spec.rsplit(":", 1)
+        if os.path.isfile(head):
+            return Path(head), (tail or None)
+        raise ConfigError(f"{what} must be an existing file (optionally FILE:DATASET), got {spec!r} "
+                          f"({head!r} does not exist)")
+    raise ConfigError(f"{what} must be an existing file, got {spec!r} (no such file)")
+
+
+def parse_axes(text, ndim: int | None = None, what: str = "--axes") -> tuple[str, ...]:
+    """``"t,x,y"`` (or a sequence) -> ``("t", "x", "y")``, checked: t once, then x, y (and z), each once."""
+    if isinstance(text, np.ndarray):   # an npz entry or an HDF5 array attribute
+        text = text.tolist()
+    if isinstance(text, bytes):
+        text = text.decode()
+    if isinstance(text, str):
+        parts = [p.strip().lower() for p in text.replace(" ", ",").split(",") if p.strip()]
+        if len(parts) == 1 and len(parts[0]) in (3, 4) and set(parts[0]) <= set("txyz"):
+            parts = list(parts[0])  # "txy"
+    else:
+        parts = [str(p.decode() if isinstance(p, bytes) else p).strip().lower() for p in text]
+    shown = ",".join(parts)
+    allowed = "a permutation of t,x,y (2D) or t,x,y,z (3D)"
+    if sorted(parts) not in (sorted("txy"), sorted("txyz")):
+        raise ConfigError(f"{what} must be {allowed}, got {shown!r}")
+    if ndim is not None and len(parts) != ndim:
+        raise ConfigError(f"{what} {shown!r} names {len(parts)} axes but the movie has rank {ndim}; "
+                          f"give {allowed} matching its shape")
+    return tuple(parts)
+
+
+def _floats(value, n: int, what: str) -> np.ndarray:
+    """One number (or a comma list) -> n floats (one per spatial axis, x, y, z order)."""
+    if isinstance(value, (bytes, str)):
+        text = value.decode() if isinstance(value, bytes) else value
+        try:
+            vals = [float(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise ConfigError(f"{what} must be a number or a comma list of {n}, got {text!r}") from None
+    else:
+        vals = np.atleast_1d(np.asarray(value, dtype=np.float64)).tolist()
+    if len(vals) == 1:
+        vals = vals * n
+    if len(vals) != n:
+        raise ConfigError(f"{what} must be one number or {n} (x, y{', z' if n == 3 else ''}), "
+                          f"got {len(vals)}: {vals}")
+    if not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"{what} must be finite, got {vals}")
+    return np.asarray(vals, dtype=np.float64)
+
+
+def _text(v) -> str:
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.ndarray) and v.shape == ():
+        return _text(v.item())
+    return str(v)
+
+
+def _h5_datasets(f) -> list[tuple[str, tuple, str]]:
+    import h5py
+
+    found = []
+
+    def visit(name, obj):
+        if isinstance(obj, h5py.Dataset):
+            found.append((name, tuple(obj.shape), str(obj.dtype)))
+    f.visititems(visit)
+    return found
+
+
+def _listing(items, limit: int = 12) -> str:
+    shown = ", ".join(f"{n} {s}" for n, s, *_ in items[:limit])
+    if len(items) > limit:
+        shown += f", ... ({len(items) - limit} more)"
+    return shown or "(no datasets)"
+
+
+def _h5_attrs(f, path: str) -> dict:
+    """Attributes of the dataset and of every group above it (the nearest wins)."""
+    out: dict = {}
+    parts = path.strip("/").split("/")
+    for k in range(len(parts), -1, -1):
+        p = "/" + "/".join(parts[:k])
+        obj = f[p] if p != "/" else f
+        for key, val in obj.attrs.items():
+            out.setdefault(str(key), val)
+    return out
+
+
+def _first(attrs: dict, keys) -> Any:
+    for k in keys:
+        if k in attrs:
+            return attrs[k]
+    return None
+
+
+def _read_hdf5(path: Path, dataset: str | None):
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ConfigError(f"FILE {str(path)!r} is not a readable HDF5 file ({exc})") from None
+    with f:
+        items = _h5_datasets(f)
+        if dataset is None:
+            if "fields/strain" in f:
+                dataset = "fields/strain"
+            else:
+                movies = [it for it in items if len(it[1]) in (3, 4)]
+                if len(movies) != 1:
+                    raise ConfigError(f"--dataset is needed: {path.name} has {len(movies)} datasets of "
+                                      f"rank 3 or 4; its datasets: {_listing(items)}")
+                dataset = movies[0][0]
+        key = dataset.strip("/")
+        if key not in f or not isinstance(f[key], h5py.Dataset):
+            raise ConfigError(f"--dataset {dataset!r} is not a dataset of {path.name}; it has: "
+                              f"{_listing(items)}")
+        ds = f[key]
+        attrs = _h5_attrs(f, key)
+        meta: dict[str, Any] = {"attrs": attrs, "dataset": key}
+        # an emtaichi record: coordinates and times from its grid group and /time
+        is_record = "emtaichi_version" in f.attrs and key.startswith("fields/")
+        if is_record:
+            grid_name = _text(ds.attrs.get("grid", "grid"))
+            if grid_name in f:
+                g = f[grid_name]
+                meta["grid"] = {k: np.asarray(g[k][()], dtype=np.float64) for k in ("x", "y", "z") if k in g}
+                units = [_text(g[k].attrs.get("units", "")) for k in ("x", "y", "z") if k in g]
+                if units and units[0]:
+                    meta["length_units"] = units[0]
+            if "time" in f:
+                meta["time"] = np.asarray(f["time"][()], dtype=np.float64)
+                meta["time_units"] = _text(f["time"].attrs.get("units", "s"))
+            meta.setdefault("axes", "t,x,y,z"[:2 * ds.ndim - 1])
+        if ds.ndim not in (3, 4):
+            raise ConfigError(f"--dataset {key!r} has rank {ds.ndim} (shape {ds.shape}); a movie is "
+                              f"(T, x, y) or (T, x, y, z)")
+        data = ds[()]
+    return data, meta
+
+
+def _read_npy(path: Path, dataset: str | None):
+    try:
+        obj = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise ConfigError(f"FILE {str(path)!r} is not a readable NumPy .npy/.npz file ({exc})") from None
+    if isinstance(obj, np.ndarray):
+        if dataset is not None:
+            raise ConfigError(f"--dataset {dataset!r} needs an .npz or HDF5 file; {path.name} holds one array")
+        return obj, {"attrs": {}, "dataset": ""}
+    with obj:
+        keys = list(obj.files)
+        arrays = {k: obj[k] for k in keys}
+    items = [(k, arrays[k].shape) for k in keys]
+    if dataset is None:
+        movies = [k for k in keys if arrays[k].ndim in (3, 4)]
+        if len(movies) != 1:
+            raise ConfigError(f"--dataset is needed: {path.name} has {len(movies)} arrays of rank 3 or "
+                              f"4; its arrays: {_listing(items)}")
+        dataset = movies[0]
+    if dataset not in arrays:
+        raise ConfigError(f"--dataset {dataset!r} is not an array of {path.name}; it has: {_listing(items)}")
+    attrs = {k: v for k, v in arrays.items() if k != dataset and v.ndim <= 1 and v.size <= 4}
+    return arrays[dataset], {"attrs": attrs, "dataset": dataset}
+
+
+def _read(path: Path, dataset: str | None):
+    suffix = path.suffix.lower()
+    if suffix in (".npy", ".npz"):
+        return _read_npy(path, dataset)
+    return _read_hdf5(path, dataset)
+
+
+def _choose(option, attr, name: str, same=lambda a, b: a == b):
+    """The option when given (warn when the file says otherwise), else the attribute."""
+    if option is not None:
+        if attr is not None and not same(option, attr):
+            log.warning("%s: the option %r overrides the file's %r", name, option, attr)
+        return option
+    return attr
+
+
+def load_movie(path, dataset: str | None = None, dx=None, dt=None, axes=None, origin=None,
+               t0: float | None = None, units: str | None = None, length_units: str | None = None,
+               time_units: str | None = None, min_frames: int = MIN_FRAMES) -> Movie:
+    """Read and validate a movie (see the module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        ``.h5``/``.hdf5`` (any other suffix is tried as HDF5), ``.npy`` or ``.npz``.
+    dataset : str, optional
+        Dataset path (HDF5) or array name (npz). Default: ``fields/strain`` in an emtaichi record, else
+        the only dataset of rank 3 or 4.
+    dx : float, str or sequence, optional
+        Spacing: one number or one per spatial axis (x, y, z order), coordinate units.
+    dt : float, optional
+        Time step.
+    axes : str or sequence, optional
+        Axis order of the stored array, e.g. ``"x,y,t"``; default from the attributes, else ``t,x,y[,z]``.
+    origin : float, str or sequence, optional
+        Position of the first sample (x, y, z order); default 0.
+    t0 : float, optional
+        Time of the first frame; default 0.
+    units, length_units, time_units : str, optional
+        Labels (default from the attributes; ``"1"``, ``"m"`` when a spacing is given else
+        ``"samples"``, ``"s"`` when a time step is given else ``"frames"``).
+    min_frames : int
+        Refuse shorter movies.
+
+    Returns
+    -------
+    Movie
+
+    Raises
+    ------
+    ConfigError
+        One line per problem (see the module docstring).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"FILE must be an existing .h5, .npy or .npz file, got {str(path)!r}")
+    data, meta = _read(p, dataset)
+    attrs = meta["attrs"]
+    source = f"{p.name}:{meta['dataset']}" if meta["dataset"] else p.name
+    data = np.asarray(data)
+    if data.ndim not in (3, 4):
+        raise ConfigError(f"{source} has rank {data.ndim} (shape {data.shape}); a movie is (T, x, y) "
+                          f"or (T, x, y, z), one time axis and 2 or 3 spatial axes")
+    if np.iscomplexobj(data) or not (np.issubdtype(data.dtype, np.number) or data.dtype == bool):
+        raise ConfigError(f"{source} must hold real numbers, got dtype {data.dtype}")
+    attr_axes = _first(attrs, _AXES_KEYS)
+    if attr_axes is None:
+        attr_axes = meta.get("axes")
+    ax_attr = parse_axes(attr_axes, data.ndim, what=f"the axis order attribute of {source}") \
+        if attr_axes is not None and axes is None else None
+    if axes is not None:
+        ax = parse_axes(axes, data.ndim)
+        if attr_axes is not None:
+            try:
+                other = parse_axes(attr_axes, None)
+            except ConfigError:
+                other = None
+            if other is not None and other != ax:
+                log.warning("--axes %s overrides the file's axis order %s", ",".join(ax), ",".join(other))
+    else:
+        ax = ax_attr or tuple("txyz"[:data.ndim])
+    order = [ax.index(a) for a in "txyz"[:data.ndim]]
+    if data.dtype not in (np.float32, np.float64):
+        data = data.astype(np.float64)
+    sig = np.transpose(data, order) if order != list(range(data.ndim)) else data
+    sig = np.ascontiguousarray(sig)
+    nt = sig.shape[0]
+    nspace = sig.ndim - 1
+    names = "xyz"[:nspace]
+
+    # coordinates
+    grid = meta.get("grid")
+    dx_attr = _first(attrs, _DX_KEYS)
+    org_attr = attrs.get("origin")
+    if grid is not None and dx is None and origin is None:
+        coords = []
+        for k, n in enumerate(sig.shape[1:]):
+            c = grid.get(names[k])
+            if c is None or c.shape != (n,):
+                got = None if c is None else c.size
+                raise ConfigError(f"{source}: grid {names[k]} has {got} points but the movie's {names[k]} "
+                                  f"axis has {n} (axis order {','.join(ax)} does not match the shape)")
+            coords.append(c)
+        lu = meta.get("length_units", "m")
+    else:
+        dxv = _choose(dx, dx_attr, "dx", lambda a, b: np.allclose(_floats(a, nspace, "dx"),
+                                                                   _floats(b, nspace, "dx")))
+        orgv = _choose(origin, org_attr, "origin")
+        spacing = _floats(dxv, nspace, "--dx") if dxv is not None else np.ones(nspace)
+        if np.any(spacing <= 0):
+            raise ConfigError(f"--dx must be > 0, got {spacing.tolist()}")
+        org = _floats(orgv, nspace, "--origin") if orgv is not None else np.zeros(nspace)
+        coords = [org[k] + spacing[k] * np.arange(n, dtype=np.float64)
+                  for k, n in enumerate(sig.shape[1:])]
+        lu = _text(attrs["length_units"]) if "length_units" in attrs else ("m" if dxv is not None else "samples")
+    coords = tuple(np.asarray(c, dtype=np.float64) for c in coords)
+    for k, c in enumerate(coords):
+        if c.size < 2 or np.any(np.diff(c) <= 0):
+            raise ConfigError(f"{source}: the {names[k]} axis needs >= 2 strictly increasing coordinates, "
+                              f"got {c.size} points")
+
+    # times
+    tgrid = meta.get("time")
+    dt_attr = _first(attrs, _DT_KEYS)
+    if dt_attr is None and _first(attrs, _FPS_KEYS) is not None:
+        fps = float(np.asarray(_first(attrs, _FPS_KEYS)).ravel()[0])
+        dt_attr = 1.0 / fps if fps > 0 else None
+    if tgrid is not None and dt is None and t0 is None:
+        if tgrid.shape != (nt,):
+            raise ConfigError(f"{source}: /time has {tgrid.size} samples but the movie has {nt} frames "
+                              f"(axis order {','.join(ax)} does not match the shape)")
+        times = tgrid
+        tu = meta.get("time_units", "s")
+    else:
+        dtv = _choose(dt, None if dt_attr is None else float(np.asarray(dt_attr).ravel()[0]), "dt",
+                      lambda a, b: math.isclose(float(a), float(b)))
+        if dtv is not None and not (math.isfinite(float(dtv)) and float(dtv) > 0):
+            raise ConfigError(f"--dt must be a finite number > 0, got {dtv}")
+        t_start = float(t0) if t0 is not None else float(np.asarray(attrs.get("t0", 0.0)).ravel()[0])
+        times = t_start + (float(dtv) if dtv is not None else 1.0) * np.arange(nt, dtype=np.float64)
+        tu = _text(attrs["time_units"]) if "time_units" in attrs else ("s" if dtv is not None else "frames")
+    if nt < min_frames:
+        raise ConfigError(f"{source} has {nt} frames along its time axis (axis order {','.join(ax)}, "
+                          f"shape {data.shape}); the analysis needs at least {min_frames}")
+    return Movie(signal=sig, coords=coords, times=np.asarray(times, dtype=np.float64), tissue=None,
+                 source=source, units=units or (_text(attrs["units"]) if "units" in attrs else "1"),
+                 length_units=length_units or lu, time_units=time_units or tu, file_axes=ax)
+
+
+def load_mask(spec, movie: Movie) -> np.ndarray:
+    """A tissue mask ``FILE[:DATASET]`` for ``movie``: shaped like its spatial axes in the file's order
+    (or already in x, y[, z] order); non-zero = tissue. Returns bool ``[x, y(, z)]``."""
+    path, key = split_spec(spec, "--mask")
+    data, meta = _read(path, key) if path.suffix.lower() in (".npy", ".npz") else _read_mask_h5(path, key)
+    m = np.asarray(data)
+    spatial_file = [a for a in movie.file_axes if a != "t"] or list("xyz"[:movie.ndim])
+    shape_file = tuple(movie.spatial_shape["xyz".index(a)] for a in spatial_file)
+    if m.shape == shape_file:
+        m = np.transpose(m, [spatial_file.index(a) for a in "xyz"[:movie.ndim]])
+    elif m.shape != movie.spatial_shape:
+        raise ConfigError(f"--mask {spec!r} has shape {m.shape}; the movie's spatial axes "
+                          f"({','.join(spatial_file)}) have shape {shape_file}")
+    if m.dtype != bool:
+        if not np.all(np.isfinite(m)):
+            raise ConfigError(f"--mask {spec!r} has non-finite values; give 1/true for tissue, 0/false "
+                              f"elsewhere")
+        m = m != 0
+    if not m.any():
+        raise ConfigError(f"--mask {spec!r} marks no tissue (all zero); non-zero means tissue")
+    return np.ascontiguousarray(m)
+
+
+def _read_mask_h5(path: Path, key: str | None):
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ConfigError(f"--mask {str(path)!r} is not a readable HDF5 file ({exc})") from None
+    with f:
+        items = _h5_datasets(f)
+        if key is None:
+            if len(items) != 1:
+                raise ConfigError(f"--mask needs FILE:DATASET: {path.name} has {len(items)} datasets: "
+                                  f"{_listing(items)}")
+            key = items[0][0]
+        if key.strip("/") not in f:
+            raise ConfigError(f"--mask dataset {key!r} is not in {path.name}; it has: {_listing(items)}")
+        return f[key.strip("/")][()], {}
+
+
+def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = True,
+                         rerun: bool = True, config: dict | None = None) -> dict[str, Path]:
+    """Write ``DIR/NAME_analysis.h5`` (+ ``.json``, ``.png``, ``.rrd``); returns the paths written."""
+    from emtaichi.analysis.pipeline import write_analysis
+    from emtaichi.record.hdf5 import RecordWriter
+    from emtaichi.record.meta import write_json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"{name}_analysis"
+    paths = {"h5": out / f"{stem}.h5", "json": out / f"{stem}.json"}
+    m = a.movie
+    res = a.result
+    rec = RecordWriter(paths["h5"], "analyse", dict(config or {}, source=m.source))
+    ok = False
+    try:
+        names = "xyz"[:m.ndim]
+        rec.set_grid(**{k: c for k, c in zip(names, m.coords)}, units=m.length_units)
+        rec.write_dataset("time", m.times, units=m.time_units, description="frame times of the movie")
+        write_analysis(rec, res, signal_units=m.units,
+                       elec_units=a.elec.units if a.elec is not None else "1")
+        if a.analysed is not None:
+            rec.write_dataset("analysis/tissue", (m.tissue if m.tissue is not None else a.analysed)
+                              .astype(np.uint8), units="1",
+                              description="tissue mask (1: tissue) of the movie, [x, y(, z)]")
+            rec.write_dataset("analysis/analysed", a.analysed.astype(np.uint8), units="1",
+                              description=f"points analysed: tissue farther than margin = "
+                                          f"{a.params['margin']} samples from a non-tissue point")
+        for kind in ("mech", "elec"):
+            tab = a.filaments.get(f"{kind}_table")
+            if tab is not None:
+                rec.write_table(f"analysis/{kind}/filaments", tab,
+                                description="phase-singularity filaments: frame, filament index in the "
+                                            "frame, point index along it, position, closed loop")
+        rec.set_attrs("/", source=m.source, analysis_params=_json(a.params))
+        ok = True
+    finally:
+        rec.close(complete=ok)
+    write_json(paths["json"], a.summary)
+    if figure:
+        paths["png"] = out / f"{stem}.png"
+        _figure(a, paths["png"])
+    if rerun:
+        paths["rrd"] = out / f"{stem}.rrd"
+        _rerun(a, paths["rrd"], stem)
+    return paths
+
+
+def _json(d) -> str:
+    import json
+
+    return json.dumps(d, default=float)
+
+
+def _frame_for_figure(a: MovieAnalysis) -> int:
+    nt = a.movie.signal.shape[0]
+    return nt // 2
+
+
+def _figure(a: MovieAnalysis, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    m = a.movie
+    res = a.result
+    f = _frame_for_figure(a)
+    xs, ys = m.coords[0], m.coords[1]
+    ext = (xs[0], xs[-1], ys[0], ys[-1])
+    top = (lambda arr: arr[..., -1]) if m.ndim == 3 else (lambda arr: arr)
+    cls = res.mech["singularities"]
+    if m.ndim == 3:
+        cls = cls[np.isclose(cls["z"], m.coords[2][-1])] if cls.size else cls
+    fig, axes = plt.subplots(2, 3, figsize=(15, 9), constrained_layout=True)
+    sig = top(m.signal[f]).astype(np.float64)
+    if m.tissue is not None:
+        sig = np.where(top(m.tissue), sig, np.nan)
+    ax = axes[0, 0]
+    # a diverging map centred on 0, so red is stretch and blue shortening whatever the frame's mean
+    lim = float(np.nanmax(np.abs(sig))) if np.isfinite(sig).any() else 1.0
+    im = ax.imshow(sig.T, origin="lower", extent=ext, cmap="RdBu_r", aspect="auto", vmin=-(lim or 1.0),
+                   vmax=lim or 1.0)
+    ax.set_title(f"movie, frame {f} (t = {m.times[f]:.4g} {m.time_units})" + (", top slice" if m.ndim == 3 else ""))
+    fig.colorbar(im, ax=ax, shrink=0.8, label=f"signal ({m.units})")
+    ax = axes[0, 1]
+    im = ax.imshow(top(res.mech["phase"][f]).T, origin="lower", extent=ext, cmap="twilight",
+                   vmin=-np.pi, vmax=np.pi, aspect="auto")
+    ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)")
+    fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
+    ax2 = axes[0, 2]
+    amp = top(res.mech["amplitude"][f])
+    mx = float(np.nanmax(amp)) or 1.0
+    im = ax2.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1, aspect="auto")
+    ax2.set_title("amplitude / frame max")
+    fig.colorbar(im, ax=ax2, shrink=0.8, label="amplitude / its frame maximum (1)")
+    r = cls[cls["frame"] == f]
+    for a_ in (ax, ax2):
+        for sel, mk in ((r["pred_r"], "o"), (~r["pred_r"], "X")):
+            for q, col in ((1, "red"), (-1, "blue")):
+                k = sel & (r["charge"] == q)
+                if k.any():
+                    a_.scatter(r["x"][k], r["y"][k], marker=mk, s=46, c=col, edgecolors="white", zorder=4)
+        if res.elec is not None:
+            e = res.elec["singularities"]
+            e = e[e["frame"] == f]
+            if m.ndim == 3 and e.size:
+                e = e[np.isclose(e["z"], m.coords[2][-1])]
+            a_.scatter(e["x"], e["y"], marker="+", s=80, c="lime", zorder=5)
+        if a.analysed is not None:
+            a_.contour(xs, ys, top(a.analysed).T.astype(float), levels=[0.5], colors="k", linewidths=0.8)
+    for a_ in axes[0]:
+        a_.set_xlabel(f"x ({m.length_units})")
+        a_.set_ylabel(f"y ({m.length_units})")
+    nt = m.signal.shape[0]
+    ax = axes[1, 0]
+    full = res.mech["singularities"]
+    ax.step(np.arange(nt), counts_per_frame(full, nt), where="mid", label="mechanical")
+    ax.step(np.arange(nt), counts_per_frame(full[full["pred_r"]], nt), where="mid", ls="--",
+            label="classified paired (circle)")
+    if res.elec is not None:
+        ax.step(np.arange(nt), counts_per_frame(res.elec["singularities"], nt), where="mid",
+                label="electrical")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("singularities")
+    ax.set_title("singularities per frame")
+    ax.legend(fontsize=8)
+    from matplotlib.ticker import MaxNLocator
+
+    for a_ in axes[1]:                 # frames and counts are whole numbers
+        a_.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylim(0, max(1, int(counts_per_frame(full, nt).max(initial=0)),
+                       int(counts_per_frame(res.elec["singularities"], nt).max(initial=0))
+                       if res.elec is not None else 0) + 0.5)
+    for ax, key, thr, lab in ((axes[1, 1], "score", a.params["threshold_seed"], "seed's 4-corner score"),
+                              (axes[1, 2], "score_r", a.params["threshold_r"], "circle score")):
+        vals = full[key]
+        truth = full["paired"] if res.elec is not None else np.ones(full.size, bool)
+        for sel, lb, col in ((truth, "paired (electrical within distance)" if res.elec is not None
+                              else "all", "tab:blue"), (~truth, "unpaired", "tab:red")):
+            if sel.any():
+                ax.scatter(full["frame"][sel], vals[sel], s=12, c=col, alpha=0.7, label=lb)
+        ax.axhline(thr, color="k", ls=":", label=f"threshold {thr:g}")
+        sm = res.summary["classifier_seed" if key == "score" else "classifier_r"]
+        pr = ""
+        if "precision" in sm:
+            pr = f": precision {_fmt(sm['precision'])}, recall {_fmt(sm['recall'])}"
+        ax.set_title(lab + pr, fontsize=10)
+        ax.set_xlabel("frame")
+        ax.set_ylabel(key)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"emtaichi analyse {m.source}: {m.signal.shape} (t, x, y{', z' if m.ndim == 3 else ''}), "
+                 f"radius {a.params['radius']:.3g}, pairing distance {a.params['pair_distance']:.3g} "
+                 f"{m.length_units}")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
+
+
+def _rerun(a: MovieAnalysis, path: Path, name: str) -> None:
+    from emtaichi.record.rerun_log import RerunRecorder
+
+    m = a.movie
+    res = a.result
+    coords = {k: c for k, c in zip("xyz", m.coords)}
+    rr = RerunRecorder(path, name=name, coords=coords, fields=("signal", "electrical"))
+    ok = False
+    try:
+        for f, t in enumerate(m.times):
+            fields = {"signal": m.signal[f]}
+            if a.elec is not None:
+                fields["electrical"] = a.elec.signal[f]
+            rr.on_frame(float(t), fields)
+        rr.on_analysis("mech", m.times, {"phase": res.mech["phase"], "amplitude": res.mech["amplitude"],
+                                         "singularities": res.mech["singularities"],
+                                         "tips": res.mech.get("tips"), "first_frame": 0})
+        if res.elec is not None:
+            rr.on_analysis("elec", m.times, {"phase": res.elec["phase"], "amplitude": res.elec["amplitude"],
+                                             "singularities": res.elec["singularities"], "first_frame": 0})
+        ok = True
+    finally:
+        rr.close(ok)

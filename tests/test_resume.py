@@ -143,10 +143,10 @@ def test_stopped_by_sigterm_then_killed_resumes_bit_for_bit(tmp_path, monkeypatc
 
 
 def test_scroll_3d_ep_stopped_twice_resumes_bit_for_bit(tmp_path, monkeypatch):
-    """The excitation-only slab (its own loop, not the Driver), with the rerun recording: SIGINT at
-    step 300 (before the first recorded frame) and at step 800 (frames recorded); two resumes end with
-    the uninterrupted run's record, the tip counts and sample times included, and the stopped segment's
-    recording kept as NAME.seg1.rrd."""
+    """The excitation-only slab (on the Driver, with the excitation's own clock), with the rerun
+    recording: SIGINT at step 300 (before the first recorded frame) and at step 800 (frames recorded);
+    two resumes end with the uninterrupted run's record, the tip counts and sample times included, and
+    the stopped segment's recording kept as NAME.seg1.rrd."""
     small = {"nx": 16, "ny": 16, "nz": 3, "t_s2": 0.05, "t_end": 0.12, "t_record": 0.05, "output_dt": 0.005,
              "precision": "f64"}
     scene = find_scene("scroll_3d_ep")

@@ -12,7 +12,14 @@ output handlers), instead of a copy in each scene::
 
 Times are counted in steps (``t = t0 + step dt``), so cadences do not drift with round-off: a handler
 ``every(T)`` runs after the steps that are multiples of ``round(T / dt)`` and whose time is at least
-``start``. The driver measures the wall time of the steps and of each handler (:attr:`timings`), so a
+``start``. A stepper that keeps its own time (``Excitation.t`` adds ``dt`` at every step) can hand it
+over as ``clock``: the cadences are still counted in steps, but the ``t`` the handlers, the progress bar
+and the checkpoints see is the stepper's, so a scene moved onto the driver records the times it recorded
+before, to the last bit::
+
+    drv = Driver(lambda: ex.step(dt), dt, p.t_end, clock=lambda: ex.t)
+
+The driver measures the wall time of the steps and of each handler (:attr:`timings`), so a
 scene can report what its outputs cost beside its physics. Its position (step count, events done) is part
 of a checkpoint (:meth:`Driver.state_dict`; :mod:`emtaichi.run.checkpoint` polls through :meth:`after_step`).
 """
@@ -61,14 +68,20 @@ class Driver:
         End time (s); the run takes ``round((t_end - t0) / dt)`` steps.
     t0 : float
         Start time (s).
+    clock : callable, optional
+        ``clock()`` is the time (s) after the steps taken so far as the stepper counts it (e.g.
+        ``lambda: ex.t``); it is the ``t`` handed to the handlers, the progress bar and the
+        checkpointer. Default: ``t0 + step dt``. The cadences are counted in steps either way.
     """
 
-    def __init__(self, step: Callable[[], None], dt: float, t_end: float, t0: float = 0.0) -> None:
+    def __init__(self, step: Callable[[], None], dt: float, t_end: float, t0: float = 0.0,
+                 clock: Optional[Callable[[], float]] = None) -> None:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"dt must be a number > 0 s, got {dt!r}")
         if not t_end >= t0:
             raise ConfigError(f"t_end must be >= t0 = {t0:g} s, got {t_end!r}")
         self._step = step
+        self._clock = clock
         self.dt = float(dt)
         self.t0 = float(t0)
         self.n_steps = int(round((t_end - t0) / dt))
@@ -82,7 +95,10 @@ class Driver:
 
     @property
     def t(self) -> float:
-        """Time after the steps taken so far (s)."""
+        """Time after the steps taken so far (s): the stepper's ``clock()`` when one was given, else
+        ``t0 + step dt``."""
+        if self._clock is not None:
+            return self._clock()
         return self.t0 + self.step_count * self.dt
 
     def _step_of(self, t: float) -> int:

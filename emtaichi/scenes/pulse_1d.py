@@ -39,9 +39,10 @@ class Params(Config):
 def run(ctx):
     p = ctx.params
     ctx.init_taichi(p.precision)
-    from emtaichi.experiments.cable import run_cable
+    from emtaichi.experiments.cable import Cable
     from emtaichi.excitation.karma import KarmaParams, check_time_step
     from emtaichi.core.fibers import Fibers
+    from emtaichi.core.watchdog import Watchdog
 
     kp = KarmaParams(Re=p.Re, D_par=p.D)
     check_time_step(p.dt, p.dx, 1, kp)          # refuse before the record is opened
@@ -54,21 +55,25 @@ def run(ctx):
                              ("Ta", "1", "active tension Ta/E (strain units)")):
         ctx.record.add_field(name, (p.cells,), units=unit, description=desc)
     prog = ctx.progress(total=p.t_end, unit="s")
-    from emtaichi.core.watchdog import Watchdog
 
+    # the time loop (a Driver): the cable's stimulus and probe, and this scene's frames and progress
+    cable = Cable(p.cells, p.dx, p.dt, p.t_end, params=kp, fibers=Fibers.uniform(0.0),
+                  precision=p.precision, probe=probe, h_table=p.h_table)
+    drv = cable.driver
     # checks the frame's copies every 50 steps and at the end, before they are written: 0.4 % of
     # the step time (docs/hard_cases.md)
-    nsteps = int(round(p.t_end / p.dt))
     watchdog = Watchdog({"U": None, "v": None, "Ta": None}, spacing=p.dx, every=50)
 
-    def on_frame(t, U, v, Ta):
-        step = int(round(t / p.dt))
-        watchdog.check(t, step, force=step >= nsteps, U=U, v=v, Ta=Ta)
+    def frame(t, step):
+        st = cable.ex.state()
+        U, v, Ta = st["U"], st["v"], st["Ta"]
+        watchdog.check(t, step, force=step >= drv.n_steps, U=U, v=v, Ta=Ta)
         ctx.frame(t, U=U, v=v, Ta=Ta)
 
-    res = run_cable(p.cells, p.dx, p.dt, p.t_end, params=kp, fibers=Fibers.uniform(0.0),
-                    precision=p.precision, probe=probe, h_table=p.h_table, frame_every=every,
-                    on_frame=on_frame, progress=prog.update)
+    drv.at(0.0, frame, name="frames_s")               # the initial state
+    drv.every_steps(every, frame, name="frames_s")
+    drv.every_steps(500, lambda t, step: prog.update(t), name="progress_s")
+    res = cable.run(stop=ctx.raise_if_stopped)
     prog.update(p.t_end)
     ctx.result(**{   # NAME.json, and points under /results/ in the recording
         "conduction_velocity_m_per_s": res.cv,

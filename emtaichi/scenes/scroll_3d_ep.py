@@ -10,7 +10,6 @@ docs/excitation.md.
 """
 
 import logging
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,20 +60,6 @@ class Params(Config):
             raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
 
 
-class _Loop:
-    """The time loop's position and wall-time counter (a checkpoint part)."""
-
-    def __init__(self) -> None:
-        self.step = 0
-        self.step_wall = 0.0
-
-    def state_dict(self) -> dict:
-        return {"step": self.step, "step_wall": self.step_wall}
-
-    def load_state_dict(self, d: dict) -> None:
-        self.step, self.step_wall = int(d["step"]), float(d["step_wall"])
-
-
 @resumable
 def run(ctx):
     p = ctx.params
@@ -82,6 +67,8 @@ def run(ctx):
     from emtaichi.analysis.ep_measure import rotation_period, state_phase_tips
     from emtaichi.excitation.karma import Excitation, KarmaParams
     from emtaichi.excitation.stimulus import s1s2
+    from emtaichi.core.watchdog import Watchdog
+    from emtaichi.run.driver import Driver
 
     shape = (p.nx, p.ny, p.nz)
     dx, dt = p.dx, p.dt
@@ -96,41 +83,43 @@ def run(ctx):
     for name in rec_fields:
         ctx.record.add_field(name, shape, units="1", description=desc[name])
     every = max(1, int(round(p.output_dt / dt)))
-    nsteps = int(round(p.t_end / dt))
     probes = [(p.nx // 4, p.ny // 4), (3 * p.nx // 4, p.ny // 4), (p.nx // 4, 3 * p.ny // 4),
               (3 * p.nx // 4, 3 * p.ny // 4)]
     times, probe_U, tips_top, tips_bottom = [], [], [], []
     prog = ctx.progress(total=p.t_end, unit="s")
     t_stim_end = sched.t_end + dt
-    from emtaichi.core.watchdog import Watchdog
+
+    def sample(t, step):
+        """A sample: the top surface's probes and both surfaces' tips; from t_record a frame too."""
+        st = ex.state()
+        top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]
+        times.append(t)
+        probe_U.append([top_U[i, j] for i, j in probes])
+        tips_top.append(len(state_phase_tips(top_U, top_v, dx)[1]))
+        tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx)[1]))
+        if t >= p.t_record - 1e-12:
+            ctx.frame(t, **{k: st[k] for k in rec_fields})
 
     # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
     watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
-    loop = _Loop()
-    ck = ctx.checkpoints(parts={"ex": ex, "loop": loop}, last_step=nsteps,
+
+    # -- time loop: the excitation keeps its own time (ex.t += dt), which the samples record ----------
+    drv = Driver(lambda: ex.step(dt), dt, p.t_end, clock=lambda: ex.t)
+    nsteps = drv.n_steps
+    drv.before_step(lambda t, step: sched.apply(ex, t, dt) if t <= t_stim_end else None)
+    # the watchdog asked after every step: it checks 100 steps after its last check, and before every
+    # sample and at the end (forced); otherwise the call is free
+    drv.every_steps(1, lambda t, step: watchdog.check(t, step, force=step % every == 0 or step == nsteps),
+                    name="watchdog_s")
+    drv.every_steps(every, sample, name="samples_s")
+    drv.every_steps(every, lambda t, step: prog.update(t), name="progress_s")
+    # the driver's position is saved with the state; the checkpointer polls after every step
+    ck = ctx.checkpoints(drv, parts={"ex": ex},
                          buffers={"times": times, "probe_U": probe_U, "tips_top": tips_top,
                                   "tips_bottom": tips_bottom})
     with ck:   # resuming: the stopped run's state first; a checkpoint on a wall-clock cadence and at a stop
-        for s in range(loop.step, nsteps):
-            if ex.t <= t_stim_end:
-                sched.apply(ex, ex.t, dt)
-            t0 = time.perf_counter()
-            ex.step(dt)
-            loop.step_wall += time.perf_counter() - t0
-            watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
-            if (s + 1) % every == 0:
-                st = ex.state()
-                top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]
-                times.append(ex.t)
-                probe_U.append([top_U[i, j] for i, j in probes])
-                tips_top.append(len(state_phase_tips(top_U, top_v, dx)[1]))
-                tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx)[1]))
-                if ex.t >= p.t_record - 1e-12:
-                    ctx.frame(ex.t, **{k: st[k] for k in rec_fields})
-                prog.update(ex.t)
-            loop.step = s + 1
-            ck.poll(ex.t, s + 1)
-    step_wall = loop.step_wall
+        timings = drv.run(stop=ctx.raise_if_stopped)
+    step_wall = timings["step_s"]
     import taichi as ti
 
     ti.sync()

@@ -51,6 +51,8 @@ def run(ctx):
     from emtaichi.analysis.ep_measure import rotation_period, state_phase_tips, wavelength_along
     from emtaichi.excitation.karma import Excitation, KarmaParams
     from emtaichi.excitation.stimulus import s1s2
+    from emtaichi.core.watchdog import Watchdog
+    from emtaichi.run.driver import Driver
 
     n, dx, dt = p.cells, p.dx, p.dt
     fib = Fibers.parse(p.fibers)
@@ -65,7 +67,6 @@ def run(ctx):
                        ("Ta", "active tension Ta/E (strain units)")):
         ctx.record.add_field(name, (n, n), units="1", description=desc)
     every = max(1, int(round(p.output_dt / dt)))
-    nsteps = int(round(p.t_end / dt))
     probes = [(n // 4, n // 4), (3 * n // 4, n // 4), (n // 4, 3 * n // 4), (3 * n // 4, 3 * n // 4)]
     times, U_frames, probe_U, tips_online = [], [], [], []
     prog = ctx.progress(total=p.t_end, unit="s")
@@ -74,29 +75,32 @@ def run(ctx):
     live_window = max(8, int(round(0.32 / (every * dt))))
     ctx.stream_analysis("elec_live", "U", window=live_window, hop=live_window // 2)
 
-    def emit():
+    def frame(t, step):
+        """A frame: the record, the probes, the analysis window's U and the state-space tips."""
         st = ex.state()
-        ctx.frame(ex.t, **st)
-        times.append(ex.t)
+        ctx.frame(t, **st)
+        times.append(t)
         probe_U.append([st["U"][i, j] for i, j in probes])
-        if ex.t >= p.t_analysis - 1e-12:
+        if t >= p.t_analysis - 1e-12:
             U_frames.append(st["U"].astype(np.float32))
         pos, q = state_phase_tips(st["U"], st["v"], dx)
         tips_online.append(len(q))
 
-    from emtaichi.core.watchdog import Watchdog
-
     # every 100 steps and before every frame: under 1 % of the step time (docs/hard_cases.md)
     watchdog = Watchdog({"U": lambda: ex.U, "v": ex.v, "Ta": lambda: ex.Ta}, spacing=dx, every=100)
-    emit()
-    for s in range(nsteps):
-        if ex.t <= t_stim_end:
-            sched.apply(ex, ex.t, dt)
-        ex.step(dt)
-        watchdog.check(ex.t, s + 1, force=(s + 1) % every == 0 or s + 1 == nsteps)
-        if (s + 1) % every == 0:
-            emit()
-            prog.update(ex.t)
+
+    # -- time loop: the excitation keeps its own time (ex.t += dt), which the frames record ----------
+    drv = Driver(lambda: ex.step(dt), dt, p.t_end, clock=lambda: ex.t)
+    nsteps = drv.n_steps
+    drv.before_step(lambda t, step: sched.apply(ex, t, dt) if t <= t_stim_end else None)
+    # the watchdog asked after every step: it checks 100 steps after its last check, and before every
+    # frame and at the end (forced); otherwise the call is free
+    drv.every_steps(1, lambda t, step: watchdog.check(t, step, force=step % every == 0 or step == nsteps),
+                    name="watchdog_s")
+    drv.at(0.0, frame, name="frames_s")                 # the initial state
+    drv.every_steps(every, frame, name="frames_s")
+    drv.every_steps(every, lambda t, step: prog.update(t), name="progress_s")
+    drv.run(stop=ctx.raise_if_stopped)
     times = np.array(times)
     probe_U = np.array(probe_U)
     period = rotation_period(times, probe_U, level=ex.p.U_v, t_min=p.t_analysis)

@@ -24,7 +24,8 @@ TINY = textwrap.dedent('''
     from dataclasses import dataclass
     import numpy as np
     from emtaichi.core.config import Config, param
-    from emtaichi.run.scene import Needs, Scene
+    from emtaichi.run.outputs import Needs
+    from emtaichi.run.scene import Scene
 
     @dataclass(frozen=True)
     class Params(Config):

@@ -21,7 +21,7 @@ import pytest
 from emtaichi.run.checkpoint import CHECKPOINT_SUFFIX, Checkpointer, read_checkpoint, write_checkpoint
 from emtaichi.core.config import ConfigError
 from emtaichi.record.hdf5 import RecordWriter
-from emtaichi.run.scene import Terminated
+from emtaichi.run.context import Terminated
 from emtaichi.apps.registry import find_scene
 
 # 12 x 12 x 4 nodes, mechanics on a 7 x 7 x 3 lattice from step 100 (t_mech = 10 ms; the first of its two

@@ -13,21 +13,9 @@ and a folder. The worker looks the scene up by name and the scene's frozen param
 validates the strings, exactly as ``emtaichi run NAME --set key=value`` does; a sweep table or a record
 is read back as JSON/HDF5 data and never evaluated, so neither can make a worker run code.
 
-Outputs in ``DIR/NAME-sweep/``:
-
-``sweep.json``
-    The table: the sweep's settings and one row per point (id, values, status, error, wall time,
-    timestamps, worker, the scalar values of the point's summary ``NAME.json``). Rewritten after every
-    finished point, so a stopped sweep leaves its table.
-``sweep.h5``
-    The same rows as columns: ``id``, ``status``, ``error``, ``wall_time_s``, ``param/<key>`` and
-    ``summary/<key>`` (NaN where a point has no value).
-``sweep_<KEY>.png``
-    With ``--plot KEY``: the summary value ``KEY`` against the first swept parameter, one line per
-    combination of the other swept parameters.
-``<point-id>/``
-    The point's run: ``NAME.h5``, ``NAME.json``, ``NAME.png`` (``NAME.rrd`` with ``--rerun``), and
-    ``point.json`` (its row) and ``point.log`` (its log records).
+Outputs in ``DIR/NAME-sweep/``: the table ``sweep.json`` + ``sweep.h5`` and, with ``--plot KEY``, the
+figure ``sweep_<KEY>.png`` (:mod:`emtaichi.apps.sweep_table`), and one folder ``<point-id>/`` per point
+(:mod:`emtaichi.apps.sweep_point`). This module plans the points, runs them on Dask and is the command line.
 """
 
 from __future__ import annotations
@@ -35,44 +23,40 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
-import io
 import itertools
 import json
 import logging
-import math
 import os
 import signal
 import re
-import socket
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
-
-import numpy as np
+from typing import Mapping, Sequence
 
 from emtaichi import __version__
+from emtaichi.apps.sweep_point import POINT_LOG, POINT_RECORD, point_complete, run_point
+from emtaichi.apps.sweep_table import plot_sweep, scalar_summary, write_table
 from emtaichi.core.config import ConfigError
-from emtaichi.run.pool import in_dask_worker, local_cluster, quiet_dask
+from emtaichi.run.pool import local_cluster, quiet_dask
 from emtaichi.run.progress import format_duration
 
 log = logging.getLogger(__name__)
 
+# run_point, point_complete, POINT_RECORD, POINT_LOG (emtaichi.apps.sweep_point) and write_table,
+# plot_sweep, scalar_summary (emtaichi.apps.sweep_table) are re-exported for the callers of this module
 __all__ = ["Point", "SweepResult", "parse_sets", "plan", "run_point", "run_sweep", "point_complete",
-           "write_table", "plot_sweep", "scalar_summary", "main"]
+           "write_table", "plot_sweep", "scalar_summary", "main", "POINT_RECORD", "POINT_LOG"]
 
 #: Folder of a sweep under ``--out``: ``DIR/NAME-sweep``.
 SWEEP_SUFFIX = "-sweep"
-POINT_RECORD = "point.json"
-POINT_LOG = "point.log"
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
 _MAX_ID = 100
 _MAX_WORKERS = 256
 #: Seconds between progress lines while no point ends.
 PROGRESS_EVERY = 30.0
-_MAX_LIST = 16   # summary lists up to this length are flattened into the table
 
 
 # -- the plan -----------------------------------------------------------------------------------------
@@ -188,216 +172,6 @@ def swept_keys(sets: Mapping[str, Sequence[str]]) -> list[str]:
     return [k for k, v in sets.items() if len(v) > 1] or list(sets)[:1]
 
 
-# -- one point (runs in a worker process) --------------------------------------------------------------
-
-def scalar_summary(summary: Mapping[str, Any], prefix: str = "", depth: int = 0) -> dict[str, Any]:
-    """The scalar values of a run's summary (numbers, booleans, strings); nested dicts flattened with
-    ``.`` (``analysis.count``); lists and the run's bookkeeping (config, scene, version) left out."""
-    skip = {"scene", "emtaichi_version", "config", "complete", "error"} if depth == 0 else set()
-    out: dict[str, Any] = {}
-    for k, v in summary.items():
-        if k in skip:
-            continue
-        name = f"{prefix}{k}"
-        if isinstance(v, (bool, int, float, str)) or v is None:
-            out[name] = v
-        elif isinstance(v, np.generic):
-            out[name] = v.item()
-        elif isinstance(v, Mapping) and depth < 3:
-            out.update(scalar_summary(v, name + ".", depth + 1))
-        elif isinstance(v, (list, tuple)) and len(v) <= _MAX_LIST and depth < 3:
-            # short lists (a scene's per-size rows, one entry per point in a sweep) as name.0, name.1
-            out.update(scalar_summary({str(i): x for i, x in enumerate(v)}, name + ".", depth + 1))
-    return out
-
-
-def _worker_name() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
-
-
-class _NotATerminal(io.TextIOBase):
-    """stderr of a point: a log file, never a terminal (no progress bars from parallel workers)."""
-
-    def __init__(self, fh) -> None:
-        self._fh = fh
-
-    def write(self, s: str) -> int:
-        return self._fh.write(s)
-
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def isatty(self) -> bool:
-        return False
-
-
-def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: str,
-              rerun: bool = False) -> dict:
-    """Run one point of a sweep (in whatever process calls it: a Dask worker, or this one).
-
-    Only data come in: the scene is looked up by name and the value strings are parsed and validated by
-    its parameter class (as ``--set`` is). Never raises for a failed run: the returned row has
-    ``status = "failed"`` and the error. The row is also written to ``folder/point.json``.
-
-    Returns
-    -------
-    dict
-        ``status`` ("ok" or "failed"), ``error``, ``wall_time_s`` (the scene's run), ``started_at`` and
-        ``ended_at`` (epoch seconds in the worker), ``cpu_time_s`` (the worker process's CPU time over
-        the task), ``worker`` (host:pid), ``summary`` (scalars).
-    """
-    started = time.time()
-    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
-    from emtaichi.apps.registry import find_scene
-    from emtaichi.record.meta import write_json
-
-    out = Path(folder)
-    out.mkdir(parents=True, exist_ok=True)
-    row: dict[str, Any] = {"status": "failed", "error": None, "wall_time_s": None, "started_at": started,
-                           "worker": _worker_name(), "summary": {}}
-    root = logging.getLogger()
-    handler = logging.FileHandler(out / POINT_LOG, mode="w")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", "%H:%M:%S"))
-    old_level = root.level
-    root.addHandler(handler)
-    root.setLevel(min(old_level, logging.INFO) if old_level else logging.INFO)
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        with contextlib.redirect_stderr(_NotATerminal(handler.stream)):
-            scene = find_scene(scene_name)
-            result = scene.execute(out, quick, dict(values), rerun=rerun)
-        row.update(status="ok", wall_time_s=result.wall_time_s,
-                   summary=scalar_summary(result.summary))
-    except Exception as exc:   # one failed point is a row of the table, never the end of the sweep
-        logging.getLogger(__name__).error("point failed", exc_info=True)   # the traceback: point.log
-        row["error"] = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ConfigError) else str(exc)
-        row["wall_time_s"] = time.perf_counter() - t0
-    finally:
-        root.removeHandler(handler)
-        root.setLevel(old_level)
-        handler.close()
-    row["ended_at"] = time.time()
-    row["cpu_time_s"] = time.process_time() - c0   # this process's CPU time over the task (all threads)
-    write_json(out / POINT_RECORD, {"scene": scene_name, "values": dict(values), "quick": bool(quick),
-                                    **row})
-    return row
-
-
-def point_complete(scene_name: str, folder: Path, values: Mapping[str, str], quick: bool) -> dict | None:
-    """The row of a point whose record in ``folder`` is complete (same values, ``status`` ok, the run's
-    ``NAME.json`` says ``complete`` and ``NAME.h5`` exists), else None."""
-    try:
-        rec = json.loads((folder / POINT_RECORD).read_text())
-        meta = json.loads((folder / f"{scene_name}.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if not (isinstance(rec, dict) and isinstance(meta, dict)):
-        return None
-    if (rec.get("scene") != scene_name or rec.get("values") != dict(values)
-            or bool(rec.get("quick")) != bool(quick) or rec.get("status") != "ok"
-            or meta.get("complete") is not True or not (folder / f"{scene_name}.h5").is_file()):
-        return None
-    keys = ("status", "error", "wall_time_s", "cpu_time_s", "started_at", "ended_at", "worker", "summary")
-    return {k: rec.get(k) for k in keys}
-
-
-# -- the table and the figure ---------------------------------------------------------------------------
-
-def _column(values: list) -> np.ndarray:
-    """A column for HDF5: float (NaN for missing) when every present value is a number or boolean,
-    else strings (JSON text of non-strings, "" for missing)."""
-    present = [v for v in values if v is not None]
-    if all(isinstance(v, (bool, int, float)) for v in present):
-        return np.array([np.nan if v is None else float(v) for v in values], dtype=np.float64)
-    return np.array(["" if v is None else v if isinstance(v, str) else json.dumps(v) for v in values],
-                    dtype=object)
-
-
-def write_table(path_json: Path, path_h5: Path, meta: Mapping[str, Any], rows: list[dict]) -> None:
-    """Write the sweep's table as JSON (settings + rows) and HDF5 (one column per field), atomically."""
-    from emtaichi.record.meta import write_json
-
-    write_json(path_json, {**meta, "points": rows})
-    import h5py
-
-    tmp = path_h5.with_suffix(".h5.tmp")
-    str_dt = h5py.string_dtype()
-    with h5py.File(tmp, "w") as f:
-        for k, v in meta.items():
-            f.attrs[k] = json.dumps(v) if not isinstance(v, (str, int, float, bool)) else v
-        f.create_dataset("id", data=np.array([r["id"] for r in rows], dtype=object), dtype=str_dt)
-        f.create_dataset("status", data=np.array([r["status"] for r in rows], dtype=object), dtype=str_dt)
-        f.create_dataset("error", data=np.array([r.get("error") or "" for r in rows], dtype=object),
-                         dtype=str_dt)
-        for col in ("wall_time_s", "cpu_time_s"):
-            d = f.create_dataset(col, data=_column([r.get(col) for r in rows]))
-            d.attrs["units"] = "s"
-        for group, getter in (("param", lambda r: r.get("resolved", {})),
-                              ("summary", lambda r: r.get("summary") or {})):
-            g = f.create_group(group)
-            keys: list[str] = []
-            for r in rows:
-                keys.extend(k for k in getter(r) if k not in keys)
-            for k in keys:
-                col = _column([getter(r).get(k) for r in rows])
-                g.create_dataset(k.replace("/", "|"), data=col,
-                                 dtype=str_dt if col.dtype == object else col.dtype)
-    os.replace(tmp, path_h5)
-
-
-def plot_sweep(rows: list[dict], axes: Sequence[str], key: str, path: Path, title: str = "") -> Path:
-    """Figure of summary value ``key`` against the first swept parameter (one line per combination of
-    the others); failed points are left out. Raises ConfigError when no finished point has ``key``."""
-    ok = [r for r in rows if r["status"] == "ok" and isinstance((r.get("summary") or {}).get(key),
-                                                                  (int, float, bool))]
-    if not ok:
-        avail = sorted({k for r in rows for k, v in (r.get("summary") or {}).items()
-                        if isinstance(v, (int, float, bool))})
-        raise ConfigError(f"--plot must be a numeric summary value of the sweep's points, got {key!r}"
-                          f" (available: {', '.join(avail) or 'none: no point finished'})")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    xkey, others = axes[0], list(axes[1:])
-    def xval(r):   # a number; a string parameter that reads as one (Ls=3) is drawn as a number too
-        x = r["resolved"][xkey]
-        if isinstance(x, str):
-            with contextlib.suppress(ValueError):
-                return float(x)
-        return x
-
-    numeric = all(isinstance(xval(r), (int, float)) and not isinstance(xval(r), bool) for r in ok)
-    cats = list(dict.fromkeys(str(r["values"][xkey]) for r in rows))
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
-    groups: dict[tuple, list[dict]] = {}
-    for r in ok:
-        groups.setdefault(tuple(r["values"][k] for k in others), []).append(r)
-    for combo, rs in groups.items():
-        if numeric:
-            rs = sorted(rs, key=xval)
-            x = [xval(r) for r in rs]
-        else:
-            x = [cats.index(str(r["values"][xkey])) for r in rs]
-        y = [float(r["summary"][key]) for r in rs]
-        label = ", ".join(f"{k}={v}" for k, v in zip(others, combo)) or None
-        ax.plot(x, y, "o-", label=label)
-    if not numeric:
-        ax.set_xticks(range(len(cats)), cats)
-    failed = [r for r in rows if r["status"] != "ok"]
-    ax.set_xlabel(xkey)
-    ax.set_ylabel(key)
-    ax.set_title(title + (f" ({len(failed)} point(s) failed, not shown)" if failed else ""), fontsize=9)
-    ax.grid(alpha=0.3)
-    if others:
-        ax.legend(fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
-
-
 # -- the sweep ----------------------------------------------------------------------------------------
 
 @dataclass
@@ -434,7 +208,7 @@ class SweepResult:
 def _check_resources(scene, points: list[Point], quick: bool, root: Path, workers: int) -> None:
     """Refuse a sweep whose ``workers`` largest points would not fit in memory together, or whose
     points' outputs would not fit on the disk (the scene's own ``needs`` estimates)."""
-    from emtaichi.run.scene import Needs, check_needs
+    from emtaichi.run.outputs import Needs, check_needs
 
     if scene.needs is None:
         return
@@ -523,7 +297,7 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
         Before anything is created or submitted: a refused point, an unusable ``out``, too little memory
         or disk, an earlier sweep in the folder without ``resume``/``fresh``.
     """
-    from emtaichi.run.scene import check_out_dir
+    from emtaichi.run.outputs import check_out_dir
     from emtaichi.apps.registry import find_scene
 
     scene = find_scene(scene_name)

@@ -35,6 +35,7 @@ from emtaichi.analysis.singularities import (DEFAULT_FLOOR, DEFAULT_RADIUS, DEFA
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.plane2d.eigenstrain import SOLVERS, PlaneStressSolver, choose_solver, lu_memory_estimate_mb
 from emtaichi.core.fibers import Fibers
+from emtaichi.run.outputs import Needs
 
 log = logging.getLogger(__name__)
 
@@ -130,8 +131,6 @@ def needs(p) -> "Needs":
     the phase analysis of both (per signal and sample a float64 copy, the complex analytic signal, phase
     and amplitude: 48 B). Disk: the recorded fields and 4 analysis arrays in float32, uncompressed.
     """
-    from emtaichi.run.scene import Needs
-
     n, F = p.cells, p.frames
     method = choose_solver(n, F) if p.solver == "auto" else p.solver
     unknowns = 2.0 * (n + 1) ** 2

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from emtaichi.core.config import Config, ConfigError, param
-from emtaichi.run.scene import Needs, Scene
+from emtaichi.run.outputs import Needs
+from emtaichi.run.scene import Scene
 
 log = logging.getLogger(__name__)
 

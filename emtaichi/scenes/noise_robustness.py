@@ -59,7 +59,8 @@ from emtaichi.analysis.singularities import DEFAULT_RADIUS, pair
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.plane2d.eigenstrain import PlaneStressSolver, choose_solver, lu_memory_estimate_mb
 from emtaichi.core.fibers import Fibers
-from emtaichi.run.scene import Needs, Scene
+from emtaichi.run.outputs import Needs
+from emtaichi.run.scene import Scene
 
 log = logging.getLogger(__name__)
 

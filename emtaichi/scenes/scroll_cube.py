@@ -31,7 +31,8 @@ from emtaichi.core import units
 from emtaichi.run.checkpoint import resumable
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.fibers import Fibers
-from emtaichi.run.scene import Needs, Scene
+from emtaichi.run.outputs import Needs
+from emtaichi.run.scene import Scene
 
 log = logging.getLogger(__name__)
 

@@ -35,7 +35,8 @@ from emtaichi.analysis.singularities import DEFAULT_FLOOR, counts_per_frame
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.plane2d.eigenstrain import PlaneStressSolver
 from emtaichi.core.fibers import Fibers
-from emtaichi.run.scene import Needs, Scene
+from emtaichi.run.outputs import Needs
+from emtaichi.run.scene import Scene
 
 log = logging.getLogger(__name__)
 

@@ -346,10 +346,10 @@ def test_preprocessing_recovers_the_core_of_a_noisy_movie(scene_run, tmp_path):
 
 
 def test_refuses_a_movie_larger_than_the_memory(tmp_path, capsys, monkeypatch):
-    import emtaichi.run.scene
+    import emtaichi.core.machine
 
     np.save(tmp_path / "good.npy", _movie(_vortex(0.1, 0.2)))
-    monkeypatch.setattr(emtaichi.run.scene, "available_memory", lambda: 1e6)   # 1 MB left
+    monkeypatch.setattr(emtaichi.core.machine, "available_memory", lambda: 1e6)   # 1 MB left
     _refused(capsys, [str(tmp_path / "good.npy"), "--out", str(tmp_path / "o")],
              "needs about", "GB are available", "--downsample", out=tmp_path / "o")
 

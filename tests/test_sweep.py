@@ -30,7 +30,9 @@ SETS = {"cells": ["20", "30"], "dt": ["0.0002", "0.001"], **BASE}
 def client():
     from distributed import Client
 
-    cluster = sweep._local_cluster(2)
+    from emtaichi.run.pool import local_cluster
+
+    cluster = local_cluster(2)
     c = Client(cluster)
     yield c
     c.close()

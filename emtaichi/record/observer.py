@@ -1,6 +1,6 @@
 """Observers of a running scene, and the streamed (window-by-window) analysis the runner does for them.
 
-This module sits below both the runner (:mod:`emtaichi.run.scene`) and the observers it drives (the rerun
+This module sits below both the runner (:mod:`emtaichi.run.context`) and the observers it drives (the rerun
 recorder, :mod:`emtaichi.record.rerun_log`), so neither imports the other. It needs numpy and the
 analysis package only.
 """

@@ -190,7 +190,7 @@ def read_checkpoint(path: os.PathLike | str) -> Checkpoint:
 
 # -- the scene's side -----------------------------------------------------------------------------------
 class Checkpointer:
-    """Saves and restores a scene's state; made by :meth:`emtaichi.run.scene.RunContext.checkpoints`.
+    """Saves and restores a scene's state; made by :meth:`emtaichi.run.context.RunContext.checkpoints`.
 
     Parameters
     ----------

@@ -6,7 +6,7 @@ Adding a scene
    dataclass (``emtaichi.core.config.Config`` fields declared with ``param``, each with a unit and sane bounds
    on every size), a ``run(ctx)`` function and, at module level,
    ``scene = Scene("NAME", Params, run, quick={...}, doc="one line", needs=...)``; ``needs(params)``
-   returns the memory and disk the run will take (``emtaichi.run.scene.Needs``), checked before it starts.
+   returns the memory and disk the run will take (``emtaichi.run.outputs.Needs``), checked before it starts.
    Import Taichi only inside ``run`` (after ``ctx.init_taichi``).
 2. Add the thin wrapper ``scenes/NAME.py`` of the source tree, so ``python scenes/NAME.py`` works in a
    checkout (copy an existing one: it re-exports the module and calls ``scene.main()``).

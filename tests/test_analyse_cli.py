@@ -295,6 +295,10 @@ def test_refusals(tmp_path, capsys):
     _refused(capsys, [str(tmp_path / "good.npy"), "--dx", "-0.1"] + o, "--dx must be > 0", out=out)
     (tmp_path / "afile").write_text("")
     _refused(capsys, [str(tmp_path / "good.npy"), "--out", str(tmp_path / "afile")], "--out must be a folder")
+    # checked before the movie is read: an empty name (not the current folder) and a folder that
+    # cannot be created
+    _refused(capsys, [str(tmp_path / "good.npy"), "--out", ""], "--out must name a folder, got ''")
+    _refused(capsys, [str(tmp_path / "good.npy"), "--out", "/proc/x/y"], "--out must be a folder that can be created")
 
 
 def test_emtaichi_cli_delegates(tmp_path, capsys):

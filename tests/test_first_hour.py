@@ -171,6 +171,7 @@ def test_new_run_replaces_the_old_set_as_a_whole(tiny, tmp_path):
 @pytest.mark.parametrize("args,expect", [
     (["--out", "FILE"], "--out must be a folder, got"),
     (["--out", "/proc/x/y"], "--out must be a folder that can be created"),
+    (["--out", ""], "--out must name a folder, got ''"),
     (["--set", "cells=90000"], "needs about"),
     (["--log-level", "LOUD"], "--log-level must be one of DEBUG, INFO, WARNING, ERROR, got 'LOUD'"),
     (["--set", "cells=1e9"], "cells must be an integer >= 8 and <= 100000, got 1000000000"),
@@ -192,6 +193,20 @@ def test_memory_refusal_gives_estimate_and_available():
 
     with pytest.raises(ConfigError, match=r"needs about .* of memory, .* available"):
         find_scene("aniso_spiral_2d").preflight("fields", overrides={"cells": "4096", "frames": "4096"})
+
+
+def test_run_help_lists_every_option_and_exits_0(capsys):
+    """``emtaichi run --help`` (no scene named): the whole usage, each option the scenes take, and where a
+    scene's own parameters are listed; exit status 0. Without a name and without --help: status 2."""
+    from emtaichi.apps.cli import main
+
+    assert main(["run", "--help"]) == 0
+    out = capsys.readouterr().out
+    for opt in ("--quick", "--out DIR", "--set key=value", "--no-rerun", "--log-level LEVEL", "--resume",
+                "--checkpoint-every SECONDS", "emtaichi run NAME --help"):
+        assert opt in out, opt
+    assert main(["run"]) == 2
+    assert "usage: emtaichi run NAME" in capsys.readouterr().err
 
 
 def test_scene_names_not_paths(tmp_path):

@@ -151,9 +151,9 @@ def _prepare(args):
 
     from emtaichi.analysis.preprocess import Preprocess
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out must be a folder, got {args.out!r} (a file)")
+    from emtaichi.run.outputs import check_out_dir
+
+    check_out_dir(args.out)      # a file, an empty name, a folder that cannot be made: refused first
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
                 length_units=args.length_units, time_units=args.time_units)
     movie = load_movie(args.file, args.dataset, **opts)

@@ -23,10 +23,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("name", nargs="?")
     sub.add_parser("list", help="list the scenes")
     info = sub.add_parser("info", help="summarise a record and its run: emtaichi info FILE.h5")
-    info.add_argument("path")
+    info.add_argument("path", help="a record (NAME.h5 of a scene, NAME_analysis.h5 of emtaichi analyse, "
+                                   "sweep.h5 of a sweep)")
     plot = sub.add_parser("plot", help="redraw a scene's figure from its record: emtaichi plot FILE.h5 "
                                        "[--out PNG]")
-    plot.add_argument("path")
+    plot.add_argument("path", help="a scene's record NAME.h5 (the figure is drawn from it alone)")
     plot.add_argument("--out", default=None, help="figure file (default: FILE.png beside the record)")
     sub.add_parser("analyse", help="analyse a strain movie: emtaichi analyse FILE [options] (--help)",
                    add_help=False)
@@ -50,10 +51,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "run":
         from emtaichi.apps.registry import find_scene
 
-        usage = "usage: emtaichi run NAME [--quick] [--out DIR] [--set key=value ...] [--help]"
+        usage = ("usage: emtaichi run NAME [--quick] [--out DIR] [--set key=value ...] [--no-rerun]\n"
+                 "                         [--log-level LEVEL] [--resume] [--checkpoint-every SECONDS] [--help]")
         if not args.name and ("-h" in rest or "--help" in rest):
-            print(f"{usage}\n\nemtaichi list names the scenes; emtaichi run NAME --help lists one's "
-                  "parameters.")
+            print(f"""{usage}
+
+Run the scene NAME (emtaichi list names them) and write NAME.h5, NAME.json, NAME.png and NAME.rrd.
+
+options:
+  --quick            the scene's small preset (the one the tests run)
+  --out DIR          output folder (default fields/); a complete earlier set there is replaced only
+                     when this run completes
+  --set key=value    set one of the scene's parameters (repeatable)
+  --no-rerun         do not write the rerun recording
+  --log-level LEVEL  DEBUG, INFO, WARNING or ERROR (default INFO)
+  --resume           continue a stopped run in --out from its checkpoint (resumable scenes)
+  --checkpoint-every SECONDS
+                     wall-clock seconds between checkpoints (resumable scenes)
+
+emtaichi run NAME --help lists NAME's parameters, their units, allowed values and presets.""")
             return 0
         if not args.name or args.name.startswith("-"):
             print(usage, file=sys.stderr)

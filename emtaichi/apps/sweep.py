@@ -309,6 +309,8 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     if workers is not None and scheduler is not None:
         raise ConfigError("--workers sets the size of the local cluster; with --scheduler the points run on "
                           "that scheduler's workers (start as many as you need with `dask worker`)")
+    if isinstance(out, str):
+        check_out_dir(out)       # an empty --out is refused, not read as the current folder
     root = Path(out) / f"{scene.name}{SWEEP_SUFFIX}"
     check_out_dir(root)
     n_local = workers or max(1, min(len(points), os.cpu_count() or 1))

@@ -48,8 +48,11 @@ class Needs:
 def check_out_dir(out: Path) -> None:
     """Refuse (ConfigError) an ``--out`` that is a file or a folder that cannot be created or written.
 
-    Nothing is left behind: a probe folder is created in the nearest existing ancestor and removed.
+    Nothing is left behind: a probe folder is created in the nearest existing ancestor and removed. An
+    empty name is refused (it would mean the current folder, where the user did not ask to write).
     """
+    if isinstance(out, str) and not out.strip():
+        raise ConfigError(f"--out must name a folder, got {out!r} (use --out . for the current folder)")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out must be a folder, got {str(out)!r} (an existing file)")

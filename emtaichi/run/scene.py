@@ -180,7 +180,7 @@ class Scene:
         whose estimated memory or disk exceeds what is available.
         """
         params = self.resolve(quick, overrides)
-        check_out_dir(Path(out_dir))
+        check_out_dir(out_dir if isinstance(out_dir, str) else Path(out_dir))
         if self.needs is not None:
             check_needs(self.needs(params), Path(out_dir), self.name)
         return params
@@ -282,6 +282,9 @@ class Scene:
         setup_logging(level)
         if rest:
             _say(f"{self.name}: unrecognised arguments: {' '.join(rest)} (see --help)")
+            return 2
+        if not args.out.strip():
+            _say(f"{self.name}: --out must name a folder, got {args.out!r} (use --out . for the current folder)")
             return 2
         out = Path(args.out).expanduser()
         self.kept_in = None

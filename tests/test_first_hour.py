@@ -209,6 +209,29 @@ def test_run_help_lists_every_option_and_exits_0(capsys):
     assert "usage: emtaichi run NAME" in capsys.readouterr().err
 
 
+def test_no_taichi_banner_before_a_refusal_or_help(tmp_path):
+    """A 3D scene's refusal is its one line and its --help starts with the usage: Taichi's version
+    banner (printed when Taichi is imported) does not come first."""
+    r = _run(["-m", "emtaichi", "run", "scroll_cube", "--set", "dx=abc", "--out", str(tmp_path / "o")],
+             tmp_path)
+    assert r.returncode == 2
+    assert (r.stdout + r.stderr).strip().splitlines() == [
+        "scroll_cube: dx must be a number > 0 and <= 0.005 (finite), got 'abc'"]
+    r = _run(["-m", "emtaichi", "run", "scroll_cube", "--help"], tmp_path)
+    assert r.returncode == 0 and r.stdout.startswith("usage: emtaichi run scroll_cube") and not r.stderr
+
+
+def test_debug_log_is_emtaichis_own(tmp_path):
+    """--log-level DEBUG adds emtaichi's debug records and no other library's (matplotlib's font manager
+    alone wrote hundreds of lines)."""
+    r = _run(["-m", "emtaichi", "run", "pulse_1d", "--quick", "--no-rerun", "--out", str(tmp_path / "o"),
+              "--log-level", "DEBUG"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    recs = [l.split()[1:3] for l in r.stderr.splitlines() if re.match(r"^\d\d:\d\d:\d\d ", l)]
+    assert any(level == "DEBUG" for level, _ in recs)
+    assert all(name.startswith("emtaichi") for level, name in recs if level == "DEBUG"), recs
+
+
 def test_scene_names_not_paths(tmp_path):
     r = _run(["-m", "emtaichi", "run", "../tests/conftest"], tmp_path)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1

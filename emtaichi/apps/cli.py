@@ -45,9 +45,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return analyse_main(argv[1:])
     args, rest = parser.parse_known_args(argv)
-    if args.command in ("list", "info", "plot"):
-        # a scene module may import Taichi, whose banner would land in the middle of the listing
-        os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+    # a scene module may import Taichi, whose version banner would land in the middle of a listing or
+    # before a one-line refusal; a run logs the version once it initialises Taichi
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
     if args.command == "run":
         from emtaichi.apps.registry import find_scene
 

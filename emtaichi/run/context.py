@@ -313,6 +313,9 @@ class RunContext:
 
         ti.init(arch=getattr(ti, arch), default_fp=getattr(ti, precision), offline_cache=True,
                 log_level=ti.WARN, **kwargs)
+        # the version banner Taichi prints on import is switched off by the command line (it would
+        # come before a one-line refusal); the run's log says it here, once Taichi is needed
+        log.info("Taichi %s on %s, default float %s", ".".join(map(str, ti.__version__)), arch, precision)
         self._taichi = precision
         return ti
 

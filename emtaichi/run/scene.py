@@ -363,3 +363,13 @@ def setup_logging(level: str = "INFO") -> None:
         lvl = logging.INFO
     logging.basicConfig(level=lvl, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
+    # --log-level DEBUG is for emtaichi's own records: other libraries' debug lines (matplotlib's font
+    # manager alone writes hundreds) stay out, their INFO and above pass as before
+    for h in logging.getLogger().handlers:
+        if not any(isinstance(f, _OwnDebugOnly) for f in h.filters):
+            h.addFilter(_OwnDebugOnly())
+
+
+class _OwnDebugOnly(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.INFO or record.name.split(".")[0] == "emtaichi"

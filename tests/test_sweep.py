@@ -193,6 +193,13 @@ def test_dry_run_lists_the_points_and_creates_nothing(tmp_path, capsys):
         "cells=20_Re=0.8", "cells=20_Re=0.9", "cells=30_Re=0.8", "cells=30_Re=0.9"]
     assert sweep.main(argv[:4] + ["--set", "Re=0.8,-1", "--out", str(out), "--dry-run"]) == 2
     assert not out.exists()
+    # the --out the sweep would refuse is refused by the dry run too: a file, an empty name
+    capsys.readouterr()
+    (tmp_path / "afile").write_text("")
+    for bad in (str(tmp_path / "afile"), ""):
+        assert sweep.main(argv[:6] + ["--out", bad, "--dry-run"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "--out must" in err, err
 
 
 def test_zip_pairs_the_lists_and_ids_are_safe_file_names():

@@ -547,8 +547,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.dry_run:
             from emtaichi.apps.registry import find_scene
 
+            from emtaichi.run.outputs import check_out_dir
+
             points = plan(find_scene(args.name), parse_sets(args.set), args.zip, args.quick)
+            check_out_dir(args.out)      # what the sweep itself would refuse, a file or an empty name
             root = Path(args.out) / f"{args.name}{SWEEP_SUFFIX}"
+            check_out_dir(root)
             sys.stdout.write(f"{len(points)} points, each in {root}/<id>/:\n")
             for p in points:
                 sys.stdout.write(f"  {p.id}\n")

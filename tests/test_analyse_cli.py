@@ -137,7 +137,7 @@ def _run(tmp_path, arrays, *extra, name="v"):
         return rc, f["analysis/mech/singularities"][()]
 
 
-def test_vortex_with_mask(tmp_path):
+def test_vortex_with_mask(tmp_path, caplog):
     i0 = 20                                  # first tissue column: x >= XS[20]
     xb = XS[i0] + 0.5 * H                   # vortex B inside the first tissue plaquette column
     w = _vortex(0.4, 0.1, +1) * _vortex(xb, -0.4, -1) * _vortex(-0.7, 0.5, +1)   # A, B, C (C outside)
@@ -146,9 +146,13 @@ def test_vortex_with_mask(tmp_path):
     tissue[i0:] = True
     np.save(tmp_path / "mask.npy", tissue.astype(np.uint8))
     # unmasked: all three, with their charges
-    rc, m = _run(tmp_path, [s], "--radius", "0.1", "--pair-distance", "0.2", name="all")
+    with caplog.at_level("INFO", logger="emtaichi.record.hdf5"):
+        rc, m = _run(tmp_path, [s], "--radius", "0.1", "--pair-distance", "0.2", name="all")
     assert rc == 0
     assert np.array_equal(np.bincount(m["frame"], minlength=T), np.full(T, 3))
+    # the analysis record has datasets and no field frames: its closing line counts the datasets
+    closed = [r.getMessage() for r in caplog.records if "closed (complete=True" in r.getMessage()]
+    assert closed and " datasets)" in closed[-1] and "0 frames" not in closed[-1], closed
     # garbage outside the tissue (NaN where an ultrasound sector has no data) is ignored with a mask
     s_bad = s.copy()
     s_bad[:, :5] = np.nan

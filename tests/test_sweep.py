@@ -16,6 +16,7 @@ import pytest
 
 pytest.importorskip("distributed")
 
+import emtaichi  # noqa: E402
 from emtaichi.apps import sweep  # noqa: E402
 from emtaichi.core.config import ConfigError  # noqa: E402
 from emtaichi.apps.registry import find_scene  # noqa: E402
@@ -101,6 +102,13 @@ def test_failing_point_is_isolated_and_reported(swept):
         apd = f["summary/apd_s"][()]
         assert np.isnan(apd[[1, 3]]).all() and np.isfinite(apd[[0, 2]]).all()
         assert f["error"].asstr()[1].startswith("dt must be")
+    # `emtaichi info` describes the table as a sweep: every point has a result (two failed), so it is
+    # complete; the counts by status and the swept parameters are the table's
+    from emtaichi.record.hdf5 import summarize
+
+    info = summarize(swept.table_h5).splitlines()
+    assert info[0].endswith(f"sweep of scene '{SCENE}', emtaichi {emtaichi.__version__}, complete=True")
+    assert info[1] == "  points: 4 (2 ok, 2 failed)" and info[2].startswith("  swept: cells, dt (product")
     for r in swept.rows:   # the table's row is the one the worker wrote beside the record
         rec = json.loads((swept.root / r["id"] / sweep.POINT_RECORD).read_text())
         assert rec["status"] == r["status"] and rec["summary"] == r["summary"]

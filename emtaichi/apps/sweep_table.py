@@ -74,6 +74,10 @@ def write_table(path_json: Path, path_h5: Path, meta: Mapping[str, Any], rows: l
     with h5py.File(tmp, "w") as f:
         for k, v in meta.items():
             f.attrs[k] = json.dumps(v) if not isinstance(v, (str, int, float, bool)) else v
+        # what `emtaichi info` reads: a sweep table (not a scene's record), complete when every point
+        # has a result (ok or failed: a failed point is a result too), none pending or cancelled
+        f.attrs["kind"] = "sweep"
+        f.attrs["complete"] = all(r["status"] in ("ok", "failed") for r in rows)
         f.create_dataset("id", data=np.array([r["id"] for r in rows], dtype=object), dtype=str_dt)
         f.create_dataset("status", data=np.array([r["status"] for r in rows], dtype=object), dtype=str_dt)
         f.create_dataset("error", data=np.array([r.get("error") or "" for r in rows], dtype=object),

@@ -452,9 +452,15 @@ class RecordWriter:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
         self._file.attrs["complete"] = bool(complete)
+        n_datasets = []
+        self._file.visititems(lambda name, obj: n_datasets.append(1) if isinstance(obj, h5py.Dataset) else None)
+        self._n_datasets = len(n_datasets)
         self._file.flush()
         self._file.close()
-        log.info("record %s closed (complete=%s, %d frames)", self.path, complete, self._frames)
+        if self._frames or not self._n_datasets:
+            log.info("record %s closed (complete=%s, %d frames)", self.path, complete, self._frames)
+        else:   # an analysis record (emtaichi analyse) has datasets but no field frames
+            log.info("record %s closed (complete=%s, %d datasets)", self.path, complete, self._n_datasets)
 
 
 class Record:
@@ -533,6 +539,26 @@ def _fmt_value(v: Any) -> str:
     return str(v)
 
 
+def _summarize_sweep(rec) -> str:
+    """``emtaichi info`` of a sweep table (``sweep.h5`` of ``emtaichi sweep``): its points by status,
+    the swept parameters and the summary columns."""
+    f = rec.file
+    status = [s.decode() if isinstance(s, bytes) else str(s) for s in f["status"][()]]
+    counts = {s: status.count(s) for s in dict.fromkeys(status)}
+    axes = json.loads(f.attrs["axes"]) if "axes" in f.attrs else []
+    lines = [f"{rec.path}: sweep of scene {rec.scene!r}, emtaichi {rec.attrs.get('emtaichi_version')}, "
+             f"complete={bool(f.attrs.get('complete', False))}",
+             f"  points: {len(status)} (" + ", ".join(f"{n} {s}" for s, n in counts.items()) + ")",
+             f"  swept: {', '.join(axes) or '(none)'} ({f.attrs.get('mode', '')}"
+             f"{', quick' if f.attrs.get('quick') else ''})"]
+    for g in ("param", "summary"):
+        if g in f:
+            names = sorted(f[g])
+            lines.append(f"  {g}: {len(names)} columns: " + ", ".join(names[:12])
+                         + (f", ... ({len(names) - 12} more)" if len(names) > 12 else ""))
+    return "\n".join(lines)
+
+
 def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
     """A human-readable summary of a record (used by ``emtaichi info``).
 
@@ -543,6 +569,8 @@ def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
     lines = []
     path = Path(path)
     with open_record(path) as rec:
+        if rec.attrs.get("kind") == "sweep":
+            return _summarize_sweep(rec)
         lines.append(f"{rec.path}: scene {rec.scene!r}, emtaichi {rec.attrs.get('emtaichi_version')}, "
                      f"complete={rec.complete}")
         t = rec.time

@@ -156,13 +156,13 @@ def test_2d_nu_049_grid_convergence_no_locking():
 @pytest.mark.parametrize("strain", [1e-3, -1e-3])
 def test_lattice_largest_penalty_matches_seed_moduli(ti_f64, strain):
     """p/E = 10, the largest penalty msm_bar allows: the bar's E and nu at 0.1 % strain (tension and
-    compression) within 2 % of Eqs. (youngvol) and (nuvol), nu = 13/27 = 0.4815 (near-incompressible),
+    compression) within 2 % of the analytic E_v and nu_v, nu = 13/27 = 0.4815 (near-incompressible),
     and the relaxation converges to 1e-6 of the load."""
     from emtaichi.experiments.characterize import bar_lattice, bar_tension
     from emtaichi.mechanics.lattice import LatticeParams, poisson_ratio_v, youngs_modulus_v
 
     P = LatticeParams.seed_bar(p_over_E=10.0).replace(c=0.0)
-    # Eq. (nuvol) at p = 10 E = 25 k / a: (25 + 1) / (50 + 4) = 13/27
+    # the analytic nu_v at p = 10 E = 25 k / a: (25 + 1) / (50 + 4) = 13/27
     assert poisson_ratio_v(P.k, P.p, P.a) == pytest.approx(13 / 27, rel=1e-12)
     r = bar_tension(bar_lattice(P, (8, 4, 4)), strain)
     assert r["converged"] and r["residual_rel"] < 1e-6

@@ -119,7 +119,7 @@ def test_rigid_motion_gives_zero_force_and_objectivity(ti_any):
 
 @pytest.mark.parametrize("p_over_E", [0.0, 3.0])
 def test_bar_small_strain_matches_seed_moduli(ti_f64, p_over_E):
-    """E and nu at 0.1 % strain within 2 % of Eqs. (youngvol), (nuvol) at p/E = 0 and the seed's 3.
+    """E and nu at 0.1 % strain within 2 % of the analytic E_v, nu_v at p/E = 0 and the seed's 3.
 
     A short bar (8 x 4 x 4) suffices: with roller ends the linear quasi-static state is affine (uniform
     uniaxial stress), an exact equilibrium of the lattice whatever its length (the 60 x 6 x 6 bar of

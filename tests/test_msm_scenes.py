@@ -21,7 +21,7 @@ def _load_scene(name):
 
 
 def test_msm_bar_quick(tmp_path):
-    """Small strain: E and nu within 2 % of Eqs. (youngvol), (nuvol) for every p/E; at 15 % strain
+    """Small strain: E and nu within 2 % of the analytic E_v, nu_v for every p/E; at 15 % strain
     the seed's trend (stiffer, lower nu); the stress-strain curves pass through 0 and are monotonic."""
     res = _load_scene("msm_bar").execute(out_dir=tmp_path, quick=True, rerun=False)
     data = json.loads(res.json.read_text())
@@ -45,7 +45,7 @@ def test_msm_bar_quick(tmp_path):
         assert all(b > a_ for a_, b in zip(s, s[1:]))
         # the curves are independent relaxations: their slope through the origin (central difference
         # of the +-5 % points, where the quadratic term of the hyperelastic response cancels) is
-        # Eq. (youngvol) within 1 % (the cubic term, O(eps^2))
+        # the analytic E_v within 1 % (the cubic term, O(eps^2))
         i = e.index(0.0)
         slope = (s[i + 1] - s[i - 1]) / (e[i + 1] - e[i - 1])
         k = 2 * E * a / 5

@@ -163,7 +163,7 @@ def test_uniform_tension_contracts_along_fibers(angle, rule):
 def test_bar_moduli_of_the_characterization(p_over_E):
     """The characterization's bar (emtaichi.experiments.characterize: roller ends x-: x, x+: x pulled apart by
     -+ eps L / 2): E from the x+ reaction over the cross-section and nu from the middle section's width
-    change equal Eqs. (youngvol), (nuvol) within 2 % at eps = 1e-3 (the roller bar's linear state is
+    change equal the analytic E_v, nu_v within 2 % at eps = 1e-3 (the roller bar's linear state is
     affine, so exact up to the O(eps) geometric nonlinearity); the reactions balance."""
     from emtaichi.experiments.characterize import _width_strain
 
@@ -385,7 +385,7 @@ def test_fibers_rotating_minus_60_to_60_give_the_half_turn_symmetric_equilibrium
 def test_stiffest_penalty_uniform_tension_equilibrium(linear_solver):
     """p/E = 10 (nu_v = 13/27, near-incompressible: the penalty dominates the tangent): a free box under
     a uniform Ta = 1e-3 along x reaches the lattice's homogeneous equilibrium, fiber strain
-    -Ta E / E_v and transverse -nu_v times it (Eqs. youngvol, nuvol; 1 % for the O(Ta) nonlinearity),
+    -Ta E / E_v and transverse -nu_v times it (the analytic E_v, nu_v; 1 % for the O(Ta) nonlinearity),
     with either linear solver."""
     from emtaichi.mechanics.lattice import poisson_ratio_v
 

@@ -14,7 +14,7 @@ Two loadings of a long bar along x (the seed's Fig. "bar"):
   complex modulus ``E* = sigma~ / eps~`` at ``omega`` from the Fourier coefficients of stress and strain
   over whole periods after a transient; storage ``E_s = Re E*``, loss ``E_l = Im E*``.
 
-Analytic references: Eqs. (youngvol), (nuvol) (:func:`emtaichi.mechanics.lattice.youngs_modulus_v`) and, for the
+Analytic references: the analytic E_v, nu_v (:func:`emtaichi.mechanics.lattice.youngs_modulus_v`) and, for the
 quasi-static Kelvin-Voigt bar, the complex Lame constants ``lambda* = k/a + p + i omega c/a``,
 ``mu* = k/a + i omega c/a`` giving ``E* = mu* (3 lambda* + 2 mu*) / (lambda* + mu*)``; without penalty
 ``E_l / E_s = eta omega / E = delta`` exactly (the seed's 1D cable, Eq. delta).

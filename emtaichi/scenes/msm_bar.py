@@ -4,7 +4,7 @@ Seed appendix "Mechanical Properties of the MSM" (its bar: 60 x 6 x 6 nodes, a =
 E = 125 MPa): equal and opposite displacements along x at the two end faces (rollers), quasi-static
 state by dynamic relaxation (:func:`emtaichi.experiments.characterize.bar_tension`), ``E = sigma / eps`` from the
 reaction force over the engineering cross-section ``5a x 5a`` and ``nu = -eps_yy / eps_xx`` at the
-middle, at 0.1 % and 15 % strain against p/E from 0 to 3 beside Eqs. (youngvol) and (nuvol); stress-strain
+middle, at 0.1 % and 15 % strain against p/E from 0 to 3 beside the analytic E_v and nu_v; stress-strain
 curves for several p/E by continuation in strain. Docs: docs/lattice.md.
 
 NAME.json: ``runs`` (one entry per (p/E, strain): ``p_over_E``, ``strain``, ``youngs_modulus`` (Pa),
@@ -170,8 +170,8 @@ def _figure(p, runs, curves, base):
     qq = np.linspace(0, max(max(p.p_over_E), 1e-9), 100)
     Ev = np.array([youngs_modulus_v(base.k, q * base.E, base.a) for q in qq]) / base.E
     nuv = np.array([poisson_ratio_v(base.k, q * base.E, base.a) for q in qq])
-    ax[0].plot(qq, Ev, "k-", label=r"Eq. (youngvol) $\bar E_v$")
-    ax[1].plot(qq, nuv, "k-", label=r"Eq. (nuvol) $\nu_v$")
+    ax[0].plot(qq, Ev, "k-", label=r"analytic $\bar E_v = k(3ap+5k)/(a(ap+2k))$")
+    ax[1].plot(qq, nuv, "k-", label=r"analytic $\nu_v = (ap+k)/(2ap+4k)$")
     for s, mk in zip(sorted(set(r["strain"] for r in runs)), "osd^v<>"):
         sel = [r for r in runs if r["strain"] == s]
         ax[0].plot([r["p_over_E"] for r in sel], [r["youngs_modulus"] / base.E for r in sel], mk,
@@ -222,7 +222,7 @@ def needs(p) -> Needs:
 scene = Scene("msm_bar", Params, run, needs=needs, plot=plot,
               quick={"nx": 16, "ny": 4, "nz": 4, "p_over_E": "0,1,3", "curve_p_over_E": "0,3",
                      "curve_points": 3},
-              doc="MSM bar: E and nu vs p/E at 0.1 % and 15 % strain beside Eqs. (youngvol), (nuvol); "
+              doc="MSM bar: E and nu vs p/E at 0.1 % and 15 % strain beside the analytic E_v, nu_v; "
                   "stress-strain curves")
 
 if __name__ == "__main__":

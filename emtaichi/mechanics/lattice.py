@@ -23,6 +23,10 @@ nodes ``q`` and ``q + (1, 1, 1)``) carries
 All forces are internal and come in equal and opposite pairs along the lines joining their points of
 application, so the total force and torque vanish and free boundaries need no special treatment.
 
+The lattice's description (parameters, node counts, fibers, clamped faces; reference positions, node
+masses, fiber layers) is a :class:`~emtaichi.mechanics.geometry.LatticeGeometry`, ``Lattice.geometry``: the
+quasi-static solver builds the same one, so both validate and derive them in one place.
+
 Gather, not scatter
 -------------------
 Forces are gathered per node: a node sums what acts on it, so no float atomics are needed and a step is
@@ -104,14 +108,14 @@ from emtaichi.core import units
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.core.fibers import Fibers
+from emtaichi.mechanics.geometry import (CORNERS, FACES, LatticeGeometry, axis_cube_counts, corner_weight_diff,
+                                         cube_counts, fiber_layers, node_masses)
 
 log = logging.getLogger(__name__)
 
+# FACES, fiber_layers and corner_weight_diff are the lattice description's (geometry.py), named here too
 __all__ = ["LatticeParams", "Lattice", "StabilityError", "stable_dt", "FACES", "fiber_layers",
-           "gershgorin_rates", "youngs_modulus_v", "poisson_ratio_v"]
-
-#: face names of the lattice, in order, with (axis, side) (side 0: index 0, side 1: index n-1)
-FACES = {"x-": (0, 0), "x+": (0, 1), "y-": (1, 0), "y+": (1, 1), "z-": (2, 0), "z+": (2, 1)}
+           "corner_weight_diff", "gershgorin_rates", "youngs_modulus_v", "poisson_ratio_v"]
 
 # 6 axial and 12 face-diagonal neighbour offsets of a node
 _AXIAL = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
@@ -119,7 +123,7 @@ _DIAG = ([(sx, sy, 0) for sx in (1, -1) for sy in (1, -1)]
          + [(sx, 0, sz) for sx in (1, -1) for sz in (1, -1)]
          + [(0, sy, sz) for sy in (1, -1) for sz in (1, -1)])
 _NEIGHBOURS = [(o, 0.25) for o in _AXIAL] + [(o, 0.5) for o in _DIAG]  # (offset, per-cube share of k)
-_CORNERS = [(sx, sy, sz) for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)]
+_CORNERS = CORNERS  # the 8 cube corners, (sx, sy, sz) binary, x major
 #: the 9 forward neighbour offsets (each unordered bond once, at its end with the lower index) and
 #: their per-cube share of k: the split pass's bonds
 _FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
@@ -137,12 +141,12 @@ class StabilityError(ConfigError):
 
 
 def youngs_modulus_v(k: float, p: float, a: float) -> float:
-    """Seed Eq. (youngvol): Young's modulus with penalty, ``k (3 a p + 5 k) / (a (a p + 2 k))`` (Pa)."""
+    """Seed the analytic E_v: Young's modulus with penalty, ``k (3 a p + 5 k) / (a (a p + 2 k))`` (Pa)."""
     return k * (3 * a * p + 5 * k) / (a * (a * p + 2 * k))
 
 
 def poisson_ratio_v(k: float, p: float, a: float) -> float:
-    """Seed Eq. (nuvol): Poisson's ratio with penalty, ``(a p + k) / (2 a p + 4 k)``."""
+    """Seed the analytic nu_v: Poisson's ratio with penalty, ``(a p + k) / (2 a p + 4 k)``."""
     return (a * p + k) / (2 * a * p + 4 * k)
 
 
@@ -212,12 +216,12 @@ class LatticeParams(Config):
 
     @property
     def E_v(self) -> float:
-        """Young's modulus with penalty, Eq. (youngvol), Pa."""
+        """Young's modulus with penalty, the analytic E_v, Pa."""
         return youngs_modulus_v(self.k, self.p, self.a)
 
     @property
     def nu_v(self) -> float:
-        """Poisson's ratio with penalty, Eq. (nuvol)."""
+        """Poisson's ratio with penalty, the analytic nu_v."""
         return poisson_ratio_v(self.k, self.p, self.a)
 
     @property
@@ -244,46 +248,6 @@ def stable_dt(omega_max: float, gamma_max: float) -> float:
     return 2.0 / (gamma_max + math.sqrt(gamma_max ** 2 + omega_max ** 2))
 
 
-def fiber_layers(fibers: Fibers | None, nz: int, rule: str = "seed"):
-    """Per cube layer: reference fiber direction, cube coordinates of the "+" point, force scale.
-
-    The fiber axis through the cube centre along ``f = (cos a, sin a, 0)`` leaves the cube at
-    ``xi = 1/2 + f / (2 max(|cos a|, |sin a|))`` (on an x face when ``|cos a| >= |sin a|``, else on a y
-    face) and at ``1 - xi``. ``rule="stress"`` scales the pair by ``max(|cos|, |sin|)`` so that the active
-    stress (pair force times chord length over cube volume) is ``Ta E`` for every angle.
-
-    Returns
-    -------
-    direction, xi : ndarray (nz - 1, 3)
-    scale : ndarray (nz - 1,)
-    """
-    if fibers is None or fibers.kind == "iso":
-        raise ConfigError("the active fiber force needs fibers of kind uniform or rotating, got "
-                          f"{'none' if fibers is None else fibers.kind!r}")
-    ang = fibers.layer_angles(nz, cubes=True)
-    f = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=-1)
-    mx = np.maximum(np.abs(f[:, 0]), np.abs(f[:, 1]))
-    xi = 0.5 + f / (2 * mx[:, None])
-    xi[:, 2] = 0.5
-    xi = np.clip(xi, 0.0, 1.0)
-    scale = np.ones_like(mx) if rule == "seed" else mx
-    return f, xi, scale
-
-
-def corner_weight_diff(xi: np.ndarray) -> np.ndarray:
-    """``w+ - w-`` of the 8 cube corners (order :data:`_CORNERS`) per layer, ``(nz-1, 8)``: the
-    trilinear weights of the "+" point ``xi`` minus those of the "-" point ``1 - xi``."""
-    out = np.zeros((xi.shape[0], 8))
-    for n, s in enumerate(_CORNERS):
-        wp = np.ones(xi.shape[0])
-        wm = np.ones(xi.shape[0])
-        for d in range(3):
-            wp = wp * (xi[:, d] if s[d] else 1 - xi[:, d])
-            wm = wm * ((1 - xi[:, d]) if s[d] else xi[:, d])
-        out[:, n] = wp - wm
-    return out
-
-
 def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True, active=False,
                      drag: float = 0.0):
     """Gershgorin bounds ``(W, G)`` of the largest eigenfrequency (rad/s, from ``M^-1 K``) and damping
@@ -295,12 +259,10 @@ def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True
     bounded by ``3 T_max / l0`` per adjacent cube with ``T_max = ta_max E a^2`` and ``l0 = a``
     (compression to half the chord allowed).
     """
-    nx, ny, nz = shape
     idx = [np.arange(n) for n in shape]
-    cnt = [((i >= 1).astype(float) + (i <= n - 2)) for i, n in zip(idx, shape)]
-    grid_cnt = [cnt[0][:, None, None], cnt[1][None, :, None], cnt[2][None, None, :]]
-    ncubes = grid_cnt[0] * grid_cnt[1] * grid_cnt[2] * np.ones(shape)
-    mass = params.rho * params.a ** 3 * ncubes / 8.0
+    cnt = axis_cube_counts(shape)
+    ncubes = cube_counts(shape)
+    mass = node_masses(params, shape)
     diag = np.zeros(shape + (3, 3))
     off = np.zeros(shape + (3,))
     for o, share in _NEIGHBOURS:
@@ -371,21 +333,14 @@ class Lattice:
                  active: bool = False, drag: bool = False,
                  clamp: Mapping[str, str] | None = None, serial: bool | None = None,
                  cube_tension: bool = False, fast: bool = True) -> None:
-        shape = tuple(int(s) for s in shape)
-        if len(shape) != 3 or min(shape) < 2:
-            raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
-        clamp = dict(clamp or {})
-        for face, comps in clamp.items():
-            if face not in FACES:
-                raise ConfigError(f"clamp face must be one of {', '.join(FACES)}, got {face!r}")
-            if not comps or any(ch not in "xyz" for ch in comps):
-                raise ConfigError(f"clamp components of {face} must be letters of 'xyz', got {comps!r}")
+        geometry = LatticeGeometry(params, shape, fibers, clamp)   # validates the shape and the clamps
         if precision is None:
             precision = "f64" if ti.lang.impl.get_runtime().default_fp == ti.f64 else "f32"
         check_precision(precision)
-        self.params = params
-        self.shape = shape
-        self.fibers = fibers
+        #: the lattice's description (parameters, node counts, fibers, clamps), shared with QuasiStatic
+        self.geometry = geometry
+        self.shape = shape = geometry.shape
+        self.fibers = geometry.fibers
         self.precision = precision
         self.dtype, self._np = dtypes(precision)
         self.damping = bool(damping)
@@ -394,11 +349,9 @@ class Lattice:
         self.drag = bool(drag)
         self.cube_tension = bool(cube_tension)
         self.fast = bool(fast)
-        self.clamp = clamp
+        self.clamp = clamp = dict(geometry.clamp)
         # static constraint table: ((axis, index, (component mask x, y, z)), ...)
-        self._clamp_static = tuple(
-            (FACES[f][0], 0 if FACES[f][1] == 0 else shape[FACES[f][0]] - 1,
-             tuple(int(ch in comps) for ch in "xyz")) for f, comps in clamp.items())
+        self._clamp_static = geometry.clamp_table()
         nx, ny, nz = shape
         cshape = (nx - 1, ny - 1, nz - 1)
         dt = self.dtype
@@ -413,16 +366,16 @@ class Lattice:
         self.sf = ti.Vector.field(3, dt, shape=shape + (9,)) if self.fast else None
         self.pd = ti.Vector.field(3, dt, shape=cshape + (4,)) if self.fast and self.penalty else None
         self.fiber_dir = self.fiber_xi = self.fiber_scale = self.fiber_w = None
-        if self.active or (fibers is not None and fibers.kind != "iso"):
-            fdir, xi, scale = fiber_layers(fibers, nz, params.active_rule)
+        if self.active or geometry.has_fibers:
+            layers = geometry.fiber_layers()
             self.fiber_dir = ti.Vector.field(3, dt, shape=nz - 1)
             self.fiber_xi = ti.Vector.field(3, dt, shape=nz - 1)
             self.fiber_scale = ti.field(dt, shape=nz - 1)
             self.fiber_w = ti.Vector.field(8, dt, shape=nz - 1)
-            self.fiber_w.from_numpy(corner_weight_diff(xi).astype(self._np_dtype))
-            self.fiber_dir.from_numpy(fdir.astype(self._np_dtype))
-            self.fiber_xi.from_numpy(xi.astype(self._np_dtype))
-            self.fiber_scale.from_numpy(scale.astype(self._np_dtype))
+            self.fiber_w.from_numpy(layers.w.astype(self._np_dtype))
+            self.fiber_dir.from_numpy(layers.direction.astype(self._np_dtype))
+            self.fiber_xi.from_numpy(layers.xi.astype(self._np_dtype))
+            self.fiber_scale.from_numpy(layers.scale.astype(self._np_dtype))
         if self.clamp:
             self.bc_u0 = ti.Vector.field(3, dt, shape=6)
             self.bc_u1 = ti.Vector.field(3, dt, shape=6)
@@ -436,9 +389,7 @@ class Lattice:
         self._bound_cache: dict = {}
         #: run steps in one serial kernel launch (default for small lattices, <= 4096 nodes)
         self.serial = self.n_nodes <= 4096 if serial is None else bool(serial)
-        cnt = [((np.arange(n) >= 1).astype(float) + (np.arange(n) <= n - 2)) for n in shape]
-        ncubes = cnt[0][:, None, None] * cnt[1][None, :, None] * cnt[2][None, None, :]
-        self.mass.from_numpy((params.rho * params.a ** 3 * ncubes / 8.0).astype(self._np_dtype))
+        self.mass.from_numpy(geometry.node_masses().astype(self._np_dtype))
         log.debug("lattice %s %s: damping=%s penalty=%s active=%s clamp=%s", shape, precision,
                   damping, penalty, active, clamp)
 
@@ -448,31 +399,31 @@ class Lattice:
         return self._np
 
     @property
+    def params(self) -> LatticeParams:
+        """The material and lattice parameters (the geometry's; :meth:`set_params` swaps them)."""
+        return self.geometry.params
+
+    @property
     def n_nodes(self) -> int:
-        return self.shape[0] * self.shape[1] * self.shape[2]
+        return self.geometry.n_nodes
 
     def reference_positions(self) -> np.ndarray:
         """Reference node positions ``(nx, ny, nz, 3)``, m."""
-        g = np.meshgrid(*[np.arange(n) * self.params.a for n in self.shape], indexing="ij")
-        return np.stack(g, axis=-1)
+        return self.geometry.reference_positions()
 
     def set_params(self, params: LatticeParams) -> None:
         """Swap in new parameter values (no recompilation; the node masses follow ``rho`` and ``a``)."""
-        self.params = params
+        self.geometry = self.geometry.with_params(params)
         self._bound_cache.clear()
-        cnt = [((np.arange(n) >= 1).astype(float) + (np.arange(n) <= n - 2)) for n in self.shape]
-        ncubes = cnt[0][:, None, None] * cnt[1][None, :, None] * cnt[2][None, None, :]
-        self.mass.from_numpy((params.rho * params.a ** 3 * ncubes / 8.0).astype(self._np_dtype))
+        self.mass.from_numpy(self.geometry.node_masses().astype(self._np_dtype))
         if self.fiber_scale is not None:
-            _, _, scale = fiber_layers(self.fibers, self.shape[2], params.active_rule)
-            self.fiber_scale.from_numpy(scale.astype(self._np_dtype))
+            self.fiber_scale.from_numpy(self.geometry.fiber_layers().scale.astype(self._np_dtype))
 
     def set_boundary(self, face: str, u0=(0.0, 0.0, 0.0), u1=(0.0, 0.0, 0.0),
                      omega: float | None = None) -> None:
         """Prescribed displacement ``u0 + u1 sin(omega t)`` (m) on a clamped face (only its clamped
         components are used). ``omega`` (rad/s) is shared by all faces."""
-        if face not in self.clamp:
-            raise ConfigError(f"face {face!r} is not clamped; clamped faces: {', '.join(self.clamp) or 'none'}")
+        self.geometry.check_clamped(face)
         i = list(FACES).index(face)
         self._bc0[i] = u0
         self._bc1[i] = u1
@@ -1085,22 +1036,14 @@ class Lattice:
     def face_force(self, face: str) -> np.ndarray:
         """Sum of the internal forces on the nodes of a face (N, (3,)); minus the reaction the
         prescribed displacement needs."""
-        axis, side = FACES[face]
         f = self.internal_force()
-        sl = [slice(None)] * 3
-        sl[axis] = 0 if side == 0 else self.shape[axis] - 1
-        return f[tuple(sl)].reshape(-1, 3).sum(axis=0)
+        return f[self.geometry.face_slice(face)].reshape(-1, 3).sum(axis=0)
 
     def residual(self, free_only: bool = True) -> float:
         """Largest internal force (N) on a free degree of freedom (the quasi-static residual)."""
         f = self.internal_force()
         if free_only:
-            for face, comps in self.clamp.items():
-                axis, side = FACES[face]
-                sl = [slice(None)] * 3
-                sl[axis] = 0 if side == 0 else self.shape[axis] - 1
-                for ch in comps:
-                    f[tuple(sl) + ("xyz".index(ch),)] = 0.0
+            f[self.geometry.clamped_mask()] = 0.0
         return float(np.max(np.abs(f)))
 
     def kinetic_energy(self) -> float:

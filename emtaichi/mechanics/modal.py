@@ -8,10 +8,11 @@ about 4.6: :data:`MODE_RATIO`.
 
 :func:`lowest_modes` estimates the lowest elastic modes of a free box of tissue on a lattice coarse
 enough for a sparse-LU eigensolve in a second or two (a few thousand nodes, at least :data:`MIN_CELLS`
-cubes through the thinnest side), with the material of the scene's lattice. Measured against the
-study's finer eigensolves (docs/quasistatic.md): the 40^3 cube's lowest mode is 134 Hz at 4 a against
-126 Hz at 2 a and about 128 Hz extrapolated; the seed's slab's is 16.3 Hz at 6 a against 16.4 Hz at 3 a.
-So the estimate is good to about 5 %, far inside the factor the check asks for.
+cubes through the thinnest side), with the material of the scene's lattice, by the modal analysis of
+:mod:`emtaichi.mechanics.vibration`. Measured against the study's finer eigensolves (docs/quasistatic.md):
+the 40^3 cube's lowest mode is 134 Hz at 4 a against 126 Hz at 2 a and about 128 Hz extrapolated; the
+seed's slab's is 16.3 Hz at 6 a against 16.4 Hz at 3 a. So the estimate is good to about 5 %, far inside
+the factor the check asks for.
 """
 
 import logging
@@ -113,12 +114,12 @@ def lowest_modes(params, shape, a: float, n: int = 3, **kw) -> tuple:
     (:func:`estimate_lattice`); returns ``(freq_hz, spacing, shape)``."""
     from emtaichi.mechanics.lattice import LatticeParams
     from emtaichi.mechanics.quasistatic import QuasiStatic
+    from emtaichi.mechanics.vibration import modes
 
     h, nodes = estimate_lattice(shape, a, **kw)
     lp = LatticeParams.from_moduli(params.E, params.eta, params.rho, h, params.p_bar,
                                    active_rule=params.active_rule, ta_max=params.ta_max)
-    qs = QuasiStatic(lp, nodes, active=False)
-    return qs.modes(n=n, inverse="lu")["freq_hz"], h, nodes
+    return modes(QuasiStatic(lp, nodes, active=False), n=n, inverse="lu")["freq_hz"], h, nodes
 
 
 def check(params, shape, a: float, drive_hz: float) -> ModalCheck:

@@ -7,14 +7,18 @@ node C on A's y line, then the same on the far side and along z where clamps too
 pins exactly the rigid modes left free. Each pin is one that a rigid motion can meet for any deformation
 (B only has to stay on a line through A, C in a plane through that line), so at equilibrium the pins carry
 no reaction and never force a finite rotation. Used by the quasi-static solver at its lattice and by the
-multigrid at its coarsest level.
+multigrid at its coarsest level. (Pins that a deformation cannot meet, such as two components of a
+corner, force a finite rotation and slowed Newton down several-fold.) :class:`Supports` gathers the
+boundary conditions of a quasi-static lattice: its clamps with their prescribed values and the support of
+the rigid modes they leave free. :func:`remove_rigid` takes the rigid motion out of a displacement (the
+gauge of a free lattice's equilibrium).
 """
 
 import numpy as np
 
 from emtaichi.core.config import ConfigError
 
-__all__ = ["rigid_modes", "choose_pins"]
+__all__ = ["rigid_modes", "choose_pins", "remove_rigid", "Supports"]
 
 
 def rigid_modes(x: np.ndarray) -> np.ndarray:
@@ -82,3 +86,70 @@ def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None):
             if len(pins) == r:
                 return pins, N
     raise ConfigError(f"could not fix the {r} rigid modes left free by clamp {clamp_desc}")
+
+
+def remove_rigid(u: np.ndarray, X: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    """``u`` with the rigid motion removed: centre of mass (node masses ``mass``) at the reference one
+    (positions ``X``), best-fit (mass-weighted Kabsch) rotation undone. Internal forces are objective, so
+    an equilibrium stays one."""
+    X = X.reshape(-1, 3)
+    x = X + u.reshape(-1, 3)
+    m = mass.reshape(-1, 1)
+    cX = (m * X).sum(0) / m.sum()
+    cx = (m * x).sum(0) / m.sum()
+    Hm = ((x - cx) * m).T @ (X - cX)
+    U, _, Vt = np.linalg.svd(Hm)
+    dsign = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, dsign]) @ U.T       # rotation taking x - cx onto X - cX
+    return ((x - cx) @ R.T + cX - X).reshape(u.shape)
+
+
+class Supports:
+    """The boundary conditions of a quasi-static lattice (a :class:`~emtaichi.mechanics.geometry.LatticeGeometry`):
+    its clamped degrees of freedom with their prescribed values (zero until :meth:`set_value`) and the
+    3-2-1 support (:func:`choose_pins`) of the rigid modes the clamps leave free.
+
+    Attributes
+    ----------
+    clamped : bool ndarray (nx, ny, nz, 3)
+        Degrees of freedom the clamps prescribe.
+    pins : list of int
+        Flat dofs (``3 node + component``) of the support.
+    rigid_basis : ndarray (6, r)
+        Basis of the free rigid modes (:func:`choose_pins`'s ``N``).
+    constrained : bool ndarray (nx, ny, nz, 3)
+        Clamped or pinned.
+    free : bool ndarray (3 n_nodes,)
+        Neither clamped nor pinned.
+    values : dict face -> ndarray (3,)
+        Prescribed displacement of each clamped face, m (only its clamped components are used).
+    """
+
+    def __init__(self, geometry) -> None:
+        self.geometry = geometry
+        self.clamped = geometry.clamped_mask()
+        self.pins, self.rigid_basis = choose_pins(geometry.reference_positions(), self.clamped,
+                                                  dict(geometry.clamp))
+        self.constrained = self.clamped.copy()
+        for dof in self.pins:
+            self.constrained.reshape(-1)[dof] = True
+        self.free = ~self.constrained.reshape(-1)
+        self.values = {f: np.zeros(3) for f, _ in geometry.clamp}
+
+    def set_value(self, face: str, u0) -> None:
+        """Prescribed displacement ``u0`` (m) of a clamped face."""
+        self.geometry.check_clamped(face)
+        u0 = np.asarray(u0, float)
+        if u0.shape != (3,) or not np.all(np.isfinite(u0)):
+            raise ConfigError(f"u0 of face {face} must be 3 finite numbers (m), got {u0!r}")
+        self.values[face] = u0
+
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """``u`` (node-shaped, changed in place and returned) with the prescribed values on its clamped
+        components."""
+        for face, comps in self.geometry.clamp:
+            sl = self.geometry.face_slice(face)
+            for ch in comps:
+                d = "xyz".index(ch)
+                u[sl + (d,)] = self.values[face][d]
+        return u

@@ -1,0 +1,213 @@
+"""The description of one mass-spring lattice, shared by the dynamic stepper and the quasi-static solver.
+
+:class:`LatticeGeometry` is what :class:`~emtaichi.mechanics.lattice.Lattice` (the Taichi stepper) and
+:class:`~emtaichi.mechanics.quasistatic.QuasiStatic` (the static solve) both build from their arguments, so a
+lattice is described once: its parameters (the spacing ``a`` and the density ``rho`` are theirs), the node
+counts ``(nx, ny, nz)`` (each >= 2), the fibers, and the clamped faces (a face of :data:`FACES` with the
+components it prescribes), all validated here; and what follows from them: the cube shape, the reference
+node positions ``X = (i a, j a, k a)``, each node's number of adjacent cubes and lumped mass
+``rho a^3 (adjacent cubes) / 8``, the face slices and the clamped degrees of freedom, and the fiber
+layers (per cube layer: the reference fiber direction, the cube coordinates of the active pair's points,
+the pair's force scale and its corner weights). numpy only (no Taichi): the stepper copies these arrays
+into its fields, the solver uses them as they are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from emtaichi.core.config import ConfigError
+from emtaichi.core.fibers import Fibers
+
+__all__ = ["FACES", "CORNERS", "LatticeGeometry", "FiberLayers", "fiber_layers", "corner_weight_diff",
+           "axis_cube_counts", "cube_counts", "node_masses"]
+
+#: face names of the lattice, in order, with (axis, side) (side 0: index 0, side 1: index n-1)
+FACES = {"x-": (0, 0), "x+": (0, 1), "y-": (1, 0), "y+": (1, 1), "z-": (2, 0), "z+": (2, 1)}
+#: the 8 corners of a cube as offsets from its first node, (sx, sy, sz) binary, x major
+CORNERS = [(sx, sy, sz) for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)]
+
+
+def fiber_layers(fibers: Fibers | None, nz: int, rule: str = "seed"):
+    """Per cube layer: reference fiber direction, cube coordinates of the "+" point, force scale.
+
+    The fiber axis through the cube centre along ``f = (cos a, sin a, 0)`` leaves the cube at
+    ``xi = 1/2 + f / (2 max(|cos a|, |sin a|))`` (on an x face when ``|cos a| >= |sin a|``, else on a y
+    face) and at ``1 - xi``. ``rule="stress"`` scales the pair by ``max(|cos|, |sin|)`` so that the active
+    stress (pair force times chord length over cube volume) is ``Ta E`` for every angle.
+
+    Returns
+    -------
+    direction, xi : ndarray (nz - 1, 3)
+    scale : ndarray (nz - 1,)
+    """
+    if fibers is None or fibers.kind == "iso":
+        raise ConfigError("the active fiber force needs fibers of kind uniform or rotating, got "
+                          f"{'none' if fibers is None else fibers.kind!r}")
+    ang = fibers.layer_angles(nz, cubes=True)
+    f = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=-1)
+    mx = np.maximum(np.abs(f[:, 0]), np.abs(f[:, 1]))
+    xi = 0.5 + f / (2 * mx[:, None])
+    xi[:, 2] = 0.5
+    xi = np.clip(xi, 0.0, 1.0)
+    scale = np.ones_like(mx) if rule == "seed" else mx
+    return f, xi, scale
+
+
+def corner_weight_diff(xi: np.ndarray) -> np.ndarray:
+    """``w+ - w-`` of the 8 cube corners (order :data:`CORNERS`) per layer, ``(nz-1, 8)``: the
+    trilinear weights of the "+" point ``xi`` minus those of the "-" point ``1 - xi``."""
+    out = np.zeros((xi.shape[0], 8))
+    for n, s in enumerate(CORNERS):
+        wp = np.ones(xi.shape[0])
+        wm = np.ones(xi.shape[0])
+        for d in range(3):
+            wp = wp * (xi[:, d] if s[d] else 1 - xi[:, d])
+            wm = wm * ((1 - xi[:, d]) if s[d] else xi[:, d])
+        out[:, n] = wp - wm
+    return out
+
+
+def axis_cube_counts(shape) -> list:
+    """Per axis, the number of cubes (1 or 2) on either side of each node index: 3 float arrays."""
+    return [((np.arange(n) >= 1).astype(float) + (np.arange(n) <= n - 2)) for n in shape]
+
+
+def cube_counts(shape) -> np.ndarray:
+    """Number of cubes adjacent to each node (1 to 8), float ``(nx, ny, nz)``."""
+    cnt = axis_cube_counts(shape)
+    return cnt[0][:, None, None] * cnt[1][None, :, None] * cnt[2][None, None, :]
+
+
+def node_masses(params, shape) -> np.ndarray:
+    """Lumped node masses (kg), ``rho a^3`` times the adjacent cubes over 8, f64 ``(nx, ny, nz)``."""
+    return params.rho * params.a ** 3 * cube_counts(shape) / 8.0
+
+
+class FiberLayers(NamedTuple):
+    """The fiber of each cube layer (``nz - 1`` rows), as :func:`fiber_layers` samples it."""
+
+    direction: np.ndarray   #: (nz-1, 3) reference fiber direction
+    xi: np.ndarray          #: (nz-1, 3) cube coordinates of the active pair's "+" point ("-": 1 - xi)
+    scale: np.ndarray       #: (nz-1,) factor on the pair's magnitude Ta_bar E a^2
+    w: np.ndarray           #: (nz-1, 8) corner weights w+ - w- of the two points
+
+
+@dataclass(frozen=True)
+class LatticeGeometry:
+    """One lattice: parameters, node counts, fibers, clamped faces (validated on construction).
+
+    Parameters
+    ----------
+    params : LatticeParams
+    shape : (nx, ny, nz)
+        Nodes per axis, each >= 2 (stored as a tuple of ints).
+    fibers : Fibers, optional
+    clamp : mapping face -> components, optional
+        Prescribed displacement components on faces, e.g. ``{"x-": "x", "x+": "x"}`` (rollers) or
+        ``"xyz"`` (clamped); stored as a tuple of ``(face, components)`` pairs in the given order
+        (``dict(geometry.clamp)`` is the mapping).
+    """
+
+    params: object          # a LatticeParams (lattice.py, which imports this module)
+    shape: tuple
+    fibers: Fibers | None = None
+    clamp: tuple = ()
+
+    def __post_init__(self):
+        shape = tuple(int(s) for s in self.shape)
+        if len(shape) != 3 or min(shape) < 2:
+            raise ConfigError(f"shape must be three node counts >= 2, got {shape}")
+        clamp = dict(self.clamp or {})       # a mapping or (face, components) pairs
+        for face, comps in clamp.items():
+            if face not in FACES:
+                raise ConfigError(f"clamp face must be one of {', '.join(FACES)}, got {face!r}")
+            if not comps or any(ch not in "xyz" for ch in comps):
+                raise ConfigError(f"clamp components of {face} must be letters of 'xyz', got {comps!r}")
+        object.__setattr__(self, "shape", shape)
+        object.__setattr__(self, "clamp", tuple(clamp.items()))
+
+    def with_params(self, params) -> "LatticeGeometry":
+        """The same lattice with other parameter values."""
+        return replace(self, params=params)
+
+    # -- the nodes ----------------------------------------------------------------------------------
+    @property
+    def a(self) -> float:
+        """Lattice spacing, m."""
+        return self.params.a
+
+    @property
+    def cshape(self) -> tuple:
+        """Cubes per axis ``(nx-1, ny-1, nz-1)``."""
+        return tuple(n - 1 for n in self.shape)
+
+    @property
+    def n_nodes(self) -> int:
+        return self.shape[0] * self.shape[1] * self.shape[2]
+
+    def reference_positions(self) -> np.ndarray:
+        """Reference node positions ``(nx, ny, nz, 3)``, m."""
+        g = np.meshgrid(*[np.arange(n) * self.params.a for n in self.shape], indexing="ij")
+        return np.stack(g, axis=-1)
+
+    def axis_cube_counts(self) -> list:
+        """:func:`axis_cube_counts` of this lattice."""
+        return axis_cube_counts(self.shape)
+
+    def node_masses(self) -> np.ndarray:
+        """:func:`node_masses` of this lattice (kg, f64)."""
+        return node_masses(self.params, self.shape)
+
+    def cube_tension(self, ta) -> np.ndarray:
+        """Cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)``, f64, from a node-indexed ``Ta`` (the mean of
+        each cube's 8 corners, as the Lattice's kernels take it) or a cube-indexed one (as it is)."""
+        ta = np.asarray(ta, np.float64)
+        if ta.shape == self.shape:
+            return sum(ta[tuple(slice(s, n - 1 + s) for s, n in zip(c, self.shape))] for c in CORNERS) / 8.0
+        if ta.shape == self.cshape:
+            return ta
+        raise ConfigError(f"Ta must be node-indexed {self.shape} or cube-indexed {self.cshape}, "
+                          f"got {ta.shape}")
+
+    # -- faces and clamps -----------------------------------------------------------------------------
+    def face_slice(self, face: str) -> tuple:
+        """Index of the nodes of ``face`` into a node-shaped array (3 entries, one an int)."""
+        axis, side = FACES[face]
+        sl = [slice(None)] * 3
+        sl[axis] = 0 if side == 0 else self.shape[axis] - 1
+        return tuple(sl)
+
+    def check_clamped(self, face: str) -> None:
+        """Refuse a face that is not clamped (setting a boundary value there would do nothing)."""
+        names = [f for f, _ in self.clamp]
+        if face not in names:
+            raise ConfigError(f"face {face!r} is not clamped; clamped faces: {', '.join(names) or 'none'}")
+
+    def clamped_mask(self) -> np.ndarray:
+        """Degrees of freedom the clamps prescribe, bool ``(nx, ny, nz, 3)``."""
+        mask = np.zeros(self.shape + (3,), bool)
+        for face, comps in self.clamp:
+            for ch in comps:
+                mask[self.face_slice(face) + ("xyz".index(ch),)] = True
+        return mask
+
+    def clamp_table(self) -> tuple:
+        """The clamps as a static table for kernels: ``((axis, node index, (mask x, y, z)), ...)``."""
+        return tuple((FACES[f][0], 0 if FACES[f][1] == 0 else self.shape[FACES[f][0]] - 1,
+                      tuple(int(ch in comps) for ch in "xyz")) for f, comps in self.clamp)
+
+    # -- fibers ---------------------------------------------------------------------------------------
+    @property
+    def has_fibers(self) -> bool:
+        """Whether the fibers have a direction (kind uniform or rotating)."""
+        return self.fibers is not None and self.fibers.kind != "iso"
+
+    def fiber_layers(self) -> FiberLayers:
+        """The fiber of each cube layer under the parameters' ``active_rule`` (:func:`fiber_layers`;
+        a ConfigError without directed fibers)."""
+        fdir, xi, scale = fiber_layers(self.fibers, self.shape[2], self.params.active_rule)
+        return FiberLayers(fdir, xi, scale, corner_weight_diff(xi))

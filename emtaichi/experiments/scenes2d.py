@@ -267,6 +267,7 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
     """
     import matplotlib
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from emtaichi.analysis.phase import analytic_signal
 
@@ -328,7 +329,8 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         ax_ts.set_xlabel("t / T")
         ax_ts.set_ylabel(signal_label)
         ax_ts.set_title("time series at points 1 and 2")
-        ax_ts.legend(fontsize=7, loc="best")
+        # below the axes: inside, the two curves cover the whole period and a legend sits on one
+        ax_ts.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1, frameon=False)
         ax_pp.set_xlabel("s - <s>")
         ax_pp.set_ylabel("H[s]")
         ax_pp.set_aspect("equal", adjustable="datalim")
@@ -348,7 +350,13 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
                         f"{_fmt(sm['classifier_r'].get('precision'))}, recall "
                         f"{_fmt(sm['classifier_r'].get('recall'))}", fontsize=9)
         ax_ct.set_xlabel("frame")
-        ax_ct.legend(fontsize=8)
+        # counts and frames are whole numbers: integer ticks, and room above and below the counts
+        ax_ct.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax_ct.yaxis.set_major_locator(MaxNLocator(integer=True))
+        top = max(1, int(counts_per_frame(m, p.frames).max(initial=0)),
+                  int(counts_per_frame(res.elec["singularities"], p.frames).max(initial=0)))
+        ax_ct.set_ylim(-0.5, top + 1.5)
+        ax_ct.legend(fontsize=8, loc="upper right")
     else:
         for a_ in list(axes[0, 2:]) + list(axes[1, :3]):
             a_.axis("off")
@@ -375,6 +383,7 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
             ax.axhline(p.score_threshold, color="k", ls=":", lw=1,
                        label=f"threshold {p.score_threshold:g}")
             ax.set_xlabel("frame")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_ylabel("circle score (1)")
             ax.set_title(f"classification: mean A / max A on a circle of radius {p.score_radius:g} lambda_s",
                          fontsize=9)

@@ -190,14 +190,22 @@ SEED_COUNTS = ((1.0, 1), (2.0, 1), (3.0, 5), (15.0, 17))
 def _figure(Ls, C, p):
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.6), constrained_layout=True)
+    from matplotlib.ticker import MaxNLocator
+
+    fig, ax = plt.subplots(figsize=(7.2, 4.6), constrained_layout=True)
     F = C.shape[1]
+    dots = None
     for L, c in zip(Ls, C):
         vals, k = np.unique(c, return_counts=True)
         share = k / F
-        ax.scatter(np.full(vals.size, L), vals, s=70, c=np.clip(share, 0.08, 1.0), cmap="Blues",
-                   vmin=0.0, vmax=1.0, edgecolors="k", linewidths=0.6, zorder=2)
-    ax.plot(Ls, C.mean(axis=1), "s", color="red", ms=6, label="mean per period", zorder=3)
+        # large enough to show around the mean's square and the seed's diamond drawn on top
+        dots = ax.scatter(np.full(vals.size, L), vals, s=320, c=share, cmap="Blues", vmin=0.0, vmax=1.0,
+                          edgecolors="k", linewidths=0.6, zorder=2)
+    if dots is not None:   # the scale the circles' fill is read on
+        fig.colorbar(dots, ax=ax, label="share of the period's frames with that count (1)")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xticks(sorted(set(Ls)))
+    ax.plot(Ls, C.mean(axis=1), "s", color="red", ms=5, label="mean per period", zorder=3)
     # the counts the paper's text states: 1 at L = 1, 2; 5 at L = 3; mostly 17 (15 to 19) at L = 15
     seed = [(L, n) for L, n in SEED_COUNTS if min(Ls) - 0.5 <= L <= max(Ls) + 0.5]
     if seed:
@@ -208,8 +216,8 @@ def _figure(Ls, C, p):
     ax.set_xlabel("L / lambda_s")
     ax.set_ylabel("mechanical phase singularities per frame")
     ax.set_title(f"singularity_count_2d: spiral, fibers {p.fibers}, {p.bc} edges, nu = {p.nu:g}, "
-                 f"{p.cells_per_lambda} cells per lambda_s, {F} frames\ncircle darkness: share of frames "
-                 "with that count", fontsize=9)
+                 f"{p.cells_per_lambda} cells per lambda_s, {F} frames\ncircles: each count seen, filled by "
+                 "the share of frames with it", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left")
     return fig

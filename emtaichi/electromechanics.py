@@ -62,7 +62,7 @@ import taichi as ti
 from emtaichi.config import ConfigError
 from emtaichi.excitation import Excitation, KarmaParams
 from emtaichi.fibers import Fibers
-from emtaichi.lattice import Lattice, LatticeParams
+from emtaichi.lattice import FIBER_STRETCH_RANGE, Lattice, LatticeParams, fiber_strain_range
 from emtaichi.strain import Strain
 
 log = logging.getLogger(__name__)
@@ -259,7 +259,7 @@ class ElectroMechanics:
         self.dtype = ti.f32 if precision == "f32" else ti.f64
         self.np_dtype = np.float32 if precision == "f32" else np.float64
         self.fibers = fibers if fibers is not None else Fibers.uniform(0.0)
-        self.karma = karma if karma is not None else KarmaParams()
+        self.karma = self._checked_karma(karma if karma is not None else KarmaParams(), lattice)
         self.m = int(mech_coarsen)
         self.t = 0.0
         self.steps = 0
@@ -705,6 +705,39 @@ class ElectroMechanics:
                 lat.kick_split(I, lat.interior(I), dt_m, zero, zero, t_new, drift_next, t_next)
 
     # -- Python API ---------------------------------------------------------------------------------
+    #: the validity range of the fiber stretch ``sqrt(1 + 2 E_f)`` that every strain evaluation checks
+    #: (:meth:`check_strain_range`; default :data:`~emtaichi.lattice.FIBER_STRETCH_RANGE`, 0.85 to 1.15);
+    #: None: unchecked (a study of the lattice's own law beyond its calibrated range)
+    fiber_stretch_range = FIBER_STRETCH_RANGE
+    _prescribed_max = 0.0          # the largest prescribed tension (set_tension)
+
+    def _checked_karma(self, karma: KarmaParams, lattice: LatticeParams | None) -> KarmaParams:
+        """``karma``, after refusing (:class:`~emtaichi.lattice.TensionRangeError`, one line naming
+        ``K_t``) a tension whose peak (:func:`peak_tension`) exceeds :func:`tension_limit`. Runs in the
+        constructor before anything is allocated."""
+        from emtaichi.lattice import TensionRangeError
+
+        if not (self.effects.mechanics and self.effects.tension):
+            return karma
+        lp = lattice if lattice is not None else LatticeParams.seed_slab()
+        peak = peak_tension(karma)
+        limit, why = tension_limit(lp)
+        if peak <= limit:
+            return karma
+        per_kt = peak / karma.K_t
+        raise TensionRangeError(
+            f"K_t must be <= {limit / per_kt:.4g}, got {karma.K_t:g}: its peak active tension {peak:.4g} "
+            f"({per_kt:.4g} K_t, one action potential at Re = {karma.Re:g}) exceeds {limit:.4g}, {why}")
+
+    def _check_prescribed(self) -> None:
+        """Refuse a prescribed tension above :func:`tension_limit` (TensionRangeError, one line)."""
+        from emtaichi.lattice import TensionRangeError
+
+        limit, why = tension_limit(self.mech_params)
+        if self._prescribed_max > limit:
+            raise TensionRangeError(f"Ta must be <= {limit:.4g}, got a prescribed tension of "
+                                    f"{self._prescribed_max:.4g}: {why}")
+
     def set_tension(self, ta: np.ndarray, ta_end: np.ndarray | None = None) -> None:
         """Prescribe the node-indexed tension (``Ta / E``, shape ``shape``; effects with
         ``prescribed_tension``).
@@ -715,12 +748,17 @@ class ElectroMechanics:
         if not self.effects.prescribed_tension:
             raise ConfigError("set_tension needs effects with a prescribed tension (no tension effect)")
         cur, nxt = self._tc[self._tc_cur], self._tc[1 - self._tc_cur]
+        largest = 0.0
         for arr, dst in ((ta, cur), (ta if ta_end is None else ta_end, nxt)):
             arr = np.asarray(arr, self.np_dtype)
             if arr.shape != self.shape:
                 raise ConfigError(f"Ta must have the excitation lattice's shape {self.shape}, got {arr.shape}")
+            largest = max(largest, float(np.max(np.abs(arr))))
             self.ta_prescribed.from_numpy(arr)
             self._restrict(self.ta_prescribed, dst)
+        # a tension above tension_limit is refused where the mechanics use it (start_mechanics, a step,
+        # a quasi-static frame), not here: a restriction alone has no range
+        self._prescribed_max = largest
 
     def _restrict_now(self) -> None:
         if self.effects.tension:
@@ -779,6 +817,7 @@ class ElectroMechanics:
             raise ConfigError("mechanics is not among the effects of this run")
         if mode not in ("quasistatic", "relax", "rest"):
             raise ConfigError(f"mode must be one of quasistatic, relax, rest, got {mode!r}")
+        self._check_prescribed()
         self._restrict_now()
         lat = self.lat
         lat.t = self.t
@@ -850,6 +889,8 @@ class ElectroMechanics:
             if lat is not None:
                 lat.t = self.t
             return
+        if self._prescribed_max:
+            self._check_prescribed()
         P = lat.params
         ks, cs, p, e_act, a = P.k, P.c, P.p, P.E, P.a
         tc0 = self._tc[self._tc_cur]
@@ -895,6 +936,7 @@ class ElectroMechanics:
         time)."""
         if self.mechanics_mode != "quasistatic" or not self.mech_on or self._qs_t == self.t:
             return
+        self._check_prescribed()
         u, info = self.equilibrium(self.qs_tol)
         self.lat.u.from_numpy(u.astype(self.np_dtype))
         self._qs_t = self.t
@@ -903,16 +945,59 @@ class ElectroMechanics:
         self.qs_newton += info.newton_iterations
 
     def fiber_strain_nodes(self) -> np.ndarray:
-        """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes)."""
-        self._quasistatic_now()
-        self.strain.compute()
-        return Strain.node_average(self.strain.fiber_strain()).astype(self.np_dtype)
+        """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes).
+
+        Raises :class:`~emtaichi.lattice.StrainRangeError` when a cube's fiber strain is outside
+        :attr:`fiber_stretch_range` (:meth:`check_strain_range`)."""
+        return Strain.node_average(self.fiber_strain_cubes()).astype(self.np_dtype)
 
     def fiber_strain_cubes(self) -> np.ndarray:
-        """``E_f`` per mechanics cube."""
+        """``E_f`` per mechanics cube (range-checked as :meth:`fiber_strain_nodes`)."""
         self._quasistatic_now()
         self.strain.compute()
-        return self.strain.fiber_strain()
+        ef = self.strain.fiber_strain()
+        self.check_strain_range(ef)
+        return ef
+
+    def check_strain_range(self, ef: np.ndarray | None = None) -> None:
+        """Stop a run whose fiber strain has left the lattice's validity range, with one line.
+
+        ``ef``: the cubes' ``E_f`` (default: computed now from the lattice's displacement). Raises
+        :class:`~emtaichi.lattice.StrainRangeError` naming the cube farthest outside
+        :attr:`fiber_stretch_range` (fiber stretch ``sqrt(1 + 2 E_f)``, 0.85 to 1.15 by default), its
+        centre, the time, the step and how many cubes are outside; a non-finite ``E_f`` raises the
+        watchdog's :class:`~emtaichi.watchdog.NonFiniteError` (one line too). Every strain evaluation
+        (the output frames) calls it; a dynamic run stepped without frames calls it on its own cadence.
+        """
+        from emtaichi.lattice import StrainRangeError
+
+        if self.fiber_stretch_range is None:
+            return
+        if ef is None:
+            self.strain.compute()
+            ef = self.strain.fiber_strain()
+        ef = np.asarray(ef, np.float64)
+        h = self.m * self.dx
+        if not np.isfinite(ef).all():
+            from emtaichi.watchdog import Watchdog
+
+            Watchdog({"E_f": None}, spacing=(h, h, h), origin=self.mech_offset,
+                     cells=("E_f",)).check_now(self.t, self.steps, E_f=ef)
+        lo, hi = fiber_strain_range(self.fiber_stretch_range)
+        out = (ef < lo) | (ef > hi)
+        if not out.any():
+            return
+        idx = np.unravel_index(int(np.argmax(np.maximum(lo - ef, ef - hi))), ef.shape)
+        v = float(ef[idx])
+        at = ", ".join(f"{ax} = {(self.mech_offset[d] + (idx[d] + 0.5) * h) * 1e3:.4g} mm"
+                       for d, ax in enumerate("xyz"))
+        s_lo, s_hi = self.fiber_stretch_range
+        raise StrainRangeError(
+            f"fiber strain E_f = {v:+.4g} (fiber stretch {math.sqrt(max(0.0, 1.0 + 2.0 * v)):.4g}) in "
+            f"mechanics cube [{', '.join(str(int(i)) for i in idx)}] ({at}) at t = {self.t:.6g} s, step "
+            f"{self.steps} ({int(out.sum())} of {ef.size} cubes outside): outside the lattice's validity "
+            f"range, fiber stretch {s_lo:g} to {s_hi:g} (E_f {lo:+.4g} to {hi:+.4g}; docs/hard_cases.md); "
+            f"lower the active tension")
 
     def net_force_torque(self):
         """Sum of the internal forces (N) and their torque about the centroid (N m), f64 (free body: 0)."""
@@ -922,3 +1007,71 @@ class ElectroMechanics:
         F = f.reshape(-1, 3).sum(axis=0)
         T = np.cross(x.reshape(-1, 3) - xc, f.reshape(-1, 3)).sum(axis=0)
         return F, T
+
+
+# -- the peak tension and its limit ----------------------------------------------------------------------
+#: the tissue's peak tension over the point model's: diffusion lengthens the plateau a little (measured
+#: +0.6 % in pulse_1d, +0.8 % in a 12 x 12 x 7 box at 0.5 mm; docs/hard_cases.md); 2 % covers both
+TISSUE_PEAK_MARGIN = 1.02
+
+_PEAK_PER_KT: dict = {}
+_RANGE_TENSION: dict = {}
+
+
+def _peak_tension_per_kt(karma: KarmaParams) -> float:
+    """Peak of ``Ta / K_t`` over one point-model action potential from rest (forward Euler at
+    ``tau_U / 20``, Python floats; about 10 ms, cached per parameter set)."""
+    key = karma.replace(K_t=1.0)
+    if key in _PEAK_PER_KT:
+        return _PEAK_PER_KT[key]
+    p = key
+    dt = p.tau_U / 20.0
+    U, v, ta = 3.0, 0.0, 0.0                # just excited (the stimuli raise U to 3)
+    best = 0.0
+    for _ in range(int(8.0 * p.tau_v / dt) + 1):
+        h = U * U / (1.0 + math.exp(min(2.0 * (U - p.U_h), 700.0)))
+        du = (-U + (p.U_star - v ** p.M) * h) / p.tau_U
+        dv = ((p.v_max if U >= p.U_v else 0.0) - v) / p.tau_v
+        chi = p.chi_high if U >= p.U_h else p.chi_low
+        dta = chi * (U - ta)                # K_t = 1
+        U, v, ta = U + dt * du, v + dt * dv, ta + dt * dta
+        best = max(best, ta)
+        if U < 0.1 and ta > U:              # back at rest, the tension relaxing: the peak is behind
+            break
+    if len(_PEAK_PER_KT) > 64:
+        _PEAK_PER_KT.clear()
+    _PEAK_PER_KT[key] = best
+    return best
+
+
+def tension_limit(lp: LatticeParams) -> tuple:
+    """The largest active tension the coupled model accepts on lattice ``lp``, and why, as
+    ``(limit, reason)``: the smaller of ``ta_max`` (the largest tension the lattice's stability bound
+    covers) and :func:`~emtaichi.lattice.range_tension` (the tension that contracts a free lattice to
+    the fiber stretch where its validity range ends: 0.1525 at p/E 3)."""
+    from emtaichi.lattice import range_tension
+
+    if lp.p_bar not in _RANGE_TENSION:
+        _RANGE_TENSION[lp.p_bar] = range_tension(lp.p_bar)
+    t_range = _RANGE_TENSION[lp.p_bar]
+    lo = FIBER_STRETCH_RANGE[0]
+    if lp.ta_max <= t_range:
+        return lp.ta_max, (f"the lattice's ta_max, the largest tension its stability bound covers (a free "
+                           f"lattice at p/E = {lp.p_bar:g} reaches the end of its validity range, fiber "
+                           f"stretch {lo:g}, at {t_range:.4g}; docs/hard_cases.md)")
+    return t_range, (f"the tension that contracts a free lattice at p/E = {lp.p_bar:g} to the fiber stretch "
+                     f"{lo:g} where its validity range ends (docs/hard_cases.md)")
+
+
+def peak_tension(karma: KarmaParams) -> float:
+    """The largest active tension (``Ta / E``) the Karma model drives: the peak of one point-model action
+    potential from rest (a beat from rest has the longest plateau; 0.0979 with the seed's table at Re 0.8,
+    0.1088 at Re 1.0) times :data:`TISSUE_PEAK_MARGIN`. ``Ta`` is linear in ``K_t`` (its equation
+    is, and U does not depend on it). The strict bound ``K_t U_peak`` (0.157 for the seed) is never
+    approached: the plateau is far shorter than ``1 / chi_high``."""
+    if karma.K_t == 0.0:
+        return 0.0
+    return karma.K_t * _peak_tension_per_kt(karma) * TISSUE_PEAK_MARGIN
+
+
+__all__ += ["peak_tension", "tension_limit", "TISSUE_PEAK_MARGIN"]

@@ -3,6 +3,7 @@
 import json
 import math
 
+import numpy as np
 import pytest
 
 from emtaichi.config import ConfigError
@@ -48,28 +49,159 @@ def _row(rows, knob, value):
     return r
 
 
+def _lowest_symmetric_mode_hz(lp, shape):
+    """The lowest free-vibration mode (Hz) of the box that is symmetric about its mid-plane z (u_x, u_y
+    even in z, u_z odd), from the lattice's modes (sparse LU, the modal check's eigensolve). The study's
+    tension is z-uniform (fibers along x, a z-uniform S1-S2 protocol with no-flux faces), so the mirror
+    symmetric modes are the only ones it drives; the plate's lower bending modes are odd."""
+    from emtaichi.quasistatic import QuasiStatic
+
+    m = QuasiStatic(lp, shape, active=False).modes(n=12, inverse="lu")
+    V = m["vectors"].reshape(tuple(shape) + (3, -1))
+    W = V[:, :, ::-1].copy()
+    W[..., 2, :] *= -1
+    V, W = V.reshape(-1, V.shape[-1]), W.reshape(-1, V.shape[-1])
+    even = np.einsum("ij,ij->j", V, W) / np.einsum("ij,ij->j", V, V)
+    f = m["freq_hz"][even > 0.99]
+    assert f.size, "no mirror-symmetric mode among the 12 lowest"
+    return float(f[0])
+
+
+def _dynamic_departure(f_s, c_over_k, f_d, lead_s):
+    """Bound on the dynamic run's departure from the quasi-static one, relative to E_f's fluctuation,
+    for a load varying at most at f_d (Hz) on a Kelvin-Voigt lattice whose lowest driven mode is f_s:
+
+    - inertia: a driven mode is amplified by 1 / (1 - r^2), r = f_d / f_s at most;
+    - the viscous lag: every spring's damper adds a loss tangent omega c / k (the penalty has none,
+      so a mode's is at most that);
+    - the start: each run starts at the static equilibrium, so it rings down the offset (and the
+      offset's rate, r times it) the dynamic solution has there: at most (1 + r) times the two above;
+      its start velocity, the secant of two equilibria lead_s apart, is off by the acceleration times
+      lead_s / 2, ringing at f_s or above with amplitude (omega_d^2 lead_s / 2) / omega_s = r^2 omega_s
+      lead_s / 2.
+
+    Returns ``(total, parts)``, parts: inertia, lag, start_offset, start_velocity."""
+    r = f_d / f_s
+    inertia = r * r / (1 - r * r)
+    lag = 2 * math.pi * f_d * c_over_k
+    parts = {"inertia": inertia, "lag": lag, "start_offset": (1 + r) * (inertia + lag),
+             "start_velocity": r * r * 2 * math.pi * f_s * lead_s / 2}
+    return sum(parts.values()), parts
+
+
 def test_mechanics_rows_obey_their_error_bounds(quick_study):
     rows = quick_study["rows"]
     # The primary error is relative to E_f's fluctuation, about a tenth of the static strain.
     # f32 against f64: the lattice's response to a slowly varying load is a damped equilibrium, so the
     # round-off does not accumulate; 1e-4 is ~100 float32 epsilons of the static strain
-    assert _row(rows, "mechanics.precision", "f32")["error"] < 1e-4
+    e_prec = _row(rows, "mechanics.precision", "f32")["error"]
+    assert e_prec < 1e-4
     # the substep at 0.9 of the bound against the seed's 0.41: a second-order integrator's relative
     # error in a response forced at the scroll's ~14 Hz is ~(2 pi 14 Hz dt)^2 ~ 1e-7, so what is left
     # is two f32 runs' round-off (each its own sequence); a first-order error, ~2 pi 14 Hz dt ~ 1e-3,
     # would fail this
-    assert _row(rows, "mechanics.dt_frac", 0.9)["error"] < 2e-4
-    # quasi-static against dynamic: a mode of frequency f0 driven at f is amplified by
-    # 1 / (1 - (f / f0)^2), so even a fully driven lowest mode errs by (f/f0)^2 / (1 - (f/f0)^2); the
-    # quick box's lowest mode (a plate's, 12 x 12 x 2 mm) from the modal estimate, the drive the
-    # scroll's at most 16.7 Hz
+    e_dt = _row(rows, "mechanics.dt_frac", 0.9)["error"]
+    assert e_dt < 2e-4
     from emtaichi import modal
-    from emtaichi.accuracy.mechanics import QUICK_BOX as b
+    from emtaichi.accuracy import mechanics as M
     from emtaichi.lattice import LatticeParams
 
-    lp = LatticeParams.from_wave_speed(C=5.0, D_e=11e-4, a=b.dx, p_over_E=b.p_over_E)
-    r2 = (1.0 / modal.SCROLL_PERIOD_S / modal.lowest_modes(lp, b.shape, b.dx, n=1)[0][0]) ** 2
-    assert _row(rows, "mechanics.mode", "quasistatic")["error"] < r2 / (1 - r2)
+    b = M.QUICK_BOX
+    base = M.BASE
+    f_d = 1.0 / modal.SCROLL_PERIOD_S          # the scroll's drive, at most 16.7 Hz
+    lead = M.EQ_LEAD_STEPS * b.dt              # the start velocity's secant (2 ms)
+    lp = LatticeParams.from_wave_speed(C=base.C, D_e=base.D_e, a=b.dx, p_over_E=b.p_over_E)
+    # the lowest driven mode (165 Hz here; the lowest of all, 44 Hz, is the 2 mm plate's bending)
+    f_s = _lowest_symmetric_mode_hz(lp, b.shape)
+    # Every elastic force, springs, penalty and the active pairs (Ta E), scales with E = rho C^2, so the
+    # quasi-static state does not depend on C, and with the mass fixed every mode scales as C; the
+    # damping (eta = rho D_e) does not act on it either.
+    B5, parts5 = _dynamic_departure(f_s, lp.c / lp.k, f_d, lead)
+    lp20 = LatticeParams.from_wave_speed(C=20.0, D_e=base.D_e, a=b.dx, p_over_E=b.p_over_E)
+    B20, _ = _dynamic_departure(f_s * 20.0 / base.C, lp20.c / lp20.k, f_d, lead)
+    # quasi-static against dynamic (C = 5 m/s): the dynamic run's departure, at most B5 (4.2 %; the
+    # lowest mode taken whole, as before, allowed 17 %)
+    e_mode = _row(rows, "mechanics.mode", "quasistatic")["error"]
+    assert e_mode < B5
+    # C = 5 against C = 20 m/s: both depart from the same quasi-static state, so the row is the mode
+    # row's departure less C = 20's, which is at most B20 (0.45 %); two-sided, the normalisations by the
+    # two runs' fluctuations differing by e_mode + B20 at most
+    e_C = _row(rows, "mechanics.C", 5.0)["error"]
+    assert abs(e_C - e_mode) < B20 + e_mode * (e_mode + B20)
+    # D_e = 5.5 against 11 cm^2/s (C = 5): the quasi-static state has no damping, so the row is the
+    # difference of two departures whose inertial parts are the same; what D_e changes: the lag
+    # (omega c / k halves: lag / 2), the start offset's lag part ((1 + r) lag / 2), and the decay of the
+    # start's free oscillations, e^(-g t) against e^(-g t / 2), which differ by at most 1/4 of their
+    # amplitude (the maximum of e^(-x / 2) - e^(-x)) whatever the mode's rate g
+    r = f_d / f_s
+    B_De = (parts5["lag"] / 2 + (1 + r) * parts5["lag"] / 2
+            + (parts5["start_offset"] + parts5["start_velocity"]) / 4)
+    (de,) = [row for row in rows if row["knob"] == "mechanics.D_e" and not row["reference"]]
+    assert de["value"] == pytest.approx(base.D_e / 2) and de["error"] < B_De
+
+
+def test_mechanics_preset_rows_are_the_knob_rows(quick_study):
+    """The presets' mechanics are settings of the knobs: fast is the coarse lattice (2a, f32, 0.9 of
+    the bound, dynamic), balanced the quasi-static mode (the modal check passes on the study's box);
+    their reference, seed (0.41 of the bound, f64), differs from the knobs' base (0.9, f32) by the
+    substep row's error plus f32's round-off (the precision row's 1e-4 bound, at any substep: it does
+    not accumulate), so each preset row equals its knob row within twice that (the two normalisations
+    too). Balanced meets the accuracy budget's 5 % of the fluctuation (docs/accuracy.md)."""
+    from emtaichi import modal
+
+    rows = quick_study["rows"]
+    eps = _row(rows, "mechanics.dt_frac", 0.9)["error"] + 1e-4
+    e_bal = _row(rows, "mechanics.preset", "balanced")["error"]
+    assert e_bal == pytest.approx(_row(rows, "mechanics.mode", "quasistatic")["error"], abs=2 * eps)
+    assert e_bal < modal.BUDGET
+    assert _row(rows, "mechanics.preset", "fast")["error"] == pytest.approx(
+        _row(rows, "mechanics.mech_coarsen", 2)["error"], abs=2 * eps)
+
+
+def test_mechanics_coarse_lattice_error_bounds(quick_study):
+    """The 2a lattice's E_f, interpolated trilinearly onto the reference's nodes, is a field of the
+    trilinear space on the 2a nodes: no field there comes closer to the reference's fluctuation than
+    its least-squares projection onto that space, frame by frame (the time mean removed before or after
+    interpolating is the same), so the row's error is at least the projection's. And it keeps the
+    fluctuation's pattern: below 1 (a lattice that lost the fluctuation would be at 1, one that
+    inverted it at 2)."""
+    from dataclasses import replace
+
+    import taichi as ti
+
+    from emtaichi import accuracy
+    from emtaichi.accuracy import mechanics as M
+
+    rows = quick_study["rows"]
+    e = _row(rows, "mechanics.mech_coarsen", 2)["error"]
+
+    def init(precision):   # only if the study's cached runs were dropped: they are then rerun
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN)
+        return ti
+
+    accuracy.set_initialiser(init)
+    try:
+        ref = M.analysed(True, M.BASE)
+        coarse = M.analysed(True, replace(M.BASE, mech_coarsen=2))
+    finally:
+        accuracy.set_initialiser(None)
+
+    def hat(src, dst):     # 1D linear interpolation matrix, nodes src -> points dst (within src)
+        out = np.zeros((len(dst), len(src)))
+        for i, x in enumerate(dst):
+            j = int(np.clip(np.searchsorted(src, x) - 1, 0, len(src) - 2))
+            w = (x - src[j]) / (src[j + 1] - src[j])
+            out[i, j], out[i, j + 1] = 1 - w, w
+        return out
+
+    fine, crs = ref["coords"], coarse["coords"]
+    assert all(np.isclose(c[0], f[0]) and np.isclose(c[-1], f[-1]) for c, f in zip(crs, fine))
+    interp = np.kron(np.kron(hat(crs[0], fine[0]), hat(crs[1], fine[1])), hat(crs[2], fine[2]))
+    F = ref["E_f"] - ref["E_f"].mean(axis=0)
+    F = F.reshape(F.shape[0], -1).T
+    proj = interp @ np.linalg.lstsq(interp, F, rcond=None)[0]
+    e_best = float(np.linalg.norm(proj - F) / np.linalg.norm(F))
+    assert e_best < e < 1.0
 
 
 @pytest.mark.parametrize("name", ["scroll_cube", "scroll_slab", "scroll_3d_ep"])

@@ -355,8 +355,9 @@ def test_coupled_stepper_at_its_mechanics_limit(request, precision):
     linearised scheme (M^-1 K, M^-1 C of the independent numpy forces at Ta = 0) reaches spectral
     radius 1. At 0.95 of it, over 100 periods of the slowest mode, the watchdog on u and v finds
     nothing and the energy decays under the scheme's bound; at 1.05 the state grows at the predicted
-    rate rho per substep (within 5 %) until the watchdog stops the run at its first non-finite value,
-    with a one-line message that names a lattice node at its position and a step of the cadence."""
+    rate rho per substep (within 5 %) until the springs' nonlinearity bounds it far outside the
+    lattice's strain range, where the strain-range check every output frame makes stops the run with
+    one line naming E_f and the step."""
     from emtaichi.electromechanics import ElectroMechanics
     from emtaichi.watchdog import NonFiniteError, Watchdog
 
@@ -421,6 +422,18 @@ def test_coupled_stepper_at_its_mechanics_limit(request, precision):
     assert late.sum() >= 5
     rate = np.polyfit(np.flatnonzero(late), np.log(ss[late]), 1)[0] / k
     assert rate == pytest.approx(math.log(rho), rel=0.05)
+    # Past the linear range the springs' nonlinearity holds the unstable state at |u| ~ a/2 (bounded
+    # and wrong, never non-finite: the watchdog alone would not see it); the strain-range check of
+    # every output frame stops the run there with one line
+    from emtaichi.lattice import StrainRangeError
+
+    with pytest.raises(StrainRangeError) as info:
+        for s in range(20_000):
+            em.step()
+            if s % 10 == 0:
+                em.check_strain_range()
+    msg = str(info.value)
+    assert "\n" not in msg and "E_f" in msg and f"step {em.steps}" in msg
 
 
 def _diffusion_matrix(coef, shape, dx):

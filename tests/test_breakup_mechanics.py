@@ -43,10 +43,10 @@ What is asserted, and why:
   Measured: 40 box, 0.5 - 0.7 s: 4.19 and 4.19 filaments, RMS 0.2 % apart; 48 slab, 1.0 - 2.0 s
   (RMS dU 0.96 of U's spread: separated): 9.94 and 10.23 filaments (3 %), RMS 0.06 % apart.
 
-Cost (the shared 2-core machine): the default is about 24 s of CPU time, 12 s per precision, half of
-it Taichi's compilation of the coupled step's two kernel variants and the other kernels (the offline
-cache skips only the LLVM part); its wall time under a load of 3 - 6 was 55 - 60 s. The slow one is
-about 90 s of CPU time.
+Cost (the shared 2-core machine, warm Taichi cache): the default is 23 - 24 s of CPU time, about 12 s
+per precision, half of it Taichi's compilation of the coupled step's two kernel variants and the other
+kernels (the offline cache skips only the LLVM part); wall time 36 s at a load of 5 (55 - 60 s while
+the load was 6 and another run of this module shared the cores). The slow one: 46 s of CPU time, 55 s.
 """
 
 import numpy as np

@@ -361,6 +361,31 @@ def test_progress_eta_waits_then_extrapolates():
     assert eta_text(1.0, 10.0, 0.0) == "0:00"
 
 
+def test_progress_says_compiling_kernels_where_the_bar_cannot_move():
+    """The driver notes "compiling kernels" before the first step of a run and before the first step
+    after an event (a new phase such as the mechanics start, whose kernels Taichi compiles then); the
+    bar shows the note in place of the ETA until the step's update."""
+    from emtaichi.run.driver import Driver
+    from emtaichi.run.progress import Progress
+
+    seen = []
+
+    class Recording(Progress):
+        def note(self, text):
+            super().note(text)
+            seen.append((round(self.value, 9), text, self.eta()))
+
+        def update(self, value):
+            super().update(value)
+            assert "compiling" not in self.eta()
+
+    drv = Driver(lambda: None, dt=0.1, t_end=1.0)
+    drv.at(0.5, lambda t, s: None, name="phase")
+    drv.run(progress=Recording(1.0, stream=io.StringIO()))
+    assert seen == [(0.0, "compiling kernels", "compiling kernels"),
+                    (0.5, "compiling kernels", "compiling kernels")]
+
+
 def test_progress_ends_its_line_on_a_terminal():
     class Tty(io.StringIO):
         def isatty(self):

@@ -168,16 +168,24 @@ class Driver:
         """
         wall0 = time.perf_counter()
         step_wall = self._step_wall0     # of the run's earlier segments (resumed)
+        first = True
         while self.step_count < self.n_steps:
             s = self.step_count
+            # the first step of a segment, and the first after an event (a new phase: mechanics on),
+            # run kernels not yet compiled: Taichi compiles them then (a minute on a fresh machine)
+            fresh = first
+            first = False
             for ev in self._events:
                 if not ev.done and ev.step <= s:
+                    fresh = True
                     ev.done = True
                     t_ev = time.perf_counter()
                     ev.fn(self.t, s)
                     self.timings[ev.name] = self.timings.get(ev.name, 0.0) + time.perf_counter() - t_ev
             for fn in self._before:
                 fn(self.t, s)
+            if fresh and progress is not None and hasattr(progress, "note"):
+                progress.note("compiling kernels")
             t_s = time.perf_counter()
             self._step()
             step_wall += time.perf_counter() - t_s

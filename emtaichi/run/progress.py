@@ -85,6 +85,7 @@ class Progress:
         self._last = time.perf_counter()
         self.value = self.start
         self.closed = False
+        self._note: str | None = None      # shown in place of the ETA until the next update
         self._rich = None
         if self.tty:
             self._start_rich()
@@ -116,8 +117,22 @@ class Progress:
     def _value_text(self) -> str:
         return f"{self.value:.4g}/{self.total:.4g} {self.unit}"
 
+    def note(self, text: str) -> None:
+        """Show ``text`` in place of the ETA until the next :meth:`update` (what the run is doing while
+        the bar cannot move, e.g. ``"compiling kernels"`` before a first step)."""
+        if self.closed:
+            return
+        self._note = str(text)
+        if self._rich is not None:
+            self._rich.update(self._task, eta=self._note)
+        else:
+            log.info("%s: %s", self.label, self._note)
+
     def eta(self) -> str:
-        """The ETA as text (``"?"`` until enough is done to extrapolate)."""
+        """The ETA as text (``"?"`` until enough is done to extrapolate; a :meth:`note` while one is
+        shown)."""
+        if self._note is not None:
+            return self._note
         if self._first is None:
             return "?"
         now = time.perf_counter()
@@ -144,6 +159,7 @@ class Progress:
         if self.closed:
             return
         self.value = float(value)
+        self._note = None
         now = time.perf_counter()
         if self._first is None:
             self._first = (now, self.fraction)

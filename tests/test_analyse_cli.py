@@ -104,6 +104,22 @@ def test_emtaichi_record_input_and_outputs(scene_run, tmp_path):
     assert sing and sing[0]["frames"] == list(range(16))
 
 
+def test_a_scene_record_is_analysed_as_its_scene_did(scene_run, tmp_path):
+    """``emtaichi analyse RECORD`` with no option repeats the 2D scene's own analysis: its strain signal,
+    Ta as the electrical reference, its circle radius, pairing distance, thresholds and noise floors,
+    read from the record; the tables equal the scene's. ``--as-recorded no`` falls back to the general
+    defaults (the wavelength estimate), which differ."""
+    _, ref, *_ = scene_run
+    assert main([str(ref), "--out", str(tmp_path / "a"), "--no-rerun", "--no-figure",
+                 "--log-level", "WARNING"]) == 0
+    _same_analysis(ref, tmp_path / "a" / "iso_spiral_2d_analysis.h5")
+    assert main([str(ref), "--out", str(tmp_path / "b"), "--no-rerun", "--no-figure", "--as-recorded", "no",
+                 "--log-level", "WARNING"]) == 0
+    with h5py.File(tmp_path / "b" / "iso_spiral_2d_analysis.h5") as f:
+        assert "analysis/elec" not in f                    # no electrical movie unless asked for
+        assert json.loads(f.attrs["analysis_params"])["radius"] != 0.15
+
+
 # ------------------------------------------------------------------------------- synthetic vortices
 N, T = 64, 16
 XS = np.linspace(-1.0, 1.0, N)

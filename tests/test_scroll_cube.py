@@ -113,6 +113,15 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     ents = read_rrd_summary(res.rrd)
     assert ents["/filaments/elec"]["rows"] >= n and ents["/filaments/mech"]["rows"] >= 1
     assert "/fields/E_f" in ents
+    # `emtaichi analyse` on the record reads the scene's fiber strain, analysed window and length scales
+    from emtaichi.apps.analyse import main as analyse_main
+
+    assert analyse_main([str(res.h5), "--out", str(tmp_path / "a"), "--no-rerun", "--no-figure",
+                         "--log-level", "WARNING"]) == 0
+    a = json.loads((tmp_path / "a" / "scroll_cube_analysis.json").read_text())
+    assert a["source"].endswith("fields/E_f") and a["shape_t_x_y_z"][0] == n
+    assert a["params"]["radius"] == s["config"]["circle_radius"]
+    assert a["params"]["pair_distance"] == s["config"]["pairing_distance"]
 
 
 def test_scroll_cube_refuses_bad_input_before_writing(tmp_path):

@@ -133,7 +133,7 @@ def analyse_frames(fr: Frames, problem: Problem = PROBLEM):
     """The scene's singularity analysis (:func:`emtaichi.scenes2d.analyse`'s call, no contour tips);
     returns ``(mechanical table with classes, wall s)``."""
     from emtaichi.analysis.pipeline import analyse
-    from emtaichi.experiments.scenes2d import ABS_FLOOR_REL
+    from emtaichi.analysis.singularities import ABS_FLOOR_REL
 
     p = problem.params(len(fr.xs), fr.strain.shape[0])
     abs_floor = ABS_FLOOR_REL * p.amplitude

@@ -67,6 +67,12 @@ __all__ = ["plaquette_charges", "find_singularities", "masked_counts", "find_tip
 #: per cent would mask every unpaired singularity and many paired ones.
 DEFAULT_FLOOR = 1e-5
 
+#: Absolute amplitude floor of the 2D scenes, relative to the Ta amplitude (the strain and tension
+#: scale): 1e-6 sits above the solver's residual (rtol 1e-8) and float32 rounding (6e-8), so an
+#: identically vanishing signal (the fixed plane wave, ~1e-16) is masked, and far below the smallest
+#: amplitude of a real singularity (~1e-5 of the largest, docs/analysis.md).
+ABS_FLOOR_REL = 1e-6
+
 #: Default radius (lambda_s, the 2D scenes' unit) and threshold of the circle score: the arm thickness
 #: sigma_s; on the 2D scenes at 80, 160 and 320 cells paired singularities score >= 0.23 there and
 #: unpaired ones <= 0.089 (docs/analysis.md); 0.14 is their geometric mean.

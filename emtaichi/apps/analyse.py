@@ -118,19 +118,26 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--window", type=_positive_int, metavar="N", help="Hilbert window in frames "
                    "(default: the whole movie)")
     g.add_argument("--hop", type=_positive_int, metavar="N", help="hop between windows (default --window)")
-    g.add_argument("--floor", type=_number, default=DEFAULT_FLOOR,
-                   help=f"relative amplitude noise floor (default {DEFAULT_FLOOR:g})")
-    g.add_argument("--abs-floor", type=_number, default=0.0, help="absolute amplitude floor, signal units")
-    g.add_argument("--elec-abs-floor", type=_number, default=0.0,
-                   help="absolute amplitude floor of the electrical movie")
+    g.add_argument("--floor", type=_number,
+                   help=f"relative amplitude noise floor (default {DEFAULT_FLOOR:g}; a record: its scene's)")
+    g.add_argument("--abs-floor", type=_number, help="absolute amplitude floor, signal units (default 0; a "
+                   "record: its scene's)")
+    g.add_argument("--elec-abs-floor", type=_number,
+                   help="absolute amplitude floor of the electrical movie (default 0; a record: its scene's)")
     g.add_argument("--wavelength", type=_number, help="pattern wavelength, coordinate units (default: "
                    "estimated from the phase gradient)")
-    g.add_argument("--radius", type=_number, help="circle-score radius (default 0.15 wavelengths)")
-    g.add_argument("--pair-distance", type=_number, help="pairing distance (default 0.3 wavelengths)")
-    g.add_argument("--threshold-seed", type=_number, default=SEED_THRESHOLD,
-                   help=f"seed's 4-corner score threshold (default {SEED_THRESHOLD:g})")
-    g.add_argument("--threshold-r", type=_number, default=DEFAULT_THRESHOLD_R,
-                   help=f"circle score threshold (default {DEFAULT_THRESHOLD_R:g})")
+    g.add_argument("--radius", type=_number, help="circle-score radius (default 0.15 wavelengths; a "
+                   "record: its scene's)")
+    g.add_argument("--pair-distance", type=_number, help="pairing distance (default 0.3 wavelengths; a "
+                   "record: its scene's)")
+    g.add_argument("--as-recorded", choices=("yes", "no"), default="yes",
+                   help="on an emtaichi scene record, analyse it as its scene did (its strain signal, "
+                        "electrical reference, analysed window and length scales) unless an option says "
+                        "otherwise (default yes)")
+    g.add_argument("--threshold-seed", type=_number,
+                   help=f"seed's 4-corner score threshold (default {SEED_THRESHOLD:g}; a record: its scene's)")
+    g.add_argument("--threshold-r", type=_number,
+                   help=f"circle score threshold (default {DEFAULT_THRESHOLD_R:g}; a record: its scene's)")
     g.add_argument("--no-tips", action="store_true", help="skip the contour-intersection tips")
     g = p.add_argument_group("output")
     g.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT}/)")
@@ -139,6 +146,36 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-rerun", action="store_true", help="do not write NAME_analysis.rrd")
     g.add_argument("--log-level", default="INFO", help="DEBUG, INFO (default), WARNING")
     return p
+
+
+def _apply_scene_defaults(args):
+    """Fill the options left out from the scene that wrote the record (``--as-recorded yes``), then the
+    general defaults; returns the scene's analysed time window or None. Logs what it took."""
+    from emtaichi.analysis.singularities import DEFAULT_FLOOR, DEFAULT_THRESHOLD_R, SEED_THRESHOLD
+    from emtaichi.record.movie_files import scene_defaults
+
+    t_range = None
+    d = scene_defaults(args.file) if args.as_recorded == "yes" else None
+    if d is not None:
+        taken = []
+        for k, v in d.items():
+            if k in ("scene", "t_range"):
+                continue
+            if getattr(args, k, None) is None:
+                setattr(args, k, v)
+                taken.append(f"{k.replace('_', '-')} {v}" if k != "electrical" else "electrical fields/Ta")
+        if "t_range" in d and args.window is None:
+            t_range = d["t_range"]
+            taken.append(f"window {t_range[0]:g} to {t_range[1]:g}")
+        if taken:
+            log.info("analysing %s as its scene %s did: %s (options given override; --as-recorded no: "
+                     "none of it)", Path(args.file).name, d["scene"], ", ".join(taken))
+    general = {"floor": DEFAULT_FLOOR, "abs_floor": 0.0, "elec_abs_floor": 0.0,
+               "threshold_seed": SEED_THRESHOLD, "threshold_r": DEFAULT_THRESHOLD_R}
+    for k, v in general.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    return t_range
 
 
 def _prepare(args):
@@ -154,9 +191,15 @@ def _prepare(args):
     from emtaichi.run.outputs import check_out_dir
 
     check_out_dir(args.out)      # a file, an empty name, a folder that cannot be made: refused first
+    t_range = _apply_scene_defaults(args)
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
                 length_units=args.length_units, time_units=args.time_units)
     movie = load_movie(args.file, args.dataset, **opts)
+    if t_range is not None:   # the scene's analysed window
+        sel = (movie.times >= t_range[0] - 1e-9) & (movie.times <= t_range[1] + 1e-9)
+        log.info("the scene's analysed window %.4g to %.4g %s: %d of %d frames", t_range[0], t_range[1],
+                 movie.time_units, int(sel.sum()), sel.size)
+        movie = replace(movie, signal=movie.signal[sel], times=movie.times[sel])
     if args.mask:
         movie = replace(movie, tissue=load_mask(args.mask, movie))
     elec = None

@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from emtaichi.plane2d import patterns
-from emtaichi.analysis.singularities import (DEFAULT_FLOOR, DEFAULT_RADIUS, DEFAULT_THRESHOLD_R,
-                                             SEED_THRESHOLD)
+from emtaichi.analysis.singularities import (ABS_FLOOR_REL, DEFAULT_FLOOR, DEFAULT_RADIUS,
+                                             DEFAULT_THRESHOLD_R, SEED_THRESHOLD)
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.plane2d.eigenstrain import SOLVERS, PlaneStressSolver, choose_solver, lu_memory_estimate_mb
 from emtaichi.core.fibers import Fibers
@@ -147,11 +147,6 @@ def _signal_description(fibers: Fibers) -> str:
     return f"fiber strain eps_ff = f . eps f, fibers {fibers.describe()}"
 
 
-#: Absolute amplitude floor of the 2D scenes, relative to the Ta amplitude (the strain and tension
-#: scale): 1e-6 sits above the solver's residual (rtol 1e-8) and float32 rounding (6e-8), so an
-#: identically vanishing signal (the fixed plane wave, ~1e-16) is masked, and far below the smallest
-#: amplitude of a real singularity (~1e-5 of the largest, docs/analysis.md).
-ABS_FLOOR_REL = 1e-6
 
 
 def analyse(ctx, times: np.ndarray, xs: np.ndarray, Ta: np.ndarray,

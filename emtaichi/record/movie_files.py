@@ -46,7 +46,7 @@ from emtaichi.core.config import ConfigError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis"]
+__all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults"]
 
 
 _AXES_KEYS = ("axes", "axis_order", "dimension_order")
@@ -248,6 +248,52 @@ def _choose(option, attr, name: str, same=lambda a, b: a == b):
             log.warning("%s: the option %r overrides the file's %r", name, option, attr)
         return option
     return attr
+
+
+def scene_defaults(path) -> dict | None:
+    """How the scene that wrote the emtaichi record ``path`` analysed it, as ``emtaichi analyse`` options
+    (None for any other file, or a record whose scene analyses nothing ``analyse`` can repeat).
+
+    A 2D scene's record (``fields/strain`` beside ``fields/Ta``): the strain movie, paired against the
+    singularities of Ta, with the scene's circle radius, pairing distance, thresholds and noise floors
+    (relative, and absolute: ``floor`` times the pattern's amplitude). A 3D coupled scene's record
+    (``fields/E_f``): the fiber strain over the scene's analysed window (``t_analysis`` to ``t_end``)
+    with its circle radius and pairing distance (the excitation lies on another grid, so no pairing).
+    """
+    import h5py
+    import json
+
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = dict(f.attrs)
+            if "scene" not in attrs or "emtaichi_version" not in attrs or _text(attrs["scene"]) == "analyse":
+                return None
+            cfg = json.loads(_text(attrs.get("config", "{}")) or "{}")
+            names = set(f["fields"]) if "fields" in f else set()
+            times = f["time"][()] if "time" in f else None
+    except (OSError, ValueError):
+        return None      # not an HDF5 file, or not one of ours: load_movie says what is wrong
+    scene = _text(attrs["scene"])
+    if {"strain", "Ta"} <= names and "score_radius" in cfg:
+        from emtaichi.analysis.singularities import ABS_FLOOR_REL
+
+        abs_floor = ABS_FLOOR_REL * float(cfg.get("amplitude", 0.0))   # as the 2D scenes set it
+        d = dict(dataset="fields/strain", electrical=f"{path}:fields/Ta", radius=cfg["score_radius"],
+                 pair_distance=cfg["pair_distance"], threshold_r=cfg.get("score_threshold"),
+                 threshold_seed=cfg.get("seed_threshold"), floor=cfg.get("floor"),
+                 abs_floor=abs_floor, elec_abs_floor=abs_floor)
+    elif "E_f" in names and "t_analysis" in cfg and times is not None:
+        window = (float(cfg["t_analysis"]), float(cfg.get("t_end", times[-1])))
+        summary = Path(path).with_suffix(".json")
+        try:   # the window the scene says it analysed (its last frames may lie past it)
+            window = tuple(float(v) for v in json.loads(summary.read_text())["analysis_window_s"])
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        d = dict(dataset="fields/E_f", radius=cfg.get("circle_radius"),
+                 pair_distance=cfg.get("pairing_distance"), t_range=window)
+    else:
+        return None
+    return {"scene": scene, **{k: v for k, v in d.items() if v is not None}}
 
 
 def load_movie(path, dataset: str | None = None, dx=None, dt=None, axes=None, origin=None,

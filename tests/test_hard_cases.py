@@ -425,7 +425,7 @@ def test_coupled_stepper_at_its_mechanics_limit(request, precision):
     # Past the linear range the springs' nonlinearity holds the unstable state at |u| ~ a/2 (bounded
     # and wrong, never non-finite: the watchdog alone would not see it); the strain-range check of
     # every output frame stops the run there with one line
-    from emtaichi.mechanics.lattice import StrainRangeError
+    from emtaichi.mechanics.validity import StrainRangeError
 
     with pytest.raises(StrainRangeError) as info:
         for s in range(20_000):

@@ -111,7 +111,7 @@ def test_the_law_matches_the_lattice_moduli_and_the_library():
     """The analytic law has the slope E_v (Eq. youngvol) at the reference and the bar's measured moduli at
     +-15 % (msm_bar, docs/lattice.md: E = 1.2900 E at +15 %, sigma/E = -0.153 at -15 %, p/E 3); the
     library's range tension is its tension at the fiber stretch 0.85."""
-    from emtaichi.mechanics.lattice import range_tension, uniaxial_state
+    from emtaichi.mechanics.validity import range_tension, uniaxial_state
 
     P = LatticeParams.seed_slab()
     slope = (law(1 + 1e-6, 3.0)[0] - law(1 - 1e-6, 3.0)[0]) / 2e-6
@@ -190,7 +190,7 @@ def test_a_karma_tension_beyond_the_limit_is_refused_naming_k_t(ti_f32):
     and 8 times the seed's K_t are refused in one line that names K_t, the value and the limit; 1.45 times
     is accepted at Re 0.8 and refused at Re 1.0."""
     m = _em()
-    from emtaichi.mechanics.lattice import TensionRangeError
+    from emtaichi.mechanics.validity import TensionRangeError
 
     shape, dx, dt = (4, 4, 4), 5e-4, 1e-4
     lp = LatticeParams.from_wave_speed(a=dx)
@@ -233,7 +233,7 @@ def test_a_prescribed_tension_beyond_the_limit_is_refused_when_the_mechanics_sta
     Ta, its value and the limit (ta_max); restricting it alone is not refused (a restriction has no range).
     (One set after the start is refused at the next step: the runtime test below.)"""
     m = _em()
-    from emtaichi.mechanics.lattice import TensionRangeError
+    from emtaichi.mechanics.validity import TensionRangeError
 
     shape = (4, 4, 4)
     em = m.ElectroMechanics(shape, 3e-4, 1e-4, effects=m.Effects.parse("mechanics", prescribed_tension=True),
@@ -264,7 +264,7 @@ def test_a_run_pushed_out_of_the_range_stops_with_one_line(ti_f64, mode):
     it with one line naming E_f, the cube, its position and the time; the fields are finite and no cube is
     inverted; the stop comes within one frame of the crossing."""
     m = _em()
-    from emtaichi.mechanics.lattice import StrainRangeError, TensionRangeError
+    from emtaichi.mechanics.validity import StrainRangeError, TensionRangeError
 
     shape, dx = (6, 6, 4), 3e-4
     # the reference: numpy Newton on the same node-indexed tension, its smallest E_f against Ta

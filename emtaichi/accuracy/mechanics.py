@@ -186,7 +186,7 @@ def mechanics_run(quick: bool, s: Setting) -> dict:
         em.set_tension(ta[j0])
         em.start_mechanics("rest")
         em.lat.set_state(u0, (u0 - u_prev) / (t_mech - t_prev), em.ta_cube, t=t_mech)
-        em._qs_t = t_mech if s.mode == "quasistatic" else None
+        em.mark_equilibrium_current()
     spf = b.steps_per_frame
     frames = [em.fiber_strain_nodes()]
     n_steps = (b.n_frames - 1) * spf

@@ -118,7 +118,7 @@ def solve_frames(solver, frames: int, problem: Problem = PROBLEM, setup_s: float
     Ta = np.empty((frames, n, n), np.float32)
     strain = np.empty((frames, n, n), np.float32)
     its = []
-    solver._x = None                     # every setting starts cold (AMG warm start within the run only)
+    solver.forget_warm_start()           # every setting starts cold (AMG warm start within the run only)
     with Stopwatch() as sw:
         for f in range(frames):
             ta = patterns.Ta(X, Y, f / frames, problem.pattern, fibers, L=problem.L,

@@ -63,7 +63,8 @@ from emtaichi.core.config import ConfigError
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.excitation.karma import Excitation, KarmaParams
 from emtaichi.core.fibers import Fibers
-from emtaichi.mechanics.lattice import FIBER_STRETCH_RANGE, Lattice, LatticeParams, fiber_strain_range
+from emtaichi.mechanics.lattice import Lattice, LatticeParams
+from emtaichi.mechanics.validity import FIBER_STRETCH_RANGE, fiber_strain_range
 from emtaichi.mechanics.strain import Strain
 
 log = logging.getLogger(__name__)
@@ -705,16 +706,16 @@ class ElectroMechanics:
 
     # -- Python API ---------------------------------------------------------------------------------
     #: the validity range of the fiber stretch ``sqrt(1 + 2 E_f)`` that every strain evaluation checks
-    #: (:meth:`check_strain_range`; default :data:`~emtaichi.mechanics.lattice.FIBER_STRETCH_RANGE`, 0.85 to 1.15);
+    #: (:meth:`check_strain_range`; default :data:`~emtaichi.mechanics.validity.FIBER_STRETCH_RANGE`, 0.85 to 1.15);
     #: None: unchecked (a study of the lattice's own law beyond its calibrated range)
     fiber_stretch_range = FIBER_STRETCH_RANGE
     _prescribed_max = 0.0          # the largest prescribed tension (set_tension)
 
     def _checked_karma(self, karma: KarmaParams, lattice: LatticeParams | None) -> KarmaParams:
-        """``karma``, after refusing (:class:`~emtaichi.mechanics.lattice.TensionRangeError`, one line naming
+        """``karma``, after refusing (:class:`~emtaichi.mechanics.validity.TensionRangeError`, one line naming
         ``K_t``) a tension whose peak (:func:`peak_tension`) exceeds :func:`tension_limit`. Runs in the
         constructor before anything is allocated."""
-        from emtaichi.mechanics.lattice import TensionRangeError
+        from emtaichi.mechanics.validity import TensionRangeError
 
         if not (self.effects.mechanics and self.effects.tension):
             return karma
@@ -730,7 +731,7 @@ class ElectroMechanics:
 
     def _check_prescribed(self) -> None:
         """Refuse a prescribed tension above :func:`tension_limit` (TensionRangeError, one line)."""
-        from emtaichi.mechanics.lattice import TensionRangeError
+        from emtaichi.mechanics.validity import TensionRangeError
 
         limit, why = tension_limit(self.mech_params)
         if self._prescribed_max > limit:
@@ -943,10 +944,15 @@ class ElectroMechanics:
         self.qs_wall_s += info.time_s
         self.qs_newton += info.newton_iterations
 
+    def mark_equilibrium_current(self) -> None:
+        """In quasi-static mode: the lattice's state, set by the caller, is the equilibrium of the current
+        time, so the next strain evaluation does not solve again (no-op in dynamic mode)."""
+        self._qs_t = self.t if self.mechanics_mode == "quasistatic" else None
+
     def fiber_strain_nodes(self) -> np.ndarray:
         """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes).
 
-        Raises :class:`~emtaichi.mechanics.lattice.StrainRangeError` when a cube's fiber strain is outside
+        Raises :class:`~emtaichi.mechanics.validity.StrainRangeError` when a cube's fiber strain is outside
         :attr:`fiber_stretch_range` (:meth:`check_strain_range`)."""
         return Strain.node_average(self.fiber_strain_cubes()).astype(self.np_dtype)
 
@@ -962,13 +968,13 @@ class ElectroMechanics:
         """Stop a run whose fiber strain has left the lattice's validity range, with one line.
 
         ``ef``: the cubes' ``E_f`` (default: computed now from the lattice's displacement). Raises
-        :class:`~emtaichi.mechanics.lattice.StrainRangeError` naming the cube farthest outside
+        :class:`~emtaichi.mechanics.validity.StrainRangeError` naming the cube farthest outside
         :attr:`fiber_stretch_range` (fiber stretch ``sqrt(1 + 2 E_f)``, 0.85 to 1.15 by default), its
         centre, the time, the step and how many cubes are outside; a non-finite ``E_f`` raises the
         watchdog's :class:`~emtaichi.core.watchdog.NonFiniteError` (one line too). Every strain evaluation
         (the output frames) calls it; a dynamic run stepped without frames calls it on its own cadence.
         """
-        from emtaichi.mechanics.lattice import StrainRangeError
+        from emtaichi.mechanics.validity import StrainRangeError
 
         if self.fiber_stretch_range is None:
             return
@@ -1046,9 +1052,9 @@ def _peak_tension_per_kt(karma: KarmaParams) -> float:
 def tension_limit(lp: LatticeParams) -> tuple:
     """The largest active tension the coupled model accepts on lattice ``lp``, and why, as
     ``(limit, reason)``: the smaller of ``ta_max`` (the largest tension the lattice's stability bound
-    covers) and :func:`~emtaichi.mechanics.lattice.range_tension` (the tension that contracts a free lattice to
+    covers) and :func:`~emtaichi.mechanics.validity.range_tension` (the tension that contracts a free lattice to
     the fiber stretch where its validity range ends: 0.1525 at p/E 3)."""
-    from emtaichi.mechanics.lattice import range_tension
+    from emtaichi.mechanics.validity import range_tension
 
     if lp.p_bar not in _RANGE_TENSION:
         _RANGE_TENSION[lp.p_bar] = range_tension(lp.p_bar)

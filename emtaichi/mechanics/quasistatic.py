@@ -303,6 +303,12 @@ class QuasiStatic:
         """The multigrid of ``linear_solver="mg"`` (None before its first build)."""
         return self.kept.mg
 
+    @property
+    def multigrid_levels(self) -> list | None:
+        """Node shapes of the multigrid's levels, finest first (None unless the multigrid was built)."""
+        mg = self.kept.mg
+        return None if mg is None else [list(s) for s in mg.level_shapes]
+
     @classmethod
     def from_lattice(cls, lattice, **kw) -> "QuasiStatic":
         """The quasi-static solver of a :class:`~emtaichi.mechanics.lattice.Lattice` (its params, shape, fibers,

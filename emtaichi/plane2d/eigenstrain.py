@@ -421,6 +421,10 @@ class PlaneStressSolver:
         U[1:-1, 1:-1] = x.reshape(n1 - 2, n1 - 2, 2)
         return U.ravel()
 
+    def forget_warm_start(self) -> None:
+        """Start the next iterative solve from zero (the warm start from the previous frame dropped)."""
+        self._x = None
+
     def solve_linear(self, b: np.ndarray) -> np.ndarray:
         """Solve ``A x = b`` on the unknowns to the true relative residual ``rtol``."""
         t0 = self.clock()

@@ -352,8 +352,8 @@ def run(ctx):
             qs = em.quasistatic_solver()
             cost.update(quasistatic_solves=em.qs_solves, quasistatic_wall_s=em.qs_wall_s,
                         quasistatic_newton_iterations=em.qs_newton, quasistatic_solver=qs.linear_solver)
-            if qs.linear_solver == "mg" and qs._mg is not None:
-                cost["multigrid_levels"] = [list(s) for s in qs._mg.level_shapes]
+            if qs.linear_solver == "mg" and qs.multigrid_levels is not None:
+                cost["multigrid_levels"] = qs.multigrid_levels
     summary["cost"] = cost
     ctx.summary.update(summary)
     log.info("%s: %d frames analysed; run %.1f s, analysis %.1f s", ctx.scene.name, nT, wall_run, wall_an)

@@ -386,6 +386,30 @@ def test_progress_says_compiling_kernels_where_the_bar_cannot_move():
                     (0.5, "compiling kernels", "compiling kernels")]
 
 
+def test_driver_hands_the_steppers_own_clock_to_its_handlers():
+    """With ``clock``, the driver's handlers see the stepper's own time (accumulated ``t += dt``, whose
+    last bits differ from ``t0 + n dt``) while the cadences are still counted in steps: a handler
+    every 3 steps runs after steps 3, 6, 9 and sees exactly the stepper's t there."""
+    from emtaichi.run.driver import Driver
+
+    dt = 0.1
+    state = {"t": 0.0}
+
+    def step():
+        state["t"] += dt
+
+    seen = []
+    drv = Driver(step, dt=dt, t_end=1.0, clock=lambda: state["t"])
+    drv.every_steps(3, lambda t, s: seen.append((s, t)), name="h")
+    drv.run()
+    acc = [0.0]
+    for _ in range(10):
+        acc.append(acc[-1] + dt)
+    assert seen == [(3, acc[3]), (6, acc[6]), (9, acc[9])]
+    assert any(acc[k] != k * dt for k in (3, 6, 9))     # the two clocks do differ in the last bits
+    assert drv.step_count == 10 and drv.t == state["t"]
+
+
 def test_progress_ends_its_line_on_a_terminal():
     class Tty(io.StringIO):
         def isatty(self):

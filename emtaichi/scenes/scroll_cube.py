@@ -527,7 +527,8 @@ def _figure(f, summary, p, name):
     ax.set_xlabel("t (s)")
     ax.set_ylabel("filaments per frame")
     ax.set_title(f"filaments (paired: within {p.pairing_distance * mm:g} mm)")
-    ax.legend(fontsize=8, loc="best")
+    # below the axes: inside, the counts fill the panel and a legend sits on them
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
 
     # the seed's "elimination": every top-surface singularity of the window in one plane
     if mech:

@@ -151,6 +151,19 @@ def test_resume_of_a_complete_sweep_from_the_command_line_draws_the_figure(swept
     assert len(err) == 1 and "--plot must be a numeric summary value" in err[0] and "apd_s" in err[0]
 
 
+def test_a_wrong_plot_key_stops_the_sweep_after_its_first_point(client, tmp_path):
+    """--plot names a value no point's summary has: the sweep stops when the first point finishes (one
+    ConfigError naming the key and the values there are), not after every point ran; the finished
+    point is kept in the table, the others are cancelled for --resume."""
+    sets = {"cells": ["20", "30", "40", "50", "60", "70"], **BASE}
+    with pytest.raises(ConfigError, match=r"--plot must be a value of pulse_1d's summary, got 'no_such_value'; "
+                                          r"point .* has .*apd_s"):
+        sweep.run_sweep(SCENE, sets, quick=True, out=tmp_path, client=client, plot="no_such_value")
+    table = json.loads((tmp_path / f"{SCENE}-sweep" / "sweep.json").read_text())
+    status = [p["status"] for p in table["points"]]
+    assert status.count("ok") >= 1 and status.count("cancelled") >= 2, status
+
+
 @pytest.mark.parametrize("sets, match", [
     (["cells=20,4"], r"point 2 of 2 \(cells=4\): cells must be an integer >= 10"),
     (["precision=f32,__import__('os').system('x')"], r"point 2 of 2 .*precision must be one of f32, f64"),

@@ -347,7 +347,7 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     result = SweepResult(root, rows, table_json, table_h5)
     if todo:   # the folder and the table are created once the workers are reached
         _execute(scene.name, todo, rows, root, quick, rerun, meta, result, n_local, scheduler, security,
-                 client)
+                 client, plot=plot)
     root.mkdir(parents=True, exist_ok=True)
     write_table(table_json, table_h5, meta, rows)
     failed = result.failed
@@ -368,10 +368,17 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     return result
 
 
+class _WrongPlotKey(ConfigError):
+    """``--plot`` names no value of the points' summary (raised after the first finished point)."""
+
+
 def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: bool, rerun: bool,
-             meta: dict, result: SweepResult, n_local: int, scheduler, security, client) -> None:
+             meta: dict, result: SweepResult, n_local: int, scheduler, security, client,
+             plot: str | None = None) -> None:
     """Submit the points, follow them to the end (progress, table after every point), close what was
-    started here; Ctrl-C cancels the rest (their rows stay ``pending``/``cancelled``: ``--resume``)."""
+    started here; Ctrl-C cancels the rest (their rows stay ``pending``/``cancelled``: ``--resume``), and
+    so does a ``plot`` key that the first finished point's summary does not have (a ConfigError then:
+    the key is known wrong after one point, not after the whole sweep)."""
     from distributed import Client, wait
 
     if not log.isEnabledFor(logging.DEBUG):   # Dask's INFO lines (nannies, comms closing) are noise here
@@ -464,7 +471,13 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                          name, done, len(todo), len(in_flight), failed, row["id"], row["status"],
                          row["wall_time_s"] or 0.0, format_duration(eta))
                 write_table(result.table_json, result.table_h5, meta, rows)
-    except KeyboardInterrupt:
+                if plot and row["status"] == "ok" and plot not in (row.get("summary") or {}):
+                    keys = sorted(row.get("summary") or {})
+                    raise _WrongPlotKey(
+                        f"--plot must be a value of {name}'s summary, got {plot!r}; point {row['id']} has "
+                        f"{', '.join(keys[:12])}{', ...' if len(keys) > 12 else ''}. The sweep stopped: its "
+                        f"finished points are kept, `--resume --plot KEY` runs the rest")
+    except (KeyboardInterrupt, _WrongPlotKey):
         # what Dask says while its workers are stopped mid-task (tasks failed, nannies killing) is
         # the interruption itself: the user gets the one line of main()
         logging.getLogger("distributed").setLevel(logging.CRITICAL)

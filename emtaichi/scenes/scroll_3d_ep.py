@@ -177,6 +177,9 @@ def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period):
     axs[3].plot(times, tips_bottom, label="bottom", ls="--")
     axs[3].set_xlabel("t (s)")
     axs[3].set_ylabel("phase singularities on the surface")
+    from matplotlib.ticker import MaxNLocator
+
+    axs[3].yaxis.set_major_locator(MaxNLocator(integer=True))   # counts: whole numbers
     axs[3].legend()
     axs[3].set_title(f"{fibers_text}, Re = {p.Re:g}")
     fig.suptitle(f"scroll_3d_ep: {p.nx} x {p.ny} x {p.nz} nodes at {dx * 1e3:g} mm, dt {p.dt * 1e3:g} ms, "

@@ -297,7 +297,7 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
         Before anything is created or submitted: a refused point, an unusable ``out``, too little memory
         or disk, an earlier sweep in the folder without ``resume``/``fresh``.
     """
-    from emtaichi.run.outputs import check_out_dir
+    from emtaichi.run.outputs import check_out_dir, check_out_name
     from emtaichi.apps.registry import find_scene
 
     scene = find_scene(scene_name)
@@ -309,8 +309,7 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     if workers is not None and scheduler is not None:
         raise ConfigError("--workers sets the size of the local cluster; with --scheduler the points run on "
                           "that scheduler's workers (start as many as you need with `dask worker`)")
-    if isinstance(out, str):
-        check_out_dir(out)       # an empty --out is refused, not read as the current folder
+    check_out_name(out)          # an empty --out is refused, not read as the current folder
     root = Path(out) / f"{scene.name}{SWEEP_SUFFIX}"
     check_out_dir(root)
     n_local = workers or max(1, min(len(points), os.cpu_count() or 1))
@@ -560,10 +559,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.dry_run:
             from emtaichi.apps.registry import find_scene
 
-            from emtaichi.run.outputs import check_out_dir
+            from emtaichi.run.outputs import check_out_dir, check_out_name
 
             points = plan(find_scene(args.name), parse_sets(args.set), args.zip, args.quick)
-            check_out_dir(args.out)      # what the sweep itself would refuse, a file or an empty name
+            check_out_name(args.out)     # what the sweep itself would refuse: an empty name, a file
             root = Path(args.out) / f"{args.name}{SWEEP_SUFFIX}"
             check_out_dir(root)
             sys.stdout.write(f"{len(points)} points, each in {root}/<id>/:\n")

@@ -452,15 +452,17 @@ class RecordWriter:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
         self._file.attrs["complete"] = bool(complete)
-        n_datasets = []
-        self._file.visititems(lambda name, obj: n_datasets.append(1) if isinstance(obj, h5py.Dataset) else None)
-        self._n_datasets = len(n_datasets)
+        n_datasets = 0
+        if not self._frames:   # an analysis record (emtaichi analyse) has datasets but no field frames
+            found = []
+            self._file.visititems(lambda name, obj: found.append(name) if isinstance(obj, h5py.Dataset) else None)
+            n_datasets = len(found)
         self._file.flush()
         self._file.close()
-        if self._frames or not self._n_datasets:
+        if self._frames or not n_datasets:
             log.info("record %s closed (complete=%s, %d frames)", self.path, complete, self._frames)
-        else:   # an analysis record (emtaichi analyse) has datasets but no field frames
-            log.info("record %s closed (complete=%s, %d datasets)", self.path, complete, self._n_datasets)
+        else:
+            log.info("record %s closed (complete=%s, %d datasets)", self.path, complete, n_datasets)
 
 
 class Record:

@@ -20,7 +20,7 @@ from emtaichi.core.config import ConfigError
 from emtaichi.core.machine import available_memory, existing_ancestor, format_bytes
 from emtaichi.run.checkpoint import CHECKPOINT_SUFFIX
 
-__all__ = ["Needs", "check_out_dir", "check_needs", "OutputLock", "OUTPUT_SUFFIXES"]
+__all__ = ["Needs", "check_out_name", "check_out_dir", "check_needs", "OutputLock", "OUTPUT_SUFFIXES"]
 
 #: The output set of a run, replaced as a whole (a stopped run's set holds its checkpoint).
 OUTPUT_SUFFIXES = (".h5", ".rrd", ".json", ".png", CHECKPOINT_SUFFIX)
@@ -45,14 +45,20 @@ class Needs:
     what: str = ""
 
 
+def check_out_name(out) -> None:
+    """Refuse an empty ``--out`` (ConfigError): ``Path("")`` is the current folder, where the user did not
+    ask to write."""
+    if isinstance(out, str) and not out.strip():
+        raise ConfigError(f"--out must name a folder, got {out!r} (use --out . for the current folder)")
+
+
 def check_out_dir(out: Path) -> None:
     """Refuse (ConfigError) an ``--out`` that is a file or a folder that cannot be created or written.
 
     Nothing is left behind: a probe folder is created in the nearest existing ancestor and removed. An
     empty name is refused (it would mean the current folder, where the user did not ask to write).
     """
-    if isinstance(out, str) and not out.strip():
-        raise ConfigError(f"--out must name a folder, got {out!r} (use --out . for the current folder)")
+    check_out_name(out)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out must be a folder, got {str(out)!r} (an existing file)")

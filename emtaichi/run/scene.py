@@ -49,7 +49,7 @@ from emtaichi.core.config import Config, ConfigError
 from emtaichi.run.checkpoint import (CHECKPOINT_SUFFIX, DEFAULT_EVERY_S, Checkpoint, check_every, is_resumable,
                                      read_checkpoint)
 from emtaichi.run.context import RunContext, RunResult, Terminated
-from emtaichi.run.outputs import Needs, OutputLock, check_needs, check_out_dir
+from emtaichi.run.outputs import Needs, OutputLock, check_needs, check_out_dir, check_out_name
 
 log = logging.getLogger(__name__)
 
@@ -180,7 +180,7 @@ class Scene:
         whose estimated memory or disk exceeds what is available.
         """
         params = self.resolve(quick, overrides)
-        check_out_dir(out_dir if isinstance(out_dir, str) else Path(out_dir))
+        check_out_dir(out_dir)
         if self.needs is not None:
             check_needs(self.needs(params), Path(out_dir), self.name)
         return params
@@ -283,8 +283,10 @@ class Scene:
         if rest:
             _say(f"{self.name}: unrecognised arguments: {' '.join(rest)} (see --help)")
             return 2
-        if not args.out.strip():
-            _say(f"{self.name}: --out must name a folder, got {args.out!r} (use --out . for the current folder)")
+        try:
+            check_out_name(args.out)    # before Path() turns an empty name into the current folder
+        except ConfigError as exc:
+            _say(f"{self.name}: {exc}")
             return 2
         out = Path(args.out).expanduser()
         self.kept_in = None

@@ -160,6 +160,7 @@ def run(ctx):
 def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period):
     """U on the top and bottom surfaces and Ta on the top at time ``t``; tip counts against time."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     dx = p.dx
     fig, axs = plt.subplots(1, 4, figsize=(17, 4.3), layout="constrained")
@@ -177,8 +178,6 @@ def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period):
     axs[3].plot(times, tips_bottom, label="bottom", ls="--")
     axs[3].set_xlabel("t (s)")
     axs[3].set_ylabel("phase singularities on the surface")
-    from matplotlib.ticker import MaxNLocator
-
     axs[3].yaxis.set_major_locator(MaxNLocator(integer=True))   # counts: whole numbers
     axs[3].legend()
     axs[3].set_title(f"{fibers_text}, Re = {p.Re:g}")

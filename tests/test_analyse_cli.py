@@ -120,6 +120,64 @@ def test_a_scene_record_is_analysed_as_its_scene_did(scene_run, tmp_path):
         assert json.loads(f.attrs["analysis_params"])["radius"] != 0.15
 
 
+def test_plot_redraws_the_analysis_figure_pixel_for_pixel(scene_run, tmp_path, capsys):
+    """``emtaichi plot NAME_analysis.h5`` redraws analyse's figure from the record alone (the record keeps
+    the movie frame the figure shows), pixel for pixel, for a 2D movie with an electrical reference and
+    a 3D one without."""
+    import matplotlib.image as mpimg
+
+    from emtaichi.apps.cli import main as cli_main
+
+    _, ref, *_ = scene_run
+    assert main([str(ref), "--out", str(tmp_path / "a"), "--no-rerun", "--log-level", "WARNING"]) == 0
+    X, Y, Z = np.meshgrid(XS[::4], XS[::4], np.linspace(0, 0.3, 4), indexing="ij")
+    w = np.tanh(np.hypot(X - 0.1 * Z, Y) / CORE) * np.exp(1j * np.arctan2(Y, X - 0.1 * Z))
+    np.save(tmp_path / "scroll.npy", np.real(np.exp(2j * np.pi * np.arange(T) / T)[:, None, None, None] * w))
+    assert main([str(tmp_path / "scroll.npy"), "--out", str(tmp_path / "a"), "--no-rerun",
+                 "--log-level", "WARNING"]) == 0
+    for stem in ("iso_spiral_2d_analysis", "scroll_analysis"):
+        png = tmp_path / "a" / f"{stem}.png"
+        assert cli_main(["plot", str(png.with_suffix(".h5")), "--out", str(tmp_path / f"{stem}_again.png")]) == 0
+        np.testing.assert_array_equal(mpimg.imread(tmp_path / f"{stem}_again.png"), mpimg.imread(png))
+    # a record written without the figure's frame says so in one line
+    with h5py.File(tmp_path / "a" / "scroll_analysis.h5", "a") as f:
+        del f["analysis/figure_frame"]
+    capsys.readouterr()
+    assert cli_main(["plot", str(tmp_path / "a" / "scroll_analysis.h5"), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has no 'analysis/figure_frame'" in err[0] and "analyse the movie again" in err[0]
+
+
+def test_an_interrupted_record_and_a_partial_period_are_warned_of(scene_run, tmp_path, caplog):
+    """A record whose run did not finish is analysed with a warning naming its last frame; so is a movie
+    that holds one period or less of its oscillation (here half of one), where the Hilbert phase is
+    unreliable. A whole period sampled periodically (the 2D scenes' patterns) is not warned of."""
+    import shutil
+
+    _, ref, *_ = scene_run
+    opts = ["--no-rerun", "--no-figure", "--log-level", "INFO"]
+    with caplog.at_level("WARNING", logger="emtaichi"):
+        assert main([str(ref), "--out", str(tmp_path / "a")] + opts) == 0
+    assert not [r for r in caplog.records if r.levelname == "WARNING"]
+    cut = tmp_path / "cut.h5"
+    shutil.copy(ref, cut)
+    with h5py.File(cut, "a") as f:
+        f.attrs["complete"] = False
+        t_last = float(f["time"][-1])
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="emtaichi"):
+        assert main([str(cut), "--out", str(tmp_path / "b")] + opts) == 0
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "did not finish (complete=false)" in warned[0] and f"{t_last:g} T" in warned[0]
+    t = np.arange(T) / T
+    half = np.real(np.exp(1j * np.pi * t)[:, None, None] * _vortex(0.1, 0.2)[None])   # half a period
+    np.save(tmp_path / "half.npy", half)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="emtaichi"):
+        assert main([str(tmp_path / "half.npy"), "--out", str(tmp_path / "c")] + opts) == 0
+    assert any("one period or less" in r.getMessage() for r in caplog.records if r.levelname == "WARNING")
+
+
 # ------------------------------------------------------------------------------- synthetic vortices
 N, T = 64, 16
 XS = np.linspace(-1.0, 1.0, N)
@@ -319,6 +377,18 @@ def test_refusals(tmp_path, capsys):
     # cannot be created
     _refused(capsys, [str(tmp_path / "good.npy"), "--out", ""], "--out must name a folder, got ''")
     _refused(capsys, [str(tmp_path / "good.npy"), "--out", "/proc/x/y"], "--out must be a folder that can be created")
+    # preprocessing options are named as typed (not by their field names), before the movie is read
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5")
+    for opt, field in (("--smooth=-3", "spatial_sigma"), ("--downsample=0", "downsample"),
+                       ("--lowpass-order=0", "temporal_order"), ("--frame-step=0", "frame_step")):
+        err = _refused(capsys, [str(tmp_path / "junk.h5"), opt] + o, opt.split("=")[0] + " must be", out=out)
+        assert not err.startswith(f"emtaichi analyse: {field} "), err
+    # without --dataset, the choice offered is among the movies, not every dataset of the file
+    with h5py.File(tmp_path / "two.h5", "w") as f:
+        f["a"], f["b"], f["grid_x"] = good, good, np.zeros(64)
+    err = _refused(capsys, [str(tmp_path / "two.h5")] + o, "--dataset is needed", "a (16, 64, 64)",
+                   "b (16, 64, 64)", out=out)
+    assert "grid_x" not in err
 
 
 def test_emtaichi_cli_delegates(tmp_path, capsys):

@@ -219,6 +219,24 @@ def test_no_taichi_banner_before_a_refusal_or_help(tmp_path):
         "scroll_cube: dx must be a number > 0 and <= 0.005 (finite), got 'abc'"]
     r = _run(["-m", "emtaichi", "run", "scroll_cube", "--help"], tmp_path)
     assert r.returncode == 0 and r.stdout.startswith("usage: emtaichi run scroll_cube") and not r.stderr
+    # a refusal that comes after Taichi started (the stability bound needs the lattice): ti.init's own
+    # "[Taichi] Starting on arch=..." line is not printed either
+    r = _run(["-m", "emtaichi", "run", "spiral_2d", "--quick", "--set", "dt=0.01", "--out",
+              str(tmp_path / "o")], tmp_path)
+    assert r.returncode == 2 and "Taichi 1." in r.stderr, r.stderr   # the run's log says it started
+    assert "[Taichi]" not in r.stdout + r.stderr
+    assert _user_lines(r.stderr) == [r.stderr.strip().splitlines()[-1]] and "dt must be <=" in r.stderr
+
+
+def test_run_help_explains_the_rotating_fiber_text(capsys):
+    """Every 3D scene's --help says what B and T of rotating:B:T are, not only that the form exists."""
+    from emtaichi.apps.cli import main
+
+    for name in ("scroll_cube", "scroll_3d_ep", "scroll_slab_rotating", "breakup_slab", "focal_slab"):
+        assert main(["run", name, "--help"]) == 0
+        out = " ".join(capsys.readouterr().out.split())
+        assert "rotating:B:T turns the fibers about z, linearly from B degrees (from +x) at the bottom to T " \
+               "at the top; rotating alone is rotating:0:90" in out, name
 
 
 def test_debug_log_is_emtaichis_own(tmp_path):
@@ -516,6 +534,25 @@ def test_progress_counts_work_and_its_eta_follows_the_current_phase(monkeypatch)
     assert secs(right.eta()) == pytest.approx(remaining, abs=1.5)
     assert secs(wrong.eta()) == pytest.approx(remaining, abs=1.5)
     assert secs(plain.eta()) < 0.5 * remaining
+
+
+def test_plot_of_a_record_without_a_field_its_figure_needs(spiral_run, tmp_path, capsys):
+    """A record that lacks a field its figure draws: one line naming the field and those it has (it was a
+    bare 'strain', the KeyError's text)."""
+    import shutil
+
+    from emtaichi.apps.cli import main
+
+    d = tmp_path / "set"
+    shutil.copytree(spiral_run.h5.parent, d)
+    h5 = d / spiral_run.h5.name
+    with h5py.File(h5, "a") as f:
+        del f["fields/strain"]
+    capsys.readouterr()
+    assert main(["plot", str(h5), "--out", str(tmp_path / "x.png")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"emtaichi: cannot redraw the figure of {h5}: the record has no field 'strain' (its fields: Ta)"]
+    assert not (tmp_path / "x.png").exists()
 
 
 @pytest.mark.parametrize("damage", ["json garbage", "json truncated", "json not an object", "h5 flipped"])

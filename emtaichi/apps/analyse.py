@@ -178,27 +178,54 @@ def _apply_scene_defaults(args):
     return t_range
 
 
+#: the command-line option of each preprocessing field, so a refusal names what the user typed
+_PRE_OPTION = {"spatial_sigma": "--smooth", "temporal_cutoff": "--lowpass", "temporal_mode": "--lowpass-mode",
+               "temporal_order": "--lowpass-order", "downsample": "--downsample", "frame_step": "--frame-step"}
+
+
+def _preprocess(args, cutoff):
+    from emtaichi.analysis.preprocess import Preprocess
+
+    try:
+        return Preprocess.from_overrides(dict(spatial_sigma=args.smooth, temporal_cutoff=cutoff,
+                                              temporal_mode=args.lowpass_mode,
+                                              temporal_order=args.lowpass_order, downsample=args.downsample,
+                                              frame_step=args.frame_step))
+    except ConfigError as exc:
+        text = str(exc)
+        for field, option in _PRE_OPTION.items():
+            if text.startswith(field + " "):
+                text = option + text[len(field):]
+                break
+        raise ConfigError(text) from None
+
+
 def _prepare(args):
     """Load, validate and preprocess: (movie, elec) ready for the analysis; raises ConfigError."""
     from dataclasses import replace
 
     from emtaichi.analysis.movie import check_finite, check_same_grid, check_window, fill_nonfinite
-    from emtaichi.record.movie_files import load_mask, load_movie, split_spec
+    from emtaichi.record.movie_files import interrupted_run, load_mask, load_movie, split_spec
     import numpy as np
-
-    from emtaichi.analysis.preprocess import Preprocess
 
     from emtaichi.run.outputs import check_out_dir
 
     check_out_dir(args.out)      # a file, an empty name, a folder that cannot be made: refused first
+    _preprocess(args, 0.0 if args.lowpass == "auto" else args.lowpass)   # its options, before reading
     t_range = _apply_scene_defaults(args)
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
                 length_units=args.length_units, time_units=args.time_units)
     movie = load_movie(args.file, args.dataset, **opts)
+    stopped = interrupted_run(args.file)
+    if stopped:
+        log.warning("%s; the analysis covers the frames it has", stopped)
     if t_range is not None:   # the scene's analysed window
         sel = (movie.times >= t_range[0] - 1e-9) & (movie.times <= t_range[1] + 1e-9)
         log.info("the scene's analysed window %.4g to %.4g %s: %d of %d frames", t_range[0], t_range[1],
                  movie.time_units, int(sel.sum()), sel.size)
+        if movie.times[-1] < t_range[1] - 0.5 * float(np.mean(np.diff(movie.times))):
+            log.warning("the record ends at %.4g %s, before the end of the scene's analysed window "
+                        "(%.4g): only part of it is analysed", movie.times[-1], movie.time_units, t_range[1])
         movie = replace(movie, signal=movie.signal[sel], times=movie.times[sel])
     if args.mask:
         movie = replace(movie, tissue=load_mask(args.mask, movie))
@@ -230,10 +257,7 @@ def _prepare(args):
         else:
             log.info("--lowpass auto: dominant frequency %.4g, cutoff %.4g 1/%s", f_dom, cutoff,
                      movie.time_units)
-    pre = Preprocess.from_overrides(dict(spatial_sigma=args.smooth, temporal_cutoff=cutoff,
-                                         temporal_mode=args.lowpass_mode,
-                                         temporal_order=args.lowpass_order, downsample=args.downsample,
-                                         frame_step=args.frame_step))
+    pre = _preprocess(args, cutoff)
     if pre.active:
         s, c, t, tis = pre.apply(movie.signal, movie.coords, movie.times, movie.tissue)
         movie = replace(movie, signal=s, coords=c, times=t, tissue=tis)
@@ -247,7 +271,40 @@ def _prepare(args):
                               f"analysis needs at least {MIN_FRAMES}")
     check_window(movie.signal.shape[0], args.window, args.hop)
     _check_memory(movie, args.no_tips)
+    _warn_partial_period(movie)
     return movie, elec, pre
+
+
+#: points of the movie whose spectrum estimates its dominant period (a strided subset keeps it cheap)
+_PERIOD_POINTS = 4096
+
+
+def _warn_partial_period(movie) -> None:
+    """Warn when the movie's strongest temporal component is its lowest frequency (one cycle over the
+    whole movie): it then spans about one period or less, and a Hilbert phase built on less than a
+    period is unreliable (the transform assumes the oscillation continues)."""
+    import numpy as np
+
+    from emtaichi.analysis.preprocess import dominant_frequency
+
+    n = movie.signal.shape[0]
+    flat = movie.signal.reshape(n, -1)
+    if movie.tissue is not None:
+        flat = flat[:, np.asarray(movie.tissue, bool).ravel()]
+    flat = flat[:, ::max(1, flat.shape[1] // _PERIOD_POINTS)]
+    try:
+        f_dom = dominant_frequency(flat, movie.times)
+    except ConfigError:
+        return    # no temporal variation: the analysis finds no singularity and says so
+    span = n * float(np.mean(np.diff(movie.times)))
+    steps = np.sqrt(np.mean(np.diff(flat, axis=0) ** 2, axis=1))
+    wrap = float(np.sqrt(np.mean((flat[0] - flat[-1]) ** 2)))
+    # one whole period sampled periodically (the 2D scenes' analytic patterns) closes on itself: its
+    # last frame is one step away from its first
+    if f_dom * span < 1.5 and not wrap <= 2.0 * float(np.median(steps)):
+        length = "" if movie.time_units == "frames" else f" ({span:.4g} {movie.time_units})"
+        log.warning("the movie's %d frames%s hold about one period or less of its strongest oscillation; "
+                    "the Hilbert phase of a partial period is unreliable: analyse a longer stretch", n, length)
 
 
 #: Peak bytes per movie sample of the analysis (measured, docs/analyse.md: 101 with an electrical movie

@@ -148,16 +148,19 @@ def _plot(path_text: str, out_text: str | None) -> int:
         print(f"emtaichi: {path_text} is not a readable HDF5 record ({exc})", file=sys.stderr)
         return 2
     with rec:
-        try:
-            scene = find_scene(rec.scene)
-        except ConfigError as exc:
-            print(f"emtaichi: the record's scene {rec.scene!r} is not available here ({exc})",
-                  file=sys.stderr)
-            return 2
-        if scene.plot is None:
-            print(f"emtaichi: scene {rec.scene} cannot redraw its figure from a record; its figure is "
-                  f"{path.with_suffix('.png')} (written by the run)", file=sys.stderr)
-            return 2
+        if rec.scene == "analyse":   # emtaichi analyse's record: its figure, from the record alone
+            from emtaichi.record.movie_files import analysis_figure as draw
+        else:
+            try:
+                draw = find_scene(rec.scene).plot
+            except ConfigError as exc:
+                print(f"emtaichi: the record's scene {rec.scene!r} is not available here ({exc})",
+                      file=sys.stderr)
+                return 2
+            if draw is None:
+                print(f"emtaichi: scene {rec.scene} cannot redraw its figure from a record; its figure is "
+                      f"{path.with_suffix('.png')} (written by the run)", file=sys.stderr)
+                return 2
         if not rec.complete:
             print(f"emtaichi: {path_text} is incomplete (complete=false): the figure needs a finished run",
                   file=sys.stderr)
@@ -177,9 +180,10 @@ def _plot(path_text: str, out_text: str | None) -> int:
         import matplotlib.pyplot as plt
 
         try:
-            fig = scene.plot(rec, summary)
+            fig = draw(rec, summary)
         except (KeyError, ValueError) as exc:   # a record without what the figure needs
-            print(f"emtaichi: cannot redraw the figure of {path_text}: {exc}", file=sys.stderr)
+            why = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc   # str(KeyError) quotes it
+            print(f"emtaichi: cannot redraw the figure of {path_text}: {why}", file=sys.stderr)
             return 2
         except (OSError, RuntimeError) as exc:  # h5py: a damaged dataset
             print(f"emtaichi: {path_text} is damaged: {type(exc).__name__}: {exc}", file=sys.stderr)

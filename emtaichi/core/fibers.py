@@ -23,7 +23,11 @@ import numpy as np
 
 from emtaichi.core.config import ConfigError
 
-__all__ = ["Fibers"]
+__all__ = ["Fibers", "ROTATING_HELP"]
+
+# the one explanation of the text form that every scene's --help gives
+ROTATING_HELP = ("rotating:B:T turns the fibers about z, linearly from B degrees (from +x) at the bottom to T "
+                 "at the top; rotating alone is rotating:0:90")
 
 KINDS = ("iso", "uniform", "rotating")
 

@@ -465,6 +465,13 @@ class RecordWriter:
             log.info("record %s closed (complete=%s, %d datasets)", self.path, complete, n_datasets)
 
 
+class _Fields(dict):
+    """The record's fields by name; a missing one is a KeyError that lists those there are."""
+
+    def __missing__(self, name):
+        raise KeyError(f"the record has no field {name!r} (its fields: {', '.join(self) or 'none'})")
+
+
 class Record:
     """A read-only view of a record (use :func:`open_record`).
 
@@ -501,7 +508,7 @@ class Record:
         self.grids = {name: {k: v[()] for k, v in grp.items()} for name, grp in self.file.items()
                       if isinstance(grp, h5py.Group) and _GRID_NAME.match(name)}
         self.grid = self.grids.get("grid", {})
-        self.fields = dict(self.file["fields"].items()) if "fields" in self.file else {}
+        self.fields = _Fields(self.file["fields"].items() if "fields" in self.file else ())
 
     def grid_of(self, field: str) -> dict[str, np.ndarray]:
         """The sample coordinates of a field (its ``grid`` attribute; ``/grid`` when it has none)."""
@@ -509,6 +516,8 @@ class Record:
         return self.grids.get(name, {})
 
     def __getitem__(self, path: str):
+        if path not in self.file:   # h5py's message names an HDF5 object lookup, not the record
+            raise KeyError(f"the record {self.path.name} has no {path!r}")
         return self.file[path]
 
     def __contains__(self, path: str) -> bool:

@@ -46,7 +46,8 @@ from emtaichi.core.config import ConfigError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults"]
+__all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults",
+           "analysis_figure", "interrupted_run"]
 
 
 _AXES_KEYS = ("axes", "axis_order", "dimension_order")
@@ -178,8 +179,9 @@ def _read_hdf5(path: Path, dataset: str | None):
             else:
                 movies = [it for it in items if len(it[1]) in (3, 4)]
                 if len(movies) != 1:
+                    # name the movies to choose from; with none, every dataset there is
                     raise ConfigError(f"--dataset is needed: {path.name} has {len(movies)} datasets of "
-                                      f"rank 3 or 4; its datasets: {_listing(items)}")
+                                      f"rank 3 or 4 (movies): {_listing(movies or items)}")
                 dataset = movies[0][0]
         key = dataset.strip("/")
         if key not in f or not isinstance(f[key], h5py.Dataset):
@@ -225,8 +227,9 @@ def _read_npy(path: Path, dataset: str | None):
     if dataset is None:
         movies = [k for k in keys if arrays[k].ndim in (3, 4)]
         if len(movies) != 1:
+            listed = [it for it in items if it[0] in movies] or items
             raise ConfigError(f"--dataset is needed: {path.name} has {len(movies)} arrays of rank 3 or "
-                              f"4; its arrays: {_listing(items)}")
+                              f"4 (movies): {_listing(listed)}")
         dataset = movies[0]
     if dataset not in arrays:
         raise ConfigError(f"--dataset {dataset!r} is not an array of {path.name}; it has: {_listing(items)}")
@@ -294,6 +297,26 @@ def scene_defaults(path) -> dict | None:
     else:
         return None
     return {"scene": scene, **{k: v for k, v in d.items() if v is not None}}
+
+
+def interrupted_run(path) -> str | None:
+    """How an emtaichi record whose run did not finish ends (``complete`` false), in words; None for a
+    complete record or any other file."""
+    import h5py
+    import json
+
+    try:
+        with h5py.File(path, "r") as f:
+            if "emtaichi_version" not in f.attrs or bool(f.attrs.get("complete", False)):
+                return None
+            t_last = float(f["time"][-1]) if "time" in f and f["time"].shape[0] else None
+            unit = _text(f["time"].attrs.get("units", "s")) if "time" in f else "s"
+            cfg = json.loads(_text(f.attrs.get("config", "{}")) or "{}")
+    except (OSError, ValueError, KeyError):
+        return None
+    end = f" of the t_end = {float(cfg['t_end']):g} s it was to reach" if "t_end" in cfg else ""
+    at = f"its last frame is at t = {t_last:g} {unit}{end}" if t_last is not None else "it holds no frame"
+    return f"{Path(path).name} is the record of a run that did not finish (complete=false): {at}"
 
 
 def load_movie(path, dataset: str | None = None, dx=None, dt=None, axes=None, origin=None,
@@ -505,14 +528,22 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
                 rec.write_table(f"analysis/{kind}/filaments", tab,
                                 description="phase-singularity filaments: frame, filament index in the "
                                             "frame, point index along it, position, closed loop")
-        rec.set_attrs("/", source=m.source, analysis_params=_json(a.params))
+        f = _frame_for_figure(a)
+        shown = m.signal[f].astype(np.float64)
+        if m.tissue is not None:
+            shown = np.where(m.tissue, shown, np.nan)
+        rec.write_dataset(FIGURE_FRAME, shown[..., -1] if m.ndim == 3 else shown, units=m.units,
+                          description="the movie's frame that the figure shows (its top slice in 3D; "
+                                      "NaN off the tissue), so emtaichi plot redraws the figure", frame=f)
+        rec.set_attrs("/", source=m.source, analysis_params=_json(a.params), signal_units=m.units,
+                      movie_shape=list(m.signal.shape))
         ok = True
     finally:
         rec.close(complete=ok)
     write_json(paths["json"], a.summary)
     if figure:
         paths["png"] = out / f"{stem}.png"
-        _figure(a, paths["png"])
+        _save_figure(paths["h5"], paths["png"])
     if rerun:
         paths["rrd"] = out / f"{stem}.rrd"
         _rerun(a, paths["rrd"], stem)
@@ -530,25 +561,73 @@ def _frame_for_figure(a: MovieAnalysis) -> int:
     return nt // 2
 
 
-def _figure(a: MovieAnalysis, path: Path) -> None:
+#: the analysis record's copy of the frame its figure shows (the record has no movie)
+FIGURE_FRAME = "analysis/figure_frame"
+
+
+def _save_figure(record_path: Path, png: Path) -> None:
+    """The figure of an analysis record, drawn from the record as ``emtaichi plot`` draws it, so the
+    two are the same pixels."""
+    import json
+
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    m = a.movie
-    res = a.result
-    f = _frame_for_figure(a)
+    from emtaichi.record.hdf5 import open_record
+
+    summary = json.loads(record_path.with_suffix(".json").read_text())
+    with open_record(record_path) as rec:
+        fig = analysis_figure(rec, summary)
+    fig.savefig(png, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+class _Grid:
+    """What the figure needs of the analysed movie, read back from its analysis record."""
+
+    def __init__(self, rec):
+        names = [k for k in "xyz" if k in rec.grid]
+        self.coords = [np.asarray(rec.grid[k], dtype=np.float64) for k in names]
+        self.ndim = len(names)
+        self.times = np.asarray(rec.time, dtype=np.float64)
+        self.length_units = _text(rec["grid/x"].attrs.get("units", "")) or "samples"
+        self.time_units = _text(rec["time"].attrs.get("units", "")) or "frames"
+        self.units = _text(rec.attrs.get("signal_units", "1"))
+        self.source = _text(rec.attrs.get("source", ""))
+        self.shape = tuple(int(v) for v in rec.attrs.get("movie_shape", ()))
+
+
+def analysis_figure(rec, summary: dict):
+    """The figure of ``emtaichi analyse`` from its record ``NAME_analysis.h5`` (opened with
+    :func:`~emtaichi.record.hdf5.open_record`) and its summary ``NAME_analysis.json``.
+
+    Raises KeyError when the record lacks what the figure needs (a record written before the figure's
+    frame was stored)."""
+    import json
+
+    import matplotlib.pyplot as plt
+
+    if FIGURE_FRAME not in rec:
+        raise KeyError(f"the record has no {FIGURE_FRAME!r} (written by emtaichi analyse since the "
+                       "figure is redrawn from the record; analyse the movie again)")
+    m = _Grid(rec)
+    params = json.loads(_text(rec.attrs["analysis_params"]))
+    mech = {k: rec[f"analysis/mech/{k}"] for k in ("phase", "amplitude")}
+    mech["singularities"] = rec["analysis/mech/singularities"][()]
+    elec = ({"singularities": rec["analysis/elec/singularities"][()]}
+            if "analysis/elec/singularities" in rec else None)
+    analysed = rec["analysis/analysed"][()].astype(bool) if "analysis/analysed" in rec else None
+    f = int(rec[FIGURE_FRAME].attrs["frame"])
+    sig = np.asarray(rec[FIGURE_FRAME][()], dtype=np.float64)
     xs, ys = m.coords[0], m.coords[1]
     ext = (xs[0], xs[-1], ys[0], ys[-1])
     top = (lambda arr: arr[..., -1]) if m.ndim == 3 else (lambda arr: arr)
-    cls = res.mech["singularities"]
+    cls = mech["singularities"]
     if m.ndim == 3:
         cls = cls[np.isclose(cls["z"], m.coords[2][-1])] if cls.size else cls
     fig, axes = plt.subplots(2, 3, figsize=(15, 9), constrained_layout=True)
-    sig = top(m.signal[f]).astype(np.float64)
-    if m.tissue is not None:
-        sig = np.where(top(m.tissue), sig, np.nan)
     ax = axes[0, 0]
     # a diverging map centred on 0, so red is stretch and blue shortening whatever the frame's mean
     lim = float(np.nanmax(np.abs(sig))) if np.isfinite(sig).any() else 1.0
@@ -557,12 +636,12 @@ def _figure(a: MovieAnalysis, path: Path) -> None:
     ax.set_title(f"movie, frame {f} (t = {m.times[f]:.4g} {m.time_units})" + (", top slice" if m.ndim == 3 else ""))
     fig.colorbar(im, ax=ax, shrink=0.8, label=f"signal ({m.units})")
     ax = axes[0, 1]
-    im = ax.imshow(top(res.mech["phase"][f]).T, origin="lower", extent=ext, cmap="twilight",
+    im = ax.imshow(top(np.asarray(mech["phase"][f], dtype=np.float64)).T, origin="lower", extent=ext, cmap="twilight",
                    vmin=-np.pi, vmax=np.pi, aspect="auto")
     ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)")
     fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
     ax2 = axes[0, 2]
-    amp = top(res.mech["amplitude"][f])
+    amp = top(np.asarray(mech["amplitude"][f], dtype=np.float64))
     mx = float(np.nanmax(amp)) or 1.0
     im = ax2.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1, aspect="auto")
     ax2.set_title("amplitude / frame max")
@@ -574,26 +653,28 @@ def _figure(a: MovieAnalysis, path: Path) -> None:
                 k = sel & (r["charge"] == q)
                 if k.any():
                     a_.scatter(r["x"][k], r["y"][k], marker=mk, s=46, c=col, edgecolors="white", zorder=4)
-        if res.elec is not None:
-            e = res.elec["singularities"]
+        if elec is not None:
+            e = elec["singularities"]
             e = e[e["frame"] == f]
             if m.ndim == 3 and e.size:
                 e = e[np.isclose(e["z"], m.coords[2][-1])]
             a_.scatter(e["x"], e["y"], marker="+", s=80, c="lime", zorder=5)
-        if a.analysed is not None:
-            a_.contour(xs, ys, top(a.analysed).T.astype(float), levels=[0.5], colors="k", linewidths=0.8)
+        if analysed is not None:
+            a_.contour(xs, ys, top(analysed).T.astype(float), levels=[0.5], colors="k", linewidths=0.8)
     for a_ in axes[0]:
         a_.set_xlabel(f"x ({m.length_units})")
         a_.set_ylabel(f"y ({m.length_units})")
-    nt = m.signal.shape[0]
+    nt = m.times.size
     ax = axes[1, 0]
-    full = res.mech["singularities"]
-    ax.step(np.arange(nt), counts_per_frame(full, nt), where="mid", label="mechanical")
-    ax.step(np.arange(nt), counts_per_frame(full[full["pred_r"]], nt), where="mid", ls="--",
-            label="classified paired (circle)")
-    if res.elec is not None:
-        ax.step(np.arange(nt), counts_per_frame(res.elec["singularities"], nt), where="mid",
-                label="electrical")
+    full = mech["singularities"]
+    # electrical wide and translucent underneath, so equal counts leave every curve visible
+    if elec is not None:
+        ax.step(np.arange(nt), counts_per_frame(elec["singularities"], nt), where="mid", color="k", lw=5,
+                alpha=0.3, label="electrical")
+    ax.step(np.arange(nt), counts_per_frame(full, nt), where="mid", color="tab:blue", lw=1.5,
+            label="mechanical")
+    ax.step(np.arange(nt), counts_per_frame(full[full["pred_r"]], nt), where="mid", ls="--", lw=1.5,
+            color="tab:orange", label="classified paired (circle)")
     ax.set_xlabel("frame")
     ax.set_ylabel("singularities")
     ax.set_title("singularities per frame")
@@ -604,18 +685,18 @@ def _figure(a: MovieAnalysis, path: Path) -> None:
         a_.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylim(0, max(1, int(counts_per_frame(full, nt).max(initial=0)),
-                       int(counts_per_frame(res.elec["singularities"], nt).max(initial=0))
-                       if res.elec is not None else 0) + 0.5)
-    for ax, key, thr, lab in ((axes[1, 1], "score", a.params["threshold_seed"], "seed's 4-corner score"),
-                              (axes[1, 2], "score_r", a.params["threshold_r"], "circle score")):
+                       int(counts_per_frame(elec["singularities"], nt).max(initial=0))
+                       if elec is not None else 0) + 0.5)
+    for ax, key, thr, lab in ((axes[1, 1], "score", params["threshold_seed"], "seed's 4-corner score"),
+                              (axes[1, 2], "score_r", params["threshold_r"], "circle score")):
         vals = full[key]
-        truth = full["paired"] if res.elec is not None else np.ones(full.size, bool)
-        for sel, lb, col in ((truth, "paired (electrical within distance)" if res.elec is not None
+        truth = full["paired"] if elec is not None else np.ones(full.size, bool)
+        for sel, lb, col in ((truth, "paired (electrical within distance)" if elec is not None
                               else "all", "tab:blue"), (~truth, "unpaired", "tab:red")):
             if sel.any():
                 ax.scatter(full["frame"][sel], vals[sel], s=12, c=col, alpha=0.7, label=lb)
         ax.axhline(thr, color="k", ls=":", label=f"threshold {thr:g}")
-        sm = res.summary["classifier_seed" if key == "score" else "classifier_r"]
+        sm = summary["classifier_seed" if key == "score" else "classifier_r"]
         pr = ""
         if "precision" in sm:
             pr = f": precision {_fmt(sm['precision'])}, recall {_fmt(sm['recall'])}"
@@ -623,11 +704,10 @@ def _figure(a: MovieAnalysis, path: Path) -> None:
         ax.set_xlabel("frame")
         ax.set_ylabel(key)
         ax.legend(fontsize=8)
-    fig.suptitle(f"emtaichi analyse {m.source}: {m.signal.shape} (t, x, y{', z' if m.ndim == 3 else ''}), "
-                 f"radius {a.params['radius']:.3g}, pairing distance {a.params['pair_distance']:.3g} "
+    fig.suptitle(f"emtaichi analyse {m.source}: {m.shape} (t, x, y{', z' if m.ndim == 3 else ''}), "
+                 f"radius {params['radius']:.3g}, pairing distance {params['pair_distance']:.3g} "
                  f"{m.length_units}")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def _fmt(v) -> str:

@@ -17,6 +17,8 @@ run that completes replaces both).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import os
@@ -311,8 +313,11 @@ class RunContext:
             raise ConfigError(f"precision must be one of f32, f64, got {precision!r}")
         import taichi as ti
 
-        ti.init(arch=getattr(ti, arch), default_fp=getattr(ti, precision), offline_cache=True,
-                log_level=ti.WARN, **kwargs)
+        # ti.init prints "[Taichi] Starting on arch=..." unconditionally; it would precede a scene's
+        # one-line refusal of its parameters, and the log line below says the same
+        with contextlib.redirect_stdout(io.StringIO()):
+            ti.init(arch=getattr(ti, arch), default_fp=getattr(ti, precision), offline_cache=True,
+                    log_level=ti.WARN, **kwargs)
         # the version banner Taichi prints on import is switched off by the command line (it would
         # come before a one-line refusal); the run's log says it here, once Taichi is needed
         log.info("Taichi %s on %s, default float %s", ".".join(map(str, ti.__version__)), arch, precision)

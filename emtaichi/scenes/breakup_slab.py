@@ -11,6 +11,7 @@ still selects the paired surface singularities "reasonably". The run, records, a
 from dataclasses import dataclass
 
 from emtaichi.core.config import param
+from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
 from emtaichi.scenes.scroll_cube import check_fibers
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
@@ -20,8 +21,8 @@ from emtaichi.scenes.scroll_slab import Params as SlabParams
 
 @dataclass(frozen=True)
 class Params(SlabParams):
-    fibers: str = param("rotating", "fiber architecture: x, y, degrees or rotating[:B:T] (here: rotating, x "
-                        "at the bottom to y at the top)", check=check_fibers, allowed="x, y, degrees, rotating[:B:T]")
+    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
+                        allowed="x, y, degrees, rotating[:B:T]")
     Re: float = param(1.0, "restitution parameter (1.0: breakup; 0.8: one stable scroll)", unit="1", gt=0.0,
                       le=20.0)
 

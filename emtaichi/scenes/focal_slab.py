@@ -14,6 +14,7 @@ wavefronts in the slab at once. The run, records, analysis and figure are ``scro
 from dataclasses import dataclass
 
 from emtaichi.core.config import param
+from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
 from emtaichi.scenes.scroll_cube import check_fibers, needs, plot_for, run
 from emtaichi.scenes.scroll_slab import QUICK
@@ -22,8 +23,8 @@ from emtaichi.scenes.scroll_slab import Params as SlabParams
 
 @dataclass(frozen=True)
 class Params(SlabParams):
-    fibers: str = param("rotating", "fiber architecture: x, y, degrees or rotating[:B:T] (here: rotating, x "
-                        "at the bottom to y at the top)", check=check_fibers, allowed="x, y, degrees, rotating[:B:T]")
+    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
+                        allowed="x, y, degrees, rotating[:B:T]")
     protocol: str = param("focal", "focal (the default here: pacing at the top surface's centre, target "
                           "waves) or s1s2 (a scroll wave)", choices=("s1s2", "focal"))
     pacing_period: float = param(0.14, "focal pacing period: 1:1 over the analysis window from 120 ms on "

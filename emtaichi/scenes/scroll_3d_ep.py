@@ -18,7 +18,7 @@ from emtaichi.core import presets
 from emtaichi.core import units
 from emtaichi.run.checkpoint import resumable
 from emtaichi.core.config import Config, ConfigError, param
-from emtaichi.core.fibers import Fibers
+from emtaichi.core.fibers import ROTATING_HELP, Fibers
 from emtaichi.run.outputs import Needs
 from emtaichi.run.scene import Scene
 
@@ -48,7 +48,7 @@ class Params(Config):
     t_end: float = param(1.5, "simulated time", unit="s", gt=0.0, le=100.0)
     t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
     Re: float = param(0.8, "restitution parameter (0.8 one scroll, 1.0 breakup)", unit="1", gt=0.0)
-    fibers: str = param("x", "fibers: x, y, degrees, iso, rotating or rotating:B:T",
+    fibers: str = param("x", "fiber direction; " + ROTATING_HELP,
                         check=Fibers.check_text, allowed="iso, x, y, degrees, rotating[:B:T]")
     output_dt: float = param(10.0 * units.MS, "record cadence", unit="s", gt=0.0)
     t_record: float = param(1.0, "first recorded time", unit="s", ge=0.0)

@@ -30,7 +30,7 @@ from emtaichi.core import presets
 from emtaichi.core import units
 from emtaichi.run.checkpoint import resumable
 from emtaichi.core.config import Config, ConfigError, param
-from emtaichi.core.fibers import Fibers
+from emtaichi.core.fibers import ROTATING_HELP, Fibers
 from emtaichi.run.outputs import Needs
 from emtaichi.run.scene import Scene
 
@@ -69,7 +69,7 @@ class Params(Config):
                            "bound", unit="s", ge=0.0)
     mech_coarsen: int = param(1, "mechanics lattice spacing in excitation spacings (1: the seed's one "
                               "lattice)", unit="1", ge=1, le=4)
-    fibers: str = param("x", "fiber architecture: x, y, degrees or rotating[:B:T]", check=check_fibers,
+    fibers: str = param("x", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
                         allowed="x, y, degrees, rotating[:B:T]")
     Re: float = param(0.8, "restitution parameter (0.8: one stable scroll)", unit="1", gt=0.0, le=20.0)
     protocol: str = param("s1s2", "s1s2 (a scroll wave) or focal (pacing at the top surface's centre: "

@@ -10,6 +10,7 @@ are ``scroll_slab``'s (docs/electromechanics.md); only the defaults differ.
 from dataclasses import dataclass
 
 from emtaichi.core.config import param
+from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
 from emtaichi.scenes.scroll_cube import check_fibers
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
@@ -19,8 +20,8 @@ from emtaichi.scenes.scroll_slab import Params as SlabParams
 
 @dataclass(frozen=True)
 class Params(SlabParams):
-    fibers: str = param("rotating", "fiber architecture: x, y, degrees or rotating[:B:T] (here: rotating, x "
-                        "at the bottom to y at the top)", check=check_fibers, allowed="x, y, degrees, rotating[:B:T]")
+    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
+                        allowed="x, y, degrees, rotating[:B:T]")
 
 
 scene = Scene("scroll_slab_rotating", Params, run, needs=needs, plot=plot_for(Params), quick=QUICK,

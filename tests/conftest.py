@@ -10,6 +10,41 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest
 
+# Every figure the suite saves is checked as a reader would look at it (emtaichi.record.figure_audit:
+# overlapping labels, diverging maps not centred on 0, colour bars without a label); a finding fails the
+# test that saved it. The scenes' quick figures are all saved by some test.
+_FIGURE_FINDINGS: list[str] = []
+
+
+def _audit_every_saved_figure():
+    from matplotlib.figure import Figure
+
+    from emtaichi.record.figure_audit import audit
+
+    save = Figure.savefig
+
+    def audited(fig, fname, *args, **kwargs):
+        name = os.path.basename(str(fname))
+        _FIGURE_FINDINGS.extend(f"{name}: {p}" for p in audit(fig))
+        if os.environ.get("EMTAICHI_FIGURE_AUDIT_LOG"):   # which figures were audited (to check coverage)
+            with open(os.environ["EMTAICHI_FIGURE_AUDIT_LOG"], "a") as log:
+                log.write(name + "\n")
+        return save(fig, fname, *args, **kwargs)
+
+    Figure.savefig = audited
+
+
+_audit_every_saved_figure()
+
+
+@pytest.fixture(autouse=True)
+def _figures_a_reader_trusts():
+    _FIGURE_FINDINGS.clear()
+    yield
+    if _FIGURE_FINDINGS:
+        found, _FIGURE_FINDINGS[:] = list(_FIGURE_FINDINGS), []
+        pytest.fail("figure audit: " + "; ".join(found), pytrace=False)
+
 
 def _init_taichi(precision: str):
     import taichi as ti

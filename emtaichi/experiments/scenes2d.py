@@ -329,6 +329,7 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         ax_pp.set_xlabel("s - <s>")
         ax_pp.set_ylabel("H[s]")
         ax_pp.set_aspect("equal", adjustable="datalim")
+        ax_pp.xaxis.set_major_locator(MaxNLocator(nbins=4))   # strain values to 3 decimals: few ticks fit
         ax_pp.set_title("phase portraits (Hilbert)")
         ax_pp.legend(fontsize=8)
         from emtaichi.analysis.singularities import counts_per_frame

@@ -127,7 +127,7 @@ def run(ctx):
 def _figure(p, runs, omega):
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 5.0))
     dmax = max(p.deltas) or 1.0
     dd = np.linspace(0, dmax, 50)
     ax[0].plot(dd, dd, "k-", lw=1, label=r"seed: $\delta = \eta\omega/E$ (quasi-static cable)")
@@ -151,9 +151,11 @@ def _figure(p, runs, omega):
     ax[1].set(xlabel=r"$\delta$", ylabel=r"$(E_l/E_s) / \delta$", title="relative to the seed's delta")
     sec = ax[0].secondary_xaxis("top", functions=(lambda x: x / p.inertia, lambda y: y * p.inertia))
     sec.set_xlabel(r"$D_e / (C L)$")
-    for a_ in ax:
-        a_.grid(alpha=0.3)
-        a_.legend(fontsize=7)
+    ax[0].grid(alpha=0.3)
+    ax[0].legend(fontsize=7)
+    ax[1].grid(alpha=0.3)
+    # below the axes: inside, the ratios of the two p/E values fill the panel and a legend sits on them
+    ax[1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.suptitle(f"msm_viscoelastic: {p.nx} x {p.ny} x {p.nz} bar, strain {p.strain:g}, "
                  rf"$\omega L/C$ = {p.inertia:g}")
     fig.tight_layout()

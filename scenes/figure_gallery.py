@@ -7,7 +7,7 @@ without a label; emtaichi.record.figure_audit).
 Runs each scene (all of them by default) at its --quick size, or at its default size with --default,
 into OUT/NAME/ (no rerun recording), and writes OUT/figures.md: one section per scene with its figure,
 its run time and the audit's findings. Exit status 1 when any figure has a finding. At the quick size
-the whole gallery takes about 6 minutes on a 2-core machine (kernels cached); the default size takes
+the whole gallery takes about 3 minutes on a 2-core machine (kernels cached); the default size takes
 hours (the slab cases alone about one each).
 """
 

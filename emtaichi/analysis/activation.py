@@ -1,0 +1,317 @@
+"""Activation times, conduction velocity and action potential duration maps (numpy only), in 1D, 2D or
+3D, for a simulated voltage movie or a user's optical-mapping one.
+
+- :func:`activation_times`: every upward crossing of ``level`` at every point, linearly interpolated
+  between frames, as beats: ``t_act[k]`` is each point's k-th activation (NaN where it has fewer).
+  A crossing within ``refractory`` of the point's previous one is noise and is not a beat.
+- :func:`repolarisation_times`: the first downward crossing of ``level_repol`` after each activation;
+  :func:`action_potential_duration` is their difference.
+- :func:`conduction_velocity`: the local conduction velocity from the gradient of one beat's activation
+  map. The gradient is the least-squares plane ``t = a + g . (x - x0)`` through the activation times
+  within ``radius`` samples of each point (Bayly et al.'s local fit, here of first order), which averages
+  the noise of single times instead of differencing it; the velocity is ``g / |g|^2`` (speed
+  ``1 / |g|``, along the gradient). A point with fewer than ``min_points`` valid neighbours, or with a
+  fitted slowness below ``min_slowness`` (a collision or a breakthrough, where the wave has no single
+  direction), gets NaN.
+
+Shapes follow the analysis package: movies are ``[t, x(, y(, z))]``; maps are the spatial shape; the
+coordinates are one 1D array per spatial axis (uniform spacing).
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+
+import numpy as np
+
+from emtaichi.core.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Crossings", "activation_times", "repolarisation_times", "action_potential_duration",
+           "conduction_velocity", "ActivationMaps", "activation_maps"]
+
+
+def _check(signal, times):
+    s = np.asarray(signal, dtype=np.float64)
+    t = np.asarray(times, dtype=np.float64)
+    if s.ndim < 2 or s.ndim > 4:
+        raise ConfigError(f"activation maps need a movie [t, x(, y(, z))], got shape {s.shape}")
+    if t.ndim != 1 or t.size != s.shape[0]:
+        raise ConfigError(f"times must have one value per frame ({s.shape[0]}), got shape {t.shape}")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise ConfigError("times must increase strictly")
+    return s, t
+
+
+def _crossings(s, t, level, upward: bool):
+    """(frame index i of the crossing between frames i and i+1, flat point index, interpolated time)."""
+    a, b = s[:-1], s[1:]
+    hit = (a < level) & (b >= level) if upward else (a >= level) & (b < level)
+    i, p = np.nonzero(hit.reshape(hit.shape[0], -1))
+    a = a.reshape(a.shape[0], -1)[i, p]
+    b = b.reshape(b.shape[0], -1)[i, p]
+    frac = (level - a) / (b - a)
+    return i, p, t[i] + frac * (t[i + 1] - t[i])
+
+
+class Crossings:
+    """Upward crossings of ``level`` and downward crossings of ``level_repol``, collected frame by frame,
+    so a record's movie is never held whole (a slab's voltage: one frame at a time).
+
+    ``add(t, frame)`` for each frame in time order; then :meth:`activation_times` and
+    :meth:`repolarisation_times`. :func:`activation_times` on a whole movie gives the same numbers.
+    """
+
+    def __init__(self, level: float, level_repol: float | None = None) -> None:
+        self.level = float(level)
+        self.level_repol = self.level if level_repol is None else float(level_repol)
+        self._prev = None
+        self._t_prev = None
+        self._up: list[tuple[np.ndarray, np.ndarray]] = []
+        self._down: list[tuple[np.ndarray, np.ndarray]] = []
+        self.shape: tuple[int, ...] | None = None
+        self.t_first = self.t_last = None
+
+    def add(self, t: float, frame) -> None:
+        frame = np.asarray(frame, dtype=np.float64)
+        t = float(t)
+        if self.shape is None:
+            self.shape, self.t_first = frame.shape, t
+        elif frame.shape != self.shape:
+            raise ConfigError(f"frame of shape {frame.shape} after frames of shape {self.shape}")
+        elif not t > self._t_prev:
+            raise ConfigError("times must increase strictly")
+        if self._prev is not None:
+            pair = np.stack([self._prev, frame])
+            tt = np.array([self._t_prev, t])
+            for level, up, out in ((self.level, True, self._up), (self.level_repol, False, self._down)):
+                _, p, tc = _crossings(pair, tt, level, up)
+                out.append((p, tc))
+        self._prev, self._t_prev, self.t_last = frame, t, t
+
+    @staticmethod
+    def _sorted(parts):
+        if not parts:
+            return np.zeros(0, np.int64), np.zeros(0)
+        p = np.concatenate([q for q, _ in parts])
+        tc = np.concatenate([c for _, c in parts])
+        order = np.lexsort((tc, p))
+        return p[order], tc[order]
+
+    def activation_times(self, refractory: float = 0.0) -> np.ndarray:
+        """``[n_beats, *shape]``: each point's k-th activation (NaN where it has fewer); a crossing within
+        ``refractory`` of the point's previous activation is not a beat."""
+        p, ta = self._sorted(self._up)
+        while refractory > 0 and p.size > 1:
+            # a beat starts a refractory interval: drop a crossing too close to a predecessor that is
+            # itself a beat (one whose own predecessor is far, or another point's), and repeat
+            close = np.concatenate([[False], (p[1:] == p[:-1]) & (ta[1:] - ta[:-1] < refractory)])
+            drop = close & ~np.concatenate([[False], close[:-1]])
+            if not drop.any():
+                break
+            p, ta = p[~drop], ta[~drop]
+        shape = self.shape or (0,)
+        n_pts = int(np.prod(shape))
+        counts = np.bincount(p, minlength=n_pts)
+        n_beats = int(counts.max()) if counts.size else 0
+        out = np.full((n_beats, n_pts), np.nan)
+        if p.size:
+            first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            out[np.arange(p.size) - first[p], p] = ta
+        return out.reshape((n_beats,) + tuple(shape))
+
+    def repolarisation_times(self, t_act) -> np.ndarray:
+        """The first downward crossing of ``level_repol`` after each activation of ``t_act`` (NaN where
+        the movie ends first, or the point activates again before)."""
+        t_act = np.asarray(t_act, dtype=np.float64)
+        n_pts = int(np.prod(self.shape or (0,)))
+        acts = t_act.reshape(t_act.shape[0], n_pts)
+        out = np.full_like(acts, np.nan)
+        p, tr = self._sorted(self._down)
+        if not p.size:
+            return out.reshape(t_act.shape)
+        ends = np.searchsorted(p, np.arange(n_pts), side="right")
+        # one sorted key per (point, time), each point's times in a band of their own, so one
+        # searchsorted finds every point's first crossing after its activation
+        band = 2.0 * (self.t_last - self.t_first) + 1.0
+        keys = p * band + (tr - self.t_first)
+        for k in range(acts.shape[0]):
+            a = acts[k]
+            q = np.nonzero(np.isfinite(a))[0]
+            if not q.size:
+                continue
+            j = np.searchsorted(keys, q * band + (a[q] - self.t_first), side="right")
+            inside = j < ends[q]                          # a crossing of the same point
+            cand = np.where(inside, tr[np.minimum(j, tr.size - 1)], np.nan)
+            nxt = acts[k + 1, q] if k + 1 < acts.shape[0] else np.full(q.size, np.inf)
+            ok = inside & ~(cand > np.where(np.isfinite(nxt), nxt, np.inf))
+            out[k, q[ok]] = cand[ok]
+        return out.reshape(t_act.shape)
+
+
+def _crossings_of(signal, times, level, level_repol=None) -> Crossings:
+    s, t = _check(signal, times)
+    c = Crossings(level, level_repol)
+    for k in range(t.size):
+        c.add(t[k], s[k])
+    return c
+
+
+def activation_times(signal, times, level: float, refractory: float = 0.0) -> np.ndarray:
+    """Every point's activations (upward crossings of ``level``), beat by beat.
+
+    Parameters
+    ----------
+    signal : ndarray [t, x(, y(, z))]
+        The voltage movie.
+    times : ndarray [t]
+        Frame times.
+    level : float
+        The activation level (for the Karma model emtaichi simulates, the gate's switch voltage U_v = 1).
+    refractory : float
+        Crossings closer than this to the point's previous activation are not beats (noise).
+
+    Returns
+    -------
+    ndarray [n_beats, x(, y(, z))]
+        Activation times, NaN where a point activated fewer times; n_beats is the most any point has
+        (0 beats: shape ``(0, ...)``).
+    """
+    return _crossings_of(signal, times, level).activation_times(refractory)
+
+
+def repolarisation_times(signal, times, t_act, level_repol: float) -> np.ndarray:
+    """The first downward crossing of ``level_repol`` after each activation of ``t_act`` (NaN where the
+    movie ends first, or before the point's next activation)."""
+    return _crossings_of(signal, times, level_repol, level_repol).repolarisation_times(t_act)
+
+
+def action_potential_duration(t_act, t_repol) -> np.ndarray:
+    """APD per beat: repolarisation minus activation time (NaN where either is missing)."""
+    return np.asarray(t_repol, dtype=np.float64) - np.asarray(t_act, dtype=np.float64)
+
+
+def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None = None,
+                        min_slowness: float = 0.0):
+    """Local conduction velocity of one activation map.
+
+    Parameters
+    ----------
+    t_act : ndarray [x(, y(, z))]
+        One beat's activation times (NaN: not activated, off the tissue).
+    coords : sequence of 1D arrays
+        Sample coordinates per spatial axis (uniform spacing).
+    radius : int
+        Half width (samples) of the neighbourhood of the local fit (a (2 radius + 1)^d block).
+    min_points : int, optional
+        Fewest valid neighbours for a fit (default: half the block, and at least d + 2).
+    min_slowness : float
+        Fitted |grad t| below this (s per length unit) gives NaN: the wave has no single direction there.
+
+    Returns
+    -------
+    speed : ndarray [x(, y(, z))]
+        ``1 / |grad t|`` (length units per time unit), NaN where no fit.
+    velocity : ndarray [d, x(, y(, z))]
+        ``grad t / |grad t|^2``, the velocity vector.
+    """
+    ta = np.asarray(t_act, dtype=np.float64)
+    d = ta.ndim
+    coords = [np.asarray(c, dtype=np.float64) for c in coords]
+    if len(coords) != d or any(c.size != n for c, n in zip(coords, ta.shape)):
+        raise ConfigError(f"coords must give one array per axis of the map {ta.shape}")
+    if radius < 1:
+        raise ConfigError(f"radius must be an integer >= 1, got {radius}")
+    h = [float(np.mean(np.diff(c))) if c.size > 1 else 1.0 for c in coords]
+    block = (2 * radius + 1) ** d
+    min_points = max(d + 2, block // 2) if min_points is None else int(min_points)
+    valid = np.isfinite(ta)
+    # normal equations of t = a + g . r, r the neighbour's offset: sums over the block of [1, r] [1, r]^T
+    # and [1, r] t, accumulated offset by offset over the whole map
+    A = np.zeros(ta.shape + (d + 1, d + 1))
+    bvec = np.zeros(ta.shape + (d + 1,))
+    pad = [(radius, radius)] * d
+    tp = np.pad(np.where(valid, ta, 0.0), pad)
+    vp = np.pad(valid, pad)
+    for off in itertools.product(range(-radius, radius + 1), repeat=d):
+        sl = tuple(slice(radius + o, radius + o + n) for o, n in zip(off, ta.shape))
+        w = vp[sl].astype(np.float64)
+        tv = tp[sl]
+        r = np.array([1.0] + [o * hh for o, hh in zip(off, h)])
+        A += w[..., None, None] * np.outer(r, r)
+        bvec += (w * tv)[..., None] * r
+    n = A[..., 0, 0]
+    ok = valid & (n >= min_points)
+    g = np.full(ta.shape + (d,), np.nan)
+    if ok.any():
+        Aok = A[ok]
+        good = np.abs(np.linalg.det(Aok)) > 1e-300
+        sol = np.full((Aok.shape[0], d + 1), np.nan)
+        sol[good] = np.linalg.solve(Aok[good], bvec[ok][good][..., None])[..., 0]
+        g[ok] = sol[:, 1:]
+    g2 = np.sum(g * g, axis=-1)
+    slow = np.sqrt(g2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bad = ~(slow > max(min_slowness, 0.0)) | ~np.isfinite(slow)
+        speed = np.where(bad, np.nan, 1.0 / slow)
+        vel = np.where(bad[..., None], np.nan, g / g2[..., None])
+    return speed, np.moveaxis(vel, -1, 0)
+
+
+class ActivationMaps:
+    """Activation, repolarisation, APD and conduction-velocity maps of a movie, beat by beat.
+
+    Attributes
+    ----------
+    t_act, t_repol, apd, speed : ndarray [n_beats, x(, y(, z))]
+        Times in the movie's time units; speed in length units per time unit.
+    velocity : ndarray [n_beats, d, x(, y(, z))]
+    level, level_repol, radius : the parameters used
+    """
+
+    def __init__(self, t_act, t_repol, speed, velocity, level, level_repol, radius):
+        self.t_act, self.t_repol = t_act, t_repol
+        self.apd = action_potential_duration(t_act, t_repol)
+        self.speed, self.velocity = speed, velocity
+        self.level, self.level_repol, self.radius = level, level_repol, radius
+
+    @property
+    def n_beats(self) -> int:
+        return int(self.t_act.shape[0])
+
+    def summary(self, length_units: str = "m", time_units: str = "s") -> dict:
+        """Per beat: how many points activated, the median and 10-90 % range of the speed and APD."""
+        beats = []
+        for k in range(self.n_beats):
+            sp = self.speed[k][np.isfinite(self.speed[k])]
+            ap = self.apd[k][np.isfinite(self.apd[k])]
+            beats.append({
+                "activated_points": int(np.isfinite(self.t_act[k]).sum()),
+                "first_activation": float(np.nanmin(self.t_act[k])),
+                "last_activation": float(np.nanmax(self.t_act[k])),
+                "cv_median": float(np.median(sp)) if sp.size else None,
+                "cv_p10_p90": [float(np.percentile(sp, 10)), float(np.percentile(sp, 90))] if sp.size else None,
+                "apd_median": float(np.median(ap)) if ap.size else None,
+            })
+        return {"level": self.level, "level_repol": self.level_repol, "cv_fit_radius_samples": self.radius,
+                "cv_units": f"{length_units}/{time_units}", "apd_units": time_units,
+                "beats": beats}
+
+
+def activation_maps(signal, times, coords, level: float, level_repol: float | None = None,
+                    refractory: float = 0.0, radius: int = 2, min_slowness: float = 0.0) -> ActivationMaps:
+    """:func:`activation_times`, :func:`repolarisation_times` (at ``level_repol``, default ``level``) and
+    :func:`conduction_velocity` of every beat of a movie ``[t, x(, y(, z))]``, or of a :class:`Crossings`
+    already fed frame by frame (``signal``; ``times`` and ``level`` are then its own and ignored)."""
+    c = signal if isinstance(signal, Crossings) else _crossings_of(signal, times, level, level_repol)
+    level, level_repol = c.level, c.level_repol
+    t_act = c.activation_times(refractory)
+    t_rep = c.repolarisation_times(t_act)
+    speed = np.full(t_act.shape, np.nan)
+    vel = np.full((t_act.shape[0], len(coords)) + t_act.shape[1:], np.nan)
+    for k in range(t_act.shape[0]):
+        speed[k], vel[k] = conduction_velocity(t_act[k], coords, radius=radius, min_slowness=min_slowness)
+    log.info("activation maps: %d beats at level %g (%d points activated in the first)", t_act.shape[0],
+             level, int(np.isfinite(t_act[0]).sum()) if t_act.shape[0] else 0)
+    return ActivationMaps(t_act, t_rep, speed, vel, level, level_repol, radius)

@@ -1,0 +1,166 @@
+"""Activation, APD and conduction-velocity maps (emtaichi.analysis.activation).
+
+References: a synthetic plane wave of known speed and direction (its activation map is linear, so the
+local fit is exact up to the interpolation between frames); the same wave with noise; a target wave,
+whose speed is known away from its centre; action potentials of known duration; and the 1D Karma cable,
+whose conduction velocity and APD the excitation measures itself at every time step
+(``track_activation``), against the maps from its frames.
+"""
+import numpy as np
+import pytest
+
+from emtaichi.analysis.activation import (activation_maps, activation_times, conduction_velocity,
+                                          repolarisation_times)
+from emtaichi.core.config import ConfigError
+
+H = 0.25e-3                       # m
+XS = np.arange(40) * H
+YS = np.arange(32) * H
+C = 0.5                           # m/s
+W = 0.4e-3                        # upstroke width (m): rise time W / C = 0.8 ms
+
+
+T0 = 3e-3                         # the front reaches distance 0 at T0 (the movie starts at rest)
+
+
+def _front(tt, dist, c=C):
+    """A voltage front 0 -> 4 arriving at distance ``dist`` at T0 + dist / c (level 2 crossed then)."""
+    return 2.0 * (1.0 + np.tanh((c * (tt[:, None, None] - T0) - dist[None]) / W))
+
+
+def _plane(theta, frames_dt=0.2e-3, t_end=30e-3):
+    tt = np.arange(0.0, t_end, frames_dt)
+    X, Y = np.meshgrid(XS, YS, indexing="ij")
+    dist = X * np.cos(theta) + Y * np.sin(theta)
+    dist = dist - dist.min()                            # the first point reached at T0
+    return _front(tt, dist), tt, T0 + dist / C
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.6, 2.0])
+def test_plane_wave_speed_and_direction(theta):
+    U, tt, exact = _plane(theta)
+    ta = activation_times(U, tt, level=2.0)
+    assert ta.shape == (1,) + U.shape[1:]
+    # linear interpolation between frames of a tanh front: error below (frame interval)^2 curvature,
+    # measured 1e-6 s here against frames of 2e-4 s
+    np.testing.assert_allclose(ta[0], exact, atol=2e-3 * 0.2e-3 * 10)
+    speed, vel = conduction_velocity(ta[0], (XS, YS), radius=2)
+    inner = np.isfinite(speed)
+    assert inner.mean() > 0.9                           # all but the corners of the block fit
+    np.testing.assert_allclose(speed[inner], C, rtol=2e-3)
+    ang = np.arctan2(vel[1][inner], vel[0][inner])
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ang - theta))), 0.0, atol=2e-3)
+
+
+def test_plane_wave_with_noise_keeps_its_speed():
+    """Noise of 5 % of the upstroke (0.2 on 0 to 4) moves single activation times by about
+    0.2 / (4 / 0.8 ms) ~ 0.05 ms; the local fit over 5 x 5 samples averages it: the median speed
+    stays within 2 %, and a refractory interval removes the noise's double crossings."""
+    rng = np.random.default_rng(3)
+    U, tt, _ = _plane(0.3)
+    U = U + rng.normal(0.0, 0.2, U.shape)
+    raw = activation_times(U, tt, level=2.0)
+    assert raw.shape[0] > 1                             # noise crosses twice at some points
+    ta = activation_times(U, tt, level=2.0, refractory=5e-3)
+    assert ta.shape[0] == 1 and np.isfinite(ta[0]).all()
+    speed, _ = conduction_velocity(ta[0], (XS, YS), radius=2)
+    assert abs(np.nanmedian(speed) / C - 1.0) < 0.02
+
+
+def test_target_wave_speed_away_from_its_centre():
+    tt = np.arange(0.0, 40e-3, 0.2e-3)
+    X, Y = np.meshgrid(XS, YS, indexing="ij")
+    r = np.hypot(X - XS[5], Y - YS[16])
+    U = _front(tt, r)
+    ta = activation_times(U, tt, level=2.0)[0]
+    speed, vel = conduction_velocity(ta, (XS, YS), radius=1)
+    far = (r > 10 * H) & np.isfinite(speed)
+    # the plane fit across curved isochrones overestimates |grad t| by O((radius h / r)^2): below 1 %
+    np.testing.assert_allclose(speed[far], C, rtol=1e-2)
+    radial = np.sum(np.stack(vel)[:, far] * np.stack([X - XS[5], Y - YS[16]])[:, far], axis=0) / r[far]
+    np.testing.assert_allclose(radial, speed[far], rtol=1e-3)     # outward along the radius
+
+
+def test_action_potential_duration_of_each_beat():
+    """Beats at period 0.3 s, each lasting D = 0.2 s above the level: APD = D for each (the up and down
+    edges are mirror images, so their interpolation errors cancel), two beats, none lost."""
+    tt = np.arange(0.0, 0.7, 1e-3)
+    D, P = 0.2, 0.3
+    t0 = np.array([0.01, 0.02, 0.035])[:, None]          # three points, delayed
+    u = sum(np.tanh((tt - t0 - k * P) / 2e-3) - np.tanh((tt - t0 - k * P - D) / 2e-3) for k in range(2))
+    U = np.transpose(2.0 * u)[:, :, None]                # [t, 3, 1]
+    m = activation_maps(U, tt, (np.arange(3.0), np.zeros(1)), level=2.0)
+    assert m.n_beats == 2
+    np.testing.assert_allclose(m.t_act[:, :, 0], (t0[:, 0][None] + np.array([[0.0], [P]])), atol=1e-6)
+    np.testing.assert_allclose(m.apd, D, atol=1e-6)
+    # a movie that ends during the second beat's plateau: its repolarisation is missing, not invented
+    cut = tt < 0.5
+    t_act = activation_times(U[cut], tt[cut], 2.0)
+    t_rep = repolarisation_times(U[cut], tt[cut], t_act, 2.0)
+    assert np.isfinite(t_rep[0]).all() and np.isnan(t_rep[1]).all()
+
+
+def test_refusals():
+    with pytest.raises(ConfigError, match="one value per frame"):
+        activation_times(np.zeros((5, 3)), np.arange(4.0), 1.0)
+    with pytest.raises(ConfigError, match="increase strictly"):
+        activation_times(np.zeros((3, 3)), np.array([0.0, 1.0, 1.0]), 1.0)
+    with pytest.raises(ConfigError, match="radius"):
+        conduction_velocity(np.zeros((4, 4)), (np.arange(4.0), np.arange(4.0)), radius=0)
+
+
+def test_the_cables_conduction_velocity_and_apd_from_its_frames(ti_f32):
+    """The maps from the 1D cable's frames (every 1 ms) against what the excitation measures at every
+    step: its conduction velocity (the least-squares slope of its per-step activation times over the
+    middle half) within 1 %, and the APD at the probe (steps with U >= U_v) within one frame interval.
+    The frames' linear interpolation errs by the same amount at every node (the pulse's shape is
+    stationary), so the slope keeps well under that."""
+    from emtaichi.experiments.cable import run_cable
+
+    frames = []
+    res = run_cable(cells=200, dx=0.3e-3, dt=0.2e-3, t_end=0.32, frame_every=5,
+                    on_frame=lambda t, U, v, Ta: frames.append((t, np.array(U, dtype=np.float64))))
+    tt = np.array([f[0] for f in frames])
+    U = np.stack([f[1] for f in frames])
+    x = res.x
+    m = activation_maps(U, tt, (x,), level=1.0, radius=3)
+    mid = (x > x[0] + 0.25 * (x[-1] - x[0])) & (x < x[0] + 0.75 * (x[-1] - x[0]))
+    assert m.n_beats == 1
+    assert abs(np.median(m.speed[0][mid]) / res.cv - 1.0) < 0.01, (np.median(m.speed[0][mid]), res.cv)
+    assert abs(m.apd[0][res.probe] - res.apd) <= tt[1] - tt[0] + 1e-12, (m.apd[0][res.probe], res.apd)
+
+
+def test_analyse_a_users_voltage_movie(tmp_path, capsys):
+    """``emtaichi analyse movie.npy --activation LEVEL``: the maps in the record, the summary's median
+    speed the plane wave's, a third figure row that ``emtaichi plot`` redraws pixel for pixel; an
+    activation option without --activation is refused in one line before anything is written."""
+    import json
+
+    import h5py
+    import matplotlib.image as mpimg
+
+    from emtaichi.apps.analyse import main
+    from emtaichi.apps.cli import main as cli_main
+
+    U, tt, exact = _plane(0.6)
+    np.save(tmp_path / "vm.npy", U)
+    out = tmp_path / "o"
+    assert main([str(tmp_path / "vm.npy"), "--dx", repr(H), "--dt", repr(float(tt[1] - tt[0])),
+                 "--activation", "2", "--out", str(out), "--no-rerun", "--log-level", "WARNING"]) == 0
+    report = capsys.readouterr().out
+    assert "activation at 2: 1 beat(s)" in report
+    s = json.loads((out / "vm_analysis.json").read_text())["activation"]
+    assert abs(s["beats"][0]["cv_median"] / C - 1.0) < 2e-3 and s["cv_units"] == "m/s"
+    with h5py.File(out / "vm_analysis.h5") as f:
+        np.testing.assert_allclose(f["analysis/activation/t_act"][0], exact, atol=4e-6)
+        assert f["analysis/activation/velocity"].shape == (1, XS.size, YS.size, 2)
+        assert f["analysis/activation/speed"].attrs["units"] == "m/s"
+    png = out / "vm_analysis.png"
+    assert cli_main(["plot", str(out / "vm_analysis.h5"), "--out", str(tmp_path / "again.png")]) == 0
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "again.png"), mpimg.imread(png))
+    assert mpimg.imread(png).shape[0] > 1.4 * mpimg.imread(png).shape[1] * 9 / 15   # three rows
+    capsys.readouterr()
+    assert main([str(tmp_path / "vm.npy"), "--cv-radius", "3", "--out", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["emtaichi analyse: --cv-radius needs --activation LEVEL (the activation maps' level)"]
+    assert not (tmp_path / "never").exists()

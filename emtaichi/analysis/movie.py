@@ -104,6 +104,9 @@ class MovieAnalysis:
     filaments: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
+    #: activation, APD and conduction-velocity maps (:class:`~emtaichi.analysis.activation.ActivationMaps`)
+    #: of a voltage movie, when asked for
+    activation: Any = None
 
 
 # --------------------------------------------------------------------------------------- parsing

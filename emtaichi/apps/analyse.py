@@ -139,6 +139,17 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--threshold-r", type=_number,
                    help=f"circle score threshold (default {DEFAULT_THRESHOLD_R:g}; a record: its scene's)")
     g.add_argument("--no-tips", action="store_true", help="skip the contour-intersection tips")
+    g = p.add_argument_group("activation maps (a voltage movie: FILE; docs/analyse.md)")
+    g.add_argument("--activation", type=_number, metavar="LEVEL",
+                   help="activation times (upward crossings of LEVEL, e.g. 1 for emtaichi's Karma U), "
+                        "conduction velocity and APD maps, beat by beat")
+    g.add_argument("--repolarisation", type=_number, metavar="LEVEL",
+                   help="repolarisation level of the APD (default: the activation level)")
+    g.add_argument("--refractory", type=_number, metavar="T",
+                   help="crossings within T (time units) of a point's previous activation are noise, not "
+                        "beats (default 0)")
+    g.add_argument("--cv-radius", type=_positive_int, metavar="N",
+                   help="half width in samples of the local fit of the conduction velocity (default 2)")
     g = p.add_argument_group("output")
     g.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT}/)")
     g.add_argument("--name", help="output name (default: FILE's stem): DIR/NAME_analysis.h5 ...")
@@ -211,6 +222,13 @@ def _prepare(args):
     from emtaichi.run.outputs import check_out_dir
 
     check_out_dir(args.out)      # a file, an empty name, a folder that cannot be made: refused first
+    if args.activation is None:
+        given = [o for o, v in (("--repolarisation", args.repolarisation), ("--refractory", args.refractory),
+                                ("--cv-radius", args.cv_radius)) if v is not None]
+        if given:
+            raise ConfigError(f"{', '.join(given)} needs --activation LEVEL (the activation maps' level)")
+    if args.refractory is not None and args.refractory < 0:
+        raise ConfigError(f"--refractory must be >= 0 (time units), got {args.refractory:g}")
     _preprocess(args, 0.0 if args.lowpass == "auto" else args.lowpass)   # its options, before reading
     t_range = _apply_scene_defaults(args)
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
@@ -323,6 +341,23 @@ def _check_memory(movie, no_tips: bool) -> None:
                           f"it, --frame-step it or add --no-tips")
 
 
+def _activation(a, args) -> None:
+    """The activation, APD and conduction-velocity maps of the movie (off the tissue: none)."""
+    import numpy as np
+
+    from emtaichi.analysis.activation import activation_maps
+
+    m = a.movie
+    sig = m.signal if m.tissue is None else np.where(m.tissue[None], m.signal, np.nan)
+    a.activation = activation_maps(sig, m.times, m.coords, level=args.activation,
+                                   level_repol=args.repolarisation, refractory=args.refractory or 0.0,
+                                   radius=args.cv_radius or 2)
+    if a.activation.n_beats == 0:
+        log.warning("--activation %g: no point of the movie crosses it upward (the movie's range is %.4g "
+                    "to %.4g)", args.activation, float(np.nanmin(sig)), float(np.nanmax(sig)))
+    a.summary["activation"] = a.activation.summary(m.length_units, m.time_units)
+
+
 def _report(a, paths) -> str:
     s = a.summary
     wl = a.params.get("wavelength")
@@ -351,6 +386,14 @@ def _report(a, paths) -> str:
                          f"{c['predicted_unpaired_total']} unpaired")
     if "mech_filaments_per_frame_mean" in s:
         lines.append(f"  mechanical filaments per frame: {s['mech_filaments_per_frame_mean']:.2f}")
+    if "activation" in s:
+        act = s["activation"]
+        lines.append(f"  activation at {act['level']:g}: {len(act['beats'])} beat(s)")
+        for k, b in enumerate(act["beats"][:5]):
+            cv = "n/a" if b["cv_median"] is None else f"{b['cv_median']:.4g} {act['cv_units']}"
+            apd = "n/a" if b["apd_median"] is None else f"{b['apd_median']:.4g} {act['apd_units']}"
+            lines.append(f"    beat {k + 1}: {b['activated_points']} points from {b['first_activation']:.4g} to "
+                         f"{b['last_activation']:.4g} {act['apd_units']}, median CV {cv}, median APD {apd}")
     for k in ("h5", "json", "png", "rrd"):
         if k in paths:
             lines.append(f"  wrote {paths[k]}")
@@ -388,6 +431,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           threshold_r=args.threshold_r, tips=not args.no_tips)
         if pre.active:
             a.summary["preprocess"] = pre.to_dict()
+        if args.activation is not None:
+            _activation(a, args)
         name = args.name or Path(args.file).stem
         config = {k: v for k, v in vars(args).items() if v is not None}
         paths = write_movie_analysis(a, args.out, name, figure=not args.no_figure,

@@ -47,7 +47,7 @@ from emtaichi.core.config import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults",
-           "analysis_figure", "interrupted_run"]
+           "analysis_figure", "interrupted_run", "write_activation"]
 
 
 _AXES_KEYS = ("axes", "axis_order", "dimension_order")
@@ -528,6 +528,8 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
                 rec.write_table(f"analysis/{kind}/filaments", tab,
                                 description="phase-singularity filaments: frame, filament index in the "
                                             "frame, point index along it, position, closed loop")
+        if a.activation is not None:
+            write_activation(rec, a.activation, m.time_units, m.length_units)
         f = _frame_for_figure(a)
         shown = m.signal[f].astype(np.float64)
         if m.tissue is not None:
@@ -548,6 +550,29 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
         paths["rrd"] = out / f"{stem}.rrd"
         _rerun(a, paths["rrd"], stem)
     return paths
+
+
+def write_activation(rec, maps, time_units: str = "s", length_units: str = "m", grid: str = "grid",
+                     group: str = "analysis/activation") -> None:
+    """Write :class:`~emtaichi.analysis.activation.ActivationMaps` into a record writer: ``t_act``,
+    ``t_repol``, ``apd``, ``speed`` ``[n_beats, x, y(, z)]`` and ``velocity`` ``[n_beats, x, y(, z), d]``
+    (NaN: no activation, no fit), on the record's ``grid``."""
+    common = dict(grid=grid, level=maps.level, level_repol=maps.level_repol)
+    rec.write_dataset(f"{group}/t_act", maps.t_act, units=time_units, **common,
+                      description="activation times, beat by beat: upward crossings of level, interpolated "
+                                  "between frames (NaN: fewer activations)")
+    rec.write_dataset(f"{group}/t_repol", maps.t_repol, units=time_units, **common,
+                      description="repolarisation times: the first downward crossing of level_repol after "
+                                  "each activation")
+    rec.write_dataset(f"{group}/apd", maps.apd, units=time_units, **common,
+                      description="action potential duration per beat, t_repol - t_act")
+    cv_units = f"{length_units}/{time_units}"
+    rec.write_dataset(f"{group}/speed", maps.speed, units=cv_units, **common, cv_fit_radius=maps.radius,
+                      description="local conduction velocity 1/|grad t_act|, from the least-squares plane "
+                                  "through the activation times within cv_fit_radius samples")
+    rec.write_dataset(f"{group}/velocity", np.moveaxis(maps.velocity, 1, -1), units=cv_units, **common,
+                      description="conduction velocity vector grad t_act / |grad t_act|^2, components "
+                                  "last (x, y(, z))")
 
 
 def _json(d) -> str:
@@ -627,7 +652,10 @@ def analysis_figure(rec, summary: dict):
     cls = mech["singularities"]
     if m.ndim == 3:
         cls = cls[np.isclose(cls["z"], m.coords[2][-1])] if cls.size else cls
-    fig, axes = plt.subplots(2, 3, figsize=(15, 9), constrained_layout=True)
+    act = "analysis/activation/t_act" in rec and rec["analysis/activation/t_act"].shape[0] > 0
+    fig, axes = plt.subplots(3 if act else 2, 3, figsize=(15, 13.5 if act else 9), constrained_layout=True)
+    if act:
+        _activation_row(fig, axes[2], rec, m, ext, top)
     ax = axes[0, 0]
     # a diverging map centred on 0, so red is stretch and blue shortening whatever the frame's mean
     lim = float(np.nanmax(np.abs(sig))) if np.isfinite(sig).any() else 1.0
@@ -712,6 +740,49 @@ def analysis_figure(rec, summary: dict):
 
 def _fmt(v) -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
+
+
+def _activation_row(fig, axes, rec, m, ext, top) -> None:
+    """The activation map of the beat that reached the most points, with isochrones, its conduction
+    velocity and its APD (the top slice of a 3D movie)."""
+    t_act = rec["analysis/activation/t_act"]
+    n_act = [int(np.isfinite(t_act[k]).sum()) for k in range(t_act.shape[0])]
+    b = int(np.argmax(n_act))
+    ta = top(np.asarray(t_act[b], dtype=np.float64))
+    speed = top(np.asarray(rec["analysis/activation/speed"][b], dtype=np.float64))
+    apd = top(np.asarray(rec["analysis/activation/apd"][b], dtype=np.float64))
+    level = float(rec["analysis/activation/t_act"].attrs.get("level", np.nan))
+    tu, cvu = m.time_units, _text(rec["analysis/activation/speed"].attrs.get("units", ""))
+    where = ", top slice" if m.ndim == 3 else ""
+    ax = axes[0]
+    im = ax.imshow(ta.T, origin="lower", extent=ext, cmap="viridis", aspect="auto")
+    if np.isfinite(ta).sum() > 3 and np.nanmax(ta) > np.nanmin(ta):
+        xs, ys = m.coords[0], m.coords[1]
+        ax.contour(xs, ys, ta.T, levels=8, colors="w", linewidths=0.7)
+    ax.set_title(f"activation, beat {b + 1} of {t_act.shape[0]} (upward through {level:g}){where}",
+                 fontsize=10)
+    fig.colorbar(im, ax=ax, shrink=0.8, label=f"activation time ({tu})")
+    for ax, img, cmap, title, label, none in (
+            (axes[1], speed, "plasma", "conduction velocity (local fit)", f"speed ({cvu})",
+             "no conduction-velocity fit"),
+            (axes[2], apd, "cividis", "action potential duration", f"APD ({tu})",
+             "no repolarisation in the movie\nafter this beat")):
+        ok = np.isfinite(img)
+        ax.set_title(f"{title}, beat {b + 1}{where}", fontsize=10)
+        if not ok.any():
+            ax.text(0.5, 0.5, none, transform=ax.transAxes, ha="center", va="center")
+            ax.set_xlim(ext[0], ext[1])
+            ax.set_ylim(ext[2], ext[3])
+            continue
+        # from 0 (a speed, a duration) to the 98th percentile: a uniform map reads as one colour, and a
+        # few fits at a collision do not set the range
+        hi = float(np.percentile(img[ok], 98))
+        im = ax.imshow(img.T, origin="lower", extent=ext, cmap=cmap, aspect="auto", vmin=0.0,
+                       vmax=hi if hi > 0 else 1.0)
+        fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+    for ax in axes:
+        ax.set_xlabel(f"x ({m.length_units})")
+        ax.set_ylabel(f"y ({m.length_units})")
 
 
 def _rerun(a: MovieAnalysis, path: Path, name: str) -> None:

@@ -40,9 +40,10 @@ def main(argv=None) -> int:
     found: dict[str, list[str]] = {}
     save = Figure.savefig
 
-    def audited(fig, fname, *a, **kw):   # every figure a scene saves, checked as it is saved
+    def audited(fig, fname, *a, **kw):   # every figure a scene saves, checked once it is saved
+        out = save(fig, fname, *a, **kw)
         found.setdefault(current, []).extend(f"{Path(str(fname)).name}: {p}" for p in audit(fig))
-        return save(fig, fname, *a, **kw)
+        return out
 
     Figure.savefig = audited
     lines = [f"# Figure gallery ({'default' if args.default else 'quick'} size)", ""]

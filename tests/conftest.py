@@ -24,12 +24,15 @@ def _audit_every_saved_figure():
     save = Figure.savefig
 
     def audited(fig, fname, *args, **kwargs):
+        # saved first: the audit lays the figure out once more, which may move a constrained layout by
+        # a pixel, and the saved figure must be the one emtaichi plot redraws
+        out = save(fig, fname, *args, **kwargs)
         name = os.path.basename(str(fname))
         _FIGURE_FINDINGS.extend(f"{name}: {p}" for p in audit(fig))
         if os.environ.get("EMTAICHI_FIGURE_AUDIT_LOG"):   # which figures were audited (to check coverage)
             with open(os.environ["EMTAICHI_FIGURE_AUDIT_LOG"], "a") as log:
                 log.write(name + "\n")
-        return save(fig, fname, *args, **kwargs)
+        return out
 
     Figure.savefig = audited
 

@@ -76,9 +76,9 @@ def _resolve(xdmf: Path, text: str):
     return xdmf.parent / file_name, path
 
 
-def test_every_reference_exists_with_its_shape_and_type(record):
-    xdmf, side = write_xdmf(record)
-    assert xdmf == record.with_suffix(".xdmf") and side.name == "box.xdmf.h5"
+def check_references(xdmf: Path):
+    """Every HDF5 reference of ``xdmf`` exists with the shape and number type it states, and every
+    hyperslab lies inside its dataset and yields the shape it states; returns the parsed root."""
     root = ET.parse(xdmf).getroot()
     assert root.tag == "Xdmf" and root.get("Version") == "2.0"
     n_hdf = 0
@@ -104,6 +104,13 @@ def test_every_reference_exists_with_its_shape_and_type(record):
         assert np.all(stride == 1) and np.all(start + count <= dims) and np.all(start >= 0)
         stated = [int(v) for v in slab.get("Dimensions").split()]
         assert int(np.prod(stated)) == int(np.prod(count))
+    return root
+
+
+def test_every_reference_exists_with_its_shape_and_type(record):
+    xdmf, side = write_xdmf(record)
+    assert xdmf == record.with_suffix(".xdmf") and side.name == "box.xdmf.h5"
+    root = check_references(xdmf)
     # the collections and their times
     coll = {g.get("Name"): g for g in root.find("Domain") if g.get("CollectionType") == "Temporal"}
     assert set(coll) == {"excitation", "mechanics", "mechanics analysis", "mechanical filaments",
@@ -182,3 +189,27 @@ def test_vtk_reads_the_records_values(record):
     sing = blocks["mechanical singularities, top"]
     assert sing.GetNumberOfPoints() == 1
     assert vtk_to_numpy(sing.GetPointData().GetArray("charge")).tolist() == [1]
+
+
+def test_emtaichi_xdmf_writes_them_for_an_existing_record_and_refuses_in_one_line(record, tmp_path, capsys):
+    from emtaichi.apps.cli import main
+
+    assert main(["xdmf", str(record)]) == 0
+    assert "ParaView: open box.xdmf" in capsys.readouterr().out
+    check_references(record.with_suffix(".xdmf"))
+    flat = tmp_path / "flat.h5"
+    rec = RecordWriter(flat, "flat", {})
+    rec.set_grid(X, Y, units="m")
+    rec.close()
+    import shutil
+
+    shutil.copy(record, tmp_path / "cut.h5")   # a copy whose run did not finish
+    with h5py.File(tmp_path / "cut.h5", "a") as f:
+        f.attrs["complete"] = False
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5")
+    for path, why in ((flat, "has no 3D grid"), (tmp_path / "cut.h5", "incomplete (complete=false)"),
+                      (tmp_path / "junk.h5", "not a readable HDF5 record"), (tmp_path / "nope.h5", "must be an existing")):
+        assert main(["xdmf", str(path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and why in err[0], err
+        assert not path.with_suffix(".xdmf").exists()

@@ -29,6 +29,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                        "[--out PNG]")
     plot.add_argument("path", help="a scene's record NAME.h5 (the figure is drawn from it alone)")
     plot.add_argument("--out", default=None, help="figure file (default: FILE.png beside the record)")
+    xdmf = sub.add_parser("xdmf", help="write the ParaView sidecars of a 3D record: emtaichi xdmf FILE.h5")
+    xdmf.add_argument("path", help="a 3D record (NAME.h5 of a scene, NAME_analysis.h5 of a 3D movie): "
+                                   "writes NAME.xdmf and NAME.xdmf.h5 beside it (docs/paraview.md)")
     sub.add_parser("analyse", help="analyse a strain movie: emtaichi analyse FILE [options] (--help)",
                    add_help=False)
     sub.add_parser("sweep", help="a parameter sweep of a scene on Dask: emtaichi sweep NAME --set k=v1,v2 "
@@ -121,8 +124,47 @@ emtaichi run NAME --help lists NAME's parameters, their units, allowed values an
         return 0
     if args.command == "plot":
         return _plot(args.path, args.out)
+    if args.command == "xdmf":
+        return _xdmf(args.path)
     parser.print_help()
     return 2
+
+
+def _xdmf(path_text: str) -> int:
+    """``emtaichi xdmf FILE.h5``: the ParaView sidecars of a 3D record written before they existed."""
+    from pathlib import Path
+
+    from emtaichi.record.hdf5 import NotARecordError, open_record
+    from emtaichi.record.xdmf import write_xdmf
+
+    path = Path(path_text)
+    if not path.is_file():
+        print(f"emtaichi: FILE.h5 must be an existing record, got {path_text!r}", file=sys.stderr)
+        return 2
+    try:
+        with open_record(path) as rec:
+            complete = rec.complete
+    except NotARecordError:
+        print(f"emtaichi: {path_text} is not an emtaichi record", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"emtaichi: {path_text} is not a readable HDF5 record ({exc})", file=sys.stderr)
+        return 2
+    if not complete:
+        print(f"emtaichi: {path_text} is incomplete (complete=false): its sidecars would describe a record "
+              "that may still change; finish or --resume the run first", file=sys.stderr)
+        return 2
+    try:
+        out = write_xdmf(path)
+    except OSError as exc:
+        print(f"emtaichi: cannot write the sidecars beside {path_text} ({exc})", file=sys.stderr)
+        return 2
+    if out is None:
+        print(f"emtaichi: {path_text} has no 3D grid; a 2D record needs no sidecar (ParaView and any HDF5 "
+              "viewer open its datasets)", file=sys.stderr)
+        return 2
+    print(f"wrote {out[0]} and {out[1]} (ParaView: open {out[0].name})")
+    return 0
 
 
 def _plot(path_text: str, out_text: str | None) -> int:

@@ -266,6 +266,41 @@ class RunContext:
         for obs in self.observers:
             obs.on_results(t, values, step=step)
 
+    def activation_maps(self, field: str = "U", level: float = 1.0, level_repol: float | None = None,
+                        refractory: float = 0.0, radius: int = 2, t_from: float | None = None,
+                        max_jump: float | str | None = None):
+        """Activation, APD and conduction-velocity maps of the recorded ``field``, beat by beat, written
+        into the record (``/analysis/activation/``) and the summary (``activation``); returns them
+        (:class:`~emtaichi.analysis.activation.ActivationMaps`).
+
+        The record's frames are read one at a time (a slab's voltage is never held whole), so the
+        activation times are interpolated between frames: their error is a fraction of the record's
+        cadence, and the conduction velocity's much less (docs/analysis.md). ``t_from``: frames before
+        it are left out (a stimulus' artefact); ``max_jump``: see
+        :func:`~emtaichi.analysis.activation.conduction_velocity`.
+        """
+        from emtaichi.analysis.activation import Crossings, activation_maps
+        from emtaichi.record.movie_files import write_activation
+
+        rec = self.record
+        rec.flush()
+        ds = rec.file[f"fields/{field}"]
+        times = rec.file["time"][()]
+        first = times.size - ds.shape[0]          # a field that starts later covers the last frames
+        grid = str(ds.attrs.get("grid", "grid"))
+        coords = [v for k, v in sorted(self.grid(grid).items()) if k in "xyz"]
+        crossings = Crossings(level, level_repol)
+        for k in range(ds.shape[0]):
+            if t_from is None or times[first + k] >= t_from - 1e-12:
+                crossings.add(times[first + k], ds[k])
+        maps = activation_maps(crossings, None, coords, level, refractory=refractory, radius=radius,
+                               max_jump=max_jump)
+        length = str(rec.file[f"{grid}/x"].attrs.get("units", "m"))
+        time_units = str(rec.file["time"].attrs.get("units", "s"))
+        write_activation(rec, maps, time_units, length, grid=grid)
+        self.summary["activation"] = dict(maps.summary(length, time_units), field=field)
+        return maps
+
     def stream_analysis(self, kind: str, field: str, window: int, hop: int | None = None,
                         floor: float | None = None) -> None:
         """Analyse ``field`` (phase, amplitude, singularities) window by window as frames arrive.
@@ -427,6 +462,8 @@ class RunContext:
                 log.exception("observer %r failed to close", obs)
         if self._record is not None:
             self._record.close(complete=ok)
+            if ok:
+                self._write_xdmf()
         ckpt = self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}"
         if ok and ckpt.exists():   # a complete record needs no checkpoint
             ckpt.unlink()
@@ -451,6 +488,17 @@ class RunContext:
             return []
         self.kept_in = self.out_dir if self._staged else None
         return self._publish()
+
+    def _write_xdmf(self) -> None:
+        """A 3D record's ParaView sidecars (NAME.xdmf, NAME.xdmf.h5), published with the set; a failure
+        costs the sidecars only, never the record."""
+        from emtaichi.record.xdmf import write_xdmf
+
+        try:
+            write_xdmf(self.h5_path)
+        except Exception:   # the record is complete and stays so; emtaichi xdmf can write them later
+            log.exception("the XDMF sidecars of %s could not be written (emtaichi xdmf writes them "
+                          "later)", self.h5_path)
 
     def _complete_set_exists(self) -> bool:
         """Whether ``out_dir`` holds a complete run of this scene (its NAME.json says so)."""

@@ -466,3 +466,29 @@ def test_a_damaged_hdf5_gives_one_line_never_a_traceback(scene_run, tmp_path, ca
     if rc != 0:
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1 and "bad.h5" in lines[0], err
+
+
+def test_a_drifting_vortex_is_one_track(tmp_path):
+    """A +1 vortex drifting 0.02 per frame along x (a meandering rotor's core): analyse follows it as one
+    track over the whole movie (born and dying at the movie's ends). Away from the movie's ends, where
+    the Hilbert transform's edge effects move the singularity (measured: 0.13 off in the last frame),
+    the track follows the drift within 2 cells (measured 1.3)."""
+    frames = 24
+    X, Y = np.meshgrid(XS, XS, indexing="ij")
+    t = np.arange(frames) / 8.0
+    s = np.stack([np.real(np.exp(2j * np.pi * tk) * np.tanh(np.hypot(X - (-0.3 + 0.02 * k), Y - 0.1) / CORE)
+                          * np.exp(1j * np.arctan2(Y - 0.1, X - (-0.3 + 0.02 * k))))
+                  for k, tk in enumerate(t)])
+    np.save(tmp_path / "drift.npy", s)
+    assert main([str(tmp_path / "drift.npy"), "--dx", repr(H), "--origin=-1,-1", "--radius", "0.15",
+                 "--pair-distance", "0.3", "--out", str(tmp_path / "o"), "--no-rerun", "--no-figure",
+                 "--log-level", "WARNING"]) == 0
+    summary = json.loads((tmp_path / "o" / "drift_analysis.json").read_text())["tracks"]
+    assert summary["all"]["tracks"] == 1 and summary["births"]["movie"] == 1 == summary["deaths"]["movie"]
+    with h5py.File(tmp_path / "o" / "drift_analysis.h5") as f:
+        tr = f["analysis/mech/tracks"][()]
+        assert np.all(f["analysis/mech/track_of"][()] == 0)
+        m = f["analysis/mech/singularities"][()]
+    assert tr["frames"][0] == frames and np.array_equal(m["frame"], np.arange(frames))
+    inner = slice(2, frames - 2)
+    assert np.all(np.abs(m["x"][inner] - (-0.3 + 0.02 * m["frame"][inner])) <= 2 * H)

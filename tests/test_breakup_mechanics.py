@@ -1,6 +1,7 @@
 """Breakup with mechanics: a small coupled box at Re = 1.0, f32 against f64.
 
-The box: 40 x 40 x 6 excitation nodes at a = 0.6 mm (2.4 x 2.4 x 0.3 cm; ``-m slow``: the 48 x 48 x 6
+Both tests run with ``-m slow`` (the default suite keeps the f32 slab's finiteness, test_slab_scenes.py).
+The box: 40 x 40 x 6 excitation nodes at a = 0.6 mm (2.4 x 2.4 x 0.3 cm; the long one: the 48 x 48 x 6
 slab of the excitation-only hard case), fibers rotating through the wall, Karma Re = 1.0, dt 0.2 ms,
 the seed's S1-S2 (S2 at 0.35 s), and the mass-spring lattice at 2a (the seed's slab material, 4
 substeps per step) switched on at t = 0, when the tissue is at rest and Ta = 0, so that the undeformed
@@ -182,6 +183,7 @@ def _check(a, b, late, count_rel, rms_rel):
             "late_dU_rms_over_std": float(np.sqrt((d ** 2).mean()) / b["U"][w].std())}
 
 
+@pytest.mark.slow   # 23 s of CPU, 30 to 70 s of wall time on the 2-core CI machine: past the suite's budget
 def test_breakup_with_mechanics_f32_agrees_with_f64():
     """40 x 40 x 6, 0.7 s: finite, volumes positive, the ordered phase's strain node by node within
     R + F of f64 (the reference's tension difference and the lattice's rounding), and over

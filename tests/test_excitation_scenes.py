@@ -179,6 +179,24 @@ def test_spiral_2d_quick(tmp_path):
     # reference, so a lost anisotropy, swapped axes or a 10 % error in D_perp (5 % in the ratio) fail.
     cv_ratio = _numpy_cv(0.0, p.dx, p.dt) / _numpy_cv(math.pi / 2, p.dx, p.dt)
     assert s["wavelength_ratio"] == pytest.approx(cv_ratio, rel=0.04)
+    # The activation maps from the record's frames: far from the core a rigidly rotating spiral's
+    # fronts advance one wavelength per period, so where the wave runs across the fibers (velocity
+    # within 20 degrees of +-y, beyond 0.5 cm of the tip) the local speed is lambda_across / T times
+    # the cosine of the front's angle to the radius (>= 0.94), with the wavelength's own 4 % and the
+    # quick box's arms still curving there: 15 %. Measured 1.08.
+    with open_record(res.h5) as rec:
+        b = int(np.argmax([r["activated_points"] for r in s["activation"]["beats"]][::-1]))
+        b = len(s["activation"]["beats"]) - 1 - b
+        g = rec["analysis/activation"]
+        assert g["t_act"].shape[1:] == (80, 80) and g["velocity"].shape[-1] == 2
+        speed, vel = g["speed"][b], g["velocity"][b]
+        x = rec.grid["x"]
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    r = np.hypot(X - s["tip_mean_xy_m"][0], Y - s["tip_mean_xy_m"][1])
+    across = (r > 0.5e-2) & np.isfinite(speed) & (np.abs(vel[..., 0]) < np.sin(np.radians(20)) * speed)
+    assert across.sum() > 1000
+    c_across = s["wavelength_across_fibers_m"] / s["rotation_period_s"]
+    assert np.median(speed[across]) == pytest.approx(c_across, rel=0.15)
     # the recording streamed the phase of U window by window while the run went on: every recorded
     # frame got a live phase map (the windows cover the whole run, the tail when it closed)
     from emtaichi.record.rerun_log import read_rrd_summary

@@ -53,7 +53,9 @@ def _assert_same_record(got_path, ref):
     got, complete = _datasets(got_path)
     assert complete
     assert sorted(got) == sorted(ref)
-    differ = [k for k in ref if got[k].dtype != ref[k].dtype or not np.array_equal(got[k], ref[k])]
+    # NaN where a map has no value (no activation, no fit) equals NaN at the same place
+    differ = [k for k in ref if got[k].dtype != ref[k].dtype
+              or not np.array_equal(got[k], ref[k], equal_nan=got[k].dtype.kind == "f")]
     assert not differ, f"datasets that differ from the uninterrupted run: {differ}"
     assert "analysis/mech/filaments" in ref and "fields/E_f" in ref and ref["time"].size == 40
 
@@ -270,7 +272,8 @@ def test_resume_with_a_record_left_unreadable_says_what_to_do(tmp_path, monkeypa
     assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
 
 
-@pytest.mark.parametrize("solver", ["lu", "mg"])
+# the multigrid (the cube's default solver) in the default suite; the LU, the same checkpoint logic, with -m slow
+@pytest.mark.parametrize("solver", [pytest.param("lu", marks=pytest.mark.slow), "mg"])
 def test_quasistatic_mechanics_resume_bit_for_bit(tmp_path, monkeypatch, solver):
     """Quasi-static mechanics (a frame's equilibrium every 10 steps from step 100) stopped by SIGTERM at
     step 250 and resumed: the record equals the uninterrupted run's bit for bit, because the

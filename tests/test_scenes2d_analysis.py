@@ -54,10 +54,27 @@ def test_aniso_spiral_paired_core_plus_unpaired_pairs(tmp_path):
 
 
 def test_aniso_target_four_unpaired(tmp_path):
-    _, a = _run("aniso_target_2d", tmp_path)
+    res, a = _run("aniso_target_2d", tmp_path)
     assert a["mech_count_hist"] == {"4": 16}
     assert a["mech_paired_total"] == 0 and a["elec_count_hist"] == {"0": 16}
     assert a["classifier_r"]["fp"] == 0   # none classified paired
+    # seed: the four unpaired singularities "travel along a confined closed loop": followed through the
+    # period, each is one track that comes back to where it started (never born, never dying), and
+    # its loop stays within the pairing distance (0.3 lambda_s) of its centre; the four lie in the
+    # pattern's mirror symmetry (x -> -x, y -> -y), so their loops have one length (to a cell)
+    tr = a["tracks"]
+    assert tr["unpaired"]["tracks"] == 4 and tr["unpaired_closed_tracks"] == 4 and tr["paired"]["tracks"] == 0
+    with h5py.File(res.h5) as f:
+        m = f["analysis/mech/singularities"][()]
+        track_of = f["analysis/mech/track_of"][()]
+        tracks = f["analysis/mech/tracks"][()]
+    assert np.all(tracks["frames"] == 16) and np.all(tracks["closed"])
+    for t in range(4):
+        pts = np.stack([m["x"][track_of == t], m["y"][track_of == t]], 1)
+        assert np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)) < 0.3
+        assert len(np.unique(m["charge"][track_of == t])) == 1
+    h = 3.0 / 64
+    assert np.ptp(tracks["path_length"]) <= 2 * h
 
 
 @pytest.mark.parametrize("bc", ["free", "fixed"])

@@ -122,6 +122,21 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     assert a["source"].endswith("fields/E_f") and a["shape_t_x_y_z"][0] == n
     assert a["params"]["radius"] == s["config"]["circle_radius"]
     assert a["params"]["pair_distance"] == s["config"]["pairing_distance"]
+    # the one straight electrical filament is one filament track over the whole window; the surface's
+    # electrical core is paired with a mechanical singularity in most frames, so a paired mechanical
+    # track lives through most of the window
+    assert ef["tracks"] == {"tracks": 1, "lifetime_frames_median": float(n), "lifetime_frames_max": n,
+                            "lifetime_median_s": pytest.approx(n * s["config"]["output_dt"]), "whole_window": 1}
+    assert top["tracks"]["paired"]["lifetime_frames_max"] >= 0.8 * n
+    # the voltage's activation maps: every node activated in the first recorded beat, with a positive
+    # speed where the wave has one direction (docs/analysis.md)
+    act = s["activation"]
+    assert act["beats"][0]["activated_points"] == 24 * 24 * 6 and act["beats"][0]["cv_median"] > 0
+    # ParaView's sidecars beside the record, loaded by the XDMF test's checks
+    assert (tmp_path / "scroll_cube.xdmf").is_file() and (tmp_path / "scroll_cube.xdmf.h5").is_file()
+    from test_xdmf import check_references
+
+    check_references(tmp_path / "scroll_cube.xdmf")
 
 
 def test_scroll_cube_refuses_bad_input_before_writing(tmp_path):

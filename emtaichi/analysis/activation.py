@@ -19,7 +19,6 @@ coordinates are one 1D array per spatial axis (uniform spacing).
 """
 from __future__ import annotations
 
-import itertools
 import logging
 
 import numpy as np
@@ -193,7 +192,7 @@ def action_potential_duration(t_act, t_repol) -> np.ndarray:
 
 
 def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None = None,
-                        min_slowness: float = 0.0):
+                        min_slowness: float = 0.0, max_jump: float | None = None):
     """Local conduction velocity of one activation map.
 
     Parameters
@@ -208,6 +207,10 @@ def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None =
         Fewest valid neighbours for a fit (default: half the block, and at least d + 2).
     min_slowness : float
         Fitted |grad t| below this (s per length unit) gives NaN: the wave has no single direction there.
+    max_jump : float, optional
+        A block whose activation times span more than this gives NaN: it straddles two beats (the seam
+        of a rotating wave's beat-by-beat map, where one point's k-th activation meets its neighbour's
+        (k+1)-th). Half the period is a natural choice.
 
     Returns
     -------
@@ -227,20 +230,31 @@ def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None =
     block = (2 * radius + 1) ** d
     min_points = max(d + 2, block // 2) if min_points is None else int(min_points)
     valid = np.isfinite(ta)
-    # normal equations of t = a + g . r, r the neighbour's offset: sums over the block of [1, r] [1, r]^T
-    # and [1, r] t, accumulated offset by offset over the whole map
+    # normal equations of t = a + g . r over the block, r the neighbour's offset: the sums of w r_i r_j
+    # and w t r_i, w = 1 at valid neighbours. Each is a correlation of w (or w t) with a separable
+    # kernel (offset powers per axis), done as 1D correlations along each axis
+    from scipy.ndimage import correlate1d
+
+    w = valid.astype(np.float64)
+    wt = np.where(valid, ta, 0.0)
+    offs = np.arange(-radius, radius + 1, dtype=np.float64)
+
+    def moment(img, powers):
+        out = img
+        for axis, pw in enumerate(powers):
+            out = correlate1d(out, (offs * h[axis]) ** pw, axis=axis, mode="constant", cval=0.0)
+        return out
+
+    def e(i):   # the unit power vector of axis i (0: the constant)
+        return tuple(1 if k == i - 1 else 0 for k in range(d))
+
     A = np.zeros(ta.shape + (d + 1, d + 1))
     bvec = np.zeros(ta.shape + (d + 1,))
-    pad = [(radius, radius)] * d
-    tp = np.pad(np.where(valid, ta, 0.0), pad)
-    vp = np.pad(valid, pad)
-    for off in itertools.product(range(-radius, radius + 1), repeat=d):
-        sl = tuple(slice(radius + o, radius + o + n) for o, n in zip(off, ta.shape))
-        w = vp[sl].astype(np.float64)
-        tv = tp[sl]
-        r = np.array([1.0] + [o * hh for o, hh in zip(off, h)])
-        A += w[..., None, None] * np.outer(r, r)
-        bvec += (w * tv)[..., None] * r
+    for i in range(d + 1):
+        for j in range(i, d + 1):
+            powers = tuple(a + b for a, b in zip(e(i), e(j)))
+            A[..., i, j] = A[..., j, i] = moment(w, powers)
+        bvec[..., i] = moment(wt, e(i))
     n = A[..., 0, 0]
     ok = valid & (n >= min_points)
     g = np.full(ta.shape + (d,), np.nan)
@@ -250,6 +264,13 @@ def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None =
         sol = np.full((Aok.shape[0], d + 1), np.nan)
         sol[good] = np.linalg.solve(Aok[good], bvec[ok][good][..., None])[..., 0]
         g[ok] = sol[:, 1:]
+    if max_jump is not None:
+        from scipy.ndimage import maximum_filter, minimum_filter
+
+        size = 2 * radius + 1
+        span = (maximum_filter(np.where(valid, ta, -np.inf), size=size, mode="constant", cval=-np.inf)
+                - minimum_filter(np.where(valid, ta, np.inf), size=size, mode="constant", cval=np.inf))
+        g[span > max_jump] = np.nan
     g2 = np.sum(g * g, axis=-1)
     slow = np.sqrt(g2)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -295,23 +316,37 @@ class ActivationMaps:
                 "apd_median": float(np.median(ap)) if ap.size else None,
             })
         return {"level": self.level, "level_repol": self.level_repol, "cv_fit_radius_samples": self.radius,
+                "cv_max_jump": getattr(self, "max_jump", None),
                 "cv_units": f"{length_units}/{time_units}", "apd_units": time_units,
                 "beats": beats}
 
 
 def activation_maps(signal, times, coords, level: float, level_repol: float | None = None,
-                    refractory: float = 0.0, radius: int = 2, min_slowness: float = 0.0) -> ActivationMaps:
+                    refractory: float = 0.0, radius: int = 2, min_slowness: float = 0.0,
+                    max_jump: float | str | None = None) -> ActivationMaps:
     """:func:`activation_times`, :func:`repolarisation_times` (at ``level_repol``, default ``level``) and
     :func:`conduction_velocity` of every beat of a movie ``[t, x(, y(, z))]``, or of a :class:`Crossings`
-    already fed frame by frame (``signal``; ``times`` and ``level`` are then its own and ignored)."""
+    already fed frame by frame (``signal``; ``times`` and ``level`` are then its own and ignored).
+
+    ``max_jump="auto"``: half the median interval between a point's consecutive activations (half the
+    cycle length; none with fewer than two beats)."""
     c = signal if isinstance(signal, Crossings) else _crossings_of(signal, times, level, level_repol)
     level, level_repol = c.level, c.level_repol
     t_act = c.activation_times(refractory)
     t_rep = c.repolarisation_times(t_act)
+    if isinstance(max_jump, str):
+        if max_jump != "auto":
+            raise ConfigError(f"max_jump must be a time, None or 'auto', got {max_jump!r}")
+        gaps = np.diff(t_act, axis=0)
+        max_jump = (0.5 * float(np.nanmedian(gaps)) if t_act.shape[0] > 1 and np.isfinite(gaps).any()
+                    else None)
     speed = np.full(t_act.shape, np.nan)
     vel = np.full((t_act.shape[0], len(coords)) + t_act.shape[1:], np.nan)
     for k in range(t_act.shape[0]):
-        speed[k], vel[k] = conduction_velocity(t_act[k], coords, radius=radius, min_slowness=min_slowness)
+        speed[k], vel[k] = conduction_velocity(t_act[k], coords, radius=radius, min_slowness=min_slowness,
+                                               max_jump=max_jump)
     log.info("activation maps: %d beats at level %g (%d points activated in the first)", t_act.shape[0],
              level, int(np.isfinite(t_act[0]).sum()) if t_act.shape[0] else 0)
-    return ActivationMaps(t_act, t_rep, speed, vel, level, level_repol, radius)
+    maps = ActivationMaps(t_act, t_rep, speed, vel, level, level_repol, radius)
+    maps.max_jump = max_jump
+    return maps

@@ -107,6 +107,9 @@ class MovieAnalysis:
     #: activation, APD and conduction-velocity maps (:class:`~emtaichi.analysis.activation.ActivationMaps`)
     #: of a voltage movie, when asked for
     activation: Any = None
+    #: the mechanical singularities (2D: ``track_of``, ``tracks``) or filaments (3D: ``filament_tracks``)
+    #: followed through the movie, and their ``summary``
+    tracks: dict = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------- parsing
@@ -386,8 +389,33 @@ def analyse_movie(movie: Movie, elec: Movie | None = None, window: int | None = 
             fil["elec_table"] = filaments_table(fe)
             fil["mech_paired"] = pair_filaments(fm, fe, distance)
     out = MovieAnalysis(res, movie, elec, analysed, fil, params)
+    out.tracks = _tracks(res, movie, fil, radius, distance)
     out.summary = _summary(out)
     return out
+
+
+def _tracks(res, movie, fil, radius, distance) -> dict:
+    """The mechanical singularities (2D) or filaments (3D) followed through the movie: links of at most
+    the pairing distance per frame, one frame's gap allowed; births and deaths of opposite charges
+    within it are a pair's, within the circle radius of the field of view's edge the boundary's."""
+    from emtaichi.analysis.tracks import track_filaments, track_points, track_summary
+
+    nt = movie.signal.shape[0]
+    dt = float(np.mean(np.diff(movie.times))) if nt > 1 else None
+    if movie.ndim == 2:
+        h = [float(c[1] - c[0]) if c.size > 1 else 1.0 for c in movie.coords]
+        bounds = [(c[0] - 0.5 * hh, c[-1] + 0.5 * hh) for c, hh in zip(movie.coords, h)]
+        track_of, tracks = track_points(res.mech["singularities"], n_frames=nt, max_step=distance, max_gap=1,
+                                        pair_distance=distance, bounds=bounds, edge=radius)
+        return {"track_of": track_of, "tracks": tracks, "summary": track_summary(tracks, dt)}
+    if "mech_table" in fil:
+        track_of, tracks = track_filaments(fil["mech_table"], n_frames=nt, max_step=distance, max_gap=1)
+        life = tracks["frames"].astype(float)
+        return {"filament_tracks": tracks,
+                "summary": {"filament_tracks": int(tracks.size),
+                            "lifetime_frames_median": float(np.median(life)) if life.size else None,
+                            "lifetime_frames_max": int(life.max()) if life.size else None}}
+    return {}
 
 
 def _rescore(res, coords, radius, threshold_r, analysed, has_elec) -> None:
@@ -435,6 +463,8 @@ def _summary(a: MovieAnalysis) -> dict:
             hit = pair(e, cls[cls[pred]], a.params["pair_distance"])
             s[f"elec_found_and_{key}_paired_fraction"] = float(hit.mean()) if e.size else float("nan")
     s.update(res.summary)
+    if a.tracks.get("summary"):
+        s["tracks"] = a.tracks["summary"]
     if a.filaments:
         fm = a.filaments["mech"]
         c = np.bincount([f.frame for f in fm], minlength=nt)[:nt] if fm else np.zeros(nt, int)

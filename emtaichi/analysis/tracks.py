@@ -41,7 +41,8 @@ from emtaichi.core.config import ConfigError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["track_points", "track_filaments", "track_summary", "TRACK_DTYPE", "EVENTS"]
+__all__ = ["track_points", "track_filaments", "track_summary", "track_units", "TRACK_DTYPE", "EVENTS",
+           "FILAMENT_TRACK_DTYPE", "FILAMENT_TRACK_UNITS"]
 
 #: how a track is born or dies
 EVENTS = ("pair", "boundary", "movie", "other", "none")
@@ -53,6 +54,20 @@ TRACK_DTYPE = np.dtype([("track", "i4"), ("charge", "i4"), ("birth_frame", "i4")
                         ("near_boundary_fraction", "f8"), ("closed", "?")])
 
 _BIG = 1e30
+
+#: the filament tracks' table (:func:`track_filaments`)
+FILAMENT_TRACK_DTYPE = np.dtype([("track", "i4"), ("birth_frame", "i4"), ("death_frame", "i4"),
+                                 ("frames", "i4"), ("mean_points", "f8")])
+
+
+def track_units(length: str) -> dict[str, str]:
+    """The units of :data:`TRACK_DTYPE`'s columns, positions and lengths in ``length``."""
+    lengths = {"x0", "y0", "z0", "x1", "y1", "z1", "path_length", "displacement"}
+    return {c: (length if c in lengths else "1") for c in TRACK_DTYPE.names}
+
+
+#: the units of the filament tracks' columns (counts and frames)
+FILAMENT_TRACK_UNITS = {c: "1" for c in FILAMENT_TRACK_DTYPE.names}
 
 
 def _positions(tab) -> np.ndarray:
@@ -283,8 +298,7 @@ def track_filaments(table, n_frames: int | None = None, max_step: float = np.inf
         for it, tid in zip(items, tids):
             track_of[(f, it[0])] = int(tid)
     n = max(track_of.values()) + 1 if track_of else 0
-    out = np.zeros(n, dtype=[("track", "i4"), ("birth_frame", "i4"), ("death_frame", "i4"), ("frames", "i4"),
-                             ("mean_points", "f8")])
+    out = np.zeros(n, dtype=FILAMENT_TRACK_DTYPE)
     for tid in range(n):
         keys = [k for k, v in track_of.items() if v == tid]
         frames = sorted(k[0] for k in keys)

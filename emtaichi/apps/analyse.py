@@ -394,7 +394,7 @@ def _report(a, paths) -> str:
             apd = "n/a" if b["apd_median"] is None else f"{b['apd_median']:.4g} {act['apd_units']}"
             lines.append(f"    beat {k + 1}: {b['activated_points']} points from {b['first_activation']:.4g} to "
                          f"{b['last_activation']:.4g} {act['apd_units']}, median CV {cv}, median APD {apd}")
-    for k in ("h5", "json", "png", "rrd"):
+    for k in ("h5", "json", "png", "rrd", "xdmf"):
         if k in paths:
             lines.append(f"  wrote {paths[k]}")
     return "\n".join(lines)

@@ -186,9 +186,11 @@ def analyse(ctx, times: np.ndarray, xs: np.ndarray, Ta: np.ndarray,
                        threshold_seed=p.seed_threshold, threshold_r=p.score_threshold)
     wall = time.perf_counter() - t0
     write_analysis(ctx.record, res)
+    track_of = _tracks(ctx, res, xs)
     summ = dict(res.summary)
     summ["analysis_s"] = wall
     summ["analysis_parts_s"] = res.timings
+    summ["tracks"] = res.mech["tracks_summary"]
     ctx.summary["analysis"] = summ
     m = res.mech["singularities"]
     log.info("%s: mechanical singularities per frame %s (paired %.2f, unpaired %.2f per frame), "
@@ -197,10 +199,56 @@ def analyse(ctx, times: np.ndarray, xs: np.ndarray, Ta: np.ndarray,
              summ["mech_unpaired_per_frame_mean"], summ["elec_count_hist"],
              _fmt(summ["classifier_r"]["precision"]), _fmt(summ["classifier_r"]["recall"]), wall)
     ctx.analysis("mech", times, phase=res.mech["phase"], amplitude=res.mech["amplitude"],
-                 singularities=m, tips=res.mech["tips"], first_frame=0)
+                 singularities=m, tips=res.mech["tips"], first_frame=0, track_of=track_of)
     ctx.analysis("elec", times, phase=res.elec["phase"], amplitude=res.elec["amplitude"],
                  singularities=res.elec["singularities"], first_frame=0)
     return {"result": res, "xs": xs}
+
+
+def _tracks(ctx, res, xs):
+    """The mechanical singularities followed through the period (the movie is one exact period, so the
+    last frame leads into the first): ``analysis/mech/tracks`` (one row per track) and
+    ``analysis/mech/track_of`` (the track of every singularity row); the summary's ``tracks``: lifetimes
+    of paired and unpaired tracks, how far they travel, births and deaths by kind. A link is at most
+    the pairing distance per frame (the patterns' singularities move a small fraction of a wavelength
+    per frame); births and deaths within it of an opposite charge are a pair's, within the circle
+    score's radius of the edge the boundary's."""
+    from emtaichi.analysis.tracks import EVENTS, track_points, track_summary, track_units
+
+    p = ctx.params
+    m = res.mech["singularities"]
+    h = float(xs[1] - xs[0])
+    track_of, tracks = track_points(m, n_frames=p.frames, max_step=p.pair_distance, max_gap=1,
+                                    pair_distance=p.pair_distance, periodic=True, edge=p.score_radius,
+                                    bounds=[(xs[0] - 0.5 * h, xs[-1] + 0.5 * h)] * 2)
+    ctx.record.write_table("analysis/mech/tracks", tracks, units=track_units("lambda_s"),
+                           description="mechanical singularities followed through the period: birth and "
+                                       f"death kinds index {list(EVENTS)}; closed: a loop over the period "
+                                       "(never born, never dying); paired_fraction: frames paired")
+    ctx.record.write_dataset("analysis/mech/track_of", track_of.astype(np.int32), units="1",
+                             description="the track (row of analysis/mech/tracks) of every row of "
+                                         "analysis/mech/singularities")
+    summ = track_summary(tracks, dt=1.0 / p.frames)
+    summ["closed_tracks"] = int(tracks["closed"].sum())
+    summ["unpaired_closed_tracks"] = int((tracks["closed"] & (tracks["paired_fraction"] < 0.5)).sum())
+    summ["time_units"] = "T"
+    res.mech["track_of"] = track_of
+    res.mech["tracks_summary"] = summ
+    return track_of
+
+
+def _draw_tracks(ax, table, track_of):
+    """Each track's path over the period: solid where paired, dashed where not (by its majority)."""
+    if track_of is None or table is None or not table.size:
+        return
+    for tid in np.unique(track_of):
+        rows = np.nonzero(track_of == tid)[0]
+        rows = rows[np.argsort(table["frame"][rows], kind="stable")]
+        if rows.size < 2:
+            continue
+        paired = bool(np.mean(table["paired"][rows]) >= 0.5) if "paired" in table.dtype.names else True
+        ax.plot(table["x"][rows], table["y"][rows], "-" if paired else "--", color="black", lw=1.1,
+                zorder=3)
 
 
 def _fmt(v) -> str:
@@ -297,8 +345,11 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         amp = res.mech["amplitude"][frame]
         ax = axes[0, 2]
         im = ax.imshow(ph.T, origin="lower", extent=ext, cmap="twilight", vmin=-np.pi, vmax=np.pi)
-        ax.set_title(f"phase of {signal_label}")
+        track_of = res.mech.get("track_of")
+        ax.set_title(f"phase of {signal_label}" + ("; lines: tracks over the period" if track_of is not None
+                                                   else ""))
         fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
+        _draw_tracks(ax, m, track_of)
         _mark(ax, m, frame)
         ax = axes[0, 3]
         mx = float(amp.max()) or 1.0
@@ -415,6 +466,7 @@ def plot(rec, summary: dict, params_cls=None, scene_name: str | None = None):
     mech = {"singularities": a["mech/singularities"][()], "phase": a["mech/phase"][()],
             "amplitude": a["mech/amplitude"][()]}
     mech["tips"] = a["mech/tips"][()] if "mech/tips" in a else None
+    mech["track_of"] = a["mech/track_of"][()] if "mech/track_of" in a else None   # earlier records: none
     elec = {"singularities": a["elec/singularities"][()]}
     res = SimpleNamespace(mech=mech, elec=elec, summary=(summary or {}).get("analysis", {
         "classifier_r": {"precision": None, "recall": None}}))

@@ -530,6 +530,19 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
                                             "frame, point index along it, position, closed loop")
         if a.activation is not None:
             write_activation(rec, a.activation, m.time_units, m.length_units)
+        if "tracks" in a.tracks:
+            from emtaichi.analysis.tracks import track_units
+
+            rec.write_table("analysis/mech/tracks", a.tracks["tracks"], units=track_units(m.length_units),
+                            description="mechanical singularities followed through the movie (one row per "
+                                        "track; birth and death kinds index emtaichi.analysis.tracks.EVENTS)")
+            rec.write_dataset("analysis/mech/track_of", a.tracks["track_of"].astype(np.int32), units="1",
+                              description="the track of every row of analysis/mech/singularities")
+        if "filament_tracks" in a.tracks:
+            from emtaichi.analysis.tracks import FILAMENT_TRACK_UNITS
+
+            rec.write_table("analysis/mech/filament_tracks", a.tracks["filament_tracks"],
+                            units=FILAMENT_TRACK_UNITS, description="mechanical filaments followed through the movie")
         f = _frame_for_figure(a)
         shown = m.signal[f].astype(np.float64)
         if m.tissue is not None:
@@ -543,6 +556,10 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
     finally:
         rec.close(complete=ok)
     write_json(paths["json"], a.summary)
+    if m.ndim == 3:   # ParaView's sidecars (docs/paraview.md)
+        from emtaichi.record.xdmf import write_xdmf
+
+        paths["xdmf"] = write_xdmf(paths["h5"])[0]
     if figure:
         paths["png"] = out / f"{stem}.png"
         _save_figure(paths["h5"], paths["png"])
@@ -664,9 +681,17 @@ def analysis_figure(rec, summary: dict):
     ax.set_title(f"movie, frame {f} (t = {m.times[f]:.4g} {m.time_units})" + (", top slice" if m.ndim == 3 else ""))
     fig.colorbar(im, ax=ax, shrink=0.8, label=f"signal ({m.units})")
     ax = axes[0, 1]
+    if m.ndim == 2 and "analysis/mech/track_of" in rec:   # each track's path through the movie
+        tof = rec["analysis/mech/track_of"][()]
+        for tid in np.unique(tof):
+            rows = np.nonzero(tof == tid)[0]
+            rows = rows[np.argsort(cls["frame"][rows], kind="stable")]
+            if rows.size > 1:
+                ax.plot(cls["x"][rows], cls["y"][rows], "-", color="k", lw=0.9, zorder=3)
     im = ax.imshow(top(np.asarray(mech["phase"][f], dtype=np.float64)).T, origin="lower", extent=ext, cmap="twilight",
                    vmin=-np.pi, vmax=np.pi, aspect="auto")
-    ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)")
+    ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)"
+                 + ("; lines: tracks" if m.ndim == 2 and "analysis/mech/track_of" in rec else ""))
     fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
     ax2 = axes[0, 2]
     amp = top(np.asarray(mech["amplitude"][f], dtype=np.float64))
@@ -801,7 +826,8 @@ def _rerun(a: MovieAnalysis, path: Path, name: str) -> None:
             rr.on_frame(float(t), fields)
         rr.on_analysis("mech", m.times, {"phase": res.mech["phase"], "amplitude": res.mech["amplitude"],
                                          "singularities": res.mech["singularities"],
-                                         "tips": res.mech.get("tips"), "first_frame": 0})
+                                         "tips": res.mech.get("tips"), "first_frame": 0,
+                                         "track_of": a.tracks.get("track_of")})
         if res.elec is not None:
             rr.on_analysis("elec", m.times, {"phase": res.elec["phase"], "amplitude": res.elec["amplitude"],
                                              "singularities": res.elec["singularities"], "first_frame": 0})

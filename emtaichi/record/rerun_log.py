@@ -288,7 +288,9 @@ class RerunRecorder(Observer):
         shown), ``singularities`` and ``tips`` (tables with ``frame`` counted from the start of
         ``times``, i.e. row ``frame`` belongs to ``times[frame]``), ``filaments`` (a 3D filament table
         as :func:`emtaichi.analysis.filaments.filaments_table` writes, logged as line strips under
-        ``filaments/KIND``), and ``first_frame`` (index of
+        ``filaments/KIND``), ``track_of`` (the track of every singularity row,
+        :func:`emtaichi.analysis.tracks.track_points`: each frame shows every live track's path so far
+        as a line strip under ``analysis/KIND/tracks``), and ``first_frame`` (index of
         ``times[0]`` in the whole run, default: looked up from the frame times seen so far).
         """
         if self._closed:
@@ -300,6 +302,7 @@ class RerunRecorder(Observer):
         phase, amp = data.get("phase"), data.get("amplitude")
         sings, tips = data.get("singularities"), data.get("tips")
         fils = data.get("filaments")
+        track_of = data.get("track_of")
         shape = None
         for a in (phase, amp):
             if a is not None:
@@ -337,8 +340,25 @@ class RerunRecorder(Observer):
                                 rr.Points2D(pos, radii=radius, colors=colors, labels=labels))
             if fils is not None:
                 self._log_filaments(kind, fils[fils["frame"] == k])
+            if track_of is not None and sings is not None:
+                self._log_tracks(kind, sings, np.asarray(track_of), k, shape)
         self.analysis_frames_logged[kind] = self.analysis_frames_logged.get(kind, 0) + times.size
         self._maybe_flush(force=True)
+
+    def _log_tracks(self, kind: str, sings, track_of, k: int, shape) -> None:
+        """Every track alive in frame ``k``: its path over the frames up to ``k``, coloured by its charge
+        (paired and unpaired as the singularities' classes, by the class it has in frame ``k``)."""
+        alive = np.unique(track_of[sings["frame"] == k])
+        strips, colors = [], []
+        for tid in alive:
+            rows = np.nonzero((track_of == tid) & (sings["frame"] <= k))[0]
+            rows = rows[np.argsort(sings["frame"][rows], kind="stable")]
+            if rows.size < 2:
+                continue
+            now = sings[rows[-1:]]
+            strips.append(self._pixels(sings["x"][rows], sings["y"][rows], *shape))
+            colors.append(CLASS_COLORS[(_classes(now)[0], int(now["charge"][0]))])
+        self.stream.log(f"analysis/{kind}/tracks", self._rr.LineStrips2D(strips, colors=colors, radii=0.6))
 
     def _log_filaments(self, kind: str, rows) -> None:
         """3D filaments of one frame (a table with ``filament``, ``point``, ``x, y, z`` in metres and,

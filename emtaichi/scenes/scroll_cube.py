@@ -272,6 +272,7 @@ def run(ctx):
                                 "/analysis/time, oriented; ends: closed, boundary, masked or mixed")
     summary["elec_filaments"] = _straightness(elec, xe, nT)
     summary["elec_filaments"]["bend"] = _bend(elec, nT)
+    summary["elec_filaments"]["tracks"] = _filament_tracks(rec, "elec", elec_table, nT, p)
     if mech:
         xm = em.mech_coords()
         mph, mamp = (a[sl] for a in volume.hilbert_chunked(rec.file["fields/E_f"]))
@@ -302,6 +303,7 @@ def run(ctx):
         fs["elec_to_mech_distance_quantiles_m"] = (np.quantile(fe, [0, 0.25, 0.5, 0.75, 1]).tolist()
                                                    if fe.size else None)
         fs["mech_paired_bend"] = _bend([f for f, q in zip(mfil, paired) if q], nT)
+        fs["mech_tracks"] = _filament_tracks(rec, "mech", mech_table, nT, p)
         summary["filaments"] = fs
         ef = np.asarray(rec.file["fields/E_f"][first:last])
         summary["E_f_abs_max"] = float(np.abs(ef).max())
@@ -325,6 +327,7 @@ def run(ctx):
                                   description="Hilbert amplitude of E_f on the top surface")
             summary[f"surface_{name}"] = sf["summary"]
             summary[f"surface_{name}"]["unpaired_geometry"] = _unpaired_geometry(sf["mech"], sf["elec"], xm)
+            summary[f"surface_{name}"]["tracks"] = _surface_tracks(rec, name, sf["mech"], xm, nT, p)
         rec.write_dataset("mech/kinetic_energy", np.asarray(kinetic), units="J",
                           description="lattice kinetic energy at each recorded frame (from t_mech)")
         rec.write_dataset("mech/time", times, units="s", description="times of the recorded frames")
@@ -356,6 +359,9 @@ def run(ctx):
                 cost["multigrid_levels"] = qs.multigrid_levels
     summary["cost"] = cost
     ctx.summary.update(summary)
+    # activation, APD and conduction velocity from the recorded voltage, beat by beat
+    if em.ex is not None and "fields/U" in rec.file:
+        ctx.activation_maps("U", level=em.ex.p.U_v, max_jump="auto")
     log.info("%s: %d frames analysed; run %.1f s, analysis %.1f s", ctx.scene.name, nT, wall_run, wall_an)
     rec.flush()
     ctx.save_figure(_figure(rec.file, ctx.summary, p, ctx.scene.name))
@@ -430,6 +436,48 @@ def _unpaired_geometry(mech, elec, xm):
 def _sym(img):
     m = float(np.nanmax(np.abs(img))) or 1.0
     return -m, m
+
+
+def _surface_tracks(rec, name, table, xm, nT, p):
+    """The surface's mechanical singularities followed over the window (``analysis/mech/surface_NAME/
+    tracks`` and ``track_of``) and their summary: paired and unpaired lifetimes, how far they travel, the
+    share of its life an unpaired one spends within the circle radius of a free edge. A link is at most
+    the pairing distance per frame; births and deaths of opposite charges within it are a pair's; a
+    singularity born or dying away from pairs and edges is a filament's end reaching or leaving the
+    surface ("other")."""
+    from emtaichi.analysis.tracks import EVENTS, track_points, track_summary, track_units
+
+    h = [float(x[1] - x[0]) for x in xm[:2]]
+    bounds = [(x[0] - 0.5 * hh, x[-1] + 0.5 * hh) for x, hh in zip(xm[:2], h)]
+    track_of, tracks = track_points(table, n_frames=nT, max_step=p.pairing_distance, max_gap=1,
+                                    pair_distance=p.pairing_distance, bounds=bounds, edge=p.circle_radius)
+    rec.write_table(f"analysis/mech/surface_{name}/tracks", tracks, units=track_units("m"),
+                    description="the surface's mechanical singularities followed over the analysed window; "
+                                f"birth and death kinds index {list(EVENTS)} (other: a filament's end)")
+    rec.write_dataset(f"analysis/mech/surface_{name}/track_of", track_of.astype(np.int32), units="1",
+                      description=f"the track of every row of analysis/mech/surface_{name}/singularities")
+    return track_summary(tracks, dt=p.output_dt)
+
+
+def _filament_tracks(rec, kind, table, nT, p):
+    """The filaments followed over the window (``analysis/KIND/filament_tracks``): links of at most the
+    pairing distance (the mean distance between two frames' filaments); their count and lifetimes."""
+    from emtaichi.analysis.tracks import FILAMENT_TRACK_UNITS, track_filaments
+
+    track_of, tracks = track_filaments(table, n_frames=nT, max_step=p.pairing_distance, max_gap=1)
+    col = np.array([track_of[(int(f), int(k))] for f, k in zip(table["frame"], table["filament"])],
+                   dtype=np.int32) if table.size else np.zeros(0, np.int32)
+    rec.write_table(f"analysis/{kind}/filament_tracks", tracks, units=FILAMENT_TRACK_UNITS,
+                    description="filaments followed over the analysed window (links within the pairing "
+                                "distance, the symmetric mean distance between the two frames' filaments)")
+    rec.write_dataset(f"analysis/{kind}/filament_track_of", col, units="1",
+                      description=f"the track of every row (point) of analysis/{kind}/filaments")
+    life = tracks["frames"].astype(float)
+    return {"tracks": int(tracks.size),
+            "lifetime_frames_median": float(np.median(life)) if life.size else None,
+            "lifetime_frames_max": int(life.max()) if life.size else None,
+            "lifetime_median_s": float(np.median(life) * p.output_dt) if life.size else None,
+            "whole_window": int(np.sum(tracks["frames"] == nT))}
 
 
 def _figure(f, summary, p, name):
@@ -533,6 +581,16 @@ def _figure(f, summary, p, name):
     # the seed's "elimination": every top-surface singularity of the window in one plane
     if mech:
         ax = fig.add_subplot(gs[1, 4:6])
+        if "analysis/mech/surface_top/track_of" in f:   # records of earlier versions have no tracks
+            tof = f["analysis/mech/surface_top/track_of"][()]
+            label = "mechanical, tracks"
+            for tid in np.unique(tof):
+                rows = np.nonzero(tof == tid)[0]
+                rows = rows[np.argsort(ms["frame"][rows], kind="stable")]
+                if rows.size > 1:
+                    ax.plot(ms["x"][rows] * mm, ms["y"][rows] * mm, "-", color="0.55", lw=0.8, zorder=1,
+                            label=label)
+                    label = None
         ax.plot(es["x"] * mm, es["y"] * mm, "o", mfc="none", mec="k", ms=7, mew=1.0, label="electrical")
         pr = ms["pred_seed"]
         ax.plot(ms["x"][pr] * mm, ms["y"][pr] * mm, "o", color="tab:blue", ms=4, alpha=0.8,
@@ -557,7 +615,7 @@ def _figure(f, summary, p, name):
         ax.set_ylabel("y (mm)")
         ax.set_title(f"top-surface singularities, {win[0]:.2f} to {win[-1]:.2f} s (classified by the seed's score)",
                      pad=22)
-        ax.legend(fontsize=8, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, borderaxespad=0.3,
+        ax.legend(fontsize=8, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, borderaxespad=0.3,
                   frameon=False)
     nodes = " x ".join(str(len(x)) for x in xe)
     fig.suptitle(f"{name}: {nodes} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, Re = {p.Re:g}, "

@@ -162,20 +162,50 @@ def run(ctx):
              "per frame %s", period * 1e3, lam["along"] * 100, lam["across"] * 100,
              ctx.summary["singularities_per_frame_mean"])
 
+    # activation, APD and conduction velocity, beat by beat, from the recorded frames
+    # (a beat-by-beat map of a rotating wave has a seam where beats meet: no velocity across it)
+    maps = ctx.activation_maps("U", level=ex.p.U_v, max_jump="auto")
+    b = _beat_shown(maps.t_act)
+    if b is not None:
+        beat = ctx.summary["activation"]["beats"][b]
+        log.info("spiral_2d: %d beats; beat %d: median CV %.3g m/s, median APD %.3g s", maps.n_beats, b + 1,
+                 beat["cv_median"] or float("nan"), beat["apd_median"] or float("nan"))
+
     st = ex.state()
     k_last = max(nf - 1 - edge, 0)
     fig = _figure(p, st["U"], st["v"], st["Ta"], ex.t, phase[k_last], sing[sing["frame"] == k_last],
-                  float(t_win[k_last]), period, lam)
+                  float(t_win[k_last]), period, lam, _activation_of(maps.t_act, maps.speed, maps.apd))
     ctx.save_figure(fig)
 
 
-def _figure(p, U, v, Ta, t, phase, last, t_phase, period, lam):
-    """U, v, Ta at time ``t`` and the Hilbert phase of U at ``t_phase`` with its singularities."""
+def _beat_shown(t_act):
+    """The last beat that reached at least 90 % of the points that the best-covered beat reached."""
+    if t_act.shape[0] == 0:
+        return None
+    n = np.array([np.isfinite(t_act[k]).sum() for k in range(t_act.shape[0])])
+    return int(np.nonzero(n >= 0.9 * n.max())[0][-1])
+
+
+def _activation_of(t_act, speed, apd):
+    b = _beat_shown(t_act)
+    if b is None:
+        return None
+    return {"beat": b, "beats": int(t_act.shape[0]), "t_act": np.asarray(t_act[b], dtype=np.float64),
+            "speed": np.asarray(speed[b], dtype=np.float64), "apd": np.asarray(apd[b], dtype=np.float64)}
+
+
+def _figure(p, U, v, Ta, t, phase, last, t_phase, period, lam, act=None):
+    """U, v, Ta at time ``t`` and the Hilbert phase of U at ``t_phase`` with its singularities; below,
+    with ``act``, one beat's activation map, conduction velocity and APD."""
     import matplotlib.pyplot as plt
 
     n, dx = p.cells, p.dx
-    fig, axs = plt.subplots(1, 4, figsize=(17, 4.4), constrained_layout=True)
+    rows = 2 if act is not None else 1
+    fig, grid = plt.subplots(rows, 4, figsize=(17, 4.4 * rows), constrained_layout=True, squeeze=False)
+    axs = grid[0]
     ext = [-dx / 2 * 100, (n - 0.5) * dx * 100] * 2
+    if act is not None:
+        _activation_row(fig, grid[1], act, ext, n, dx)
     for ax, key, arr, vmax, lab in zip(axs[:3], ("U", "v", "Ta"), (U, v, Ta), (4.0, 1.1, 0.1),
                                        ("U (1)", "v (1)", "Ta / E (1)")):
         im = ax.imshow(np.asarray(arr).T, origin="lower", extent=ext, vmin=0, vmax=vmax, cmap="viridis")
@@ -192,13 +222,50 @@ def _figure(p, U, v, Ta, t, phase, last, t_phase, period, lam):
     if last.size:
         axs[3].legend(fontsize=7, loc="upper right")
     axs[3].set_title(f"Hilbert phase of U at t = {t_phase:.2f} s")
-    for ax in axs:
+    for ax in list(grid[0]) + (list(grid[1][:3]) if act is not None else []):   # the maps
         ax.set_xlabel("x (cm)")
         ax.set_ylabel("y (cm)")
     fig.suptitle(f"spiral_2d: S1-S2 spiral, {n} x {n} nodes at {dx * 1e3:g} mm, Re {p.Re:g}, fibers "
                  f"{p.fibers}; period {period * 1e3:.0f} ms, wavelength along / across fibers "
                  f"{lam['along'] * 100:.2f} / {lam['across'] * 100:.2f} cm")
     return fig
+
+
+def _activation_row(fig, axs, act, ext, n, dx):
+    """Beat ``act["beat"]``'s activation times with isochrones every 10 ms, its conduction velocity
+    (from 0) and its APD; the fourth slot holds the speed's distribution."""
+    b = act["beat"]
+    ta_ms = act["t_act"] * 1e3
+    im = axs[0].imshow(ta_ms.T, origin="lower", extent=ext, cmap="viridis")
+    ok = np.isfinite(ta_ms)
+    if ok.sum() > 3 and np.nanmax(ta_ms) > np.nanmin(ta_ms):
+        xs = np.arange(n) * dx * 100
+        lv = np.arange(np.ceil(np.nanmin(ta_ms) / 10) * 10, np.nanmax(ta_ms), 10.0)
+        if lv.size:
+            axs[0].contour(xs, xs, ta_ms.T, levels=lv, colors="w", linewidths=0.6)
+    axs[0].set_title(f"activation, beat {b + 1} of {act['beats']}")
+    fig.colorbar(im, ax=axs[0], shrink=0.8, label="activation time (ms), isochrones 10 ms")
+    for ax, img, cmap, title, label in ((axs[1], act["speed"] * 100, "plasma", "conduction velocity",
+                                         "speed (cm/s)"),
+                                        (axs[2], act["apd"] * 1e3, "cividis", "action potential duration",
+                                         "APD (ms)")):
+        fin = np.isfinite(img)
+        ax.set_title(f"{title}, beat {b + 1}")
+        if not fin.any():
+            ax.text(0.5, 0.5, "none in the record", transform=ax.transAxes, ha="center", va="center")
+            continue
+        hi = float(np.percentile(img[fin], 98))   # a few fits across a wave's collision: not the range
+        im = ax.imshow(img.T, origin="lower", extent=ext, cmap=cmap, vmin=0.0, vmax=hi if hi > 0 else 1.0)
+        fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+    sp = act["speed"][np.isfinite(act["speed"])] * 100
+    ax = axs[3]
+    if sp.size:
+        ax.hist(sp, bins=40, range=(0, float(np.percentile(sp, 99.5))), color="tab:purple")
+        ax.axvline(float(np.median(sp)), color="k", ls="--", lw=1, label=f"median {np.median(sp):.1f} cm/s")
+        ax.legend(fontsize=8)
+    ax.set_title(f"conduction velocity, beat {b + 1}")
+    ax.set_xlabel("speed (cm/s)")
+    ax.set_ylabel("points")
 
 
 def plot(rec, summary):
@@ -214,8 +281,12 @@ def plot(rec, summary):
     sing = a["singularities"][()]
     lam = {"along": summary.get("wavelength_along_fibers_m") or float("nan"),
            "across": summary.get("wavelength_across_fibers_m") or float("nan")}
+    act = None
+    if "analysis/activation/t_act" in rec:   # records of earlier versions have none
+        g = rec["analysis/activation"]
+        act = _activation_of(g["t_act"][()], g["speed"][()], g["apd"][()])
     return _figure(p, f["U"][-1], f["v"][-1], f["Ta"][-1], float(rec.time[-1]), a["phase"][k_last],
-                   sing[sing["frame"] == k_last], float(t_win[k_last]), period, lam)
+                   sing[sing["frame"] == k_last], float(t_win[k_last]), period, lam, act)
 
 
 def needs(p) -> Needs:

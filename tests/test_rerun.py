@@ -42,6 +42,26 @@ def test_recorder_entities_and_frames(tmp_path):
     assert "/fields/ux" not in info  # only the default fields are shown; the record keeps the rest
 
 
+def test_tracks_are_line_strips_of_each_live_tracks_path(tmp_path):
+    """A rotating singularity followed as one track: every analysed frame logs the live tracks' paths so
+    far as line strips under /analysis/mech/tracks."""
+    from emtaichi.analysis.tracks import track_points
+
+    path = tmp_path / "t.rrd"
+    rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
+    frames = [_frame(t) for t in range(16)]
+    for t, s in enumerate(frames):
+        rec.on_frame(0.1 * t, {"strain": s})
+    ph, amp = hilbert_phase(np.stack(frames))
+    sing = find_singularities(ph, amp, coords=(XS, YS))
+    track_of, tracks = track_points(sing, n_frames=16, max_step=0.5)
+    assert tracks.size == 1
+    rec.on_analysis("mech", 0.1 * np.arange(16), {"singularities": sing, "track_of": track_of})
+    rec.close(True)
+    info = read_rrd_summary(path)
+    assert info["/analysis/mech/tracks"]["frames"] == list(range(16))
+
+
 def test_cadence_and_streamed_analysis(tmp_path):
     path = tmp_path / "s.rrd"
     rec = RerunRecorder(path, "test", every=3, coords={"x": XS, "y": YS})

@@ -147,12 +147,17 @@ def test_bend_of_straight_and_tilted_filaments():
     assert _bend([], 2)["lateral_wander_max_m"] is None
 
 
-def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path):
+def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path, caplog):
     """breakup_slab on a small slab (48 x 48 x 9 nodes at 0.6 mm: 2.9 cm, rotating fibers, f32,
     mechanics at 2a over 0.95 to 1.12 s): the record's E_f is finite in every frame, and at Re = 1.0 the
     scroll has broken up: at least twice as many electrical filaments per frame (mean) as the same slab
-    at Re = 0.8, where restitution is flatter and the scroll stays whole."""
+    at Re = 0.8, where restitution is flatter and the scroll stays whole. The run's log names its own
+    scene (it said scroll_cube, whose run the slab presets share)."""
+    import logging
+
     import h5py
+
+    caplog.set_level(logging.INFO, logger="emtaichi")
 
     box = {"nx": 48, "ny": 48, "nz": 9, "dx": 0.6e-3, "dt": 0.2e-3, "t_s2": 0.35, "t_mech": 0.95,
            "t_analysis": 0.97, "t_end": 1.12, "output_dt": 0.005}
@@ -166,6 +171,8 @@ def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path):
         assert s["config"]["precision"] == "f32"
         mean[re] = np.mean(s["filaments"]["elec_per_frame"])
     assert mean[0.8] >= 1 and mean[1.0] >= 2 * mean[0.8], mean
+    analysed = [r.getMessage() for r in caplog.records if "frames analysed" in r.getMessage()]
+    assert len(analysed) == 2 and all(m.startswith("breakup_slab: ") for m in analysed), analysed
 
 
 def test_plot_redraws_a_record_of_an_earlier_version(quick_runs, tmp_path):

@@ -109,7 +109,8 @@ def main(argv=None) -> int:
     ap.add_argument("b", type=Path)
     ap.add_argument("names", nargs="*", help="scene names (default: every NAME.h5 in A)")
     args = ap.parse_args(argv)
-    names = args.names or sorted(p.stem for p in args.a.glob("*.h5"))
+    # NAME.xdmf.h5 is a record's ParaView sidecar, derived from it: not a record of its own
+    names = args.names or sorted(p.stem for p in args.a.glob("*.h5") if not p.name.endswith(".xdmf.h5"))
     diffs = []
     for name in names:
         for suffix in (".h5", ".json"):

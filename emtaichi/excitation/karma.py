@@ -243,6 +243,44 @@ def stable_dt(coef: np.ndarray, h: float, ndim: int, p: KarmaParams, d_z: float 
     return dict(dt_max=2.0 / (rho + r), rho_diffusion=rho, rate_reaction=r)
 
 
+def check_mask(mask, shape) -> np.ndarray:
+    """A tissue mask as a boolean array of the lattice's ``shape`` (2D or 3D), one connected part (face
+    neighbours), or a one-line :class:`ConfigError`."""
+    from scipy.ndimage import label
+
+    m = np.asarray(mask)
+    if len(shape) < 2:
+        raise ConfigError(f"mask needs a 2D or 3D lattice, got shape {tuple(shape)}")
+    if m.shape != tuple(shape):
+        raise ConfigError(f"mask must have the lattice's shape {tuple(shape)}, got {m.shape}")
+    if m.dtype != bool:
+        if m.dtype.kind not in "biuf" or not np.all((m == 0) | (m == 1)):
+            bad = m.flat[int(np.argmax(~((m == 0) | (m == 1))))] if m.dtype.kind in "biuf" else m.dtype
+            raise ConfigError(f"mask must hold 0 and 1 (or booleans, True: tissue), got {bad}")
+        m = m.astype(bool)
+    n_tissue = int(m.sum())
+    if n_tissue == 0:
+        raise ConfigError("mask has no tissue (every value 0)")
+    lab, n = label(m)
+    if n > 1:
+        sizes = np.sort(np.bincount(lab.ravel())[1:])[::-1]
+        raise ConfigError(f"mask has {n} disconnected parts (of {', '.join(map(str, sizes[:4]))}"
+                          f"{', ...' if n > 4 else ''} nodes); a wave cannot cross between them: keep one")
+    return m
+
+
+def _inner_nodes(mask: np.ndarray) -> np.ndarray:
+    """Tissue nodes whose 8 in-plane neighbours are tissue inside the box (per layer)."""
+    pad = [(1, 1), (1, 1)] + [(0, 0)] * (mask.ndim - 2)
+    mp = np.pad(mask, pad, constant_values=False)
+    nx, ny = mask.shape[:2]
+    inner = mask.copy()
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            inner &= mp[1 + di:1 + di + nx, 1 + dj:1 + dj + ny]
+    return inner
+
+
 def check_time_step(dt: float, dx: float, ndim: int, params: KarmaParams | None = None,
                     fibers: Fibers | None = None, nz: int = 1) -> dict:
     """Refuse ``dt`` above the forward-Euler bound of a lattice (before anything is allocated).
@@ -358,6 +396,11 @@ class Excitation:
     h_table : bool
         Evaluate ``h(U)`` from a lookup table (linear interpolation) instead of ``exp`` and a division:
         about twice as fast a step; its cost in CV and APD is measured in ``docs/excitation.md``.
+    mask : array of bool, optional
+        The tissue (2D or 3D, the lattice's shape; True or 1: tissue), one connected part. Faces between
+        a tissue node and a node off it carry no flux, as the box's faces (a cross term's neighbour off
+        the tissue is mirrored by the node itself, as at the box's edge); nodes off the tissue stay at
+        rest (U = v = Ta = 0) and are not stimulated. None: the whole box (structural: no mask code).
 
     Fields
     ------
@@ -370,7 +413,7 @@ class Excitation:
     def __init__(self, shape: Sequence[int], dx: float, params: KarmaParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", tension: bool = True,
                  track_activation: bool = False, U_act: float | None = None,
-                 h_table: bool = True, kinetics: bool = True) -> None:
+                 h_table: bool = True, kinetics: bool = True, mask=None) -> None:
         self.p = params if params is not None else KarmaParams()
         self.fibers = fibers if fibers is not None else Fibers.uniform(0.0)
         shape = tuple(int(s) for s in shape)
@@ -396,6 +439,8 @@ class Excitation:
         self.U_act = float(self.p.U_v if U_act is None else U_act)
         self.nz = shape[2] if self.dim == 3 else 1
         self.t = 0.0
+        self.mask = check_mask(mask, shape) if mask is not None else None
+        self.masked = self.mask is not None
 
         self._coef_np = diffusion_coefficients(self.p, self.fibers, self.nz)
         self.cross = self.dim >= 2 and bool(np.any(np.abs(self._coef_np[:, 2]) > 0.0))
@@ -437,6 +482,13 @@ class Excitation:
         if self.h_table:
             self._htab = ti.Vector.field(2, dt_, shape=(H_TABLE_N,))
             self._htab.from_numpy(h_table_values(p.U_h).astype(self.np_dtype))
+        if self.masked:
+            # tissue (1) or not (0); inner: a tissue node whose 8 in-plane neighbours are all tissue,
+            # where the collapsed 9-point stencil equals the face sums (the box's interior)
+            self.tissue = ti.field(ti.i8, shape=shape)
+            self.inner = ti.field(ti.i8, shape=shape)
+            self.tissue.from_numpy(self.mask.astype(np.int8))
+            self.inner.from_numpy(_inner_nodes(self.mask).astype(np.int8))
         self.reset()
         log.debug("Excitation %s dx=%g fibers=%s %s: dt_max=%.4g s (diffusion %.4g 1/s, reaction "
                   "%.4g 1/s)", shape, dx, self.fibers.describe(), precision, self.dt_max,
@@ -579,10 +631,14 @@ class Excitation:
         ny = ti.static(self.shape[1])
         F = c[0] * (Us[self._idx(i + 1, j, k)] - Us[self._idx(i, j, k)])
         if ti.static(self.cross):
-            jp = ti.min(j + 1, ny - 1)
-            jm = ti.max(j - 1, 0)
-            F += c[2] * (Us[self._idx(i, jp, k)] + Us[self._idx(i + 1, jp, k)]
-                         - Us[self._idx(i, jm, k)] - Us[self._idx(i + 1, jm, k)])
+            if ti.static(self.masked):   # a neighbour off the tissue: mirrored by the face's own node
+                F += c[2] * (self._mirror(Us, i, j + 1, i, j, k) + self._mirror(Us, i + 1, j + 1, i + 1, j, k)
+                             - self._mirror(Us, i, j - 1, i, j, k) - self._mirror(Us, i + 1, j - 1, i + 1, j, k))
+            else:
+                jp = ti.min(j + 1, ny - 1)
+                jm = ti.max(j - 1, 0)
+                F += c[2] * (Us[self._idx(i, jp, k)] + Us[self._idx(i + 1, jp, k)]
+                             - Us[self._idx(i, jm, k)] - Us[self._idx(i + 1, jm, k)])
         return F
 
     @ti.func
@@ -591,11 +647,34 @@ class Excitation:
         nx = ti.static(self.shape[0])
         F = c[1] * (Us[self._idx(i, j + 1, k)] - Us[self._idx(i, j, k)])
         if ti.static(self.cross):
-            ip = ti.min(i + 1, nx - 1)
-            im = ti.max(i - 1, 0)
-            F += c[2] * (Us[self._idx(ip, j, k)] + Us[self._idx(ip, j + 1, k)]
-                         - Us[self._idx(im, j, k)] - Us[self._idx(im, j + 1, k)])
+            if ti.static(self.masked):
+                F += c[2] * (self._mirror(Us, i + 1, j, i, j, k) + self._mirror(Us, i + 1, j + 1, i, j + 1, k)
+                             - self._mirror(Us, i - 1, j, i, j, k) - self._mirror(Us, i - 1, j + 1, i, j + 1, k))
+            else:
+                ip = ti.min(i + 1, nx - 1)
+                im = ti.max(i - 1, 0)
+                F += c[2] * (Us[self._idx(ip, j, k)] + Us[self._idx(ip, j + 1, k)]
+                             - Us[self._idx(im, j, k)] - Us[self._idx(im, j + 1, k)])
         return F
+
+    @ti.func
+    def _mirror(self, Us: ti.template(), a, b, a0, b0, k):
+        """U at in-plane node (a, b) of layer k when it is tissue inside the box, else at (a0, b0)
+        (the mirror ghost; at the box's edge the same value as the unmasked clamp)."""
+        nx, ny = ti.static(self.shape[0], self.shape[1])
+        ia, ib = a0, b0
+        if 0 <= a < nx and 0 <= b < ny:
+            if self.tissue[self._idx(a, b, k)] != 0:
+                ia, ib = a, b
+        return Us[self._idx(ia, ib, k)]
+
+    @ti.func
+    def _is_tissue(self, a, b, k):
+        """Whether in-plane node (a, b) of layer k is inside the box and tissue (always, unmasked)."""
+        r = True
+        if ti.static(self.masked):
+            r = self.tissue[self._idx(a, b, k)] != 0
+        return r
 
     @ti.func
     def _idx(self, i, j, k):
@@ -610,14 +689,19 @@ class Excitation:
         nx, ny = ti.static(self.shape[0], self.shape[1])
         c = self.coef[k]
         lap = ti.cast(0.0, self.dtype)
+        # a face carries flux only between two nodes of the box (of the tissue, with a mask)
         if i < nx - 1:
-            lap += self._flux_x(Us, i, j, k, c)
+            if self._is_tissue(i + 1, j, k):
+                lap += self._flux_x(Us, i, j, k, c)
         if i > 0:
-            lap -= self._flux_x(Us, i - 1, j, k, c)
+            if self._is_tissue(i - 1, j, k):
+                lap -= self._flux_x(Us, i - 1, j, k, c)
         if j < ny - 1:
-            lap += self._flux_y(Us, i, j, k, c)
+            if self._is_tissue(i, j + 1, k):
+                lap += self._flux_y(Us, i, j, k, c)
         if j > 0:
-            lap -= self._flux_y(Us, i, j - 1, k, c)
+            if self._is_tissue(i, j - 1, k):
+                lap -= self._flux_y(Us, i, j - 1, k, c)
         return lap + self._diffusion_z(Us, i, j, k)
 
     @ti.func
@@ -639,6 +723,11 @@ class Excitation:
             nz = ti.static(self.shape[2])
             kp = ti.min(k + 1, nz - 1)
             km = ti.max(k - 1, 0)
+            if ti.static(self.masked):   # a z neighbour off the tissue: no flux through that face
+                if self.tissue[i, j, kp] == 0:
+                    kp = k
+                if self.tissue[i, j, km] == 0:
+                    km = k
             r = self.coef[k][3] * (Us[i, j, kp] + Us[i, j, km] - 2.0 * Us[i, j, k])
         return r
 
@@ -677,6 +766,22 @@ class Excitation:
         if ti.static(self.dim == 1):
             for i in range(self.shape[0]):
                 self.update_node(Us, Ud, Tas, Tad, i, self.diffusion_1d(Us, i), dt, t)
+        elif ti.static(self.masked):   # 2D or 3D with a tissue mask
+            nx, ny, nz = ti.static(self.shape[0], self.shape[1], self.nz)
+            for i, j in ti.ndrange(nx, ny):
+                for k in range(nz):
+                    I = self._idx(i, j, k)
+                    if self.tissue[I] != 0:
+                        lap = ti.cast(0.0, self.dtype)
+                        if self.inner[I] != 0:
+                            lap = self.diffusion_interior(Us, i, j, k)
+                        else:
+                            lap = self.diffusion_boundary(Us, i, j, k)
+                        self.update_node(Us, Ud, Tas, Tad, I, lap, dt, t)
+                    else:   # off the tissue: at rest
+                        Ud[I] = 0.0
+                        if ti.static(self.tension):
+                            Tad[I] = 0.0
         elif ti.static(self.dim == 2):
             nx, ny = ti.static(self.shape[0], self.shape[1])
             for i, j in ti.ndrange(nx, ny):
@@ -703,6 +808,18 @@ class Excitation:
         if ti.static(self.dim == 1):
             for i in range(self.shape[0]):
                 out[i] = self.diffusion_1d(Us, i)
+        elif ti.static(self.masked):
+            nx, ny, nz = ti.static(self.shape[0], self.shape[1], self.nz)
+            for i, j in ti.ndrange(nx, ny):
+                for k in range(nz):
+                    I = self._idx(i, j, k)
+                    r = ti.cast(0.0, self.dtype)
+                    if self.tissue[I] != 0:
+                        if self.inner[I] != 0:
+                            r = self.diffusion_interior(Us, i, j, k)
+                        else:
+                            r = self.diffusion_boundary(Us, i, j, k)
+                    out[I] = r
         elif ti.static(self.dim == 2):
             nx, ny = ti.static(self.shape[0], self.shape[1])
             for i, j in ti.ndrange(nx, ny):
@@ -728,10 +845,12 @@ class Excitation:
                 Us[i] = ti.max(Us[i], amp)
         elif ti.static(self.dim == 2):
             for i, j in ti.ndrange((lo0, hi0), (lo1, hi1)):
-                Us[i, j] = ti.max(Us[i, j], amp)
+                if self._is_tissue(i, j, 0):
+                    Us[i, j] = ti.max(Us[i, j], amp)
         else:
             for i, j, k in ti.ndrange((lo0, hi0), (lo1, hi1), (lo2, hi2)):
-                Us[i, j, k] = ti.max(Us[i, j, k], amp)
+                if self._is_tissue(i, j, k):
+                    Us[i, j, k] = ti.max(Us[i, j, k], amp)
 
     # -- Python API -------------------------------------------------------------------------------
     def step(self, dt: float, n: int = 1) -> None:

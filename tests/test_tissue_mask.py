@@ -113,3 +113,45 @@ def test_bad_masks_are_refused_in_one_line(ti_f32):
         with pytest.raises(ConfigError) as e:
             Excitation(shape, DX, precision="f32", mask=mask)
         assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_scroll_3d_ep_in_the_example_wedge(tmp_path, capsys):
+    """scroll_3d_ep --quick in the example tissue (scenes/make_wedge_tissue.py: a curved wall tapering
+    from 6 to 3 layers): the box's S1-S2 scroll forms there too (one phase singularity on the tissue's
+    top and on its bottom in every late sample), no node off the tissue ever leaves rest, the record
+    keeps the mask, and emtaichi plot redraws the figure pixel for pixel. A mask of another shape is
+    refused in one line before anything is written."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    import h5py
+    import matplotlib.image as mpimg
+
+    from emtaichi.apps.cli import main as cli_main
+    from emtaichi.apps.registry import find_scene
+
+    spec = importlib.util.spec_from_file_location(
+        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mask = mod.wedge(50, 50, 6)
+    np.save(tmp_path / "wedge.npy", mask)
+    scene = find_scene("scroll_3d_ep")
+    res = scene.execute(tmp_path / "o", quick=True, rerun=False, overrides={"mask": str(tmp_path / "wedge.npy")})
+    s = json.loads(res.json.read_text())
+    assert s["tips_top_min"] == s["tips_top_max"] == 1 and s["tips_bottom_min"] == s["tips_bottom_max"] == 1
+    assert s["tissue_nodes"] == int(mask.sum()) and np.isfinite(s["rotation_period_top_s"])
+    with h5py.File(res.h5) as f:
+        assert np.array_equal(f["analysis/tissue"][()].astype(bool), mask)
+        U = f["fields/U"][()]
+    assert np.all(U[:, ~mask] == 0.0) and U[:, mask].max() > 3.0
+    assert cli_main(["plot", str(res.h5), "--out", str(tmp_path / "again.png")]) == 0
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "again.png"), mpimg.imread(res.png))
+    np.save(tmp_path / "small.npy", mask[:, :40])
+    capsys.readouterr()
+    assert scene.main(["--quick", "--set", f"mask={tmp_path / 'small.npy'}", "--out", str(tmp_path / "n")],
+                      exit=False) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("must have the lattice's shape (50, 50, 6), got (50, 40, 6)"), err
+    assert not (tmp_path / "n").exists()

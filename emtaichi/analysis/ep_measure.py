@@ -20,19 +20,26 @@ log = logging.getLogger(__name__)
 __all__ = ["state_phase_charges", "state_phase_tips", "rotation_period", "wavelength_along"]
 
 
-def state_phase_charges(U: np.ndarray, v: np.ndarray) -> np.ndarray:
+def state_phase_charges(U: np.ndarray, v: np.ndarray, tissue: np.ndarray | None = None) -> np.ndarray:
     """Charges of the 2 x 2 plaquettes (shape ``(nx - 1, ny - 1)``) of ``atan2(v - <v>, U - <U>)``.
 
-    Charge +1: the phase increases counter-clockwise in (x, y) (docs/model.md, section 7).
+    Charge +1: the phase increases counter-clockwise in (x, y) (docs/model.md, section 7). With a
+    ``tissue`` mask the means are over the tissue, and a plaquette with a corner off it has charge 0
+    (the edge of the tissue is no singularity).
     """
-    ph = np.arctan2(v - v.mean(), U - U.mean())
+    sel = np.ones(U.shape, bool) if tissue is None else np.asarray(tissue, bool)
+    ph = np.arctan2(v - v[sel].mean(), U - U[sel].mean())
     charge, _ = plaquette_charges(ph[None])   # the analysis package's line integral, one frame
-    return charge[0]
+    q = charge[0]
+    if tissue is not None:
+        q = np.where(sel[:-1, :-1] & sel[1:, :-1] & sel[:-1, 1:] & sel[1:, 1:], q, 0)
+    return q
 
 
-def state_phase_tips(U: np.ndarray, v: np.ndarray, dx: float):
-    """Tips of one 2D frame: ``(positions (n, 2) in m at plaquette centres, charges (n,))``."""
-    q = state_phase_charges(U, v)
+def state_phase_tips(U: np.ndarray, v: np.ndarray, dx: float, tissue: np.ndarray | None = None):
+    """Tips of one 2D frame: ``(positions (n, 2) in m at plaquette centres, charges (n,))``; with a
+    ``tissue`` mask, only where the plaquette lies in the tissue."""
+    q = state_phase_charges(U, v, tissue)
     idx = np.argwhere(q != 0)
     return (idx + 0.5) * dx, q[q != 0]
 

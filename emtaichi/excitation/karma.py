@@ -65,6 +65,7 @@ import taichi as ti
 
 from emtaichi.core import units
 from emtaichi.core.config import Config, ConfigError, param
+from emtaichi.core.tissue import check_mask
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.core.fibers import Fibers
 
@@ -243,32 +244,6 @@ def stable_dt(coef: np.ndarray, h: float, ndim: int, p: KarmaParams, d_z: float 
     return dict(dt_max=2.0 / (rho + r), rho_diffusion=rho, rate_reaction=r)
 
 
-def check_mask(mask, shape) -> np.ndarray:
-    """A tissue mask as a boolean array of the lattice's ``shape`` (2D or 3D), one connected part (face
-    neighbours), or a one-line :class:`ConfigError`."""
-    from scipy.ndimage import label
-
-    m = np.asarray(mask)
-    if len(shape) < 2:
-        raise ConfigError(f"mask needs a 2D or 3D lattice, got shape {tuple(shape)}")
-    if m.shape != tuple(shape):
-        raise ConfigError(f"mask must have the lattice's shape {tuple(shape)}, got {m.shape}")
-    if m.dtype != bool:
-        if m.dtype.kind not in "biuf" or not np.all((m == 0) | (m == 1)):
-            bad = m.flat[int(np.argmax(~((m == 0) | (m == 1))))] if m.dtype.kind in "biuf" else m.dtype
-            raise ConfigError(f"mask must hold 0 and 1 (or booleans, True: tissue), got {bad}")
-        m = m.astype(bool)
-    n_tissue = int(m.sum())
-    if n_tissue == 0:
-        raise ConfigError("mask has no tissue (every value 0)")
-    lab, n = label(m)
-    if n > 1:
-        sizes = np.sort(np.bincount(lab.ravel())[1:])[::-1]
-        raise ConfigError(f"mask has {n} disconnected parts (of {', '.join(map(str, sizes[:4]))}"
-                          f"{', ...' if n > 4 else ''} nodes); a wave cannot cross between them: keep one")
-    return m
-
-
 def _inner_nodes(mask: np.ndarray) -> np.ndarray:
     """Tissue nodes whose 8 in-plane neighbours are tissue inside the box (per layer)."""
     pad = [(1, 1), (1, 1)] + [(0, 0)] * (mask.ndim - 2)
@@ -439,7 +414,7 @@ class Excitation:
         self.U_act = float(self.p.U_v if U_act is None else U_act)
         self.nz = shape[2] if self.dim == 3 else 1
         self.t = 0.0
-        self.mask = check_mask(mask, shape) if mask is not None else None
+        self.mask = check_mask(mask, shape) if mask is not None else None   # core.tissue
         self.masked = self.mask is not None
 
         self._coef_np = diffusion_coefficients(self.p, self.fibers, self.nz)

@@ -47,7 +47,7 @@ from emtaichi.core.config import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults",
-           "analysis_figure", "interrupted_run", "write_activation"]
+           "analysis_figure", "interrupted_run", "write_activation", "load_tissue"]
 
 
 _AXES_KEYS = ("axes", "axis_order", "dimension_order")
@@ -473,6 +473,32 @@ def load_mask(spec, movie: Movie) -> np.ndarray:
     if not m.any():
         raise ConfigError(f"--mask {spec!r} marks no tissue (all zero); non-zero means tissue")
     return np.ascontiguousarray(m)
+
+
+def load_tissue(spec, shape, what: str = "mask"):
+    """A user's tissue ``FILE[:DATASET]`` (``.npy``; ``.npz`` or HDF5 with the array's name) for a
+    lattice of ``shape`` ([x, y(, z)], non-zero: tissue), validated by
+    :func:`emtaichi.core.tissue.check_mask`; every problem is one :class:`ConfigError` naming ``what``."""
+    from emtaichi.core.tissue import check_mask
+
+    path, key = split_spec(spec, what)
+    try:
+        if path.suffix.lower() in (".npy", ".npz"):
+            data, _ = _read(path, key)
+        else:
+            data, _ = _read_mask_h5(path, key)
+    except ConfigError as exc:   # the movie readers name --mask/--dataset; say which parameter it is
+        raise ConfigError(f"{what} {spec!r}: {exc}") from None
+    m = np.asarray(data)
+    if m.dtype.kind == "f" and not np.all(np.isfinite(m)):
+        raise ConfigError(f"{what} {spec!r} has non-finite values; give 1 for tissue and 0 elsewhere")
+    if m.dtype.kind in "iuf" and m.shape == tuple(shape):
+        m = m != 0
+    try:
+        return check_mask(m, shape)
+    except ConfigError as exc:   # "mask must have ..." -> "mask 'FILE': must have ..."
+        text = str(exc)[5:] if str(exc).startswith("mask ") else str(exc)
+        raise ConfigError(f"{what} {spec!r}: {text}") from None
 
 
 def _read_mask_h5(path: Path, key: str | None):

@@ -55,10 +55,23 @@ class Params(Config):
     record_fields: str = param("U,Ta", "fields to record (comma-separated from U, v, Ta)",
                                check=_check_fields, allowed="a comma-separated subset of U, v, Ta")
     precision: str = param("f32", "float precision", choices=("f32", "f64"))
+    mask: str = param("", "a user's own tissue: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET shaped "
+                      "(nx, ny, nz), non-zero: tissue, one connected part (empty: the whole box; "
+                      "docs/excitation.md)")
 
     def check(self):
         if self.t_s2 >= self.t_end:
             raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
+        if self.mask:   # read and checked here, before the run writes anything
+            self.tissue()
+
+    def tissue(self):
+        """The tissue mask (bool ``[x, y, z]``), or None for the whole box."""
+        if not self.mask:
+            return None
+        from emtaichi.record.movie_files import load_tissue
+
+        return load_tissue(self.mask, (self.nx, self.ny, self.nz))
 
 
 @resumable
@@ -74,11 +87,22 @@ def run(ctx):
     shape = (p.nx, p.ny, p.nz)
     dx, dt = p.dx, p.dt
     fib = Fibers.parse(p.fibers)
-    ex = Excitation(shape, dx, params=KarmaParams(Re=p.Re), fibers=fib, precision=p.precision)
+    tissue = p.tissue()
+    ex = Excitation(shape, dx, params=KarmaParams(Re=p.Re), fibers=fib, precision=p.precision, mask=tissue)
     ex.check_dt(dt)
     sched = s1s2(shape, dx, t_s2=p.t_s2)
     rec_fields = [s.strip() for s in p.record_fields.split(",") if s.strip()]
     ctx.record.set_grid(x=np.arange(p.nx) * dx, y=np.arange(p.ny) * dx, z=np.arange(p.nz) * dx)
+    if tissue is not None:
+        ctx.record.write_dataset("analysis/tissue", tissue.astype(np.uint8), units="1", grid="grid",
+                                 description="the tissue mask the run used (1: tissue), [x, y, z]")
+    # a mask's "top surface" is the top of the tissue: its highest layer in each column (a wedge's slope)
+    top_t = None if tissue is None else tissue.any(axis=2)
+    bot_t = None if tissue is None else tissue[:, :, 0]
+    k_top = None if tissue is None else (p.nz - 1 - np.argmax(tissue[:, :, ::-1], axis=2))[:, :, None]
+
+    def top_of(a):
+        return a[:, :, -1] if k_top is None else np.take_along_axis(a, k_top, axis=2)[:, :, 0]
     desc = {"U": "transmembrane voltage (Karma, dimensionless)",
             "v": "slow gate variable (Karma, dimensionless)", "Ta": "active tension Ta/E (strain units)"}
     for name in rec_fields:
@@ -86,6 +110,10 @@ def run(ctx):
     every = max(1, int(round(p.output_dt / dt)))
     probes = [(p.nx // 4, p.ny // 4), (3 * p.nx // 4, p.ny // 4), (p.nx // 4, 3 * p.ny // 4),
               (3 * p.nx // 4, 3 * p.ny // 4)]
+    if top_t is not None:   # each probe at the nearest node of the top surface's tissue
+        cand = np.argwhere(top_t)
+        probes = [tuple(int(v) for v in cand[np.argmin(np.hypot(*(cand - np.array(q)).T))]) for q in probes] \
+            if cand.size else probes
     times, probe_U, tips_top, tips_bottom = [], [], [], []
     prog = ctx.progress(total=p.t_end, unit="s")
     t_stim_end = sched.t_end + dt
@@ -93,11 +121,11 @@ def run(ctx):
     def sample(t, step):
         """A sample: the top surface's probes and both surfaces' tips; from t_record a frame too."""
         st = ex.state()
-        top_U, top_v = st["U"][:, :, -1], st["v"][:, :, -1]
+        top_U, top_v = top_of(st["U"]), top_of(st["v"])
         times.append(t)
         probe_U.append([top_U[i, j] for i, j in probes])
-        tips_top.append(len(state_phase_tips(top_U, top_v, dx)[1]))
-        tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx)[1]))
+        tips_top.append(len(state_phase_tips(top_U, top_v, dx, top_t)[1]))
+        tips_bottom.append(len(state_phase_tips(st["U"][:, :, 0], st["v"][:, :, 0], dx, bot_t)[1]))
         if t >= p.t_record - 1e-12:
             ctx.frame(t, **{k: st[k] for k in rec_fields})
 
@@ -152,22 +180,38 @@ def run(ctx):
              period * 1e3, ctx.summary["tips_top_min"], ctx.summary["tips_top_max"],
              ctx.summary["tips_bottom_min"], ctx.summary["tips_bottom_max"], step_wall / nsteps * 1e3)
 
+    if tissue is not None:
+        ctx.summary["tissue_nodes"] = int(tissue.sum())
+        ctx.summary["tissue_fraction"] = float(tissue.mean())
     st = ex.state()
-    fig = _figure(p, st["U"], st["Ta"], ex.t, times, tips_top, tips_bottom, fib.describe(), period)
+    fig = _figure(p, st["U"], st["Ta"], ex.t, times, tips_top, tips_bottom, fib.describe(), period, tissue)
     ctx.save_figure(fig)
 
 
-def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period):
-    """U on the top and bottom surfaces and Ta on the top at time ``t``; tip counts against time."""
+def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period, tissue=None):
+    """U on the top and bottom surfaces and Ta on the top at time ``t`` (off the tissue: blank); tip
+    counts against time."""
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
+
+    top_label = f"U top surface (z = {(p.nz - 1) * p.dx * 1e3:g} mm), t = {t:.2f} s"
+    if tissue is not None:   # the top of the tissue: its highest layer in each column (a wedge's slope)
+        k_top = (tissue.shape[2] - 1 - np.argmax(tissue[:, :, ::-1], axis=2))[:, :, None]
+        has = tissue.any(axis=2)
+        U = np.where(tissue, U, np.nan)
+        Ta = np.where(tissue, Ta, np.nan)
+        U_top = np.where(has, np.take_along_axis(U, k_top, axis=2)[:, :, 0], np.nan)
+        Ta_top = np.where(has, np.take_along_axis(Ta, k_top, axis=2)[:, :, 0], np.nan)
+        U = np.concatenate([U[:, :, :1], U_top[:, :, None]], axis=2)   # [bottom, top of the tissue]
+        Ta = np.concatenate([Ta[:, :, :1], Ta_top[:, :, None]], axis=2)
+        top_label = f"U on the tissue's top, t = {t:.2f} s"
 
     dx = p.dx
     fig, axs = plt.subplots(1, 4, figsize=(17, 4.3), layout="constrained")
     ext = [-dx / 2 * 100, (p.nx - 0.5) * dx * 100, -dx / 2 * 100, (p.ny - 0.5) * dx * 100]
-    panels = [(U[:, :, -1], 4.0, f"U top surface (z = {(p.nz - 1) * dx * 1e3:g} mm), t = {t:.2f} s", "U (1)"),
+    panels = [(U[:, :, -1], 4.0, top_label, "U (1)"),
               (U[:, :, 0], 4.0, "U bottom surface (z = 0)", "U (1)"),
-              (Ta[:, :, -1], 0.1, "Ta top surface", "Ta / E (1)")]
+              (Ta[:, :, -1], 0.1, "Ta top surface" if tissue is None else "Ta on the tissue's top", "Ta / E (1)")]
     for ax, (img, vmax, title, lab) in zip(axs[:3], panels):
         im = ax.imshow(np.asarray(img).T, origin="lower", extent=ext, vmin=0, vmax=vmax)
         ax.set_title(title, fontsize=9)
@@ -194,9 +238,10 @@ def plot(rec, summary):
         raise ValueError(f"the record has no {', '.join(missing)} (record_fields={p.record_fields}); the "
                          "figure needs U and Ta")
     a = rec["analysis/elec"]
+    tissue = rec["analysis/tissue"][()].astype(bool) if "analysis/tissue" in rec else None
     return _figure(p, rec.fields["U"][-1], rec.fields["Ta"][-1], float(rec.time[-1]), a["tips_time"][()],
                    a["tips_top"][()], a["tips_bottom"][()], summary.get("fibers", p.fibers),
-                   summary.get("rotation_period_top_s") or float("nan"))
+                   summary.get("rotation_period_top_s") or float("nan"), tissue)
 
 
 def needs(p) -> Needs:

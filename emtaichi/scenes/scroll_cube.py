@@ -502,11 +502,14 @@ def _figure(f, summary, p, name):
     elec_t = f["analysis/elec/filaments"][()]
     mech_t = f["analysis/mech/filaments"][()] if mech else None
 
-    fig = plt.figure(figsize=(24, 10), layout="constrained")
-    gs = fig.add_gridspec(2, 6)
+    act = "analysis/activation/t_act" in f and f["analysis/activation/t_act"].shape[0] > 0
+    fig = plt.figure(figsize=(24, 14.5 if act else 10), layout="constrained")
+    gs = fig.add_gridspec(3 if act else 2, 6, height_ratios=[1, 1, 0.9] if act else None)
+    if act:   # records of earlier versions have no activation maps
+        _activation_row(fig, gs, f, xe, mm)
     # electrical wide and translucent, mechanical narrow and opaque, drawn on top whatever the depth
     # (computed_zorder off): a mechanical filament inside an electrical one stays visible
-    ax3 = fig.add_subplot(gs[:, 0:2], projection="3d", computed_zorder=False)
+    ax3 = fig.add_subplot(gs[0:2, 0:2], projection="3d", computed_zorder=False)
     for pts, _ in table_lines(elec_t[elec_t["frame"] == k]):
         ax3.plot(*(pts.T * mm), color="k", lw=6, alpha=0.35, solid_capstyle="round", zorder=1)
     if mech:
@@ -622,6 +625,56 @@ def _figure(f, summary, p, name):
                  f"{p.protocol}, {mode} mechanics at {p.mech_coarsen} a (top panels: circles electrical, "
                  f"blue dots mechanical paired, red crosses mechanical unpaired, by the seed's score)")
     return fig
+
+
+def _activation_row(fig, gs, f, xe, mm):
+    """The third row: on the top surface, the activation map of the last beat that reached most of the
+    tissue (isochrones every 10 ms), its conduction velocity and its APD."""
+    g = f["analysis/activation"]
+    t_act = g["t_act"]
+    n = np.array([np.isfinite(t_act[b]).sum() for b in range(t_act.shape[0])])
+    b = int(np.nonzero(n >= 0.9 * n.max())[0][-1])
+    ext = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
+    ta = np.asarray(t_act[b][..., -1], dtype=np.float64) * 1e3
+    sp = np.asarray(g["speed"][b][..., -1], dtype=np.float64) * 100
+    apd = np.asarray(g["apd"][b][..., -1], dtype=np.float64) * 1e3
+    ax = fig.add_subplot(gs[2, 0])
+    maps = [ax]
+    im = ax.imshow(ta.T, origin="lower", extent=ext, cmap="viridis")
+    if np.isfinite(ta).sum() > 3 and np.nanmax(ta) > np.nanmin(ta):
+        lv = np.arange(np.ceil(np.nanmin(ta) / 10) * 10, np.nanmax(ta), 10.0)
+        if lv.size:
+            ax.contour(xe[0] * mm, xe[1] * mm, ta.T, levels=lv, colors="w", linewidths=0.6)
+    ax.set_title(f"activation, top, beat {b + 1} of {t_act.shape[0]}")
+    level = float(t_act.attrs.get("level", 1.0))
+    fig.colorbar(im, ax=ax, shrink=0.8, label=f"activation (ms), U up through {level:g}")
+    for slot, img, cmap, title, label in ((gs[2, 1], sp, "plasma", "CV, top", "conduction velocity (cm/s)"),
+                                          (gs[2, 2], apd, "cividis", "APD, top",
+                                           "action potential duration (ms)")):
+        ax = fig.add_subplot(slot)
+        maps.append(ax)
+        fin = np.isfinite(img)
+        ax.set_title(f"{title}, beat {b + 1}")
+        if fin.any():   # from 0 to the 98th percentile: a few fits at a collision do not set the range
+            hi = float(np.percentile(img[fin], 98))
+            im = ax.imshow(img.T, origin="lower", extent=ext, cmap=cmap, vmin=0.0, vmax=hi if hi > 0 else 1.0)
+            fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+        else:
+            ax.text(0.5, 0.5, "none in the record", transform=ax.transAxes, ha="center", va="center")
+    for ax in maps:
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+    # the speed's distribution over the whole volume, this beat
+    ax = fig.add_subplot(gs[2, 3])
+    allsp = np.asarray(g["speed"][b], dtype=np.float64) * 100
+    allsp = allsp[np.isfinite(allsp)]
+    if allsp.size:
+        ax.hist(allsp, bins=40, range=(0.0, float(np.percentile(allsp, 99.5))), color="tab:purple")
+        ax.axvline(float(np.median(allsp)), color="k", ls="--", lw=1, label=f"median {np.median(allsp):.1f} cm/s")
+        ax.legend(fontsize=8)
+    ax.set_xlabel("speed (cm/s)")
+    ax.set_ylabel("nodes")
+    ax.set_title(f"CV, whole volume, beat {b + 1}")
 
 
 def plot_for(params_cls):

@@ -197,6 +197,13 @@ def test_spiral_2d_quick(tmp_path):
     assert across.sum() > 1000
     c_across = s["wavelength_across_fibers_m"] / s["rotation_period_s"]
     assert np.median(speed[across]) == pytest.approx(c_across, rel=0.15)
+    # emtaichi plot redraws the figure, its activation row included, pixel for pixel
+    import matplotlib.image as mpimg
+
+    from emtaichi.apps.cli import main as cli_main
+
+    assert cli_main(["plot", str(res.h5), "--out", str(tmp_path / "again.png")]) == 0
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "again.png"), mpimg.imread(res.png))
     # the recording streamed the phase of U window by window while the run went on: every recorded
     # frame got a live phase map (the windows cover the whole run, the tail when it closed)
     from emtaichi.record.rerun_log import read_rrd_summary

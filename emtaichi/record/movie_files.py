@@ -599,21 +599,23 @@ def write_activation(rec, maps, time_units: str = "s", length_units: str = "m", 
                      group: str = "analysis/activation") -> None:
     """Write :class:`~emtaichi.analysis.activation.ActivationMaps` into a record writer: ``t_act``,
     ``t_repol``, ``apd``, ``speed`` ``[n_beats, x, y(, z)]`` and ``velocity`` ``[n_beats, x, y(, z), d]``
-    (NaN: no activation, no fit), on the record's ``grid``."""
+    (NaN: no activation, no fit), on the record's ``grid``; float32, as the fields (a time of a
+    record of seconds to 0.2 microseconds), which halves what a slab's maps take on disk."""
     common = dict(grid=grid, level=maps.level, level_repol=maps.level_repol)
-    rec.write_dataset(f"{group}/t_act", maps.t_act, units=time_units, **common,
+    f4 = lambda a: np.asarray(a, dtype=np.float32)   # noqa: E731
+    rec.write_dataset(f"{group}/t_act", f4(maps.t_act), units=time_units, **common,
                       description="activation times, beat by beat: upward crossings of level, interpolated "
                                   "between frames (NaN: fewer activations)")
-    rec.write_dataset(f"{group}/t_repol", maps.t_repol, units=time_units, **common,
+    rec.write_dataset(f"{group}/t_repol", f4(maps.t_repol), units=time_units, **common,
                       description="repolarisation times: the first downward crossing of level_repol after "
                                   "each activation")
-    rec.write_dataset(f"{group}/apd", maps.apd, units=time_units, **common,
+    rec.write_dataset(f"{group}/apd", f4(maps.apd), units=time_units, **common,
                       description="action potential duration per beat, t_repol - t_act")
     cv_units = f"{length_units}/{time_units}"
-    rec.write_dataset(f"{group}/speed", maps.speed, units=cv_units, **common, cv_fit_radius=maps.radius,
+    rec.write_dataset(f"{group}/speed", f4(maps.speed), units=cv_units, **common, cv_fit_radius=maps.radius,
                       description="local conduction velocity 1/|grad t_act|, from the least-squares plane "
                                   "through the activation times within cv_fit_radius samples")
-    rec.write_dataset(f"{group}/velocity", np.moveaxis(maps.velocity, 1, -1), units=cv_units, **common,
+    rec.write_dataset(f"{group}/velocity", f4(np.moveaxis(maps.velocity, 1, -1)), units=cv_units, **common,
                       description="conduction velocity vector grad t_act / |grad t_act|^2, components "
                                   "last (x, y(, z))")
 

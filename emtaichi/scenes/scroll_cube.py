@@ -693,13 +693,17 @@ def plot_for(params_cls):
 def needs(p) -> Needs:
     """Memory: ~200 B per excitation node and ~400 B per mechanics node of Taichi state, the
     quasi-static solver's tangent (~3 kB per mechanics node), and the analysis window (signal, phase,
-    amplitude of U and E_f in float32 plus complex work); disk: U, Ta and E_f per frame, float32."""
+    amplitude of U and E_f in float32 plus complex work), or the activation maps if more (per node and
+    beat, a beat at most every 60 ms: the crossings and 7 float64 maps, ~80 B); disk: U, Ta and E_f per
+    frame, and the maps (7 float32 per node and beat)."""
     nodes = float(p.nx) * p.ny * p.nz
     mnodes = nodes / p.mech_coarsen ** 3
     frames = int((p.t_end - p.t_mech) / p.output_dt) + 2
     win = int((p.t_end - p.t_analysis) / p.output_dt) + 2
-    mem = 200 * nodes + 3400 * mnodes + win * (nodes + mnodes) * (3 * 4 + 16) + 300e6
-    return Needs(memory=mem, disk=4.0 * frames * (2 * nodes + mnodes),
+    beats = int((p.t_end - p.t_mech) / 0.06) + 1
+    mem = (200 * nodes + 3400 * mnodes + max(win * (nodes + mnodes) * (3 * 4 + 16), 80.0 * beats * nodes)
+           + 300e6)
+    return Needs(memory=mem, disk=4.0 * frames * (2 * nodes + mnodes) + 28.0 * beats * nodes,
                  what=f"{p.nx} x {p.ny} x {p.nz} nodes, {frames} frames")
 
 

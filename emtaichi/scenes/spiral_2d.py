@@ -173,8 +173,9 @@ def run(ctx):
 
     st = ex.state()
     k_last = max(nf - 1 - edge, 0)
+    g = ctx.record.file["analysis/activation"]   # as recorded (float32), as emtaichi plot draws them
     fig = _figure(p, st["U"], st["v"], st["Ta"], ex.t, phase[k_last], sing[sing["frame"] == k_last],
-                  float(t_win[k_last]), period, lam, _activation_of(maps.t_act, maps.speed, maps.apd))
+                  float(t_win[k_last]), period, lam, _activation_of(g["t_act"][()], g["speed"][()], g["apd"][()]))
     ctx.save_figure(fig)
 
 

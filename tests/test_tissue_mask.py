@@ -155,3 +155,128 @@ def test_scroll_3d_ep_in_the_example_wedge(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].endswith("must have the lattice's shape (50, 50, 6), got (50, 40, 6)"), err
     assert not (tmp_path / "n").exists()
+
+
+# ------------------------------------------------------------------------------- a fiber field
+def test_a_fiber_field_equal_to_the_layers_gives_their_states(ti_f64):
+    """Per-node angles equal to the rotating layers' angles: the same lattice to round-off (the field
+    takes the face sums everywhere, the layers the collapsed stencil inside; pure diffusion, 300 steps,
+    f64: within 1e-12 of U's range)."""
+    shape = (12, 10, 5)
+    fib = Fibers.rotating(0.0, np.pi / 2)
+    rng = np.random.default_rng(2)
+    U0 = rng.random(shape)
+    ref = _run(ti_f64, shape, None, 300, fibers=fib, kinetics=False, U0=U0)
+    from emtaichi.excitation.karma import Excitation
+
+    angles = np.broadcast_to(fib.layer_angles(shape[2])[None, None, :], shape).copy()
+    ex = Excitation(shape, DX, fibers=fib, precision="f64", kinetics=False, fiber_angles=angles)
+    ex.set_state(U=U0)
+    ex.check_dt(DT)
+    ex.step(DT, 300)
+    assert np.abs(ex.U.to_numpy() - ref["U"]).max() <= 1e-12
+
+
+def test_a_random_fiber_field_conserves_u_on_a_mask(ti_f64):
+    """Each face carries the mean of its two nodes' tensors, the same from both sides: pure diffusion
+    with random angles on a random mask conserves the tissue's U to round-off."""
+    rng = np.random.default_rng(5)
+    shape = (16, 14, 4)
+    mask = _random_connected_mask(rng, shape)
+    from emtaichi.excitation.karma import Excitation
+
+    ex = Excitation(shape, DX, precision="f64", kinetics=False, mask=mask,
+                    fiber_angles=rng.uniform(-np.pi, np.pi, shape))
+    U0 = np.where(mask, rng.random(shape), 0.0)
+    ex.set_state(U=U0)
+    ex.check_dt(DT)
+    ex.step(DT, 300)
+    U = ex.U.to_numpy()
+    assert abs(U[mask].sum() - U0.sum()) <= 1e-12 * U0.sum() and np.all(U[~mask] == 0.0)
+
+
+def test_a_sheet_with_two_fiber_directions_conducts_at_each_ones_speed(ti_f32):
+    """A 2D sheet with fibers along x for y < 30 nodes and along y above, a plane wave launched from the
+    y = 0 edge: the front stays planar (no x dependence), so away from the interface and the far edge
+    each half's front moves at the speed of a uniform sheet with its fibers: across them below, along
+    them above: a 1D problem in y, where the interface's mean tensors touch only its own faces. Against
+    the uniform sheets' own activation maps within 1e-3 (measured 5e-6)."""
+    from emtaichi.analysis.activation import conduction_velocity
+    from emtaichi.excitation.karma import Excitation
+
+    shape = (40, 80)
+    angles = np.zeros(shape)
+    angles[:, 40:] = np.pi / 2
+
+    def t_act(**kw):
+        ex = Excitation(shape, DX, precision="f32", track_activation=True, **kw)
+        ex.stimulate_box((0, 0), (40, 3), 3.0)
+        ex.check_dt(DT)
+        ex.step(DT, 2500)
+        return ex.t_act.to_numpy().astype(np.float64)
+
+    xs, ys = np.arange(40) * DX, np.arange(80) * DX
+    mixed = t_act(fiber_angles=angles)
+    across = t_act(fibers=Fibers.uniform(0.0))
+    along = t_act(fibers=Fibers.uniform(np.pi / 2))
+    cols = slice(5, 35)
+
+    def speed(t, rows):
+        sp, _ = conduction_velocity(t, (xs, ys), radius=2)
+        return float(np.nanmedian(sp[cols, rows]))
+
+    below, above = slice(10, 32), slice(52, 72)
+    assert np.all(mixed[:, 3:] >= 0)   # every node past the stimulated rows activated
+    assert speed(mixed, below) == pytest.approx(speed(across, below), rel=1e-3)
+    assert speed(mixed, above) == pytest.approx(speed(along, above), rel=1e-3)
+    assert speed(along, above) > 1.8 * speed(across, below)   # the anisotropy is there
+
+
+def test_bad_fiber_fields_are_refused_in_one_line(ti_f32):
+    from emtaichi.excitation.karma import Excitation
+
+    shape = (10, 10, 3)
+    bad = np.zeros(shape)
+    bad[2, 3, 1] = np.nan
+    for angles, msg in ((np.zeros((10, 10)), "fiber_angles must have the lattice's shape (10, 10, 3), got (10, 10)"),
+                        (bad, "fiber_angles has 1 non-finite values on the tissue, the first at node (2, 3, 1)")):
+        with pytest.raises(ConfigError) as e:
+            Excitation(shape, DX, precision="f32", fiber_angles=angles)
+        assert msg in str(e.value)
+
+
+def test_scroll_3d_ep_with_the_wedges_fiber_field(tmp_path, capsys):
+    """scroll_3d_ep --quick in the wedge with its fiber field (angles rotating -60 to 60 degrees through
+    the wall's local thickness): the run uses the field (its summary says so), nothing leaves the
+    tissue, and its stability bound is the field's largest tensor entries' (no larger than the uniform
+    fibers'). A field that is not angles is refused in one line before anything is written."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    import h5py
+
+    from emtaichi.apps.registry import find_scene
+
+    spec = importlib.util.spec_from_file_location(
+        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mask = mod.wedge(50, 50, 6)
+    fib = mod.rotating_fibers(mask)
+    assert fib[mask].min() == -60.0 and fib[mask].max() == 60.0
+    np.save(tmp_path / "wedge.npy", mask)
+    np.save(tmp_path / "fibers.npy", fib)
+    scene = find_scene("scroll_3d_ep")
+    res = scene.execute(tmp_path / "o", quick=True, rerun=False,
+                        overrides={"mask": str(tmp_path / "wedge.npy"), "fiber_field": str(tmp_path / "fibers.npy")})
+    s = json.loads(res.json.read_text())
+    plain = find_scene("scroll_3d_ep").execute(tmp_path / "p", quick=True, rerun=False)
+    assert s["fibers"] == "field fibers.npy" and s["dt_max_s"] <= json.loads(plain.json.read_text())["dt_max_s"]
+    with h5py.File(res.h5) as f:
+        assert np.all(f["fields/U"][()][:, ~mask] == 0.0)
+    capsys.readouterr()
+    assert scene.main(["--quick", "--set", f"fiber_field={tmp_path / 'wedge.npy'}", "--out", str(tmp_path / "n")],
+                      exit=False) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("must hold angles in degrees, got dtype bool")
+    assert not (tmp_path / "n").exists()

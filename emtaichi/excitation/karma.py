@@ -244,6 +244,35 @@ def stable_dt(coef: np.ndarray, h: float, ndim: int, p: KarmaParams, d_z: float 
     return dict(dt_max=2.0 / (rho + r), rho_diffusion=rho, rate_reaction=r)
 
 
+def angle_coefficients(params: KarmaParams, angles: np.ndarray) -> np.ndarray:
+    """In-plane tensor entries ``(D11, D22, D12)`` (m^2/s) per node of an angle field, ``[*shape, 3]``
+    (as :func:`diffusion_coefficients` per layer)."""
+    c, s = np.cos(angles), np.sin(angles)
+    dp, dt_ = params.D_par, params.D_perp
+    out = np.stack([dp * c * c + dt_ * s * s, dp * s * s + dt_ * c * c, (dp - dt_) * c * s], axis=-1)
+    out[np.abs(out) < 1e-12 * dp] = 0.0
+    return out
+
+
+def check_fiber_angles(angles, shape, mask=None) -> np.ndarray:
+    """A fiber angle field (radians, float) of the lattice's ``shape``, finite on the tissue (off it,
+    where a mask says so, any value; it is not used), or a one-line :class:`ConfigError`."""
+    a = np.asarray(angles)
+    if len(shape) < 2:
+        raise ConfigError(f"fiber_angles needs a 2D or 3D lattice, got shape {tuple(shape)}")
+    if a.shape != tuple(shape):
+        raise ConfigError(f"fiber_angles must have the lattice's shape {tuple(shape)}, got {a.shape}")
+    if a.dtype.kind not in "iuf":
+        raise ConfigError(f"fiber_angles must be numbers (radians), got dtype {a.dtype}")
+    a = a.astype(np.float64)
+    where = np.ones(shape, bool) if mask is None else mask
+    bad = where & ~np.isfinite(a)
+    if bad.any():
+        raise ConfigError(f"fiber_angles has {int(bad.sum())} non-finite values on the tissue, the first at "
+                          f"node {tuple(int(v) for v in np.argwhere(bad)[0])}")
+    return np.where(where, a, 0.0)
+
+
 def _inner_nodes(mask: np.ndarray) -> np.ndarray:
     """Tissue nodes whose 8 in-plane neighbours are tissue inside the box (per layer)."""
     pad = [(1, 1), (1, 1)] + [(0, 0)] * (mask.ndim - 2)
@@ -371,6 +400,11 @@ class Excitation:
     h_table : bool
         Evaluate ``h(U)`` from a lookup table (linear interpolation) instead of ``exp`` and a division:
         about twice as fast a step; its cost in CV and APD is measured in ``docs/excitation.md``.
+    fiber_angles : array of float, optional
+        A fiber angle (radians, in the (x, y) plane from +x) per node, the lattice's shape (2D or 3D):
+        a user's own fiber field, in place of ``fibers``' layers. Each face then carries the mean of
+        its two nodes' tensors, and every node takes the face sums (no collapsed stencil: about twice
+        the diffusion's cost); the stability bound takes each tensor entry's largest magnitude.
     mask : array of bool, optional
         The tissue (2D or 3D, the lattice's shape; True or 1: tissue), one connected part. Faces between
         a tissue node and a node off it carry no flux, as the box's faces (a cross term's neighbour off
@@ -388,7 +422,7 @@ class Excitation:
     def __init__(self, shape: Sequence[int], dx: float, params: KarmaParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", tension: bool = True,
                  track_activation: bool = False, U_act: float | None = None,
-                 h_table: bool = True, kinetics: bool = True, mask=None) -> None:
+                 h_table: bool = True, kinetics: bool = True, mask=None, fiber_angles=None) -> None:
         self.p = params if params is not None else KarmaParams()
         self.fibers = fibers if fibers is not None else Fibers.uniform(0.0)
         shape = tuple(int(s) for s in shape)
@@ -416,8 +450,16 @@ class Excitation:
         self.t = 0.0
         self.mask = check_mask(mask, shape) if mask is not None else None   # core.tissue
         self.masked = self.mask is not None
+        self.node_fibers = fiber_angles is not None
+        if self.node_fibers:
+            fiber_angles = check_fiber_angles(fiber_angles, shape, self.mask)
 
         self._coef_np = diffusion_coefficients(self.p, self.fibers, self.nz)
+        if self.node_fibers:
+            node_coef = angle_coefficients(self.p, fiber_angles)            # [*shape, 3]
+            self._node_coef_np = node_coef
+            # every entry's largest magnitude: a face's mean of two tensors is bounded by it
+            self._coef_np = np.abs(node_coef.reshape(-1, 3)).max(axis=0)[None, :].repeat(self.nz, axis=0)
         self.cross = self.dim >= 2 and bool(np.any(np.abs(self._coef_np[:, 2]) > 0.0))
         stab = stable_dt(self._coef_np, self.dx, self.dim, self.p, self.p.D_perp)
         self.rho_diffusion = stab["rho_diffusion"]
@@ -447,6 +489,11 @@ class Excitation:
         scaled[:, 2] *= 0.25
         scaled[:, 3] = self.p.D_perp / h2 if self.dim == 3 else 0.0
         self.coef.from_numpy(scaled.astype(self.np_dtype))
+        if self.node_fibers:   # (D11, D22, D12 / 4) / dx^2 per node
+            self.coef_n = ti.Vector.field(3, dt_, shape=shape)
+            nc = self._node_coef_np / h2
+            nc[..., 2] *= 0.25
+            self.coef_n.from_numpy(nc.astype(self.np_dtype))
         self._cur = 0
         # hoisted model constants (compile-time literals)
         p = self.p
@@ -601,9 +648,19 @@ class Excitation:
         return chi * (self._Kt * u - ta)
 
     @ti.func
-    def _flux_x(self, Us: ti.template(), i, j, k, c):
+    def _face(self, c, i, j, k, i2, j2):
+        """The coefficients of the face between in-plane nodes (i, j) and (i2, j2) of layer k: the
+        layer's, or with a node fiber field the mean of the two nodes' (the same from either side)."""
+        r = ti.Vector([c[0], c[1], c[2]])
+        if ti.static(self.node_fibers):
+            r = 0.5 * (self.coef_n[self._idx(i, j, k)] + self.coef_n[self._idx(i2, j2, k)])
+        return r
+
+    @ti.func
+    def _flux_x(self, Us: ti.template(), i, j, k, c0):
         """Face flux (times 1/dx) between nodes i and i+1 of row j, layer k."""
         ny = ti.static(self.shape[1])
+        c = self._face(c0, i, j, k, i + 1, j)
         F = c[0] * (Us[self._idx(i + 1, j, k)] - Us[self._idx(i, j, k)])
         if ti.static(self.cross):
             if ti.static(self.masked):   # a neighbour off the tissue: mirrored by the face's own node
@@ -617,9 +674,10 @@ class Excitation:
         return F
 
     @ti.func
-    def _flux_y(self, Us: ti.template(), i, j, k, c):
+    def _flux_y(self, Us: ti.template(), i, j, k, c0):
         """Face flux (times 1/dx) between nodes j and j+1 of column i, layer k."""
         nx = ti.static(self.shape[0])
+        c = self._face(c0, i, j, k, i, j + 1)
         F = c[1] * (Us[self._idx(i, j + 1, k)] - Us[self._idx(i, j, k)])
         if ti.static(self.cross):
             if ti.static(self.masked):
@@ -748,7 +806,7 @@ class Excitation:
                     I = self._idx(i, j, k)
                     if self.tissue[I] != 0:
                         lap = ti.cast(0.0, self.dtype)
-                        if self.inner[I] != 0:
+                        if self.inner[I] != 0 and not ti.static(self.node_fibers):
                             lap = self.diffusion_interior(Us, i, j, k)
                         else:
                             lap = self.diffusion_boundary(Us, i, j, k)
@@ -757,6 +815,12 @@ class Excitation:
                         Ud[I] = 0.0
                         if ti.static(self.tension):
                             Tad[I] = 0.0
+        elif ti.static(self.node_fibers):   # a fiber field, no mask: the face sums at every node
+            nx, ny, nz = ti.static(self.shape[0], self.shape[1], self.nz)
+            for i, j in ti.ndrange(nx, ny):
+                for k in range(nz):
+                    self.update_node(Us, Ud, Tas, Tad, self._idx(i, j, k), self.diffusion_boundary(Us, i, j, k),
+                                     dt, t)
         elif ti.static(self.dim == 2):
             nx, ny = ti.static(self.shape[0], self.shape[1])
             for i, j in ti.ndrange(nx, ny):
@@ -790,11 +854,16 @@ class Excitation:
                     I = self._idx(i, j, k)
                     r = ti.cast(0.0, self.dtype)
                     if self.tissue[I] != 0:
-                        if self.inner[I] != 0:
+                        if self.inner[I] != 0 and not ti.static(self.node_fibers):
                             r = self.diffusion_interior(Us, i, j, k)
                         else:
                             r = self.diffusion_boundary(Us, i, j, k)
                     out[I] = r
+        elif ti.static(self.node_fibers):
+            nx, ny, nz = ti.static(self.shape[0], self.shape[1], self.nz)
+            for i, j in ti.ndrange(nx, ny):
+                for k in range(nz):
+                    out[self._idx(i, j, k)] = self.diffusion_boundary(Us, i, j, k)
         elif ti.static(self.dim == 2):
             nx, ny = ti.static(self.shape[0], self.shape[1])
             for i, j in ti.ndrange(nx, ny):

@@ -47,7 +47,7 @@ from emtaichi.core.config import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults",
-           "analysis_figure", "interrupted_run", "write_activation", "load_tissue"]
+           "analysis_figure", "interrupted_run", "write_activation", "load_tissue", "load_fiber_field"]
 
 
 _AXES_KEYS = ("axes", "axis_order", "dimension_order")
@@ -473,6 +473,31 @@ def load_mask(spec, movie: Movie) -> np.ndarray:
     if not m.any():
         raise ConfigError(f"--mask {spec!r} marks no tissue (all zero); non-zero means tissue")
     return np.ascontiguousarray(m)
+
+
+def load_fiber_field(spec, shape, mask=None, what: str = "fiber_field"):
+    """A user's fiber field ``FILE[:DATASET]``: angles in degrees from +x in the (x, y) plane, one per
+    node of a lattice of ``shape``; returned in radians, checked by
+    :func:`emtaichi.excitation.karma.check_fiber_angles` (finite on the tissue). One-line refusals name
+    ``what``."""
+    path, key = split_spec(spec, what)
+    try:
+        data, _ = _read(path, key) if path.suffix.lower() in (".npy", ".npz") else _read_mask_h5(path, key)
+    except ConfigError as exc:
+        raise ConfigError(f"{what} {spec!r}: {exc}") from None
+    a = np.asarray(data)
+    if a.shape != tuple(shape):
+        raise ConfigError(f"{what} {spec!r}: must have the lattice's shape {tuple(shape)} (one angle in "
+                          f"degrees per node), got {a.shape}")
+    if a.dtype.kind not in "iuf":
+        raise ConfigError(f"{what} {spec!r}: must hold angles in degrees, got dtype {a.dtype}")
+    a = np.radians(a.astype(np.float64))
+    where = np.ones(shape, bool) if mask is None else mask
+    bad = where & ~np.isfinite(a)
+    if bad.any():
+        raise ConfigError(f"{what} {spec!r}: {int(bad.sum())} non-finite angles on the tissue, the first at "
+                          f"node {tuple(int(v) for v in np.argwhere(bad)[0])}")
+    return np.where(where, a, 0.0)
 
 
 def load_tissue(spec, shape, what: str = "mask"):

@@ -10,6 +10,7 @@ docs/excitation.md.
 """
 
 import logging
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,11 +60,23 @@ class Params(Config):
                       "(nx, ny, nz), non-zero: tissue, one connected part (empty: the whole box; "
                       "docs/excitation.md)")
 
+    fiber_field: str = param("", "a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET of "
+                             "angles in degrees from +x in the (x, y) plane, shaped (nx, ny, nz); replaces "
+                             "fibers (empty: fibers)")
+
     def check(self):
         if self.t_s2 >= self.t_end:
             raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
-        if self.mask:   # read and checked here, before the run writes anything
-            self.tissue()
+        if self.mask or self.fiber_field:   # read and checked here, before the run writes anything
+            self.fiber_angles(self.tissue())
+
+    def fiber_angles(self, tissue=None):
+        """The fiber field (radians ``[x, y, z]``), or None for ``fibers``."""
+        if not self.fiber_field:
+            return None
+        from emtaichi.record.movie_files import load_fiber_field
+
+        return load_fiber_field(self.fiber_field, (self.nx, self.ny, self.nz), tissue)
 
     def tissue(self):
         """The tissue mask (bool ``[x, y, z]``), or None for the whole box."""
@@ -88,7 +101,11 @@ def run(ctx):
     dx, dt = p.dx, p.dt
     fib = Fibers.parse(p.fibers)
     tissue = p.tissue()
-    ex = Excitation(shape, dx, params=KarmaParams(Re=p.Re), fibers=fib, precision=p.precision, mask=tissue)
+    angles = p.fiber_angles(tissue)
+    ex = Excitation(shape, dx, params=KarmaParams(Re=p.Re), fibers=fib, precision=p.precision, mask=tissue,
+                    fiber_angles=angles)
+    # the file's name, not its path: the text goes into the figure's titles
+    fibers_text = fib.describe() if angles is None else f"field {os.path.basename(p.fiber_field.split(':')[0])}"
     ex.check_dt(dt)
     sched = s1s2(shape, dx, t_s2=p.t_s2)
     rec_fields = [s.strip() for s in p.record_fields.split(",") if s.strip()]
@@ -171,7 +188,7 @@ def run(ctx):
         "tips_bottom_min": int(tips_bottom[late].min()) if late.any() else None,
         "tips_bottom_max": int(tips_bottom[late].max()) if late.any() else None,
         "tips_counted_from_s": t_settle,
-        "fibers": fib.describe(),
+        "fibers": fibers_text,
         "dt_max_s": ex.dt_max,
         "step_wall_s": step_wall / max(nsteps, 1),
         "cell_updates_per_s": ncell * nsteps / step_wall if step_wall > 0 else None,
@@ -184,7 +201,7 @@ def run(ctx):
         ctx.summary["tissue_nodes"] = int(tissue.sum())
         ctx.summary["tissue_fraction"] = float(tissue.mean())
     st = ex.state()
-    fig = _figure(p, st["U"], st["Ta"], ex.t, times, tips_top, tips_bottom, fib.describe(), period, tissue)
+    fig = _figure(p, st["U"], st["Ta"], ex.t, times, tips_top, tips_bottom, fibers_text, period, tissue)
     ctx.save_figure(fig)
 
 

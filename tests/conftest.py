@@ -49,11 +49,16 @@ def _figures_a_reader_trusts():
         pytest.fail("figure audit: " + "; ".join(found), pytrace=False)
 
 
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # noqa: E402
+
+
 def _init_taichi(precision: str):
     import taichi as ti
 
+    # the suite's compiled kernels outgrow Taichi's default 100 MB offline cache, whose LRU cleaning then
+    # evicts a quarter on every run: the next run recompiles them (a 14-minute suite took 22)
     ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN,
-            random_seed=0)
+            random_seed=0, offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
     return ti
 
 

@@ -130,26 +130,37 @@ emtaichi run NAME --help lists NAME's parameters, their units, allowed values an
     return 2
 
 
-def _xdmf(path_text: str) -> int:
-    """``emtaichi xdmf FILE.h5``: the ParaView sidecars of a 3D record written before they existed."""
+def _open_or_refuse(path_text: str):
+    """The record at ``path_text`` opened for reading, or None after one line saying why not."""
     from pathlib import Path
 
     from emtaichi.record.hdf5 import NotARecordError, open_record
-    from emtaichi.record.xdmf import write_xdmf
 
     path = Path(path_text)
     if not path.is_file():
         print(f"emtaichi: FILE.h5 must be an existing record, got {path_text!r}", file=sys.stderr)
-        return 2
+        return None
     try:
-        with open_record(path) as rec:
-            complete = rec.complete
+        return open_record(path)
     except NotARecordError:
         print(f"emtaichi: {path_text} is not an emtaichi record", file=sys.stderr)
-        return 2
     except OSError as exc:
         print(f"emtaichi: {path_text} is not a readable HDF5 record ({exc})", file=sys.stderr)
+    return None
+
+
+def _xdmf(path_text: str) -> int:
+    """``emtaichi xdmf FILE.h5``: the ParaView sidecars of a 3D record written before they existed."""
+    from pathlib import Path
+
+    from emtaichi.record.xdmf import write_xdmf
+
+    path = Path(path_text)
+    rec = _open_or_refuse(path_text)
+    if rec is None:
         return 2
+    with rec:
+        complete = rec.complete
     if not complete:
         print(f"emtaichi: {path_text} is incomplete (complete=false): its sidecars would describe a record "
               "that may still change; finish or --resume the run first", file=sys.stderr)
@@ -173,21 +184,12 @@ def _plot(path_text: str, out_text: str | None) -> int:
     import logging
     from pathlib import Path
 
-    from emtaichi.record.hdf5 import NotARecordError, open_record
     from emtaichi.apps.registry import find_scene
 
     logging.basicConfig(level=logging.WARNING)
     path = Path(path_text)
-    if not path.is_file():
-        print(f"emtaichi: FILE.h5 must be an existing record, got {path_text!r}", file=sys.stderr)
-        return 2
-    try:
-        rec = open_record(path)
-    except NotARecordError:
-        print(f"emtaichi: {path_text} is not an emtaichi record", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"emtaichi: {path_text} is not a readable HDF5 record ({exc})", file=sys.stderr)
+    rec = _open_or_refuse(path_text)
+    if rec is None:
         return 2
     with rec:
         if rec.scene == "analyse":   # emtaichi analyse's record: its figure, from the record alone

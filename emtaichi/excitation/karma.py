@@ -65,7 +65,7 @@ import taichi as ti
 
 from emtaichi.core import units
 from emtaichi.core.config import Config, ConfigError, param
-from emtaichi.core.tissue import check_mask
+from emtaichi.core.tissue import check_fiber_angles, check_mask
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.core.fibers import Fibers
 
@@ -252,25 +252,6 @@ def angle_coefficients(params: KarmaParams, angles: np.ndarray) -> np.ndarray:
     out = np.stack([dp * c * c + dt_ * s * s, dp * s * s + dt_ * c * c, (dp - dt_) * c * s], axis=-1)
     out[np.abs(out) < 1e-12 * dp] = 0.0
     return out
-
-
-def check_fiber_angles(angles, shape, mask=None) -> np.ndarray:
-    """A fiber angle field (radians, float) of the lattice's ``shape``, finite on the tissue (off it,
-    where a mask says so, any value; it is not used), or a one-line :class:`ConfigError`."""
-    a = np.asarray(angles)
-    if len(shape) < 2:
-        raise ConfigError(f"fiber_angles needs a 2D or 3D lattice, got shape {tuple(shape)}")
-    if a.shape != tuple(shape):
-        raise ConfigError(f"fiber_angles must have the lattice's shape {tuple(shape)}, got {a.shape}")
-    if a.dtype.kind not in "iuf":
-        raise ConfigError(f"fiber_angles must be numbers (radians), got dtype {a.dtype}")
-    a = a.astype(np.float64)
-    where = np.ones(shape, bool) if mask is None else mask
-    bad = where & ~np.isfinite(a)
-    if bad.any():
-        raise ConfigError(f"fiber_angles has {int(bad.sum())} non-finite values on the tissue, the first at "
-                          f"node {tuple(int(v) for v in np.argwhere(bad)[0])}")
-    return np.where(where, a, 0.0)
 
 
 def _inner_nodes(mask: np.ndarray) -> np.ndarray:

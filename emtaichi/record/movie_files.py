@@ -478,26 +478,24 @@ def load_mask(spec, movie: Movie) -> np.ndarray:
 def load_fiber_field(spec, shape, mask=None, what: str = "fiber_field"):
     """A user's fiber field ``FILE[:DATASET]``: angles in degrees from +x in the (x, y) plane, one per
     node of a lattice of ``shape``; returned in radians, checked by
-    :func:`emtaichi.excitation.karma.check_fiber_angles` (finite on the tissue). One-line refusals name
+    :func:`emtaichi.core.tissue.check_fiber_angles` (finite on the tissue). One-line refusals name
     ``what``."""
+    from emtaichi.core.tissue import check_fiber_angles
+
     path, key = split_spec(spec, what)
     try:
         data, _ = _read(path, key) if path.suffix.lower() in (".npy", ".npz") else _read_mask_h5(path, key)
     except ConfigError as exc:
         raise ConfigError(f"{what} {spec!r}: {exc}") from None
     a = np.asarray(data)
-    if a.shape != tuple(shape):
-        raise ConfigError(f"{what} {spec!r}: must have the lattice's shape {tuple(shape)} (one angle in "
-                          f"degrees per node), got {a.shape}")
     if a.dtype.kind not in "iuf":
         raise ConfigError(f"{what} {spec!r}: must hold angles in degrees, got dtype {a.dtype}")
-    a = np.radians(a.astype(np.float64))
-    where = np.ones(shape, bool) if mask is None else mask
-    bad = where & ~np.isfinite(a)
-    if bad.any():
-        raise ConfigError(f"{what} {spec!r}: {int(bad.sum())} non-finite angles on the tissue, the first at "
-                          f"node {tuple(int(v) for v in np.argwhere(bad)[0])}")
-    return np.where(where, a, 0.0)
+    try:
+        return check_fiber_angles(np.radians(a.astype(np.float64)), shape, mask)
+    except ConfigError as exc:   # "fiber_angles must have ..." -> "fiber_field 'FILE': must have ..."
+        text = str(exc)
+        text = text[len("fiber_angles "):] if text.startswith("fiber_angles ") else text
+        raise ConfigError(f"{what} {spec!r}: {text}") from None
 
 
 def load_tissue(spec, shape, what: str = "mask"):

@@ -47,6 +47,12 @@ __all__ = ["RunContext", "RunResult", "Terminated", "default_observers"]
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
+#: Taichi's offline kernel cache may grow to this (bytes). Its default, 100 MB, holds fewer kernels than
+#: the scenes compile between them; past it the cache evicts a quarter (LRU), and the evicted kernels
+#: compile again on their next run (tens of seconds for a 3D scene)
+OFFLINE_CACHE_BYTES = 1 << 30
+
+
 def default_observers(ctx: "RunContext") -> list[Observer]:
     """The observers every scene run gets; ``--no-rerun`` (``rerun=False``) leaves out the rerun one."""
     observers: list[Observer] = []
@@ -350,6 +356,7 @@ class RunContext:
 
         # ti.init prints "[Taichi] Starting on arch=..." unconditionally; it would precede a scene's
         # one-line refusal of its parameters, and the log line below says the same
+        kwargs.setdefault("offline_cache_max_size_of_files", OFFLINE_CACHE_BYTES)
         with contextlib.redirect_stdout(io.StringIO()):
             ti.init(arch=getattr(ti, arch), default_fp=getattr(ti, precision), offline_cache=True,
                     log_level=ti.WARN, **kwargs)

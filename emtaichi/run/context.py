@@ -503,9 +503,9 @@ class RunContext:
 
         try:
             write_xdmf(self.h5_path)
-        except Exception:   # the record is complete and stays so; emtaichi xdmf can write them later
-            log.exception("the XDMF sidecars of %s could not be written (emtaichi xdmf writes them "
-                          "later)", self.h5_path)
+        except Exception as exc:   # the record is complete and stays so: one line, no traceback
+            log.warning("the ParaView sidecars of %s could not be written (%s: %s); emtaichi xdmf writes "
+                        "them later", self.h5_path.name, type(exc).__name__, exc)
 
     def _complete_set_exists(self) -> bool:
         """Whether ``out_dir`` holds a complete run of this scene (its NAME.json says so)."""

@@ -176,6 +176,41 @@ def test_execute_in_process(tmp_path):
         s.execute(tmp_path, overrides={"n": "0"})
 
 
+def test_a_3d_run_publishes_its_paraview_sidecars_and_survives_failing_to(tmp_path, monkeypatch, caplog):
+    """A 3D record's run publishes NAME.xdmf and NAME.xdmf.h5 with its set; when they cannot be written
+    the run still completes with its record, and says so in one warning line (no traceback)."""
+    import logging
+
+    import numpy as np
+
+    @dataclass(frozen=True)
+    class Q(Config):
+        n: int = param(4, "n", ge=1)
+
+    def run(ctx):
+        x = np.arange(4) * 1e-3
+        ctx.record.set_grid(x=x, y=x, z=x[:3], units="m")
+        ctx.record.add_field("U", (4, 4, 3), units="1", description="a test field")
+        for t in range(3):
+            ctx.frame(0.01 * t, U=np.full((4, 4, 3), float(t)))
+
+    s = Scene("box3d", Q, run)
+    res = s.execute(tmp_path / "a", rerun=False)
+    assert {p.name for p in (tmp_path / "a").iterdir()} >= {"box3d.h5", "box3d.xdmf", "box3d.xdmf.h5"}
+    import emtaichi.record.xdmf as xdmf
+
+    def broken(path, out=None):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(xdmf, "write_xdmf", broken)
+    with caplog.at_level(logging.WARNING, logger="emtaichi"):
+        res = s.execute(tmp_path / "b", rerun=False)
+    assert json.loads(res.json.read_text())["complete"] and res.h5.exists()
+    assert not (tmp_path / "b" / "box3d.xdmf").exists()
+    warned = [r for r in caplog.records if "sidecars" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].exc_info is None and "OSError: disk full" in warned[0].getMessage()
+
+
 def _files(out, name="tiny"):
     return {p.name: p.read_bytes() for p in sorted(Path(out).glob(f"{name}.*")) if p.is_file()}
 

@@ -28,7 +28,7 @@ from emtaichi.core.config import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["Crossings", "activation_times", "repolarisation_times", "action_potential_duration",
-           "conduction_velocity", "ActivationMaps", "activation_maps"]
+           "conduction_velocity", "ActivationMaps", "activation_maps", "beat_shown"]
 
 
 def _check(signal, times):
@@ -350,3 +350,12 @@ def activation_maps(signal, times, coords, level: float, level_repol: float | No
     maps = ActivationMaps(t_act, t_rep, speed, vel, level, level_repol, radius)
     maps.max_jump = max_jump
     return maps
+
+
+def beat_shown(t_act) -> int | None:
+    """The beat a figure shows: the last that reached at least 90 % of the points the best-covered
+    beat reached (None without beats). ``t_act`` is ``[n_beats, ...]`` (an array or an HDF5 dataset)."""
+    if t_act.shape[0] == 0:
+        return None
+    n = np.array([np.isfinite(t_act[k]).sum() for k in range(t_act.shape[0])])
+    return int(np.nonzero(n >= 0.9 * n.max())[0][-1])

@@ -398,15 +398,13 @@ def _tracks(res, movie, fil, radius, distance) -> dict:
     """The mechanical singularities (2D) or filaments (3D) followed through the movie: links of at most
     the pairing distance per frame, one frame's gap allowed; births and deaths of opposite charges
     within it are a pair's, within the circle radius of the field of view's edge the boundary's."""
-    from emtaichi.analysis.tracks import track_filaments, track_points, track_summary
+    from emtaichi.analysis.tracks import bounds_of, track_filaments, track_points, track_summary
 
     nt = movie.signal.shape[0]
     dt = float(np.mean(np.diff(movie.times))) if nt > 1 else None
     if movie.ndim == 2:
-        h = [float(c[1] - c[0]) if c.size > 1 else 1.0 for c in movie.coords]
-        bounds = [(c[0] - 0.5 * hh, c[-1] + 0.5 * hh) for c, hh in zip(movie.coords, h)]
         track_of, tracks = track_points(res.mech["singularities"], n_frames=nt, max_step=distance, max_gap=1,
-                                        pair_distance=distance, bounds=bounds, edge=radius)
+                                        pair_distance=distance, bounds=bounds_of(movie.coords), edge=radius)
         return {"track_of": track_of, "tracks": tracks, "summary": track_summary(tracks, dt)}
     if "mech_table" in fil:
         track_of, tracks = track_filaments(fil["mech_table"], n_frames=nt, max_step=distance, max_gap=1)

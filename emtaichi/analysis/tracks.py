@@ -41,8 +41,8 @@ from emtaichi.core.config import ConfigError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["track_points", "track_filaments", "track_summary", "track_units", "TRACK_DTYPE", "EVENTS",
-           "FILAMENT_TRACK_DTYPE", "FILAMENT_TRACK_UNITS"]
+__all__ = ["track_points", "track_filaments", "track_summary", "track_units", "track_paths", "bounds_of",
+           "TRACK_DTYPE", "EVENTS", "FILAMENT_TRACK_DTYPE", "FILAMENT_TRACK_UNITS"]
 
 #: how a track is born or dies
 EVENTS = ("pair", "boundary", "movie", "other", "none")
@@ -107,6 +107,31 @@ def _link(n_frames, frame_items, cost_fn, max_step, max_gap):
             del live[tid]
         ids.append(out)
     return ids
+
+
+def bounds_of(coords) -> list[tuple[float, float]]:
+    """The domain per axis of sample coordinates (cells of one spacing centred on the samples), as
+    :func:`track_points` takes it."""
+    out = []
+    for c in coords:
+        c = np.asarray(c, dtype=np.float64)
+        h = float(c[1] - c[0]) if c.size > 1 else 1.0
+        out.append((float(c[0]) - 0.5 * h, float(c[-1]) + 0.5 * h))
+    return out
+
+
+def track_paths(table, track_of, upto: int | None = None):
+    """``(track, rows)`` of each track with at least two rows of ``table`` (frames up to ``upto``, all
+    without), the rows in frame order: what the figures and the recording draw as its path."""
+    track_of = np.asarray(track_of)
+    frames = np.asarray(table["frame"])
+    keep = np.ones(track_of.size, bool) if upto is None else frames <= upto
+    out = []
+    for tid in np.unique(track_of[keep]):
+        rows = np.nonzero((track_of == tid) & keep)[0]
+        if rows.size > 1:
+            out.append((int(tid), rows[np.argsort(frames[rows], kind="stable")]))
+    return out
 
 
 def track_points(table, n_frames: int | None = None, max_step: float = np.inf, max_gap: int = 0,

@@ -213,14 +213,13 @@ def _tracks(ctx, res, xs):
     the pairing distance per frame (the patterns' singularities move a small fraction of a wavelength
     per frame); births and deaths within it of an opposite charge are a pair's, within the circle
     score's radius of the edge the boundary's."""
-    from emtaichi.analysis.tracks import EVENTS, track_points, track_summary, track_units
+    from emtaichi.analysis.tracks import EVENTS, bounds_of, track_points, track_summary, track_units
 
     p = ctx.params
     m = res.mech["singularities"]
-    h = float(xs[1] - xs[0])
     track_of, tracks = track_points(m, n_frames=p.frames, max_step=p.pair_distance, max_gap=1,
                                     pair_distance=p.pair_distance, periodic=True, edge=p.score_radius,
-                                    bounds=[(xs[0] - 0.5 * h, xs[-1] + 0.5 * h)] * 2)
+                                    bounds=bounds_of((xs, xs)))
     ctx.record.write_table("analysis/mech/tracks", tracks, units=track_units("lambda_s"),
                            description="mechanical singularities followed through the period: birth and "
                                        f"death kinds index {list(EVENTS)}; closed: a loop over the period "
@@ -241,11 +240,9 @@ def _draw_tracks(ax, table, track_of):
     """Each track's path over the period: solid where paired, dashed where not (by its majority)."""
     if track_of is None or table is None or not table.size:
         return
-    for tid in np.unique(track_of):
-        rows = np.nonzero(track_of == tid)[0]
-        rows = rows[np.argsort(table["frame"][rows], kind="stable")]
-        if rows.size < 2:
-            continue
+    from emtaichi.analysis.tracks import track_paths
+
+    for _, rows in track_paths(table, track_of):
         paired = bool(np.mean(table["paired"][rows]) >= 0.5) if "paired" in table.dtype.names else True
         ax.plot(table["x"][rows], table["y"][rows], "-" if paired else "--", color="black", lw=1.1,
                 zorder=3)

@@ -475,6 +475,16 @@ def load_mask(spec, movie: Movie) -> np.ndarray:
     return np.ascontiguousarray(m)
 
 
+def _read_array(spec, what: str) -> np.ndarray:
+    """The array of a scene parameter's ``FILE[:DATASET]`` (``.npy``, ``.npz``, HDF5)."""
+    path, key = split_spec(spec, what)
+    try:
+        data, _ = _read(path, key) if path.suffix.lower() in (".npy", ".npz") else _read_mask_h5(path, key)
+    except ConfigError as exc:   # the movie readers name --mask/--dataset; say which parameter it is
+        raise ConfigError(f"{what} {spec!r}: {exc}") from None
+    return np.asarray(data)
+
+
 def load_fiber_field(spec, shape, mask=None, what: str = "fiber_field"):
     """A user's fiber field ``FILE[:DATASET]``: angles in degrees from +x in the (x, y) plane, one per
     node of a lattice of ``shape``; returned in radians, checked by
@@ -482,12 +492,7 @@ def load_fiber_field(spec, shape, mask=None, what: str = "fiber_field"):
     ``what``."""
     from emtaichi.core.tissue import check_fiber_angles
 
-    path, key = split_spec(spec, what)
-    try:
-        data, _ = _read(path, key) if path.suffix.lower() in (".npy", ".npz") else _read_mask_h5(path, key)
-    except ConfigError as exc:
-        raise ConfigError(f"{what} {spec!r}: {exc}") from None
-    a = np.asarray(data)
+    a = _read_array(spec, what)
     if a.dtype.kind not in "iuf":
         raise ConfigError(f"{what} {spec!r}: must hold angles in degrees, got dtype {a.dtype}")
     try:
@@ -504,15 +509,7 @@ def load_tissue(spec, shape, what: str = "mask"):
     :func:`emtaichi.core.tissue.check_mask`; every problem is one :class:`ConfigError` naming ``what``."""
     from emtaichi.core.tissue import check_mask
 
-    path, key = split_spec(spec, what)
-    try:
-        if path.suffix.lower() in (".npy", ".npz"):
-            data, _ = _read(path, key)
-        else:
-            data, _ = _read_mask_h5(path, key)
-    except ConfigError as exc:   # the movie readers name --mask/--dataset; say which parameter it is
-        raise ConfigError(f"{what} {spec!r}: {exc}") from None
-    m = np.asarray(data)
+    m = _read_array(spec, what)
     if m.dtype.kind == "f" and not np.all(np.isfinite(m)):
         raise ConfigError(f"{what} {spec!r} has non-finite values; give 1 for tissue and 0 elsewhere")
     if m.dtype.kind in "iuf" and m.shape == tuple(shape):
@@ -733,12 +730,10 @@ def analysis_figure(rec, summary: dict):
     fig.colorbar(im, ax=ax, shrink=0.8, label=f"signal ({m.units})")
     ax = axes[0, 1]
     if m.ndim == 2 and "analysis/mech/track_of" in rec:   # each track's path through the movie
-        tof = rec["analysis/mech/track_of"][()]
-        for tid in np.unique(tof):
-            rows = np.nonzero(tof == tid)[0]
-            rows = rows[np.argsort(cls["frame"][rows], kind="stable")]
-            if rows.size > 1:
-                ax.plot(cls["x"][rows], cls["y"][rows], "-", color="k", lw=0.9, zorder=3)
+        from emtaichi.analysis.tracks import track_paths
+
+        for _, rows in track_paths(cls, rec["analysis/mech/track_of"][()]):
+            ax.plot(cls["x"][rows], cls["y"][rows], "-", color="k", lw=0.9, zorder=3)
     im = ax.imshow(top(np.asarray(mech["phase"][f], dtype=np.float64)).T, origin="lower", extent=ext, cmap="twilight",
                    vmin=-np.pi, vmax=np.pi, aspect="auto")
     ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)"

@@ -348,12 +348,12 @@ class RerunRecorder(Observer):
     def _log_tracks(self, kind: str, sings, track_of, k: int, shape) -> None:
         """Every track alive in frame ``k``: its path over the frames up to ``k``, coloured by its charge
         (paired and unpaired as the singularities' classes, by the class it has in frame ``k``)."""
-        alive = np.unique(track_of[sings["frame"] == k])
+        from emtaichi.analysis.tracks import track_paths
+
+        alive = set(np.unique(track_of[sings["frame"] == k]).tolist())
         strips, colors = [], []
-        for tid in alive:
-            rows = np.nonzero((track_of == tid) & (sings["frame"] <= k))[0]
-            rows = rows[np.argsort(sings["frame"][rows], kind="stable")]
-            if rows.size < 2:
+        for tid, rows in track_paths(sings, track_of, upto=k):
+            if tid not in alive:
                 continue
             now = sings[rows[-1:]]
             strips.append(self._pixels(sings["x"][rows], sings["y"][rows], *shape))

@@ -25,11 +25,12 @@ import os
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
+import h5py
 import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["write_xdmf", "xdmf_paths", "has_3d_grid"]
+__all__ = ["write_xdmf", "xdmf_paths"]
 
 #: analysis tables drawn as polylines (kind, record path) and as points (kind, surface, record path)
 _FILAMENTS = (("elec", "analysis/elec/filaments"), ("mech", "analysis/mech/filaments"))
@@ -43,21 +44,9 @@ def xdmf_paths(record: os.PathLike | str) -> tuple[Path, Path]:
     return record.with_suffix(".xdmf"), record.with_suffix(".xdmf.h5")
 
 
-def has_3d_grid(f) -> bool:
-    """Whether an open record has a grid with x, y and z (the records that get sidecars)."""
-    return any(isinstance(g, _h5py().Group) and all(a in g for a in "xyz")
-               for n, g in f.items() if n.startswith("grid"))
-
-
-def _h5py():
-    import h5py
-
-    return h5py
-
-
 def _grids(f) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     return {n: tuple(np.asarray(g[a][()], dtype=np.float64) for a in "xyz") for n, g in f.items()
-            if isinstance(g, _h5py().Group) and n.startswith("grid") and all(a in g for a in "xyz")}
+            if isinstance(g, h5py.Group) and n.startswith("grid") and all(a in g for a in "xyz")}
 
 
 def _points(xyz) -> np.ndarray:
@@ -234,7 +223,6 @@ def write_xdmf(record: os.PathLike | str, out: os.PathLike | str | None = None) 
     The sidecar's own arrays are written to a temporary name and renamed into place, and the XDMF last,
     so an interrupted call never leaves a sidecar that points at missing data.
     """
-    h5py = _h5py()
     record = Path(record)
     xdmf, side = xdmf_paths(out if out is not None else record)
     with h5py.File(record, "r") as f:

@@ -445,12 +445,11 @@ def _surface_tracks(rec, name, table, xm, nT, p):
     the pairing distance per frame; births and deaths of opposite charges within it are a pair's; a
     singularity born or dying away from pairs and edges is a filament's end reaching or leaving the
     surface ("other")."""
-    from emtaichi.analysis.tracks import EVENTS, track_points, track_summary, track_units
+    from emtaichi.analysis.tracks import EVENTS, bounds_of, track_points, track_summary, track_units
 
-    h = [float(x[1] - x[0]) for x in xm[:2]]
-    bounds = [(x[0] - 0.5 * hh, x[-1] + 0.5 * hh) for x, hh in zip(xm[:2], h)]
     track_of, tracks = track_points(table, n_frames=nT, max_step=p.pairing_distance, max_gap=1,
-                                    pair_distance=p.pairing_distance, bounds=bounds, edge=p.circle_radius)
+                                    pair_distance=p.pairing_distance, bounds=bounds_of(xm[:2]),
+                                    edge=p.circle_radius)
     rec.write_table(f"analysis/mech/surface_{name}/tracks", tracks, units=track_units("m"),
                     description="the surface's mechanical singularities followed over the analysed window; "
                                 f"birth and death kinds index {list(EVENTS)} (other: a filament's end)")
@@ -585,15 +584,13 @@ def _figure(f, summary, p, name):
     if mech:
         ax = fig.add_subplot(gs[1, 4:6])
         if "analysis/mech/surface_top/track_of" in f:   # records of earlier versions have no tracks
-            tof = f["analysis/mech/surface_top/track_of"][()]
+            from emtaichi.analysis.tracks import track_paths
+
             label = "mechanical, tracks"
-            for tid in np.unique(tof):
-                rows = np.nonzero(tof == tid)[0]
-                rows = rows[np.argsort(ms["frame"][rows], kind="stable")]
-                if rows.size > 1:
-                    ax.plot(ms["x"][rows] * mm, ms["y"][rows] * mm, "-", color="0.55", lw=0.8, zorder=1,
-                            label=label)
-                    label = None
+            for _, rows in track_paths(ms, f["analysis/mech/surface_top/track_of"][()]):
+                ax.plot(ms["x"][rows] * mm, ms["y"][rows] * mm, "-", color="0.55", lw=0.8, zorder=1,
+                        label=label)
+                label = None
         ax.plot(es["x"] * mm, es["y"] * mm, "o", mfc="none", mec="k", ms=7, mew=1.0, label="electrical")
         pr = ms["pred_seed"]
         ax.plot(ms["x"][pr] * mm, ms["y"][pr] * mm, "o", color="tab:blue", ms=4, alpha=0.8,
@@ -630,10 +627,11 @@ def _figure(f, summary, p, name):
 def _activation_row(fig, gs, f, xe, mm):
     """The third row: on the top surface, the activation map of the last beat that reached most of the
     tissue (isochrones every 10 ms), its conduction velocity and its APD."""
+    from emtaichi.analysis.activation import beat_shown
+
     g = f["analysis/activation"]
     t_act = g["t_act"]
-    n = np.array([np.isfinite(t_act[b]).sum() for b in range(t_act.shape[0])])
-    b = int(np.nonzero(n >= 0.9 * n.max())[0][-1])
+    b = beat_shown(t_act)
     ext = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
     ta = np.asarray(t_act[b][..., -1], dtype=np.float64) * 1e3
     sp = np.asarray(g["speed"][b][..., -1], dtype=np.float64) * 100

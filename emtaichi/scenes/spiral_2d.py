@@ -165,7 +165,9 @@ def run(ctx):
     # activation, APD and conduction velocity, beat by beat, from the recorded frames
     # (a beat-by-beat map of a rotating wave has a seam where beats meet: no velocity across it)
     maps = ctx.activation_maps("U", level=ex.p.U_v, max_jump="auto")
-    b = _beat_shown(maps.t_act)
+    from emtaichi.analysis.activation import beat_shown
+
+    b = beat_shown(maps.t_act)
     if b is not None:
         beat = ctx.summary["activation"]["beats"][b]
         log.info("spiral_2d: %d beats; beat %d: median CV %.3g m/s, median APD %.3g s", maps.n_beats, b + 1,
@@ -179,16 +181,10 @@ def run(ctx):
     ctx.save_figure(fig)
 
 
-def _beat_shown(t_act):
-    """The last beat that reached at least 90 % of the points that the best-covered beat reached."""
-    if t_act.shape[0] == 0:
-        return None
-    n = np.array([np.isfinite(t_act[k]).sum() for k in range(t_act.shape[0])])
-    return int(np.nonzero(n >= 0.9 * n.max())[0][-1])
-
-
 def _activation_of(t_act, speed, apd):
-    b = _beat_shown(t_act)
+    from emtaichi.analysis.activation import beat_shown
+
+    b = beat_shown(t_act)
     if b is None:
         return None
     return {"beat": b, "beats": int(t_act.shape[0]), "t_act": np.asarray(t_act[b], dtype=np.float64),

@@ -565,7 +565,7 @@ class ElectroMechanics:
                         f += self._pd[Q, ti.static(2 * s[1] + s[2])]
                     else:
                         f -= self._pd[Q, ti.static(3 - 2 * s[1] - s[2])]
-                f -= lat.fiber_w[Q[2]][n8] * lat.act[Q]
+                f -= lat.fiber_w_of(Q)[n8] * lat.act[Q]
         return f
 
     @ti.func

@@ -65,11 +65,17 @@ class TangentAssembly:
         self.active = bool(active)
         self.n_nodes = geometry.n_nodes
         self.ndof = 3 * self.n_nodes
+        cs = geometry.cshape
+        #: kept cubes as 0/1 (a user's tissue; None: all of them, and no product is taken)
+        self._cm = geometry.cube_mask().astype(float) if geometry.masked else None
         if self.active:
             layers = geometry.fiber_layers()
-            self.fiber_xi = layers.xi
-            self.fiber_scale = layers.scale
-            self.fiber_w = layers.w
+            if geometry.cube_fibers:     # one fiber per cube: (nx-1, ny-1, nz-1, ...)
+                self.fiber_xi, self.fiber_scale, self.fiber_w = layers.xi, layers.scale, layers.w
+            else:                        # the layers' (nz-1, ...), broadcast over the cubes (views)
+                self.fiber_xi = np.broadcast_to(layers.xi, cs + (3,))
+                self.fiber_scale = np.broadcast_to(layers.scale, cs)
+                self.fiber_w = np.broadcast_to(layers.w, cs + (8,))
         self._cnt = geometry.axis_cube_counts()
         self._build_pattern()
 
@@ -107,10 +113,13 @@ class TangentAssembly:
         self._mult = {}
         for o, share in _SPRINGS:
             si, _ = self._pair_slices(o)
-            m = np.ones(tuple(s.stop - s.start for s in si))
-            for d in range(3):
-                if o[d] == 0:
-                    m = m * self._cnt[d][si[d]].reshape([-1 if e == d else 1 for e in range(3)])
+            if self.geometry.masked:      # kept cubes containing the pair
+                m = self.geometry.bond_counts(o)[si]
+            else:
+                m = np.ones(tuple(s.stop - s.start for s in si))
+                for d in range(3):
+                    if o[d] == 0:
+                        m = m * self._cnt[d][si[d]].reshape([-1 if e == d else 1 for e in range(3)])
             self._mult[o] = share * m
 
     def _cube_corner(self, arr, s):
@@ -171,6 +180,8 @@ class TangentAssembly:
             g = sum(sg[0] * sg[2] * uu for sg, uu in zip(sig, uc)) * (0.5 / a)
             corr = (trip(b, e, g) + trip(e, c, f) + trip(g, f, d)) / 12.0
             pen = math.sqrt(3.0) / 4.0 * P.p * a * a * (-(j1 + corr))
+            if self._cm is not None:
+                pen = pen * self._cm
             rho, rlen = [], []
             for n, s in enumerate(CORNERS):
                 r = sig[n] * a + (uc[n] - uc[opp[n]])          # x_n - x_opp(n)
@@ -190,19 +201,22 @@ class TangentAssembly:
                 gV = [a * a * (sg[0] / 4 * gb + sg[1] / 4 * gc + sg[2] / 4 * gd + sg[0] * sg[1] / 2 * ge
                                + sg[1] * sg[2] / 2 * gf + sg[0] * sg[2] / 2 * gg) for sg in sig]
                 cpen = math.sqrt(3.0) / 4.0 * P.p / a
+                if self._cm is not None:
+                    cpen = cpen * self._cm[..., None, None]
                 Gp = [(pen / rlen[n])[..., None, None] * (eye - rho[n][..., :, None] * rho[n][..., None, :])
                       for n in range(8)]
         if self.active:
             tab = np.asarray(tabar, np.float64)
-            w = self.fiber_w                                # (nz-1, 8)
+            w = self.fiber_w                                # (nx-1, ny-1, nz-1, 8)
             xi = self.fiber_xi
-            dvec = a * (2.0 * xi - 1.0)[None, None, :, :] + sum(
-                w[None, None, :, n, None] * uc[n] for n in range(8))
-            T = tab * P.E * a * a * self.fiber_scale[None, None, :]
+            dvec = a * (2.0 * xi - 1.0) + sum(w[..., n, None] * uc[n] for n in range(8))
+            T = tab * P.E * a * a * self.fiber_scale
+            if self._cm is not None:
+                T = T * self._cm
             dl = np.sqrt(np.einsum("...i,...i->...", dvec, dvec))
             act = (T / dl)[..., None] * dvec
             for n in range(8):
-                Fc[n] -= w[None, None, :, n, None] * act
+                Fc[n] -= w[..., n, None] * act
             if tangent:
                 dh = dvec / dl[..., None]
                 Pact = (T / dl)[..., None, None] * (eye - dh[..., :, None] * dh[..., None, :])
@@ -220,7 +234,7 @@ class TangentAssembly:
                         elif m == opp[n]:
                             Kc = Kc + Gp[n]
                     if self.active:
-                        Kc = Kc + (w[:, n] * w[:, m])[None, None, :, None, None] * Pact
+                        Kc = Kc + (w[..., n] * w[..., m])[..., None, None] * Pact
                     B[sln + (_SIDX[tuple(tt - ss for tt, ss in zip(t, s))],)] += Kc
             return F, self.to_bsr(B)
         return F

@@ -10,11 +10,21 @@ node positions ``X = (i a, j a, k a)``, each node's number of adjacent cubes and
 layers (per cube layer: the reference fiber direction, the cube coordinates of the active pair's points,
 the pair's force scale and its corner weights). numpy only (no Taichi): the stepper copies these arrays
 into its fields, the solver uses them as they are.
+
+A user's own tissue
+-------------------
+``mask`` (node-indexed, True: tissue) keeps only the cubes whose 8 corners are tissue. A bond's
+multiplicity is then the number of *kept* cubes that contain it, a node's mass ``rho a^3`` times its kept
+adjacent cubes over 8, and a node of no kept cube is *frozen*: no force reaches it, it has no mass and it
+stays at rest (not simulated). Free surfaces follow wherever the kept cubes end, as at the box's faces. The
+kept cubes must form one part through shared faces (a part hanging by an edge or a corner is a hinge the
+static solve cannot hold). ``fiber_angles`` (node-indexed, radians in the x-y plane) replaces the fiber
+layers by one fiber per cube: the direction of the mean of its 8 corners' fiber tensors ``f f^T``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -23,7 +33,7 @@ from emtaichi.core.config import ConfigError
 from emtaichi.core.fibers import Fibers
 
 __all__ = ["FACES", "CORNERS", "LatticeGeometry", "FiberLayers", "fiber_layers", "corner_weight_diff",
-           "axis_cube_counts", "cube_counts", "node_masses"]
+           "axis_cube_counts", "cube_counts", "node_masses", "kept_cubes", "bond_counts", "fiber_points"]
 
 #: face names of the lattice, in order, with (axis, side) (side 0: index 0, side 1: index n-1)
 FACES = {"x-": (0, 0), "x+": (0, 1), "y-": (1, 0), "y+": (1, 1), "z-": (2, 0), "z+": (2, 1)}
@@ -47,11 +57,17 @@ def fiber_layers(fibers: Fibers | None, nz: int, rule: str = "seed"):
     if fibers is None or fibers.kind == "iso":
         raise ConfigError("the active fiber force needs fibers of kind uniform or rotating, got "
                           f"{'none' if fibers is None else fibers.kind!r}")
-    ang = fibers.layer_angles(nz, cubes=True)
+    return fiber_points(fibers.layer_angles(nz, cubes=True), rule)
+
+
+def fiber_points(ang, rule: str = "seed"):
+    """:func:`fiber_layers` for fiber angles ``ang`` (radians, any shape ``S``): the direction
+    ``(S, 3)``, the "+" point's cube coordinates ``(S, 3)`` and the force scale ``S``."""
+    ang = np.asarray(ang, np.float64)
     f = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=-1)
-    mx = np.maximum(np.abs(f[:, 0]), np.abs(f[:, 1]))
-    xi = 0.5 + f / (2 * mx[:, None])
-    xi[:, 2] = 0.5
+    mx = np.maximum(np.abs(f[..., 0]), np.abs(f[..., 1]))
+    xi = 0.5 + f / (2 * mx[..., None])
+    xi[..., 2] = 0.5
     xi = np.clip(xi, 0.0, 1.0)
     scale = np.ones_like(mx) if rule == "seed" else mx
     return f, xi, scale
@@ -60,14 +76,14 @@ def fiber_layers(fibers: Fibers | None, nz: int, rule: str = "seed"):
 def corner_weight_diff(xi: np.ndarray) -> np.ndarray:
     """``w+ - w-`` of the 8 cube corners (order :data:`CORNERS`) per layer, ``(nz-1, 8)``: the
     trilinear weights of the "+" point ``xi`` minus those of the "-" point ``1 - xi``."""
-    out = np.zeros((xi.shape[0], 8))
+    out = np.zeros(xi.shape[:-1] + (8,))
     for n, s in enumerate(CORNERS):
-        wp = np.ones(xi.shape[0])
-        wm = np.ones(xi.shape[0])
+        wp = np.ones(xi.shape[:-1])
+        wm = np.ones(xi.shape[:-1])
         for d in range(3):
-            wp = wp * (xi[:, d] if s[d] else 1 - xi[:, d])
-            wm = wm * ((1 - xi[:, d]) if s[d] else xi[:, d])
-        out[:, n] = wp - wm
+            wp = wp * (xi[..., d] if s[d] else 1 - xi[..., d])
+            wm = wm * ((1 - xi[..., d]) if s[d] else xi[..., d])
+        out[..., n] = wp - wm
     return out
 
 
@@ -82,9 +98,45 @@ def cube_counts(shape) -> np.ndarray:
     return cnt[0][:, None, None] * cnt[1][None, :, None] * cnt[2][None, None, :]
 
 
-def node_masses(params, shape) -> np.ndarray:
-    """Lumped node masses (kg), ``rho a^3`` times the adjacent cubes over 8, f64 ``(nx, ny, nz)``."""
-    return params.rho * params.a ** 3 * cube_counts(shape) / 8.0
+def node_masses(params, shape, cube_mask=None) -> np.ndarray:
+    """Lumped node masses (kg), ``rho a^3`` times the (kept) adjacent cubes over 8, f64 ``(nx, ny, nz)``."""
+    cnt = cube_counts(shape) if cube_mask is None else _corner_sum(cube_mask)
+    return params.rho * params.a ** 3 * cnt / 8.0
+
+
+def kept_cubes(mask) -> np.ndarray:
+    """The cubes whose 8 corners are tissue, bool ``(nx-1, ny-1, nz-1)``, of a node mask."""
+    m = np.asarray(mask, bool)
+    out = np.ones(tuple(n - 1 for n in m.shape), bool)
+    for c in CORNERS:
+        out &= m[tuple(slice(s, n - 1 + s) for s, n in zip(c, m.shape))]
+    return out
+
+
+def _corner_sum(cube_mask) -> np.ndarray:
+    """Per node, the number of kept cubes of which it is a corner, float ``(nx, ny, nz)``."""
+    cm = np.asarray(cube_mask, float)
+    shape = tuple(n + 1 for n in cm.shape)
+    out = np.zeros(shape)
+    for c in CORNERS:
+        out[tuple(slice(s, n - 1 + s) for s, n in zip(c, shape))] += cm
+    return out
+
+
+def bond_counts(cube_mask, o) -> np.ndarray:
+    """Per node ``I``, the number of kept cubes that contain both ``I`` and ``I + o`` (``o`` in
+    ``{-1, 0, 1}^3``, not zero; 0 where ``I + o`` is outside), float ``(nx, ny, nz)``.
+
+    A cube ``Q`` contains both when, on every axis, ``Q_d`` is ``I_d - 1`` or ``I_d`` (``o_d = 0``),
+    ``I_d`` (``o_d = 1``) or ``I_d - 1`` (``o_d = -1``)."""
+    cm = np.pad(np.asarray(cube_mask, float), 1)     # cube Q at cm[Q + 1]; outside: not kept
+    shape = tuple(n - 1 for n in cm.shape)           # node counts
+    choices = [(-1, 0) if od == 0 else ((0,) if od == 1 else (-1,)) for od in o]
+    out = np.zeros(shape)
+    for c in np.ndindex(*(len(ch) for ch in choices)):
+        sh = [choices[d][c[d]] for d in range(3)]
+        out += cm[tuple(slice(1 + sh[d], 1 + sh[d] + shape[d]) for d in range(3))]
+    return out
 
 
 class FiberLayers(NamedTuple):
@@ -110,12 +162,20 @@ class LatticeGeometry:
         Prescribed displacement components on faces, e.g. ``{"x-": "x", "x+": "x"}`` (rollers) or
         ``"xyz"`` (clamped); stored as a tuple of ``(face, components)`` pairs in the given order
         (``dict(geometry.clamp)`` is the mapping).
+    mask : array of bool ``(nx, ny, nz)``, optional
+        The tissue (True) of a user's own geometry: only cubes with 8 tissue corners are kept (see the
+        module docstring). None: the whole box.
+    fiber_angles : array of float ``(nx, ny, nz)``, optional
+        Fiber angle per node (radians from +x in the x-y plane): one fiber per cube instead of the
+        ``fibers``' layers (which must still be given, uniform or rotating, for their kind).
     """
 
     params: object          # a LatticeParams (lattice.py, which imports this module)
     shape: tuple
     fibers: Fibers | None = None
     clamp: tuple = ()
+    mask: np.ndarray | None = field(default=None, compare=False, repr=False)
+    fiber_angles: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         shape = tuple(int(s) for s in self.shape)
@@ -129,6 +189,32 @@ class LatticeGeometry:
                 raise ConfigError(f"clamp components of {face} must be letters of 'xyz', got {comps!r}")
         object.__setattr__(self, "shape", shape)
         object.__setattr__(self, "clamp", tuple(clamp.items()))
+        if self.mask is not None:
+            from scipy.ndimage import label
+
+            from emtaichi.core.tissue import check_mask
+
+            m = check_mask(self.mask, shape)
+            cubes = kept_cubes(m)
+            if not cubes.any():
+                raise ConfigError("mask keeps no cube of the mechanics lattice (a cube is kept when its 8 "
+                                  "corners are tissue): the tissue must be at least 2 nodes thick everywhere")
+            lab, n = label(cubes)
+            if n > 1:
+                sizes = np.sort(np.bincount(lab.ravel())[1:])[::-1]
+                raise ConfigError(
+                    f"mask's cubes (those with 8 tissue corners) form {n} parts joined by no face (of "
+                    f"{', '.join(map(str, sizes[:4]))}{', ...' if n > 4 else ''} cubes); the mechanics "
+                    f"needs one: thicken the tissue where it narrows to a node or an edge")
+            object.__setattr__(self, "mask", m)
+            object.__setattr__(self, "_cubes", cubes)
+        if self.fiber_angles is not None:
+            from emtaichi.core.tissue import check_fiber_angles
+
+            if not self.has_fibers:
+                raise ConfigError("fiber_angles needs fibers of kind uniform or rotating (the active force "
+                                  "acts along them)")
+            object.__setattr__(self, "fiber_angles", check_fiber_angles(self.fiber_angles, shape, self.mask))
 
     def with_params(self, params) -> "LatticeGeometry":
         """The same lattice with other parameter values."""
@@ -159,8 +245,31 @@ class LatticeGeometry:
         return axis_cube_counts(self.shape)
 
     def node_masses(self) -> np.ndarray:
-        """:func:`node_masses` of this lattice (kg, f64)."""
-        return node_masses(self.params, self.shape)
+        """:func:`node_masses` of this lattice (kg, f64; zero at a frozen node)."""
+        return node_masses(self.params, self.shape, self.cube_mask() if self.masked else None)
+
+    # -- a user's own tissue ------------------------------------------------------------------------
+    @property
+    def masked(self) -> bool:
+        """Whether a tissue mask removes cubes (the structural switch of the masked kernels)."""
+        return self.mask is not None
+
+    @property
+    def cube_fibers(self) -> bool:
+        """Whether the fibers are one per cube (a fiber field) instead of one per cube layer."""
+        return self.fiber_angles is not None
+
+    def cube_mask(self) -> np.ndarray:
+        """The kept cubes, bool ``(nx-1, ny-1, nz-1)`` (all of them without a mask)."""
+        return self._cubes if self.masked else np.ones(self.cshape, bool)
+
+    def live_nodes(self) -> np.ndarray:
+        """Nodes of at least one kept cube, bool ``(nx, ny, nz)`` (the others are frozen)."""
+        return _corner_sum(self.cube_mask()) > 0
+
+    def bond_counts(self, o) -> np.ndarray:
+        """:func:`bond_counts` of this lattice's kept cubes (float ``(nx, ny, nz)``)."""
+        return bond_counts(self.cube_mask(), o)
 
     def cube_tension(self, ta) -> np.ndarray:
         """Cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)``, f64, from a node-indexed ``Ta`` (the mean of
@@ -208,6 +317,25 @@ class LatticeGeometry:
 
     def fiber_layers(self) -> FiberLayers:
         """The fiber of each cube layer under the parameters' ``active_rule`` (:func:`fiber_layers`;
-        a ConfigError without directed fibers)."""
-        fdir, xi, scale = fiber_layers(self.fibers, self.shape[2], self.params.active_rule)
+        a ConfigError without directed fibers), or with a fiber field the fiber of each cube (arrays
+        ``(nx-1, ny-1, nz-1, ...)`` instead of ``(nz-1, ...)``)."""
+        if self.cube_fibers:
+            fdir, xi, scale = fiber_points(self.cube_fiber_angles(), self.params.active_rule)
+        else:
+            fdir, xi, scale = fiber_layers(self.fibers, self.shape[2], self.params.active_rule)
         return FiberLayers(fdir, xi, scale, corner_weight_diff(xi))
+
+    def cube_fiber_angles(self) -> np.ndarray:
+        """Per cube, the angle (radians) of the mean of its 8 corners' fiber tensors ``f f^T`` (the
+        axis, so 0 and 180 degrees are one fiber), ``(nx-1, ny-1, nz-1)``; needs ``fiber_angles``."""
+        th = self.fiber_angles
+        c2 = sum(np.cos(2 * th[tuple(slice(s, n - 1 + s) for s, n in zip(c, self.shape))]) for c in CORNERS)
+        s2 = sum(np.sin(2 * th[tuple(slice(s, n - 1 + s) for s, n in zip(c, self.shape))]) for c in CORNERS)
+        return 0.5 * np.arctan2(s2, c2)
+
+    def cube_fiber_scale(self) -> np.ndarray:
+        """The active pair's force scale per cube, ``(nx-1, ny-1, nz-1)``, zero on a cube the mask
+        removes (the layers' or the fiber field's scale broadcast over the cubes)."""
+        sc = self.fiber_layers().scale
+        sc = np.broadcast_to(sc if self.cube_fibers else sc[None, None, :], self.cshape)
+        return sc * self.cube_mask()

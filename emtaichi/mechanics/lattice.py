@@ -89,6 +89,19 @@ Fields (``nx, ny, nz`` nodes; ``dtype`` f32 or f64)
 - ``fiber_xi`` (nz-1,) vec3: cube coordinates in [0, 1]^3 of the "+" point (the "-" point is
   ``1 - xi``); ``fiber_scale`` (nz-1,): factor on ``Ta_bar E a^2`` (1 for the seed's rule);
   ``fiber_w`` (nz-1,) 8-vector: ``w+ - w-`` of the 8 corners (order ``(sx, sy, sz)`` binary, x major).
+  With a fiber field (``fiber_angles``) these four are cube-indexed, ``(nx-1, ny-1, nz-1)``; kernels read
+  them through :meth:`Lattice.fiber_index`.
+- ``cube_on`` (nx-1, ny-1, nz-1) i8 and ``full`` (nx, ny, nz) i8 (only with a ``mask``): 1 for a kept cube,
+  and for a node all of whose 8 adjacent cubes are kept (the fast path's nodes without index tests).
+
+A user's own tissue (``mask``)
+------------------------------
+Only the cubes whose 8 corners are tissue are kept (:class:`~emtaichi.mechanics.geometry.LatticeGeometry`): a
+bond carries ``k/4`` (``k/2``) times the number of kept cubes containing it, counted on the fly from
+``cube_on`` at nodes that are not ``full``; a node gathers only its kept cubes' penalty and active forces.
+A node of no kept cube (frozen) feels no force and stays at rest (its mass, zero in the geometry, is
+``rho a^3 / 8`` here only so that ``F / m`` is defined). Without a mask none of this is compiled: the
+box's kernels are the same code as before.
 
 The tension field ``Ta`` (dimensionless, node-indexed ``[i, j, k]``, owned by the excitation subsystem)
 is passed to :meth:`Lattice.step` as a field and read by the kernels as ``ti.template()``.
@@ -108,8 +121,8 @@ from emtaichi.core import units
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.core.fibers import Fibers
-from emtaichi.mechanics.geometry import (CORNERS, FACES, LatticeGeometry, axis_cube_counts, corner_weight_diff,
-                                         cube_counts, fiber_layers, node_masses)
+from emtaichi.mechanics.geometry import (CORNERS, FACES, LatticeGeometry, axis_cube_counts, bond_counts,
+                                         corner_weight_diff, cube_counts, fiber_layers, node_masses)
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +142,14 @@ _CORNERS = CORNERS  # the 8 cube corners, (sx, sy, sz) binary, x major
 _FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
             + [((1, sy, 0), 0.5) for sy in (1, -1)] + [((1, 0, sz), 0.5) for sz in (1, -1)]
             + [((0, 1, sz), 0.5) for sz in (1, -1)])
+
+
+
+def _bond_cubes(o) -> list:
+    """Offsets ``Q - I`` of the cubes that can contain the bond from node ``I`` to ``I + o``."""
+    ch = [(-1, 0) if od == 0 else ((0,) if od == 1 else (-1,)) for od in o]
+    return [(x, y, z) for x in ch[0] for y in ch[1] for z in ch[2]]
+
 
 SEED_SLAB_A = 0.03 * units.CM       #: the seed's 3D lattice spacing, m
 SEED_SLAB_C = 500 * units.CM_PER_S  #: the seed's elastic wave speed, m/s
@@ -249,7 +270,7 @@ def stable_dt(omega_max: float, gamma_max: float) -> float:
 
 
 def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True, active=False,
-                     drag: float = 0.0):
+                     drag: float = 0.0, cube_mask=None):
     """Gershgorin bounds ``(W, G)`` of the largest eigenfrequency (rad/s, from ``M^-1 K``) and damping
     rate (1/s, from ``M^-1 C``) of the lattice linearised at the reference configuration.
 
@@ -257,25 +278,30 @@ def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True
     with ``K_ij = -k_s n n^T``; the penalty per cube is ``(p a / 16) S S^T`` (``S`` the corner
     signs), 1.5 p a per adjacent cube; the active pair's geometric stiffness ``T / l (I - d d^T)`` is
     bounded by ``3 T_max / l0`` per adjacent cube with ``T_max = ta_max E a^2`` and ``l0 = a``
-    (compression to half the chord allowed).
+    (compression to half the chord allowed). ``cube_mask``: only those cubes kept (a user's tissue);
+    frozen nodes (of no kept cube) have no row.
     """
     idx = [np.arange(n) for n in shape]
     cnt = axis_cube_counts(shape)
-    ncubes = cube_counts(shape)
-    mass = node_masses(params, shape)
+    ncubes = cube_counts(shape) if cube_mask is None else node_masses(params, shape, cube_mask) / (
+        params.rho * params.a ** 3 / 8.0)
+    mass = node_masses(params, shape, cube_mask)
     diag = np.zeros(shape + (3, 3))
     off = np.zeros(shape + (3,))
     for o, share in _NEIGHBOURS:
         mult = np.ones(shape)
-        for d in range(3):
-            i = idx[d]
-            if o[d] == 0:
-                m = cnt[d]
-            elif o[d] == 1:
-                m = (i <= shape[d] - 2).astype(float)
-            else:
-                m = (i >= 1).astype(float)
-            mult = mult * m.reshape([-1 if e == d else 1 for e in range(3)])
+        if cube_mask is not None:
+            mult = bond_counts(cube_mask, o)
+        else:
+            for d in range(3):
+                i = idx[d]
+                if o[d] == 0:
+                    m = cnt[d]
+                elif o[d] == 1:
+                    m = (i <= shape[d] - 2).astype(float)
+                else:
+                    m = (i >= 1).astype(float)
+                mult = mult * m.reshape([-1 if e == d else 1 for e in range(3)])
         n = np.array(o, float) / np.linalg.norm(o)
         ks = share * mult
         diag += ks[..., None, None] * np.outer(n, n)
@@ -287,8 +313,9 @@ def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True
     if active:
         tmax = params.ta_max * params.E * params.a ** 2
         row_k = row_k + (3.0 * tmax / params.a * ncubes)[..., None]
-    W = math.sqrt(float(np.max(row_k / mass[..., None])))
-    G = float(np.max(params.c * row_spring / mass[..., None])) if damping else 0.0
+    live = mass > 0
+    W = math.sqrt(float(np.max(row_k[live] / mass[live][..., None])))
+    G = float(np.max(params.c * row_spring[live] / mass[live][..., None])) if damping else 0.0
     return W, G + drag
 
 
@@ -326,14 +353,21 @@ class Lattice:
         faces without index tests, the next step's drift fused into the kick; two parallel loops
         per step instead of three. The same forces as the reference gather (``fast=False``: every
         node evaluates its 18 bonds itself) up to the order of summation.
+    mask : array of bool (nx, ny, nz), optional
+        A user's own tissue (True: tissue): only cubes with 8 tissue corners are kept, nodes of none are
+        frozen (see the module docstring). Compile time.
+    fiber_angles : array of float (nx, ny, nz), optional
+        Fiber angle per node (radians): one fiber per cube, the mean of its corners' fiber tensors,
+        instead of ``fibers``' layers. Compile time.
     """
 
     def __init__(self, params: LatticeParams, shape, fibers: Fibers | None = None, *,
                  precision: str | None = None, damping: bool = True, penalty: bool = True,
                  active: bool = False, drag: bool = False,
                  clamp: Mapping[str, str] | None = None, serial: bool | None = None,
-                 cube_tension: bool = False, fast: bool = True) -> None:
-        geometry = LatticeGeometry(params, shape, fibers, clamp)   # validates the shape and the clamps
+                 cube_tension: bool = False, fast: bool = True, mask=None, fiber_angles=None) -> None:
+        # validates the shape, the clamps, the mask and the fiber field
+        geometry = LatticeGeometry(params, shape, fibers, clamp, mask, fiber_angles)
         if precision is None:
             precision = "f64" if ti.lang.impl.get_runtime().default_fp == ti.f64 else "f32"
         check_precision(precision)
@@ -349,6 +383,8 @@ class Lattice:
         self.drag = bool(drag)
         self.cube_tension = bool(cube_tension)
         self.fast = bool(fast)
+        self.masked = geometry.masked
+        self.cube_fibers = geometry.cube_fibers
         self.clamp = clamp = dict(geometry.clamp)
         # static constraint table: ((axis, index, (component mask x, y, z)), ...)
         self._clamp_static = geometry.clamp_table()
@@ -368,10 +404,11 @@ class Lattice:
         self.fiber_dir = self.fiber_xi = self.fiber_scale = self.fiber_w = None
         if self.active or geometry.has_fibers:
             layers = geometry.fiber_layers()
-            self.fiber_dir = ti.Vector.field(3, dt, shape=nz - 1)
-            self.fiber_xi = ti.Vector.field(3, dt, shape=nz - 1)
-            self.fiber_scale = ti.field(dt, shape=nz - 1)
-            self.fiber_w = ti.Vector.field(8, dt, shape=nz - 1)
+            fshape = cshape if self.cube_fibers else nz - 1
+            self.fiber_dir = ti.Vector.field(3, dt, shape=fshape)
+            self.fiber_xi = ti.Vector.field(3, dt, shape=fshape)
+            self.fiber_scale = ti.field(dt, shape=fshape)
+            self.fiber_w = ti.Vector.field(8, dt, shape=fshape)
             self.fiber_w.from_numpy(layers.w.astype(self._np_dtype))
             self.fiber_dir.from_numpy(layers.direction.astype(self._np_dtype))
             self.fiber_xi.from_numpy(layers.xi.astype(self._np_dtype))
@@ -389,7 +426,18 @@ class Lattice:
         self._bound_cache: dict = {}
         #: run steps in one serial kernel launch (default for small lattices, <= 4096 nodes)
         self.serial = self.n_nodes <= 4096 if serial is None else bool(serial)
-        self.mass.from_numpy(geometry.node_masses().astype(self._np_dtype))
+        self.cube_on = self.full = None
+        if self.masked:
+            cubes = geometry.cube_mask()
+            full = np.zeros(shape, bool)
+            full[1:-1, 1:-1, 1:-1] = True
+            for c in _CORNERS:
+                full[1:-1, 1:-1, 1:-1] &= cubes[tuple(slice(1 - s, n - 1 - s) for s, n in zip(c, shape))]
+            self.cube_on = ti.field(ti.i8, shape=cshape)
+            self.full = ti.field(ti.i8, shape=shape)
+            self.cube_on.from_numpy(cubes.astype(np.int8))
+            self.full.from_numpy(full.astype(np.int8))
+        self.mass.from_numpy(self._masses())
         log.debug("lattice %s %s: damping=%s penalty=%s active=%s clamp=%s", shape, precision,
                   damping, penalty, active, clamp)
 
@@ -397,6 +445,13 @@ class Lattice:
     @property
     def _np_dtype(self):
         return self._np
+
+    def _masses(self) -> np.ndarray:
+        """The geometry's node masses, a frozen node's (zero) replaced by ``rho a^3 / 8``: no force
+        reaches it, so it stays at rest, and ``F / m`` stays defined."""
+        m = self.geometry.node_masses()
+        P = self.params
+        return np.where(m > 0, m, P.rho * P.a ** 3 / 8.0).astype(self._np_dtype)
 
     @property
     def params(self) -> LatticeParams:
@@ -415,7 +470,7 @@ class Lattice:
         """Swap in new parameter values (no recompilation; the node masses follow ``rho`` and ``a``)."""
         self.geometry = self.geometry.with_params(params)
         self._bound_cache.clear()
-        self.mass.from_numpy(self.geometry.node_masses().astype(self._np_dtype))
+        self.mass.from_numpy(self._masses())
         if self.fiber_scale is not None:
             self.fiber_scale.from_numpy(self.geometry.fiber_layers().scale.astype(self._np_dtype))
 
@@ -470,7 +525,8 @@ class Lattice:
         if key not in self._bound_cache:
             W, G = gershgorin_rates(self.shape, self.params, damping=self.damping,
                                     penalty=self.penalty, active=self.active,
-                                    drag=g if self.drag else 0.0)
+                                    drag=g if self.drag else 0.0,
+                                    cube_mask=self.geometry.cube_mask() if self.masked else None)
             self._bound_cache[key] = {"omega_max": W, "gamma_max": G, "dt_max": stable_dt(W, G)}
         return self._bound_cache[key]
 
@@ -486,6 +542,46 @@ class Lattice:
                 f"dt_max = 2/(G + sqrt(G^2 + W^2))), got {dt:.6g} s")
 
     # -- the per-node and per-cube pieces (ti.func, for fused steppers) -----------------------------
+    @ti.func
+    def fiber_w_of(self, Q):
+        """``w+ - w-`` (8-vector) of cube ``Q``'s fiber (its layer's, or its own with a fiber field)."""
+        w = ti.Vector.zero(self.dtype, 8)
+        if ti.static(self.cube_fibers):
+            w = self.fiber_w[Q]
+        else:
+            w = self.fiber_w[Q[2]]
+        return w
+
+    @ti.func
+    def fiber_xi_of(self, Q):
+        """Cube coordinates of the "+" point of cube ``Q``'s fiber."""
+        xi = ti.Vector.zero(self.dtype, 3)
+        if ti.static(self.cube_fibers):
+            xi = self.fiber_xi[Q]
+        else:
+            xi = self.fiber_xi[Q[2]]
+        return xi
+
+    @ti.func
+    def fiber_dir_of(self, Q):
+        """Reference fiber direction of cube ``Q``."""
+        f = ti.Vector.zero(self.dtype, 3)
+        if ti.static(self.cube_fibers):
+            f = self.fiber_dir[Q]
+        else:
+            f = self.fiber_dir[Q[2]]
+        return f
+
+    @ti.func
+    def fiber_scale_of(self, Q):
+        """Factor on the active pair of cube ``Q`` (zero on a cube the mask removes, with a fiber field)."""
+        sc = ti.cast(0.0, self.dtype)
+        if ti.static(self.cube_fibers):
+            sc = self.fiber_scale[Q]
+        else:
+            sc = self.fiber_scale[Q[2]]
+        return sc
+
     @ti.func
     def corner_weight(self, s: ti.template(), xi):
         """Trilinear weight of cube corner ``s`` (static (0|1, 0|1, 0|1)) at cube coordinates ``xi``."""
@@ -571,7 +667,7 @@ class Lattice:
                 f_ = s32 - s10
                 g_ = (d1 - d0) + (d3 - d2)
             if ti.static(self.active):
-                w = self.fiber_w[Q[2]]
+                w = self.fiber_w_of(Q)
                 dvec = (w[0] * u0 + w[1] * u1 + w[2] * u2 + w[3] * u3
                         + w[4] * u4 + w[5] * u5 + w[6] * u6 + w[7] * u7)
         else:
@@ -589,7 +685,7 @@ class Lattice:
                     f_ += (sy * sz) * uu
                     g_ += (sx * sz) * uu
                 if ti.static(self.active):
-                    dvec += self.fiber_w[Q[2]][n] * uu
+                    dvec += self.fiber_w_of(Q)[n] * uu
         return H0, H1, H2, e_, f_, g_, dvec
 
     @ti.func
@@ -618,9 +714,9 @@ class Lattice:
             pen = ti.static(math.sqrt(3.0) / 4.0) * p * a * a * (-(j1 + corr))
             self.pen[Q] = pen
         if ti.static(self.active):
-            xi = self.fiber_xi[Q[2]]
+            xi = self.fiber_xi_of(Q)
             dvec += a * (2.0 * xi - 1.0)
-            T = tbar * e_act * a * a * self.fiber_scale[Q[2]]
+            T = tbar * e_act * a * a * self.fiber_scale_of(Q)
             self.act[Q] = (T / dvec.norm()) * dvec
         return pen
 
@@ -651,13 +747,24 @@ class Lattice:
         neighbour is outside)."""
         N = ti.static(self.shape)
         mult = 1
-        for d in ti.static(range(3)):
-            if ti.static(o[d] == 0):
-                mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
-            elif ti.static(o[d] == 1):
-                mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
-            else:
-                mult *= ti.select(I[d] >= 1, 1, 0)
+        if ti.static(self.masked):
+            # the kept cubes Q containing both: Q_d in {I_d - 1, I_d} (o_d = 0), I_d (1), I_d - 1 (-1)
+            mult = 0
+            for c in ti.static(_bond_cubes(o)):
+                Q = I + ti.Vector(c)
+                inside = 1
+                for d in ti.static(range(3)):
+                    inside *= ti.select(Q[d] >= 0, 1, 0) * ti.select(Q[d] <= N[d] - 2, 1, 0)
+                if inside > 0:
+                    mult += ti.cast(self.cube_on[Q], ti.i32)
+        else:
+            for d in ti.static(range(3)):
+                if ti.static(o[d] == 0):
+                    mult *= ti.select(I[d] >= 1, 1, 0) + ti.select(I[d] <= N[d] - 2, 1, 0)
+                elif ti.static(o[d] == 1):
+                    mult *= ti.select(I[d] <= N[d] - 2, 1, 0)
+                else:
+                    mult *= ti.select(I[d] >= 1, 1, 0)
         return mult
 
     @ti.func
@@ -703,6 +810,9 @@ class Lattice:
                 inside *= ti.select(I[d] >= 1, 1, 0)
             else:
                 inside *= ti.select(I[d] <= N[d] - 2, 1, 0)
+        if ti.static(self.masked):
+            if inside > 0:
+                inside = ti.cast(self.cube_on[I - ti.Vector(s)], ti.i32)
         return inside
 
     @ti.func
@@ -726,7 +836,7 @@ class Lattice:
                             + (ui - self.u[I + ti.Vector(op)])
                         f += self.pen[Q] / r.norm() * r
                     if ti.static(self.active):
-                        f -= self.fiber_w[Q[2]][n8] * self.act[Q]
+                        f -= self.fiber_w_of(Q)[n8] * self.act[Q]
         return f
 
     @ti.func
@@ -775,9 +885,15 @@ class Lattice:
     # -- the split pass (fast path): each bond and penalty diagonal once --------------------------
     @ti.func
     def interior(self, I):
-        """True when node ``I`` lies off every face (all 18 bonds and 8 cubes exist)."""
+        """True when node ``I`` lies off every face (all 18 bonds and 8 cubes exist; with a mask: all 8
+        adjacent cubes are kept, so every bond has its full multiplicity)."""
         N = ti.static(self.shape)
-        return (1 <= I[0] <= N[0] - 2) and (1 <= I[1] <= N[1] - 2) and (1 <= I[2] <= N[2] - 2)
+        r = False
+        if ti.static(self.masked):
+            r = self.full[I] != 0
+        else:
+            r = (1 <= I[0] <= N[0] - 2) and (1 <= I[1] <= N[1] - 2) and (1 <= I[2] <= N[2] - 2)
+        return r
 
     @ti.func
     def forward_springs(self, I, inner, ks, cs, a):
@@ -840,7 +956,7 @@ class Lattice:
                         else:
                             f -= self.pd[Q, ti.static(3 - 2 * s[1] - s[2])]
                     if ti.static(self.active):
-                        f -= self.fiber_w[Q[2]][n8] * self.act[Q]
+                        f -= self.fiber_w_of(Q)[n8] * self.act[Q]
         return f
 
     @ti.func

@@ -223,8 +223,9 @@ class QuasiStatic:
                  anderson: int = 8, max_chord: int = 25, chord_eta: float = 1e-2,
                  lu_precision: str = "f32", chord_cycles: int = 2, mg_precision: str = "f32",
                  mg_degree: int = 4, mg_cycles: int = 1, mg_coarse_dofs: int = 20_000,
-                 rebuild_steps: int = 20) -> None:
-        geometry = LatticeGeometry(params, shape, fibers, clamp)   # validates the shape and the clamps
+                 rebuild_steps: int = 20, mask=None, fiber_angles=None) -> None:
+        # validates the shape, the clamps, the mask and the fiber field
+        geometry = LatticeGeometry(params, shape, fibers, clamp, mask, fiber_angles)
         real = (int, float)
         _check("tol", tol, isinstance(tol, real) and 0 < tol < 1, "in (0, 1)")
         _check_int("max_newton", max_newton, 1)
@@ -236,6 +237,10 @@ class QuasiStatic:
         _check_int("mg_degree", mg_degree, 1)
         if linear_solver == "mg" and not taichi_ready():
             raise ConfigError("linear_solver mg runs in Taichi: call ti.init first (or choose lu, amg)")
+        own = geometry.masked or geometry.cube_fibers
+        if linear_solver == "mg" and own:
+            raise ConfigError("linear_solver mg coarsens the whole box: a lattice with a mask or a fiber "
+                              "field needs lu or amg (auto chooses them)")
         _check_int("mg_coarse_dofs", mg_coarse_dofs, 3)
         _check_int("mg_cycles", mg_cycles, 1)
         _check_int("lu_max_dofs", lu_max_dofs, 0)
@@ -277,7 +282,7 @@ class QuasiStatic:
         self.ndof = 3 * self.n_nodes
         #: ``lu``: sparse LU of the tangent (exact solves; small lattices), ``amg``: GMRES/CG with AMG
         if linear_solver == "auto":
-            if self.ndof > mg_coarse_dofs and taichi_ready():
+            if self.ndof > mg_coarse_dofs and taichi_ready() and not own:
                 linear_solver = "mg"
             else:
                 linear_solver = "lu" if self.ndof <= lu_max_dofs else "amg"
@@ -313,8 +318,9 @@ class QuasiStatic:
     def from_lattice(cls, lattice, **kw) -> "QuasiStatic":
         """The quasi-static solver of a :class:`~emtaichi.mechanics.lattice.Lattice` (its params, shape, fibers,
         penalty, active and clamp switches; dampers and drag do not act at rest)."""
+        g = lattice.geometry
         return cls(lattice.params, lattice.shape, lattice.fibers, penalty=lattice.penalty,
-                   active=lattice.active, clamp=lattice.clamp, **kw)
+                   active=lattice.active, clamp=lattice.clamp, mask=g.mask, fiber_angles=g.fiber_angles, **kw)
 
     def use_lattice_forces(self, lattice) -> None:
         """Evaluate the forces of every residual with a Taichi :class:`~emtaichi.mechanics.lattice.Lattice` (the
@@ -400,7 +406,7 @@ class QuasiStatic:
         P = self.params
         s = 0.0
         if self.active and tabar is not None:
-            s = float(np.max(np.abs(tabar) * self.assembly.fiber_scale[None, None, :])) * P.E * P.a ** 2
+            s = float(np.max(np.abs(tabar) * self.geometry.cube_fiber_scale())) * P.E * P.a ** 2
         if s == 0.0 and self.clamp:
             umax = max(float(np.max(np.abs(v))) for v in self.supports.values.values())
             s = P.E * P.a ** 2 * umax / ((max(self.shape) - 1) * P.a)
@@ -569,6 +575,8 @@ class QuasiStatic:
                 f"tolerance {tol:g}")
         if not self.clamp:
             u = remove_rigid(u, X, self.mass)
+            if self.supports.frozen is not None:
+                u[self.supports.frozen] = 0.0
         if not newton and it:
             self.kept.charge(since_build, self.rebuild_steps)
         self._u_prev = self.u if u0 is None else None

@@ -34,7 +34,22 @@ def rigid_modes(x: np.ndarray) -> np.ndarray:
     return R.reshape(-1, 6)
 
 
-def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None):
+def _nearest_live(node, live, anchor=None, axis=None):
+    """``node`` if it is live, else the live node nearest to it, preferring those on the line through
+    ``anchor`` along ``axis`` (the 3-2-1 pattern's line) when there are some."""
+    if live is None or live[node]:
+        return node
+    cand = np.argwhere(live)
+    if anchor is not None and axis is not None:
+        on = np.all(np.delete(cand, axis, axis=1) == np.delete(np.array(anchor), axis), axis=1)
+        on &= np.any(cand != np.array(anchor), axis=1)
+        if on.any():
+            cand = cand[on]
+    d = np.sum((cand - np.array(node)) ** 2, axis=1)
+    return tuple(int(v) for v in cand[int(np.argmin(d))])
+
+
+def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None, live=None):
     """Degrees of freedom to pin so that, with the clamps, no rigid mode is left free.
 
     Parameters
@@ -45,6 +60,10 @@ def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None):
         Degrees of freedom the clamps prescribe.
     clamp_desc : object, optional
         Named in the error message.
+    live : bool ndarray (nx, ny, nz), optional
+        Nodes that are simulated (a user's tissue): the rigid modes are those of these nodes and the
+        pins are chosen among them (each candidate of the pattern replaced by the nearest live node,
+        on the pattern's line through the centre node where there is one).
 
     Returns
     -------
@@ -55,6 +74,9 @@ def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None):
     """
     shape = x.shape[:3]
     R = rigid_modes(x)
+    if live is not None:     # frozen nodes take no part in a rigid motion
+        R = R * np.repeat(live.reshape(-1), 3)[:, None]
+        clamped = clamped & live[..., None]
     c = clamped.reshape(-1)
     Rc = R[c]
     # rigid modes the clamps leave free: null space of the clamped rows
@@ -69,10 +91,13 @@ def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None):
         return [], N
     RN = R @ N
     nx, ny, nz = shape
-    i0, j0, k0 = nx // 2, ny // 2, nz // 2
+    A = _nearest_live((nx // 2, ny // 2, nz // 2), live)
+    i0, j0, k0 = A
     cands = [((i0, j0, k0), (0, 1, 2)), ((nx - 1, j0, k0), (1, 2)), ((i0, ny - 1, k0), (2, 0)),
              ((i0, j0, nz - 1), (0, 1)), ((0, j0, k0), (1, 2)), ((i0, 0, k0), (2, 0)),
              ((i0, j0, 0), (0, 1))]
+    cands = [(_nearest_live(nd, live, A, n_ - 1 if n_ <= 3 else n_ - 4), comps) if n_ else (nd, comps)
+             for n_, (nd, comps) in enumerate(cands)]
     pins, rows = [], []
     for node, comps in cands:
         for d in comps:
@@ -118,9 +143,11 @@ class Supports:
     rigid_basis : ndarray (6, r)
         Basis of the free rigid modes (:func:`choose_pins`'s ``N``).
     constrained : bool ndarray (nx, ny, nz, 3)
-        Clamped or pinned.
+        Clamped, pinned or frozen.
     free : bool ndarray (3 n_nodes,)
-        Neither clamped nor pinned.
+        Neither clamped, pinned nor frozen.
+    frozen : bool ndarray (nx, ny, nz) or None
+        Nodes of no kept cube of a masked lattice (held at zero).
     values : dict face -> ndarray (3,)
         Prescribed displacement of each clamped face, m (only its clamped components are used).
     """
@@ -128,9 +155,14 @@ class Supports:
     def __init__(self, geometry) -> None:
         self.geometry = geometry
         self.clamped = geometry.clamped_mask()
+        #: nodes of no kept cube (a user's tissue): held at zero, not simulated
+        self.frozen = ~geometry.live_nodes() if geometry.masked else None
         self.pins, self.rigid_basis = choose_pins(geometry.reference_positions(), self.clamped,
-                                                  dict(geometry.clamp))
+                                                  dict(geometry.clamp),
+                                                  None if self.frozen is None else ~self.frozen)
         self.constrained = self.clamped.copy()
+        if self.frozen is not None:
+            self.constrained |= self.frozen[..., None]
         for dof in self.pins:
             self.constrained.reshape(-1)[dof] = True
         self.free = ~self.constrained.reshape(-1)
@@ -146,10 +178,12 @@ class Supports:
 
     def apply(self, u: np.ndarray) -> np.ndarray:
         """``u`` (node-shaped, changed in place and returned) with the prescribed values on its clamped
-        components."""
+        components and zero at the frozen nodes."""
         for face, comps in self.geometry.clamp:
             sl = self.geometry.face_slice(face)
             for ch in comps:
                 d = "xyz".index(ch)
                 u[sl + (d,)] = self.values[face][d]
+        if self.frozen is not None:
+            u[self.frozen] = 0.0
         return u

@@ -23,7 +23,13 @@ def twin_mismatch(lattice, geometry, *, penalty: bool, active: bool) -> list:
         ("shape", tuple(lattice.shape) == geometry.shape), ("precision f64", lattice.precision == "f64"),
         ("cube_tension", lattice.cube_tension or not active), ("penalty", lattice.penalty == penalty),
         ("active", lattice.active == active), ("params", lattice.params == geometry.params),
-        ("no clamp", not geometry.clamp and not lattice.clamp)) if not ok]
+        ("no clamp", not geometry.clamp and not lattice.clamp),
+        ("mask", _same(lattice.geometry.mask, geometry.mask)),
+        ("fiber field", _same(lattice.geometry.fiber_angles, geometry.fiber_angles))) if not ok]
+
+
+def _same(a, b) -> bool:
+    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
 
 
 class TaichiTwin:
@@ -45,7 +51,8 @@ class TaichiTwin:
         from emtaichi.mechanics.lattice import Lattice
 
         return Lattice(geometry.params, geometry.shape, geometry.fibers, precision="f64", damping=False,
-                       penalty=penalty, active=active, cube_tension=True, serial=False)
+                       penalty=penalty, active=active, cube_tension=True, serial=False,
+                       mask=geometry.mask, fiber_angles=geometry.fiber_angles)
 
     def forces(self, u, tabar):
         """Internal forces (N) at rest at displacement ``u`` under the cube tension ``tabar``."""

@@ -225,13 +225,22 @@ class ElectroMechanics:
         lattice is put at its static equilibrium under the tension of that moment (Newton-Krylov,
         warm-started from the previous frame). Valid when the tissue's lowest free modes are well
         above the excitation's frequency (docs/quasistatic.md).
+    mask : array of bool ``shape``, optional
+        A user's own tissue (True: tissue) for both subsystems: the excitation simulates only its nodes
+        (no flux at its edge); the mechanics lattice keeps the cubes whose 8 corners (the excitation
+        nodes at the mechanics nodes) are tissue, and its other nodes are frozen, with zero strain.
+        None: the whole box.
+    fiber_angles : array of float ``shape``, optional
+        A fiber angle per excitation node (radians) for the diffusion and, sampled at the mechanics
+        nodes, the active force (one fiber per mechanics cube); ``fibers`` still gives the kind.
     """
 
     def __init__(self, shape: Sequence[int], dx: float, dt: float, effects: Effects | None = None,
                  karma: KarmaParams | None = None, lattice: LatticeParams | None = None,
                  fibers: Fibers | None = None, precision: str = "f32", mech_coarsen: int = 1,
                  dt_mech: float | None = None, track_activation: bool = False,
-                 h_table: bool = True, node_pass: str = "fast", mechanics_mode: str = "dynamic") -> None:
+                 h_table: bool = True, node_pass: str = "fast", mechanics_mode: str = "dynamic",
+                 mask=None, fiber_angles=None) -> None:
         self.effects = effects if effects is not None else Effects()
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 3:
@@ -277,12 +286,14 @@ class ElectroMechanics:
         self.ex = None
         if E.excitation:
             self.ex = Excitation(shape, dx, params=self.karma, fibers=self.fibers, precision=precision,
-                                 tension=E.tension, track_activation=track_activation, h_table=h_table)
+                                 tension=E.tension, track_activation=track_activation, h_table=h_table,
+                                 mask=mask, fiber_angles=fiber_angles)
             self.ex.check_dt(dt)
         self.dt = float(dt)
 
         # -- mechanics ----------------------------------------------------------------------------
         self.lat = self.strain = None
+        self.mech_mask = None
         self.n_sub = 0
         self.dt_mech = None
         if E.mechanics:
@@ -299,8 +310,10 @@ class ElectroMechanics:
             if min(mshape) < 2:
                 raise ConfigError(f"mech_coarsen {self.m} leaves fewer than 2 mechanics nodes on an axis "
                                   f"of {shape}")
+            mmask, mangles = self._at_mech_nodes(mask, fiber_angles, mshape)
             self.lat = Lattice(lp, mshape, self.fibers, precision=precision, active=True, drag=True,
-                               cube_tension=True, serial=False, fast=node_pass == "fast")
+                               cube_tension=True, serial=False, fast=node_pass == "fast", mask=mmask,
+                               fiber_angles=mangles)
             self.strain = Strain(self.lat)
             self._set_substeps(dt_mech)
             cs = self.mech_cubes
@@ -453,6 +466,24 @@ class ElectroMechanics:
         return tuple(self.mech_offset[d] + np.arange(self.lat.shape[d]) * self.m * self.dx
                      for d in range(3))
 
+    def _at_mech_nodes(self, mask, fiber_angles, mshape):
+        """The mask and fiber field at the mechanics nodes: the excitation node at (or, for an offset
+        of half a spacing, just below) each mechanics node's position."""
+        if mask is None and fiber_angles is None:
+            return None, None
+        from emtaichi.core.tissue import check_fiber_angles, check_mask
+
+        m = None if mask is None else check_mask(mask, self.shape)
+        idx = [np.minimum(int(math.floor(self.mech_offset[d] / self.dx + 1e-9)) + self.m * np.arange(mshape[d]),
+                          self.shape[d] - 1) for d in range(3)]
+        sel = np.ix_(*idx)
+        ang = None
+        if fiber_angles is not None:
+            ang = check_fiber_angles(fiber_angles, self.shape, m)[sel]
+        #: the mechanics nodes' tissue (None: the box), bool ``lat.shape``
+        self.mech_mask = None if m is None else m[sel]
+        return self.mech_mask, ang
+
     @property
     def ta_cube(self):
         """Current ``Ta_bar`` per mechanics cube (the start of the current excitation interval)."""
@@ -462,14 +493,8 @@ class ElectroMechanics:
     @ti.func
     def _exc_node(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
                   i, j, k, dt, t):
-        ex = self.ex
-        nx, ny = ti.static(self.shape[0], self.shape[1])
-        lap = ti.cast(0.0, self.dtype)
-        if 0 < i < nx - 1 and 0 < j < ny - 1:
-            lap = ex.diffusion_interior(Us, i, j, k)
-        else:
-            lap = ex.diffusion_boundary(Us, i, j, k)
-        ex.update_node(Us, Ud, Tas, Tad, ti.Vector([i, j, k]), lap, dt, t)
+        # the excitation's own choice of stencil (with a mask or a fiber field too)
+        self.ex.update_node_3d(Us, Ud, Tas, Tad, i, j, k, dt, t)
 
     @ti.func
     def _restrict_cube(self, ta: ti.template(), Q):
@@ -774,8 +799,9 @@ class ElectroMechanics:
             qs = QuasiStatic.from_lattice(self.lat, tol=tol, linear_solver=self.qs_solver)
             # residual forces from a Taichi twin of the lattice in f64: one parallel pass instead of
             # numpy's (which took half of each chord step's time); the tangent stays numpy
+            g = self.lat.geometry
             twin = Lattice(self.lat.params, self.lat.shape, self.fibers, precision="f64", active=True,
-                           cube_tension=True, serial=False)
+                           cube_tension=True, serial=False, mask=g.mask, fiber_angles=g.fiber_angles)
             qs.use_lattice_forces(twin)
             self._qs = qs
         return self._qs
@@ -950,17 +976,24 @@ class ElectroMechanics:
         self._qs_t = self.t if self.mechanics_mode == "quasistatic" else None
 
     def fiber_strain_nodes(self) -> np.ndarray:
-        """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes).
+        """Green-Lagrange fiber strain ``E_f`` at the mechanics nodes (mean of the adjacent cubes; with a
+        mask, of the adjacent kept cubes, and 0 at a frozen node).
 
         Raises :class:`~emtaichi.mechanics.validity.StrainRangeError` when a cube's fiber strain is outside
         :attr:`fiber_stretch_range` (:meth:`check_strain_range`)."""
-        return Strain.node_average(self.fiber_strain_cubes()).astype(self.np_dtype)
+        ef = self.fiber_strain_cubes()
+        if self.lat.masked:
+            return Strain.node_average(ef, self.lat.geometry.cube_mask()).astype(self.np_dtype)
+        return Strain.node_average(ef).astype(self.np_dtype)
 
     def fiber_strain_cubes(self) -> np.ndarray:
-        """``E_f`` per mechanics cube (range-checked as :meth:`fiber_strain_nodes`)."""
+        """``E_f`` per mechanics cube (range-checked as :meth:`fiber_strain_nodes`; 0 on a cube the mask
+        removes: its corners may be frozen and moving ones, no strain of the tissue)."""
         self._quasistatic_now()
         self.strain.compute()
         ef = self.strain.fiber_strain()
+        if self.lat.masked:
+            ef = np.where(self.lat.geometry.cube_mask(), ef, 0.0).astype(ef.dtype)
         self.check_strain_range(ef)
         return ef
 
@@ -981,6 +1014,8 @@ class ElectroMechanics:
         if ef is None:
             self.strain.compute()
             ef = self.strain.fiber_strain()
+            if self.lat.masked:
+                ef = np.where(self.lat.geometry.cube_mask(), ef, 0.0)
         ef = np.asarray(ef, np.float64)
         h = self.m * self.dx
         if not np.isfinite(ef).all():

@@ -771,6 +771,35 @@ class Excitation:
             if u < thr and un >= thr:
                 self.t_act[I] = t + dt * (thr - u) / (un - u)
 
+    @ti.func
+    def update_node_3d(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
+                       i, j, k, dt, t):
+        """One node of a 3D lattice stepped with the stencil :meth:`_step` gives it (the mask's, the
+        fiber field's or the box's): the call of a fused stepper that owns the loop."""
+        nx, ny = ti.static(self.shape[0], self.shape[1])
+        I = ti.Vector([i, j, k])
+        if ti.static(self.masked):
+            if self.tissue[I] != 0:
+                lap = ti.cast(0.0, self.dtype)
+                if self.inner[I] != 0 and not ti.static(self.node_fibers):
+                    lap = self.diffusion_interior(Us, i, j, k)
+                else:
+                    lap = self.diffusion_boundary(Us, i, j, k)
+                self.update_node(Us, Ud, Tas, Tad, I, lap, dt, t)
+            else:   # off the tissue: at rest
+                Ud[I] = 0.0
+                if ti.static(self.tension):
+                    Tad[I] = 0.0
+        elif ti.static(self.node_fibers):
+            self.update_node(Us, Ud, Tas, Tad, I, self.diffusion_boundary(Us, i, j, k), dt, t)
+        else:
+            lap = ti.cast(0.0, self.dtype)
+            if 0 < i < nx - 1 and 0 < j < ny - 1:
+                lap = self.diffusion_interior(Us, i, j, k)
+            else:
+                lap = self.diffusion_boundary(Us, i, j, k)
+            self.update_node(Us, Ud, Tas, Tad, I, lap, dt, t)
+
     # -- kernels ----------------------------------------------------------------------------------
     @ti.kernel
     def _step(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),

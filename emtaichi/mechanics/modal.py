@@ -20,6 +20,8 @@ import math
 import time
 from dataclasses import dataclass
 
+from emtaichi.core.config import ConfigError
+
 log = logging.getLogger(__name__)
 
 #: the budget's largest quasi-static error in the strain fluctuation
@@ -108,10 +110,21 @@ def estimate_lattice(shape, a: float, max_nodes: int = MAX_NODES, min_cells: int
     return best
 
 
-def lowest_modes(params, shape, a: float, n: int = 3, **kw) -> tuple:
-    """The ``n`` lowest elastic free-vibration frequencies (Hz) of the free box ``shape`` x ``a`` with
-    the material of ``params`` (a :class:`~emtaichi.mechanics.lattice.LatticeParams`), on the estimate's lattice
-    (:func:`estimate_lattice`); returns ``(freq_hz, spacing, shape)``."""
+def sample_mask(mask, a: float, h: float, nodes) -> "np.ndarray":
+    """A node mask of spacing ``a`` sampled at the nodes of a lattice of spacing ``h`` (the nearest)."""
+    import numpy as np
+
+    m = np.asarray(mask, bool)
+    idx = [np.minimum(np.rint(np.arange(n) * h / a).astype(int), s - 1) for n, s in zip(nodes, m.shape)]
+    return m[np.ix_(*idx)]
+
+
+def lowest_modes(params, shape, a: float, n: int = 3, mask=None, **kw) -> tuple:
+    """The ``n`` lowest elastic free-vibration frequencies (Hz) of the free box ``shape`` x ``a`` (or of
+    the tissue ``mask`` in it, sampled at the estimate's nodes) with the material of ``params`` (a
+    :class:`~emtaichi.mechanics.lattice.LatticeParams`), on the estimate's lattice (:func:`estimate_lattice`);
+    returns ``(freq_hz, spacing, shape)``. A mask the estimate's spacing cannot resolve (no cube, or
+    parts) is a one-line ConfigError."""
     from emtaichi.mechanics.lattice import LatticeParams
     from emtaichi.mechanics.quasistatic import QuasiStatic
     from emtaichi.mechanics.vibration import modes
@@ -119,20 +132,23 @@ def lowest_modes(params, shape, a: float, n: int = 3, **kw) -> tuple:
     h, nodes = estimate_lattice(shape, a, **kw)
     lp = LatticeParams.from_moduli(params.E, params.eta, params.rho, h, params.p_bar,
                                    active_rule=params.active_rule, ta_max=params.ta_max)
-    return modes(QuasiStatic(lp, nodes, active=False), n=n, inverse="lu")["freq_hz"], h, nodes
+    m = None if mask is None else sample_mask(mask, a, h, nodes)
+    qs = QuasiStatic(lp, nodes, active=False, mask=m)
+    return modes(qs, n=n, inverse="lu")["freq_hz"], h, nodes
 
 
-def check(params, shape, a: float, drive_hz: float) -> ModalCheck:
-    """Estimate the lowest free mode of the box and compare it with the drive (:class:`ModalCheck`)."""
+def check(params, shape, a: float, drive_hz: float, mask=None) -> ModalCheck:
+    """Estimate the lowest free mode of the box (or the tissue ``mask``) and compare it with the drive
+    (:class:`ModalCheck`)."""
     t0 = time.perf_counter()
-    f, h, nodes = lowest_modes(params, shape, a, n=1)
+    f, h, nodes = lowest_modes(params, shape, a, n=1, mask=mask)
     res = ModalCheck(float(f[0]), float(drive_hz), float(h), tuple(nodes), time.perf_counter() - t0)
     log.debug("modal check: %s (estimate on %s nodes %.2f mm apart, %.1f s)", res.describe(), nodes,
               h * 1e3, res.time_s)
     return res
 
 
-def resolve_mode(mode: str, params, shape, a: float, drive_hz: float):
+def resolve_mode(mode: str, params, shape, a: float, drive_hz: float, mask=None):
     """The mechanics mode a scene runs for the requested ``mode`` (``auto``, ``quasistatic`` or
     ``dynamic``), and the :class:`ModalCheck` behind it (None for ``dynamic``).
 
@@ -140,7 +156,15 @@ def resolve_mode(mode: str, params, shape, a: float, drive_hz: float):
     an explicit ``quasistatic`` is kept, with a warning where the check fails."""
     if mode == "dynamic":
         return mode, None
-    chk = check(params, shape, a, drive_hz)
+    try:
+        chk = check(params, shape, a, drive_hz, mask)
+    except ConfigError as e:
+        if mask is None:
+            raise
+        # a tissue too thin for the estimate's spacing: no verdict, so the safe mode
+        log.warning("mechanics %s: no modal check (the tissue at the estimate's spacing: %s)",
+                    "dynamic" if mode == "auto" else mode, e)
+        return ("dynamic" if mode == "auto" else mode), None
     if mode == "auto":
         mode = "quasistatic" if chk.holds else "dynamic"
         log.info("mechanics %s: %s", mode, chk.describe())

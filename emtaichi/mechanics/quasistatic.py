@@ -235,12 +235,12 @@ class QuasiStatic:
                "one of auto, mg, lu, amg")
         _check("mg_precision", mg_precision, mg_precision in ("f32", "f64"), "one of f32, f64")
         _check_int("mg_degree", mg_degree, 1)
-        if linear_solver == "mg" and not taichi_ready():
-            raise ConfigError("linear_solver mg runs in Taichi: call ti.init first (or choose lu, amg)")
         own = geometry.masked or geometry.cube_fibers
         if linear_solver == "mg" and own:
             raise ConfigError("linear_solver mg coarsens the whole box: a lattice with a mask or a fiber "
                               "field needs lu or amg (auto chooses them)")
+        if linear_solver == "mg" and not taichi_ready():
+            raise ConfigError("linear_solver mg runs in Taichi: call ti.init first (or choose lu, amg)")
         _check_int("mg_coarse_dofs", mg_coarse_dofs, 3)
         _check_int("mg_cycles", mg_cycles, 1)
         _check_int("lu_max_dofs", lu_max_dofs, 0)

@@ -87,16 +87,26 @@ class Strain:
         return self.Ef.to_numpy()
 
     @staticmethod
-    def node_average(cube_values: np.ndarray) -> np.ndarray:
-        """Node-indexed mean of the adjacent cubes' values, ``(nx, ny, nz, ...)`` (numpy)."""
+    def node_average(cube_values: np.ndarray, cube_mask=None) -> np.ndarray:
+        """Node-indexed mean of the adjacent cubes' values, ``(nx, ny, nz, ...)`` (numpy); with
+        ``cube_mask`` (bool, cube-indexed) of the adjacent kept cubes only, 0 at a node of none."""
         c = np.asarray(cube_values)
         nx, ny, nz = (s + 1 for s in c.shape[:3])
         out = np.zeros((nx, ny, nz) + c.shape[3:], dtype=np.float64)
         cnt = np.zeros((nx, ny, nz) + (1,) * (c.ndim - 3))
+        if cube_mask is None:
+            for sx in (0, 1):
+                for sy in (0, 1):
+                    for sz in (0, 1):
+                        sl = (slice(sx, nx - 1 + sx), slice(sy, ny - 1 + sy), slice(sz, nz - 1 + sz))
+                        out[sl] += c
+                        cnt[sl] += 1
+            return out / cnt
+        w = np.asarray(cube_mask, float).reshape(c.shape[:3] + (1,) * (c.ndim - 3))
         for sx in (0, 1):
             for sy in (0, 1):
                 for sz in (0, 1):
                     sl = (slice(sx, nx - 1 + sx), slice(sy, ny - 1 + sy), slice(sz, nz - 1 + sz))
-                    out[sl] += c
-                    cnt[sl] += 1
-        return out / cnt
+                    out[sl] += c * w
+                    cnt[sl] += w
+        return np.divide(out, cnt, out=np.zeros_like(out), where=cnt > 0)

@@ -58,10 +58,12 @@ def modes(qs, n: int = 8, rtol: float = 1e-8, eig_tol: float = 1e-6, inverse: st
     t0 = time.perf_counter()
     _, K = qs.assembly.evaluate(np.zeros(qs.shape + (3,)),
                                 np.zeros(qs.cshape) if qs.active else None, tangent=True)
-    K = qs.assembly.constrain(K, qs.supports.free) if qs.clamp else K
-    free = qs.supports.clamped.reshape(-1) == 0
+    frozen = qs.supports.frozen       # a masked lattice's nodes of no kept cube: held like clamps
+    live = np.ones(qs.ndof, bool) if frozen is None else np.repeat(~frozen.reshape(-1), 3)
+    free = (qs.supports.clamped.reshape(-1) == 0) & live
+    K = qs.assembly.constrain(K, free) if qs.clamp or frozen is not None else K
     # clamped dofs: unit-scaled stiffness over a tiny mass, so they sit far above the modes sought
-    mdiag = np.repeat(qs.mass.reshape(-1), 3) * free + (~free) * 1e-8 * float(qs.mass.mean())
+    mdiag = np.repeat(qs.mass.reshape(-1), 3) * free + (~free) * 1e-8 * float(qs.mass[qs.mass > 0].mean())
     M = sp.diags(mdiag)
     C = qs.assembly.damping_matrix()
     P = qs.params
@@ -70,7 +72,7 @@ def modes(qs, n: int = 8, rtol: float = 1e-8, eig_tol: float = 1e-6, inverse: st
     wg = 0.05 * math.pi * math.sqrt(P.E / P.rho) / Lmax
     sigma = -wg * wg
     A = (K - sigma * M).tobsr(blocksize=(3, 3))
-    R = rigid_modes(qs.reference_positions()) if not qs.clamp else np.zeros((qs.ndof, 0))
+    R = rigid_modes(qs.reference_positions()) * live[:, None] if not qs.clamp else np.zeros((qs.ndof, 0))
     if R.shape[1]:
         MR = mdiag[:, None] * R
         G = np.linalg.inv(R.T @ MR)
@@ -79,7 +81,8 @@ def modes(qs, n: int = 8, rtol: float = 1e-8, eig_tol: float = 1e-6, inverse: st
     if inverse == "lu":
         lu = spla.splu(A.tocsc())
     else:
-        ml = pyamg.smoothed_aggregation_solver(A, B=rigid_modes(qs.reference_positions()), **AMG_OPTS)
+        ml = pyamg.smoothed_aggregation_solver(A, B=rigid_modes(qs.reference_positions()) * live[:, None],
+                                               **AMG_OPTS)
         Mp = ml.aspreconditioner(cycle="V")
     stats = {"applies": 0, "cg": 0}
 

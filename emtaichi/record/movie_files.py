@@ -47,7 +47,8 @@ from emtaichi.core.config import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["load_movie", "load_mask", "split_spec", "parse_axes", "write_movie_analysis", "scene_defaults",
-           "analysis_figure", "interrupted_run", "write_activation", "load_tissue", "load_fiber_field"]
+           "analysis_figure", "interrupted_run", "write_activation", "load_tissue", "load_fiber_field",
+           "TissueFiles", "MASK_HELP", "FIBER_FIELD_HELP"]
 
 
 _AXES_KEYS = ("axes", "axis_order", "dimension_order")
@@ -880,3 +881,33 @@ def _rerun(a: MovieAnalysis, path: Path, name: str) -> None:
         ok = True
     finally:
         rr.close(ok)
+
+
+#: help of a 3D scene's ``mask`` parameter
+MASK_HELP = ("a user's own tissue: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET shaped (nx, ny, nz), "
+             "non-zero: tissue, one connected part (empty: the whole box; docs/excitation.md)")
+#: help of a 3D scene's ``fiber_field`` parameter
+FIBER_FIELD_HELP = ("a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET of angles in degrees "
+                    "from +x in the (x, y) plane, shaped (nx, ny, nz); replaces fibers (empty: fibers)")
+
+
+class TissueFiles:
+    """What a 3D scene's parameters with ``mask`` and ``fiber_field`` (file specs, empty: none) and
+    ``nx``, ``ny``, ``nz`` read: :meth:`tissue` and :meth:`fiber_angles`; :meth:`check_tissue_files`
+    reads and checks both (a scene's ``check`` calls it, before the run writes anything)."""
+
+    def check_tissue_files(self) -> None:
+        if self.mask or self.fiber_field:
+            self.fiber_angles(self.tissue())
+
+    def fiber_angles(self, tissue=None):
+        """The fiber field (radians ``[x, y, z]``), or None for ``fibers``."""
+        if not self.fiber_field:
+            return None
+        return load_fiber_field(self.fiber_field, (self.nx, self.ny, self.nz), tissue)
+
+    def tissue(self):
+        """The tissue mask (bool ``[x, y, z]``), or None for the whole box."""
+        if not self.mask:
+            return None
+        return load_tissue(self.mask, (self.nx, self.ny, self.nz))

@@ -20,6 +20,7 @@ from emtaichi.core import units
 from emtaichi.run.checkpoint import resumable
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.fibers import ROTATING_HELP, Fibers
+from emtaichi.record.movie_files import FIBER_FIELD_HELP, MASK_HELP, TissueFiles
 from emtaichi.run.outputs import Needs
 from emtaichi.run.scene import Scene
 
@@ -36,7 +37,7 @@ def _check_fields(text):
 
 
 @dataclass(frozen=True)
-class Params(Config):
+class Params(Config, TissueFiles):
     preset: str = param("balanced", "numerical preset (docs/accuracy.md): fast (the seed's 0.2 ms), "
                         "balanced or seed (0.2 ms in f64); a --set of dt or precision overrides it",
                         choices=("fast", "balanced", "seed"))
@@ -56,35 +57,13 @@ class Params(Config):
     record_fields: str = param("U,Ta", "fields to record (comma-separated from U, v, Ta)",
                                check=_check_fields, allowed="a comma-separated subset of U, v, Ta")
     precision: str = param("f32", "float precision", choices=("f32", "f64"))
-    mask: str = param("", "a user's own tissue: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET shaped "
-                      "(nx, ny, nz), non-zero: tissue, one connected part (empty: the whole box; "
-                      "docs/excitation.md)")
-
-    fiber_field: str = param("", "a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET of "
-                             "angles in degrees from +x in the (x, y) plane, shaped (nx, ny, nz); replaces "
-                             "fibers (empty: fibers)")
+    mask: str = param("", MASK_HELP)
+    fiber_field: str = param("", FIBER_FIELD_HELP)
 
     def check(self):
         if self.t_s2 >= self.t_end:
             raise ConfigError(f"t_s2 must be < t_end = {self.t_end:g} s, got {self.t_s2:g}")
-        if self.mask or self.fiber_field:   # read and checked here, before the run writes anything
-            self.fiber_angles(self.tissue())
-
-    def fiber_angles(self, tissue=None):
-        """The fiber field (radians ``[x, y, z]``), or None for ``fibers``."""
-        if not self.fiber_field:
-            return None
-        from emtaichi.record.movie_files import load_fiber_field
-
-        return load_fiber_field(self.fiber_field, (self.nx, self.ny, self.nz), tissue)
-
-    def tissue(self):
-        """The tissue mask (bool ``[x, y, z]``), or None for the whole box."""
-        if not self.mask:
-            return None
-        from emtaichi.record.movie_files import load_tissue
-
-        return load_tissue(self.mask, (self.nx, self.ny, self.nz))
+        self.check_tissue_files()   # read and checked here, before the run writes anything
 
 
 @resumable

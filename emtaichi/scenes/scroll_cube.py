@@ -31,6 +31,7 @@ from emtaichi.core import units
 from emtaichi.run.checkpoint import resumable
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.fibers import ROTATING_HELP, Fibers
+from emtaichi.record.movie_files import FIBER_FIELD_HELP, MASK_HELP, TissueFiles
 from emtaichi.run.outputs import Needs
 from emtaichi.run.scene import Scene
 
@@ -55,7 +56,7 @@ def _check_effects(text):
 
 
 @dataclass(frozen=True)
-class Params(Config):
+class Params(Config, TissueFiles):
     nx: int = param(40, "nodes along x", ge=8, le=400)
     ny: int = param(40, "nodes along y", ge=8, le=400)
     nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
@@ -104,6 +105,8 @@ class Params(Config):
                                  gt=0.0)
     precision: str = param("f32", "float precision of the whole state", choices=("f32", "f64"))
     arch: str = param("cpu", "Taichi backend (cpu, or a GPU backend where present)", choices=ARCHS)
+    mask: str = param("", MASK_HELP + "; the mechanics keeps the cubes with 8 tissue corners")
+    fiber_field: str = param("", FIBER_FIELD_HELP + "; the active force follows it too")
 
     def check(self):
         if self.t_s2 >= self.t_end:
@@ -117,6 +120,7 @@ class Params(Config):
                               f"between t_analysis and t_end - (t_analysis - t_mech), got {frames:.1f}")
         if self.output_dt < self.dt:
             raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
+        self.check_tissue_files()   # read and checked here, before the run writes anything
 
 
 Params.PRESETS = presets.CUBE
@@ -151,18 +155,20 @@ def run(ctx):
     lp = LatticeParams.from_wave_speed(C=p.C, D_e=p.D_e, a=dx, p_over_E=p.p_over_E,
                                        active_rule=p.active_rule)
     mode, modal_check = p.mechanics_mode, None
+    tissue = p.tissue()
     if mech:
         from emtaichi.mechanics import modal
 
         drive = 1.0 / modal.SCROLL_PERIOD_S
         if p.protocol == "focal":   # a paced beat's tension rises and falls over about a rotation period
             drive = max(drive, 1.0 / p.pacing_period)
-        mode, modal_check = modal.resolve_mode(p.mechanics_mode, lp, shape, dx, drive)
+        mode, modal_check = modal.resolve_mode(p.mechanics_mode, lp, shape, dx, drive, tissue)
     else:
         mode = "dynamic"
     em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,
                           precision=p.precision, mech_coarsen=p.mech_coarsen,
-                          dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=mode)
+                          dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=mode,
+                          mask=tissue, fiber_angles=p.fiber_angles(tissue))
     em.qs_solver = p.qs_solver
     if p.protocol == "s1s2":
         sched = s1s2(shape, dx, t_s2=p.t_s2)
@@ -176,13 +182,20 @@ def run(ctx):
     rec = ctx.record
     rec.set_grid(*em.coords())
     rec.add_field("U", shape, units="1", description="transmembrane voltage (Karma, dimensionless)")
+    if tissue is not None:
+        rec.write_dataset("analysis/tissue", tissue.astype(np.uint8), units="1", grid="grid",
+                          description="the tissue mask the run used (1: tissue), [x, y, z]")
     if effects.tension:
         rec.add_field("Ta", shape, units="1", description="active tension Ta / E (strain units)")
     if mech:
         rec.set_grid(*em.mech_coords(), name="grid_mech")
         rec.add_field("E_f", em.lat.shape, units="1", grid="grid_mech",
                       description="Green-Lagrange fiber strain f.E f at the mechanics nodes (mean of the "
-                                  "adjacent cubes)")
+                                  "adjacent cubes; with a mask, of the kept ones, 0 off the tissue)")
+        if tissue is not None:
+            rec.write_dataset("analysis/tissue_mech", em.lat.geometry.live_nodes().astype(np.uint8),
+                              units="1", grid="grid_mech",
+                              description="the mechanics nodes simulated (1: of a kept cube), [x, y, z]")
     times, kinetic = [], []
 
     def frame(t, step):
@@ -308,10 +321,11 @@ def run(ctx):
         ef = np.asarray(rec.file["fields/E_f"][first:last])
         summary["E_f_abs_max"] = float(np.abs(ef).max())
         summary["E_f_fluctuation_abs_max"] = float(np.abs(ef - ef.mean(axis=0)).max())
-        # the top and bottom surfaces as 2D records
-        for name, k_e, k_m in (("top", -1, -1), ("bottom", 0, 0)):
-            sf = volume.analyse_surface(np.asarray(rec.file["fields/E_f"][:last])[..., k_m], xm[:2],
-                                        np.asarray(rec.file["fields/U"][:last])[..., k_e], xe[:2],
+        # the top and bottom surfaces as 2D records (with a mask: the tissue's, column by column)
+        surf_e, surf_m = _surfaces(rec.file, "analysis/tissue"), _surfaces(rec.file, "analysis/tissue_mech")
+        for name in ("top", "bottom"):
+            sf = volume.analyse_surface(surf_m[name](np.asarray(rec.file["fields/E_f"][:last])), xm[:2],
+                                        surf_e[name](np.asarray(rec.file["fields/U"][:last])), xe[:2],
                                         radius=p.circle_radius, distance=p.pairing_distance, lead=first)
             rec.write_table(f"analysis/mech/surface_{name}/singularities", sf["mech"],
                             description=f"{name} surface mechanical singularities (/grid_mech x, y), "
@@ -479,6 +493,33 @@ def _filament_tracks(rec, kind, table, nT, p):
             "whole_window": int(np.sum(tracks["frames"] == nT))}
 
 
+def _surfaces(f, tissue_path):
+    """The top and bottom surfaces of a record's node arrays ``[..., x, y, z]``: ``{"top": fn, "bottom":
+    fn, "off": mask}``. Without a mask the box's faces (``off`` None); with the record's tissue at
+    ``tissue_path``, per column its highest and lowest tissue node (a wedge's slope), ``off`` the
+    columns without tissue (their values are those of a node at rest)."""
+    if tissue_path not in f:
+        return {"top": lambda a: a[..., -1], "bottom": lambda a: a[..., 0], "off": None}
+    tis = np.asarray(f[tissue_path][()], bool)
+    nz = tis.shape[2]
+    k_top = nz - 1 - np.argmax(tis[:, :, ::-1], axis=2)
+    k_bot = np.argmax(tis, axis=2)
+
+    def pick(k):
+        def fn(a):
+            a = np.asarray(a)
+            idx = np.broadcast_to(k[..., None], a.shape[:-1] + (1,))
+            return np.take_along_axis(a, idx, axis=-1)[..., 0]
+        return fn
+    return {"top": pick(k_top), "bottom": pick(k_bot), "off": ~tis.any(axis=2)}
+
+
+def _blank(img, off):
+    """``img`` with the columns without tissue blank (NaN), for drawing."""
+    img = np.asarray(img, dtype=np.float64)
+    return img if off is None else np.where(off, np.nan, img)
+
+
 def _figure(f, summary, p, name):
     """The scene's figure from its record ``f`` (an open HDF5 file or group) and summary: the filaments
     in 3D at the middle analysed frame, the top surface at that frame (U, Ta, E_f, the mechanical phase
@@ -528,19 +569,22 @@ def _figure(f, summary, p, name):
     ax3.set_title(f"filaments at t = {win[k]:.3f} s")
 
     ext_e = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
-    panels = [("U", f["fields/U"][first + k][..., -1], ext_e, "U, top", "voltage U (1)", "viridis", None)]
+    se, sm = _surfaces(f, "analysis/tissue"), _surfaces(f, "analysis/tissue_mech")
+    top_e, top_m = se["top"], sm["top"]
+    panels = [("U", _blank(top_e(f["fields/U"][first + k]), se["off"]), ext_e, "U, top", "voltage U (1)",
+               "viridis", None)]
     if "fields/Ta" in f:
-        panels.append(("Ta", f["fields/Ta"][first + k][..., -1], ext_e, "Ta, top", "active tension Ta / E (1)",
-                       "viridis", None))
+        panels.append(("Ta", _blank(top_e(f["fields/Ta"][first + k]), se["off"]), ext_e, "Ta, top",
+                       "active tension Ta / E (1)", "viridis", None))
     if mech:
         ext_m = [xm[0][0] * mm, xm[0][-1] * mm, xm[1][0] * mm, xm[1][-1] * mm]
-        ef = f["fields/E_f"][first + k][..., -1]
+        ef = _blank(top_m(f["fields/E_f"][first + k]), sm["off"])
         panels.append(("E_f", ef, ext_m, "E_f, top (blue: shortening)", "fiber strain E_f (1)", "RdBu_r",
                        _sym(ef)))
         # the surface's own transform; records of earlier versions have only the volume's (its top layer)
         sp = "analysis/mech/surface_top/" if "analysis/mech/surface_top/phase" in f else None
-        ph = f[sp + "phase"][k] if sp else f["analysis/mech/phase"][k][..., -1]
-        am = f[sp + "amplitude"][k] if sp else f["analysis/mech/amplitude"][k][..., -1]
+        ph = _blank(f[sp + "phase"][k] if sp else f["analysis/mech/phase"][k][..., -1], sm["off"])
+        am = _blank(f[sp + "amplitude"][k] if sp else f["analysis/mech/amplitude"][k][..., -1], sm["off"])
         panels.append(("phase", ph, ext_m, "mechanical phase, top", "phase of E_f (rad)", "twilight",
                        (-np.pi, np.pi)))
         panels.append(("amp", am, ext_m, "mechanical amplitude, top", "amplitude of E_f (1)", "magma", None))
@@ -633,9 +677,10 @@ def _activation_row(fig, gs, f, xe, mm):
     t_act = g["t_act"]
     b = beat_shown(t_act)
     ext = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
-    ta = np.asarray(t_act[b][..., -1], dtype=np.float64) * 1e3
-    sp = np.asarray(g["speed"][b][..., -1], dtype=np.float64) * 100
-    apd = np.asarray(g["apd"][b][..., -1], dtype=np.float64) * 1e3
+    top = _surfaces(f, "analysis/tissue")["top"]
+    ta = np.asarray(top(t_act[b]), dtype=np.float64) * 1e3
+    sp = np.asarray(top(g["speed"][b]), dtype=np.float64) * 100
+    apd = np.asarray(top(g["apd"][b]), dtype=np.float64) * 1e3
     ax = fig.add_subplot(gs[2, 0])
     maps = [ax]
     im = ax.imshow(ta.T, origin="lower", extent=ext, cmap="viridis")

@@ -1,5 +1,5 @@
 """Write an example of a user's own tissue: a curved wedge of ventricular wall, as a mask for
-``scroll_3d_ep`` (``--set mask=FILE.npy``).
+``scroll_3d_ep`` and ``scroll_cube`` (``--set mask=FILE.npy``).
 
     python scenes/make_wedge_tissue.py OUT.npy [--nx 50] [--ny 50] [--nz 6] [--fibers FIBERS.npy]
 
@@ -7,10 +7,10 @@ The wall covers the lattice's width in x and is cut in y by a curved edge (a dom
 at the sides, 0.95 in the middle); its thickness through z tapers from all ``nz`` layers at x = 0 to
 half of them at the far end (a wedge). The scene's S1-S2 protocol (a plane wave in +y from y = 0, then
 x < L/2 depolarised) makes its scroll there as in the box. ``--fibers`` also writes a fiber field for
-``--set fiber_field=FIBERS.npy``: angles (degrees) rotating through the wall, from -60 at its bottom to
-+60 at its top in each column (the wall's local thickness, so the rotation follows the taper). The
-mask is one connected part, boolean, shaped ``(nx, ny, nz)``; the scene checks that both match its
-lattice.
+``--set fiber_field=FIBERS.npy`` (in ``scroll_cube`` for the active force too): angles (degrees)
+rotating through the wall, from -60 at its bottom to +60 at its top in each column (the wall's local
+thickness, so the rotation follows the taper). The mask is one connected part, boolean, shaped
+``(nx, ny, nz)``; the scene checks that both match its lattice.
 """
 
 import argparse

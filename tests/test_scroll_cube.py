@@ -175,3 +175,52 @@ def test_scroll_slab_is_the_cube_run_with_the_slab_defaults():
     assert slab.run is find_scene("scroll_cube").run
     with pytest.raises(ConfigError, match="mech_coarsen must be"):
         slab.resolve(overrides={"mech_coarsen": "5"})
+
+
+def test_scroll_cube_in_the_example_wedge_with_its_fibers(tmp_path, capsys):
+    """scroll_cube --quick on the example tissue (scenes/make_wedge_tissue.py) with its fibers rotating
+    through the wall, for the excitation and the mechanics: the box's S1-S2 scroll forms (one electrical
+    filament in every analysed frame) with a mechanical filament paired to it in most frames, as the
+    seed finds in the box; the strain is exactly 0 at every frozen mechanics node and finite elsewhere;
+    the record keeps both masks and plot redraws the figure pixel for pixel. A mask whose cubes fall
+    apart is refused in one line before anything is written."""
+    import importlib.util
+    from pathlib import Path
+
+    import h5py
+    import matplotlib.image as mpimg
+
+    from emtaichi.apps.cli import main as cli_main
+
+    spec = importlib.util.spec_from_file_location(
+        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mask = mod.wedge(24, 24, 6)
+    np.save(tmp_path / "wedge.npy", mask)
+    np.save(tmp_path / "fibers.npy", mod.rotating_fibers(mask))
+    scene = find_scene("scroll_cube")
+    res = scene.execute(tmp_path / "o", quick=True, rerun=False,
+                        overrides={"mask": str(tmp_path / "wedge.npy"), "fiber_field": str(tmp_path / "fibers.npy")})
+    s = json.loads(res.json.read_text())
+    assert s["elec_filaments"]["count_per_frame"] == [1] * s["frames_analysed"]
+    paired = np.asarray(s["filaments"]["mech_paired_per_frame"])
+    assert np.mean(paired >= 1) >= 0.9
+    with h5py.File(res.h5) as f:
+        assert np.array_equal(f["analysis/tissue"][()].astype(bool), mask)
+        live = f["analysis/tissue_mech"][()].astype(bool)
+        ef = f["fields/E_f"][()]
+    assert not live.all() and np.all(ef[:, ~live] == 0.0)
+    assert np.all(np.isfinite(ef)) and np.abs(ef[:, live]).max() > 1e-3
+    assert cli_main(["plot", str(res.h5), "--out", str(tmp_path / "again.png")]) == 0
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "again.png"), mpimg.imread(res.png))
+    two = np.zeros((24, 24, 6), bool)
+    two[:10, :10] = True
+    two[9:, 9:] = True                   # two blocks sharing one column of nodes: a hinge
+    np.save(tmp_path / "two.npy", two)
+    capsys.readouterr()
+    assert scene.main(["--quick", "--set", f"mask={tmp_path / 'two.npy'}", "--out", str(tmp_path / "n")],
+                      exit=False) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "joined by no face" in err[-1] and len(err) == 1, err
+    assert not (tmp_path / "n").exists()

@@ -245,6 +245,39 @@ def test_bad_fiber_fields_are_refused_in_one_line(ti_f32):
         assert msg in str(e.value)
 
 
+def test_a_fiber_field_of_vectors_is_their_angles_and_bad_vectors_are_refused(tmp_path):
+    """Fiber vectors (2 or 3 components, any length) read as their in-plane angles; a zero, a
+    non-finite or an out-of-plane vector on the tissue is refused in one line naming the node, and off
+    the tissue any value is ignored."""
+    from emtaichi.record.movie_files import load_fiber_field
+
+    shape = (5, 4, 3)
+    rng = np.random.default_rng(8)
+    th = rng.uniform(-np.pi, np.pi, shape)
+    r = rng.uniform(0.5, 2.0, shape)
+    np.save(tmp_path / "v2.npy", np.stack([r * np.cos(th), r * np.sin(th)], -1))
+    np.save(tmp_path / "v3.npy", np.stack([r * np.cos(th), r * np.sin(th), np.zeros(shape)], -1))
+    for name in ("v2.npy", "v3.npy"):
+        got = load_fiber_field(str(tmp_path / name), shape)
+        assert np.allclose(np.exp(1j * got), np.exp(1j * th), atol=1e-12)
+    mask = np.ones(shape, bool)
+    mask[4] = False
+    cases = (((1, 2, 0), [0.0, 0.0, 0.0], "1 fiber vectors on the tissue have zero length, the first at node "
+              "(1, 2, 0)"),
+             ((0, 3, 2), [np.nan, 1.0, 0.0], "1 fiber vectors on the tissue are not finite, the first at node "
+              "(0, 3, 2)"),
+             ((2, 0, 1), [1.0, 0.0, 0.5], "1 fiber vectors on the tissue leave the (x, y) plane, the first at "
+              "node (2, 0, 1)"))
+    for node, vec, msg in cases:
+        v = np.stack([np.cos(th), np.sin(th), np.zeros(shape)], -1)
+        v[4] = 0.0                                    # off the tissue: ignored
+        v[node] = vec
+        np.save(tmp_path / "bad.npy", v)
+        with pytest.raises(ConfigError) as e:
+            load_fiber_field(str(tmp_path / "bad.npy"), shape, mask)
+        assert str(e.value).startswith("fiber_field ") and msg in str(e.value)
+
+
 def test_scroll_3d_ep_with_the_wedges_fiber_field(tmp_path, capsys):
     """scroll_3d_ep --quick in the wedge with its fiber field (angles rotating -60 to 60 degrees through
     the wall's local thickness): the run uses the field (its summary says so), nothing leaves the

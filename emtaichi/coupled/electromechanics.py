@@ -69,7 +69,8 @@ from emtaichi.mechanics.strain import Strain
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Effects", "ElectroMechanics", "restriction_weights", "EFFECTS"]
+__all__ = ["Effects", "ElectroMechanics", "restriction_weights", "mechanics_node_index", "check_mechanics_tissue",
+           "EFFECTS"]
 
 EFFECTS = ("excitation", "tension", "mechanics")
 
@@ -130,6 +131,28 @@ class Effects:
         if self.prescribed_tension:
             names.append("prescribed tension")
         return ", ".join(names)
+
+
+def mechanics_node_index(shape, m: int) -> list:
+    """Per axis, the excitation node at (or, for an offset of half a spacing, just below) each node of
+    the mechanics lattice of spacing ``m`` excitation spacings (:func:`restriction_weights`' cover):
+    where the mechanics samples a mask or a fiber field of the excitation's nodes. A first mechanics
+    node half a spacing outside the box (an odd remainder) takes the face's node."""
+    out = []
+    for n in shape:
+        nc, off, _ = restriction_weights(int(n) - 1, m)
+        out.append(np.clip(int(math.floor(off + 1e-9)) + m * np.arange(nc + 1), 0, int(n) - 1))
+    return out
+
+
+def check_mechanics_tissue(mask, shape, m: int) -> None:
+    """Refuse, in one line, a tissue mask of the excitation's nodes that the mechanics lattice of
+    spacing ``m`` cannot simulate (no cube with 8 tissue corners, or cubes in parts joined by no face):
+    what a scene checks before its run writes anything."""
+    from emtaichi.mechanics.geometry import LatticeGeometry
+
+    mm = np.asarray(mask, bool)[np.ix_(*mechanics_node_index(shape, m))]
+    LatticeGeometry(LatticeParams.seed_slab(), mm.shape, Fibers.uniform(0.0), mask=mm)
 
 
 def restriction_weights(n_fine_cubes: int, m: int):
@@ -352,8 +375,9 @@ class ElectroMechanics:
             self._Kn = tuple(self._rn_idx[d].shape[1] for d in range(3))
             if E.prescribed_tension:
                 self.ta_prescribed = ti.field(self.dtype, shape=shape)
-        log.info("electromechanics %s dx=%g m, effects: %s, fibers %s, %s%s", shape, self.dx,
-                 E.describe(), self.fibers.describe(), precision,
+        log.info("electromechanics %s dx=%g m, effects: %s, fibers %s%s, %s%s", shape, self.dx,
+                 E.describe(), self.fibers.describe() if fiber_angles is None else "of a field",
+                 "" if mask is None else ", a tissue mask", precision,
                  f", mechanics {self.lat.shape} at {self.m} dx, {self.n_sub} substeps of "
                  f"{self.dt_mech:.4g} s" if self.lat is not None else "")
 
@@ -474,9 +498,7 @@ class ElectroMechanics:
         from emtaichi.core.tissue import check_fiber_angles, check_mask
 
         m = None if mask is None else check_mask(mask, self.shape)
-        idx = [np.minimum(int(math.floor(self.mech_offset[d] / self.dx + 1e-9)) + self.m * np.arange(mshape[d]),
-                          self.shape[d] - 1) for d in range(3)]
-        sel = np.ix_(*idx)
+        sel = np.ix_(*mechanics_node_index(self.shape, self.m))
         ang = None
         if fiber_angles is not None:
             ang = check_fiber_angles(fiber_angles, self.shape, m)[sel]

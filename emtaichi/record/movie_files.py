@@ -488,20 +488,50 @@ def _read_array(spec, what: str) -> np.ndarray:
 
 def load_fiber_field(spec, shape, mask=None, what: str = "fiber_field"):
     """A user's fiber field ``FILE[:DATASET]``: angles in degrees from +x in the (x, y) plane, one per
-    node of a lattice of ``shape``; returned in radians, checked by
-    :func:`emtaichi.core.tissue.check_fiber_angles` (finite on the tissue). One-line refusals name
-    ``what``."""
+    node of a lattice of ``shape``, or fiber vectors, shaped ``shape + (2,)`` or ``shape + (3,)`` (any
+    length but zero, in the (x, y) plane: the model's fibers have no z component); returned as angles
+    in radians, checked by :func:`emtaichi.core.tissue.check_fiber_angles` (finite on the tissue).
+    One-line refusals name ``what``."""
     from emtaichi.core.tissue import check_fiber_angles
 
     a = _read_array(spec, what)
     if a.dtype.kind not in "iuf":
         raise ConfigError(f"{what} {spec!r}: must hold angles in degrees, got dtype {a.dtype}")
+    a = a.astype(np.float64)
+    if a.ndim == len(shape) + 1 and a.shape[:-1] == tuple(shape) and a.shape[-1] in (2, 3):
+        a = _vector_angles(a, spec, mask, what)
+    else:
+        a = np.radians(a)
     try:
-        return check_fiber_angles(np.radians(a.astype(np.float64)), shape, mask)
+        return check_fiber_angles(a, shape, mask)
     except ConfigError as exc:   # "fiber_angles must have ..." -> "fiber_field 'FILE': must have ..."
         text = str(exc)
         text = text[len("fiber_angles "):] if text.startswith("fiber_angles ") else text
         raise ConfigError(f"{what} {spec!r}: {text}") from None
+
+
+def _vector_angles(vec, spec, mask, what: str) -> np.ndarray:
+    """In-plane angles (radians) of fiber vectors ``[..., 2 or 3]``; on the tissue (``mask``, or every
+    node) a vector must be finite, of nonzero length and without a z component (1e-6 of its length)."""
+    where = np.ones(vec.shape[:-1], bool) if mask is None else np.asarray(mask, bool)
+    norm = np.linalg.norm(vec, axis=-1)
+
+    def first(bad):
+        return tuple(int(v) for v in np.argwhere(bad)[0])
+    bad = where & ~np.isfinite(norm)
+    if bad.any():
+        raise ConfigError(f"{what} {spec!r}: {int(bad.sum())} fiber vectors on the tissue are not finite, "
+                          f"the first at node {first(bad)}")
+    bad = where & (norm == 0)
+    if bad.any():
+        raise ConfigError(f"{what} {spec!r}: {int(bad.sum())} fiber vectors on the tissue have zero length, "
+                          f"the first at node {first(bad)}")
+    if vec.shape[-1] == 3:
+        bad = where & (np.abs(vec[..., 2]) > 1e-6 * norm)
+        if bad.any():
+            raise ConfigError(f"{what} {spec!r}: {int(bad.sum())} fiber vectors on the tissue leave the "
+                              f"(x, y) plane, the first at node {first(bad)}; the model's fibers lie in it")
+    return np.where(where, np.arctan2(vec[..., 1], vec[..., 0]), 0.0)
 
 
 def load_tissue(spec, shape, what: str = "mask"):
@@ -888,7 +918,8 @@ MASK_HELP = ("a user's own tissue: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET
              "non-zero: tissue, one connected part (empty: the whole box; docs/excitation.md)")
 #: help of a 3D scene's ``fiber_field`` parameter
 FIBER_FIELD_HELP = ("a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET of angles in degrees "
-                    "from +x in the (x, y) plane, shaped (nx, ny, nz); replaces fibers (empty: fibers)")
+                    "from +x in the (x, y) plane, shaped (nx, ny, nz), or of in-plane fiber vectors, shaped "
+                    "(nx, ny, nz, 2 or 3); replaces fibers (empty: fibers)")
 
 
 class TissueFiles:

@@ -21,6 +21,7 @@ without a jolt; frames from ``t_analysis`` are analysed. Docs: docs/electromecha
 
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -121,6 +122,10 @@ class Params(Config, TissueFiles):
         if self.output_dt < self.dt:
             raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
         self.check_tissue_files()   # read and checked here, before the run writes anything
+        if self.mask and "mechanics" in self.effects:
+            from emtaichi.coupled.electromechanics import check_mechanics_tissue
+
+            check_mechanics_tissue(self.tissue(), (self.nx, self.ny, self.nz), self.mech_coarsen)
 
 
 Params.PRESETS = presets.CUBE
@@ -662,7 +667,11 @@ def _figure(f, summary, p, name):
         ax.legend(fontsize=8, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, borderaxespad=0.3,
                   frameon=False)
     nodes = " x ".join(str(len(x)) for x in xe)
-    fig.suptitle(f"{name}: {nodes} nodes, a = {p.dx * mm:g} mm, fibers {p.fibers}, Re = {p.Re:g}, "
+    # a user's tissue and fibers by their files' names (not paths: the title is the figure's)
+    fibers = f"fibers {p.fibers}" if not p.fiber_field else f"fibers {os.path.basename(p.fiber_field.split(':')[0])}"
+    if p.mask:
+        nodes += f" (tissue {os.path.basename(p.mask.split(':')[0])})"
+    fig.suptitle(f"{name}: {nodes} nodes, a = {p.dx * mm:g} mm, {fibers}, Re = {p.Re:g}, "
                  f"{p.protocol}, {mode} mechanics at {p.mech_coarsen} a (top panels: circles electrical, "
                  f"blue dots mechanical paired, red crosses mechanical unpaired, by the seed's score)")
     return fig

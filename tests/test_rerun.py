@@ -139,3 +139,65 @@ def test_streamed_analysis_of_a_3d_field(tmp_path):
     assert info["/fields/E_f"]["frames"] == list(range(16))
     assert info["/analysis/mech/singularities"]["frames"] == list(range(16))
     assert rec.analysis_frames_logged["mech"] == 16
+
+
+def test_filament_tracks_are_3d_line_strips_of_each_tracks_centroid(tmp_path):
+    """Two straight filaments drifting in x, their ids swapped every other frame, followed as two
+    tracks (track_filaments): frame k of the recording holds, per track, the path of its centroid over
+    frames 0..k (in mm), which is the known drift."""
+    from rerun.chunk import RrdReader
+
+    from emtaichi.analysis.tracks import track_filaments
+
+    dt = [("frame", "i4"), ("filament", "i4"), ("point", "i4"), ("x", "f8"), ("y", "f8"), ("z", "f8"),
+          ("closed", "?")]
+    rows = []
+    start = ((2e-3, 2e-4), (8e-3, -1e-4))                  # x (m) and its drift per frame
+    for f in range(6):
+        for k, (x, vx) in enumerate(start):
+            for p, z in enumerate(np.linspace(0, 3e-3, 5)):
+                rows.append((f, k if f % 2 else 1 - k, p, x + vx * f, 5e-3, z, False))
+    table = np.array(rows, dtype=dt)
+    track_of, tracks = track_filaments(table, max_step=1e-3)
+    col = np.array([track_of[(int(f), int(k))] for f, k in zip(table["frame"], table["filament"])])
+    assert tracks.size == 2
+    path = tmp_path / "f.rrd"
+    rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
+    rec.on_analysis("elec", 0.1 * np.arange(6), {"filaments": table, "filament_track_of": col, "first_frame": 0})
+    rec.close(True)
+    got = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        if str(chunk.entity_path) == "/filaments/elec_tracks":
+            rb = chunk.to_record_batch()
+            for fr, strips in zip(rb.column("frame").to_pylist(), rb.column("LineStrips3D:strips").to_pylist()):
+                got[int(fr)] = [np.asarray(s) for s in strips]
+    assert sorted(got) == list(range(6)) and got[0] == []     # one point is no path yet
+    last = sorted(got[5], key=lambda s: s[0][0])
+    for s, (x, vx) in zip(last, start):
+        want = np.stack([x + vx * np.arange(6), np.full(6, 5e-3), np.full(6, 1.5e-3)], -1) * 1e3
+        np.testing.assert_allclose(s, want, rtol=1e-6, atol=1e-9)
+
+
+def test_singularities_of_another_grid_are_placed_by_its_coords(tmp_path):
+    """A surface of the mechanics lattice (coarser than the record's grid): its singularities and
+    tracks are placed in pixels of their own grid (``coords``), the pixel centre at a node."""
+    from rerun.chunk import RrdReader
+
+    xm, ym = np.linspace(-1, 1, 11), np.linspace(-0.5, 1.0, 6)
+    sing = np.array([(0, 0.2, 0.1, 1), (1, 0.3, 0.1, 1)],
+                    dtype=[("frame", "i4"), ("x", "f8"), ("y", "f8"), ("charge", "i4")])
+    path = tmp_path / "c.rrd"
+    rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
+    rec.on_analysis("mech_top", np.array([0.0, 0.1]), {"phase": np.zeros((2, 11, 6)), "singularities": sing,
+                                                        "track_of": np.array([0, 0]), "coords": (xm, ym),
+                                                        "first_frame": 0})
+    rec.close(True)
+    pos = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        if str(chunk.entity_path) == "/analysis/mech_top/singularities":
+            rb = chunk.to_record_batch()
+            for fr, p in zip(rb.column("frame").to_pylist(), rb.column("Points2D:positions").to_pylist()):
+                pos[int(fr)] = np.asarray(p)
+    # x = 0.2 is node 6 of xm (spacing 0.2), y = 0.1 node 2 of ym (0.3): row from the top, 5 - 2
+    np.testing.assert_allclose(pos[0], [[6 + 0.5, 5 - 2 + 0.5]], atol=1e-6)
+    np.testing.assert_allclose(pos[1], [[6.5 + 0.5, 5 - 2 + 0.5]], atol=1e-6)

@@ -113,6 +113,10 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     ents = read_rrd_summary(res.rrd)
     assert ents["/filaments/elec"]["rows"] >= n and ents["/filaments/mech"]["rows"] >= 1
     assert "/fields/E_f" in ents
+    # the tracks: each filament track's centroid path, the top surface's singularities and their paths
+    for ent in ("/filaments/elec_tracks", "/filaments/mech_tracks", "/analysis/mech_top/singularities",
+                "/analysis/mech_top/tracks"):
+        assert ents[ent]["rows"] == n, ent
     # `emtaichi analyse` on the record reads the scene's fiber strain, analysed window and length scales
     from emtaichi.apps.analyse import main as analyse_main
 

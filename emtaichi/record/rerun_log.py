@@ -188,8 +188,8 @@ class RerunRecorder(Observer):
         self.stream.set_time("frame", sequence=int(frame))
         self.stream.set_time("sim_time", duration=float(t))
 
-    def _pixels(self, x, y, nx, ny):
-        g = self._grid()
+    def _pixels(self, x, y, nx, ny, coords=None):
+        g = self._grid() if coords is None else {"x": np.asarray(coords[0], float), "y": np.asarray(coords[1], float)}
         if g is None or g["x"].size != nx or g["y"].size != ny:
             xs, ys = np.arange(nx, dtype=float), np.arange(ny, dtype=float)
         else:
@@ -290,8 +290,12 @@ class RerunRecorder(Observer):
         as :func:`emtaichi.analysis.filaments.filaments_table` writes, logged as line strips under
         ``filaments/KIND``), ``track_of`` (the track of every singularity row,
         :func:`emtaichi.analysis.tracks.track_points`: each frame shows every live track's path so far
-        as a line strip under ``analysis/KIND/tracks``), and ``first_frame`` (index of
-        ``times[0]`` in the whole run, default: looked up from the frame times seen so far).
+        as a line strip under ``analysis/KIND/tracks``), ``filament_track_of`` (the track of every row
+        of ``filaments``, :func:`emtaichi.analysis.tracks.track_filaments`: each frame shows the path of
+        every live filament track's centroid so far as a 3D line strip under ``filaments/KIND_tracks``),
+        ``coords`` (the ``(x, y)`` node coordinates of the images, when they are not the record's grid:
+        a surface of the mechanics lattice), and ``first_frame`` (index of ``times[0]`` in the whole run,
+        default: looked up from the frame times seen so far).
         """
         if self._closed:
             return
@@ -303,6 +307,10 @@ class RerunRecorder(Observer):
         sings, tips = data.get("singularities"), data.get("tips")
         fils = data.get("filaments")
         track_of = data.get("track_of")
+        coords = data.get("coords")
+        paths = None
+        if fils is not None and data.get("filament_track_of") is not None:
+            paths = _centroid_paths(fils, np.asarray(data["filament_track_of"]))
         shape = None
         for a in (phase, amp):
             if a is not None:
@@ -327,7 +335,7 @@ class RerunRecorder(Observer):
                 rows = table[table["frame"] == k]
                 if "z" in (rows.dtype.names or ()) and rows.size:
                     rows = rows[rows["z"] == rows["z"].max()]
-                pos = self._pixels(rows["x"], rows["y"], *shape) if rows.size else np.zeros((0, 2))
+                pos = self._pixels(rows["x"], rows["y"], *shape, coords) if rows.size else np.zeros((0, 2))
                 if ent == "singularities":
                     cls = _classes(rows)
                     colors = [CLASS_COLORS[(c, int(q))] for c, q in zip(cls, rows["charge"])]
@@ -340,12 +348,14 @@ class RerunRecorder(Observer):
                                 rr.Points2D(pos, radii=radius, colors=colors, labels=labels))
             if fils is not None:
                 self._log_filaments(kind, fils[fils["frame"] == k])
+            if paths is not None:
+                self._log_filament_tracks(kind, paths, k)
             if track_of is not None and sings is not None:
-                self._log_tracks(kind, sings, np.asarray(track_of), k, shape)
+                self._log_tracks(kind, sings, np.asarray(track_of), k, shape, coords)
         self.analysis_frames_logged[kind] = self.analysis_frames_logged.get(kind, 0) + times.size
         self._maybe_flush(force=True)
 
-    def _log_tracks(self, kind: str, sings, track_of, k: int, shape) -> None:
+    def _log_tracks(self, kind: str, sings, track_of, k: int, shape, coords=None) -> None:
         """Every track alive in frame ``k``: its path over the frames up to ``k``, coloured by its charge
         (paired and unpaired as the singularities' classes, by the class it has in frame ``k``)."""
         from emtaichi.analysis.tracks import track_paths
@@ -356,9 +366,17 @@ class RerunRecorder(Observer):
             if tid not in alive:
                 continue
             now = sings[rows[-1:]]
-            strips.append(self._pixels(sings["x"][rows], sings["y"][rows], *shape))
+            strips.append(self._pixels(sings["x"][rows], sings["y"][rows], *shape, coords))
             colors.append(CLASS_COLORS[(_classes(now)[0], int(now["charge"][0]))])
         self.stream.log(f"analysis/{kind}/tracks", self._rr.LineStrips2D(strips, colors=colors, radii=0.6))
+
+    def _log_filament_tracks(self, kind: str, paths, k: int) -> None:
+        """Every filament track alive in frame ``k``: its centroid's path over the frames up to ``k``, in
+        millimetres (electrical grey, mechanical red)."""
+        strips = [pts[frames <= k] * 1e3 for frames, pts in paths.values() if k in frames and (frames <= k).sum() > 1]
+        color = (170, 170, 170) if kind == "elec" else (230, 40, 40)
+        self.stream.log(f"filaments/{kind}_tracks", self._rr.LineStrips3D(strips, colors=[color] * len(strips),
+                                                                         radii=0.02))
 
     def _log_filaments(self, kind: str, rows) -> None:
         """3D filaments of one frame (a table with ``filament``, ``point``, ``x, y, z`` in metres and,
@@ -415,6 +433,25 @@ class RerunRecorder(Observer):
                     atexit.unregister(self._atexit)
                 except Exception:  # pragma: no cover
                     pass
+
+
+def _centroid_paths(fils, track_of) -> dict:
+    """Per filament track, its frames (sorted) and its centroid in each, from a filament table's rows
+    and the track of each row: ``{track: (frames (n,), points (n, 3))}``."""
+    out = {}
+    if not len(fils):
+        return out
+    xyz = np.stack([fils["x"], fils["y"], fils["z"]], axis=-1).astype(np.float64)
+    key = np.stack([track_of, fils["frame"]], axis=-1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    cnt = np.bincount(inv)
+    cen = np.stack([np.bincount(inv, xyz[:, d]) / cnt for d in range(3)], axis=-1)
+    for tid in np.unique(uniq[:, 0]):
+        sel = uniq[:, 0] == tid
+        order = np.argsort(uniq[sel, 1])
+        out[int(tid)] = (uniq[sel, 1][order], cen[sel][order])
+    return out
 
 
 def read_rrd_summary(path) -> dict[str, dict[str, Any]]:

@@ -290,7 +290,7 @@ def run(ctx):
                                 "/analysis/time, oriented; ends: closed, boundary, masked or mixed")
     summary["elec_filaments"] = _straightness(elec, xe, nT)
     summary["elec_filaments"]["bend"] = _bend(elec, nT)
-    summary["elec_filaments"]["tracks"] = _filament_tracks(rec, "elec", elec_table, nT, p)
+    summary["elec_filaments"]["tracks"], elec_track_of = _filament_tracks(rec, "elec", elec_table, nT, p)
     if mech:
         xm = em.mech_coords()
         mph, mamp = (a[sl] for a in volume.hilbert_chunked(rec.file["fields/E_f"]))
@@ -321,7 +321,7 @@ def run(ctx):
         fs["elec_to_mech_distance_quantiles_m"] = (np.quantile(fe, [0, 0.25, 0.5, 0.75, 1]).tolist()
                                                    if fe.size else None)
         fs["mech_paired_bend"] = _bend([f for f, q in zip(mfil, paired) if q], nT)
-        fs["mech_tracks"] = _filament_tracks(rec, "mech", mech_table, nT, p)
+        fs["mech_tracks"], mech_track_of = _filament_tracks(rec, "mech", mech_table, nT, p)
         summary["filaments"] = fs
         ef = np.asarray(rec.file["fields/E_f"][first:last])
         summary["E_f_abs_max"] = float(np.abs(ef).max())
@@ -346,13 +346,17 @@ def run(ctx):
                                   description="Hilbert amplitude of E_f on the top surface")
             summary[f"surface_{name}"] = sf["summary"]
             summary[f"surface_{name}"]["unpaired_geometry"] = _unpaired_geometry(sf["mech"], sf["elec"], xm)
-            summary[f"surface_{name}"]["tracks"] = _surface_tracks(rec, name, sf["mech"], xm, nT, p)
+            summary[f"surface_{name}"]["tracks"], track_of = _surface_tracks(rec, name, sf["mech"], xm, nT, p)
+            if name == "top":   # the recording shows the top surface's singularities and their tracks
+                ctx.analysis("mech_top", win, phase=sf["mech_phase"], amplitude=sf["mech_amplitude"],
+                             singularities=sf["mech"], track_of=track_of, coords=xm[:2], first_frame=first)
         rec.write_dataset("mech/kinetic_energy", np.asarray(kinetic), units="J",
                           description="lattice kinetic energy at each recorded frame (from t_mech)")
         rec.write_dataset("mech/time", times, units="s", description="times of the recorded frames")
-        ctx.analysis("mech", win, phase=mph, amplitude=mamp, filaments=mech_table, first_frame=first)
-    ctx.analysis("elec", win, phase=eph, amplitude=eamp,
-                 filaments=elec_table, first_frame=first)
+        ctx.analysis("mech", win, phase=mph, amplitude=mamp, filaments=mech_table,
+                     filament_track_of=mech_track_of, first_frame=first)
+    ctx.analysis("elec", win, phase=eph, amplitude=eamp, filaments=elec_table,
+                 filament_track_of=elec_track_of, first_frame=first)
     wall_an = time.perf_counter() - t_an
 
     # -- cost ------------------------------------------------------------------------------------
@@ -463,7 +467,7 @@ def _surface_tracks(rec, name, table, xm, nT, p):
     share of its life an unpaired one spends within the circle radius of a free edge. A link is at most
     the pairing distance per frame; births and deaths of opposite charges within it are a pair's; a
     singularity born or dying away from pairs and edges is a filament's end reaching or leaving the
-    surface ("other")."""
+    surface ("other"). Returns the summary and the track of every row of ``table``."""
     from emtaichi.analysis.tracks import EVENTS, bounds_of, track_points, track_summary, track_units
 
     track_of, tracks = track_points(table, n_frames=nT, max_step=p.pairing_distance, max_gap=1,
@@ -474,12 +478,13 @@ def _surface_tracks(rec, name, table, xm, nT, p):
                                 f"birth and death kinds index {list(EVENTS)} (other: a filament's end)")
     rec.write_dataset(f"analysis/mech/surface_{name}/track_of", track_of.astype(np.int32), units="1",
                       description=f"the track of every row of analysis/mech/surface_{name}/singularities")
-    return track_summary(tracks, dt=p.output_dt)
+    return track_summary(tracks, dt=p.output_dt), track_of
 
 
 def _filament_tracks(rec, kind, table, nT, p):
     """The filaments followed over the window (``analysis/KIND/filament_tracks``): links of at most the
-    pairing distance (the mean distance between two frames' filaments); their count and lifetimes."""
+    pairing distance (the mean distance between two frames' filaments); their count and lifetimes, and
+    the track of every row of ``table``."""
     from emtaichi.analysis.tracks import FILAMENT_TRACK_UNITS, track_filaments
 
     track_of, tracks = track_filaments(table, n_frames=nT, max_step=p.pairing_distance, max_gap=1)
@@ -495,7 +500,7 @@ def _filament_tracks(rec, kind, table, nT, p):
             "lifetime_frames_median": float(np.median(life)) if life.size else None,
             "lifetime_frames_max": int(life.max()) if life.size else None,
             "lifetime_median_s": float(np.median(life) * p.output_dt) if life.size else None,
-            "whole_window": int(np.sum(tracks["frames"] == nT))}
+            "whole_window": int(np.sum(tracks["frames"] == nT))}, col
 
 
 def _surfaces(f, tissue_path):

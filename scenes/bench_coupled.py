@@ -22,7 +22,10 @@ def _one(prec, shape, repeat, steps):
     import numpy as np
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
+    from emtaichi.run.context import OFFLINE_CACHE_BYTES
+
+    ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
     from emtaichi.excitation.karma import Excitation
     from emtaichi.core.fibers import Fibers

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -75,7 +76,8 @@ def numpy_triad(n, dtype, reps):
 def bench_precision(prec, shape, reps, steps):
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
+    ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     from emtaichi.excitation.karma import Excitation, NumpyKarma
     from emtaichi.core.fibers import Fibers
 

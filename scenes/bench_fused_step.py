@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -171,7 +172,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=getattr(ti, a.precision), offline_cache=True, log_level=ti.WARN)
+    ti.init(arch=ti.cpu, default_fp=getattr(ti, a.precision), offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     load0 = os.getloadavg()[0]
     if a.quick:
         lat_rows = [((12, 12, 12), 3, False), ((9, 9, 9), 3, True)]

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -44,7 +45,8 @@ def _best(fn, reps):
 def bench_precision(precision, sizes, steps, np_steps, np_max_nodes):
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN)
+    ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     from emtaichi.core.fibers import Fibers
     from emtaichi.mechanics.lattice import Lattice, LatticeParams, SEED_SLAB_DT
     from emtaichi.mechanics.lattice_numpy import NumpyLattice

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -126,7 +127,8 @@ def main(argv=None):
         ap.error(f"--sizes must be among {', '.join(SIZES)}, got {', '.join(bad)}")
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=ti.f32, offline_cache=True, log_level=ti.WARN)
+    ti.init(arch=ti.cpu, default_fp=ti.f32, offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     load0 = os.getloadavg()[0]
     rows = []
     for s in sizes:

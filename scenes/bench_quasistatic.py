@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -166,7 +167,8 @@ def main(argv=None):
     if not args.no_dynamic:
         import taichi as ti
 
-        ti.init(arch=ti.cpu, default_fp=ti.f64, offline_cache=True, log_level=ti.WARN)
+        ti.init(arch=ti.cpu, default_fp=ti.f64, offline_cache=True,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     for c in cases:
         if c not in CASES:

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -46,6 +47,7 @@ def main(argv=None):
     import taichi as ti
 
     ti.init(arch=ti.cpu, default_fp=getattr(ti, args.precision), offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES,
             log_level=ti.WARN)
     from emtaichi.excitation.karma import Excitation
     from emtaichi.core.fibers import Fibers

@@ -70,7 +70,10 @@ def main(argv=None) -> int:
 
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=ti.f32, offline_cache=True, log_level=ti.WARN)
+    from emtaichi.run.context import OFFLINE_CACHE_BYTES
+
+    ti.init(arch=ti.cpu, default_fp=ti.f32, offline_cache=True,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
     from emtaichi.experiments.focal import pace
 
     if args.quick:

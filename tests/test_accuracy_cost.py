@@ -4,6 +4,7 @@ import json
 import math
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 import pytest
 
 from emtaichi.core.config import ConfigError
@@ -176,7 +177,8 @@ def test_mechanics_coarse_lattice_error_bounds(quick_study):
     e = _row(rows, "mechanics.mech_coarsen", 2)["error"]
 
     def init(precision):   # only if the study's cached runs were dropped: they are then rerun
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN)
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
         return ti
 
     accuracy.set_initialiser(init)

@@ -10,6 +10,7 @@ far less than a time step.
 import math
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 import pytest
 
 from emtaichi import accuracy
@@ -21,7 +22,8 @@ def rows():
     import taichi as ti
 
     def init(precision):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN,
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN,
                 random_seed=0)
         return ti
 

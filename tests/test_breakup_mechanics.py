@@ -51,6 +51,7 @@ the load was 6 and another run of this module shared the cores). The slow one: 4
 """
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 import pytest
 
 from emtaichi.core.fibers import Fibers
@@ -119,7 +120,8 @@ def _both(shape, t_end):
 
     out = {}
     for prec in ("f32", "f64"):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN,
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN,
                 random_seed=0)
         try:
             out[prec] = _run(ti, prec, shape, t_end)

@@ -6,6 +6,7 @@ Tolerances are justified next to each assertion. Grids are small; the long check
 import math
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 import pytest
 
 from emtaichi.core import units
@@ -352,7 +353,8 @@ def test_f32_matches_f64_activation_times():
 
     res = {}
     for prec in ("f64", "f32"):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
         try:
             res[prec] = _cv(0.3e-3, 2e-4, Fibers.uniform(0.0), 0.03, precision=prec)
         finally:

@@ -18,6 +18,7 @@ import math
 import warnings
 
 import numpy as np
+from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
 import pytest
 
 from emtaichi.core.fibers import Fibers
@@ -597,7 +598,8 @@ def test_breakup_re1_f32_agrees_with_f64():
 
     out = {}
     for prec in ("f32", "f64"):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True, log_level=ti.WARN)
+        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
         try:
             out[prec] = _breakup_run(ti, prec, 1.6)
         finally:

@@ -110,7 +110,7 @@ def estimate_lattice(shape, a: float, max_nodes: int = MAX_NODES, min_cells: int
     return best
 
 
-def sample_mask(mask, a: float, h: float, nodes) -> "np.ndarray":
+def sample_mask(mask, a: float, h: float, nodes):
     """A node mask of spacing ``a`` sampled at the nodes of a lattice of spacing ``h`` (the nearest)."""
     import numpy as np
 

@@ -349,7 +349,8 @@ def test_lattice_true_limit_095_stable_105_grows(ti_f64, damping, p_over_E):
     assert rate == pytest.approx(math.log(rho), rel=0.05)
 
 
-@pytest.mark.parametrize("precision", ["f32", "f64"])
+# f64 with -m slow: the default suite keeps f32, the scenes' precision
+@pytest.mark.parametrize("precision", ["f32", pytest.param("f64", marks=pytest.mark.slow)])
 def test_coupled_stepper_at_its_mechanics_limit(request, precision):
     """The fused coupled stepper (excitation at rest, mechanics on, the lattice's own check bypassed)
     has the true limit of the lattice it steps: the substep at which the amplification matrix of the

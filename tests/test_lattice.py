@@ -661,7 +661,8 @@ def _fast_and_reference(ti, precision, shape, kw, clamp, steps=20, gamma=0.0):
     return out
 
 
-@pytest.mark.parametrize("precision", ["f32", "f64"])
+# f64 with -m slow: the default suite keeps f32, the scenes' precision
+@pytest.mark.parametrize("precision", ["f32", pytest.param("f64", marks=pytest.mark.slow)])
 def test_fast_path_equals_reference_gather(ti_f64, precision):
     """The fast path (each bond once, the interior without index tests, the drift fused into the
     kick) gives the reference gather's forces and trajectory to round-off, in parallel and in one

@@ -63,7 +63,8 @@ def test_a_mask_equal_to_the_box_is_the_box_quasistatic():
         assert np.array_equal(a.u, b.u)
 
 
-@pytest.mark.parametrize("fast", [True, False])
+# the reference gather with -m slow: the default suite keeps the fast path, the scenes'
+@pytest.mark.parametrize("fast", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_a_sub_box_mask_is_the_smaller_box(ti_f64, fast):
     """The tissue's nodes move as the smaller box's, bit for bit (the same sums: the kept cubes and
     multiplicities are the smaller box's), and the frozen nodes never move."""
@@ -222,7 +223,8 @@ def test_bad_tissue_is_refused_in_one_line():
         QuasiStatic(P, shape, Fibers.uniform(0.0), mask=np.ones((8, 8, 5), bool))
 
 
-@pytest.mark.parametrize("field", [False, True])
+# without a fiber field with -m slow: the default suite keeps the mask with a field (both switches)
+@pytest.mark.parametrize("field", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_coupled_step_on_a_tissue_is_its_excitation_then_its_lattice(ti_f64, field):
     """The fused electromechanical step on an L-shaped tissue (and a fiber field turning through the
     wall) gives what the masked Excitation and the masked Lattice give stepped apart, with the tension

@@ -164,7 +164,8 @@ def test_probed_stencils_are_the_tangent_and_its_galerkin_products(ti_f64):
     assert np.abs(S1 - K1).max() < 1e-11 * np.abs(K1).max()
 
 
-@pytest.mark.parametrize("precision", ["f32", "f64"])
+# f64 with -m slow: the default suite keeps f32, the multigrid's default precision
+@pytest.mark.parametrize("precision", ["f32", pytest.param("f64", marks=pytest.mark.slow)])
 def test_vcycle_contraction_is_bounded_and_independent_of_the_size(ti_f64, precision):
     """One V-cycle contracts the error of the pinned ``K x = 0`` (the tangent at rest) by at most 0.4 at 9^3
     and 17^3 nodes (three and four levels, the coarsest 3^3 solved exactly), and the two rates differ by

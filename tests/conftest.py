@@ -84,3 +84,17 @@ def ti_any(request):
     ti = _init_taichi(request.param)
     yield ti, request.param
     ti.reset()
+
+
+@pytest.fixture
+def wedge_tool():
+    """The example-tissue script ``scenes/make_wedge_tissue.py`` as a module (``wedge``,
+    ``rotating_fibers``): the tests build their tissue with the code a user runs."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -181,25 +181,20 @@ def test_scroll_slab_is_the_cube_run_with_the_slab_defaults():
         slab.resolve(overrides={"mech_coarsen": "5"})
 
 
-def test_scroll_cube_in_the_example_wedge_with_its_fibers(tmp_path, capsys):
+def test_scroll_cube_in_the_example_wedge_with_its_fibers(tmp_path, capsys, wedge_tool):
     """scroll_cube --quick on the example tissue (scenes/make_wedge_tissue.py) with its fibers rotating
     through the wall, for the excitation and the mechanics: the box's S1-S2 scroll forms (one electrical
     filament in every analysed frame) with a mechanical filament paired to it in most frames, as the
     seed finds in the box; the strain is exactly 0 at every frozen mechanics node and finite elsewhere;
     the record keeps both masks and plot redraws the figure pixel for pixel. A mask whose cubes fall
     apart is refused in one line before anything is written."""
-    import importlib.util
-    from pathlib import Path
 
     import h5py
     import matplotlib.image as mpimg
 
     from emtaichi.apps.cli import main as cli_main
 
-    spec = importlib.util.spec_from_file_location(
-        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = wedge_tool
     mask = mod.wedge(24, 24, 6)
     np.save(tmp_path / "wedge.npy", mask)
     np.save(tmp_path / "fibers.npy", mod.rotating_fibers(mask))

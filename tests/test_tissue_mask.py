@@ -115,15 +115,13 @@ def test_bad_masks_are_refused_in_one_line(ti_f32):
         assert msg in str(e.value) and "\n" not in str(e.value)
 
 
-def test_scroll_3d_ep_in_the_example_wedge(tmp_path, capsys):
+def test_scroll_3d_ep_in_the_example_wedge(tmp_path, capsys, wedge_tool):
     """scroll_3d_ep --quick in the example tissue (scenes/make_wedge_tissue.py: a curved wall tapering
     from 6 to 3 layers): the box's S1-S2 scroll forms there too (one phase singularity on the tissue's
     top and on its bottom in every late sample), no node off the tissue ever leaves rest, the record
     keeps the mask, and emtaichi plot redraws the figure pixel for pixel. A mask of another shape is
     refused in one line before anything is written."""
-    import importlib.util
     import json
-    from pathlib import Path
 
     import h5py
     import matplotlib.image as mpimg
@@ -131,10 +129,7 @@ def test_scroll_3d_ep_in_the_example_wedge(tmp_path, capsys):
     from emtaichi.apps.cli import main as cli_main
     from emtaichi.apps.registry import find_scene
 
-    spec = importlib.util.spec_from_file_location(
-        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = wedge_tool
     mask = mod.wedge(50, 50, 6)
     np.save(tmp_path / "wedge.npy", mask)
     scene = find_scene("scroll_3d_ep")
@@ -278,23 +273,18 @@ def test_a_fiber_field_of_vectors_is_their_angles_and_bad_vectors_are_refused(tm
         assert str(e.value).startswith("fiber_field ") and msg in str(e.value)
 
 
-def test_scroll_3d_ep_with_the_wedges_fiber_field(tmp_path, capsys):
+def test_scroll_3d_ep_with_the_wedges_fiber_field(tmp_path, capsys, wedge_tool):
     """scroll_3d_ep --quick in the wedge with its fiber field (angles rotating -60 to 60 degrees through
     the wall's local thickness): the run uses the field (its summary says so), nothing leaves the
     tissue, and its stability bound is the field's largest tensor entries' (no larger than the uniform
     fibers'). A field that is not angles is refused in one line before anything is written."""
-    import importlib.util
     import json
-    from pathlib import Path
 
     import h5py
 
     from emtaichi.apps.registry import find_scene
 
-    spec = importlib.util.spec_from_file_location(
-        "_wedge", Path(__file__).resolve().parents[1] / "scenes" / "make_wedge_tissue.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = wedge_tool
     mask = mod.wedge(50, 50, 6)
     fib = mod.rotating_fibers(mask)
     assert fib[mask].min() == -60.0 and fib[mask].max() == 60.0

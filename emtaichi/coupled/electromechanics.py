@@ -516,7 +516,7 @@ class ElectroMechanics:
     def _exc_node(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
                   i, j, k, dt, t):
         # the excitation's own choice of stencil (with a mask or a fiber field too)
-        self.ex.update_node_3d(Us, Ud, Tas, Tad, i, j, k, dt, t)
+        self.ex.step_node(Us, Ud, Tas, Tad, i, j, k, dt, t)
 
     @ti.func
     def _restrict_cube(self, ta: ti.template(), Q):

@@ -772,12 +772,13 @@ class Excitation:
                 self.t_act[I] = t + dt * (thr - u) / (un - u)
 
     @ti.func
-    def update_node_3d(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
-                       i, j, k, dt, t):
-        """One node of a 3D lattice stepped with the stencil :meth:`_step` gives it (the mask's, the
-        fiber field's or the box's): the call of a fused stepper that owns the loop."""
+    def step_node(self, Us: ti.template(), Ud: ti.template(), Tas: ti.template(), Tad: ti.template(),
+                  i, j, k, dt, t):
+        """Node ``(i, j, k)`` (``k = 0`` in 2D) stepped with the stencil :meth:`_step` gives it (the
+        mask's, the fiber field's or the box's): :meth:`_step`'s own call, and a fused stepper's that
+        owns the loop."""
         nx, ny = ti.static(self.shape[0], self.shape[1])
-        I = ti.Vector([i, j, k])
+        I = self._idx(i, j, k)
         if ti.static(self.masked):
             if self.tissue[I] != 0:
                 lap = ti.cast(0.0, self.dtype)
@@ -809,28 +810,11 @@ class Excitation:
         if ti.static(self.dim == 1):
             for i in range(self.shape[0]):
                 self.update_node(Us, Ud, Tas, Tad, i, self.diffusion_1d(Us, i), dt, t)
-        elif ti.static(self.masked):   # 2D or 3D with a tissue mask
+        elif ti.static(self.masked or self.node_fibers):   # 2D or 3D with a tissue mask or a fiber field
             nx, ny, nz = ti.static(self.shape[0], self.shape[1], self.nz)
             for i, j in ti.ndrange(nx, ny):
                 for k in range(nz):
-                    I = self._idx(i, j, k)
-                    if self.tissue[I] != 0:
-                        lap = ti.cast(0.0, self.dtype)
-                        if self.inner[I] != 0 and not ti.static(self.node_fibers):
-                            lap = self.diffusion_interior(Us, i, j, k)
-                        else:
-                            lap = self.diffusion_boundary(Us, i, j, k)
-                        self.update_node(Us, Ud, Tas, Tad, I, lap, dt, t)
-                    else:   # off the tissue: at rest
-                        Ud[I] = 0.0
-                        if ti.static(self.tension):
-                            Tad[I] = 0.0
-        elif ti.static(self.node_fibers):   # a fiber field, no mask: the face sums at every node
-            nx, ny, nz = ti.static(self.shape[0], self.shape[1], self.nz)
-            for i, j in ti.ndrange(nx, ny):
-                for k in range(nz):
-                    self.update_node(Us, Ud, Tas, Tad, self._idx(i, j, k), self.diffusion_boundary(Us, i, j, k),
-                                     dt, t)
+                    self.step_node(Us, Ud, Tas, Tad, i, j, k, dt, t)
         elif ti.static(self.dim == 2):
             nx, ny = ti.static(self.shape[0], self.shape[1])
             for i, j in ti.ndrange(nx, ny):

@@ -93,11 +93,11 @@ def choose_pins(x: np.ndarray, clamped: np.ndarray, clamp_desc=None, live=None):
     nx, ny, nz = shape
     A = _nearest_live((nx // 2, ny // 2, nz // 2), live)
     i0, j0, k0 = A
-    cands = [((i0, j0, k0), (0, 1, 2)), ((nx - 1, j0, k0), (1, 2)), ((i0, ny - 1, k0), (2, 0)),
-             ((i0, j0, nz - 1), (0, 1)), ((0, j0, k0), (1, 2)), ((i0, 0, k0), (2, 0)),
-             ((i0, j0, 0), (0, 1))]
-    cands = [(_nearest_live(nd, live, A, n_ - 1 if n_ <= 3 else n_ - 4), comps) if n_ else (nd, comps)
-             for n_, (nd, comps) in enumerate(cands)]
+    # (node, components pinned, the axis of its line through A); on a masked lattice a frozen
+    # candidate is replaced by the live node nearest to it on that line
+    cands = [((nx - 1, j0, k0), (1, 2), 0), ((i0, ny - 1, k0), (2, 0), 1), ((i0, j0, nz - 1), (0, 1), 2),
+             ((0, j0, k0), (1, 2), 0), ((i0, 0, k0), (2, 0), 1), ((i0, j0, 0), (0, 1), 2)]
+    cands = [(A, (0, 1, 2))] + [(_nearest_live(nd, live, A, axis), comps) for nd, comps, axis in cands]
     pins, rows = [], []
     for node, comps in cands:
         for d in comps:

@@ -24,6 +24,20 @@ def _initial_state(shape, rng):
     return U, np.zeros(shape), 0.05 * rng.random(shape)
 
 
+def step_apart(em, ex, lat, ta, dt, steps):
+    """``steps`` fused steps of ``em`` beside the reference: the standalone Excitation ``ex`` a step,
+    then ``n_sub`` substeps of the standalone Lattice ``lat`` with the tension (field ``ta``)
+    interpolated linearly in time over the step."""
+    for _ in range(steps):
+        em.step()
+        told = ex.Ta.to_numpy()
+        ex.step(dt)
+        tnew = ex.Ta.to_numpy()
+        for s in range(em.n_sub):
+            ta.from_numpy(told + (s + 1) / em.n_sub * (tnew - told))
+            lat.step(em.dt_mech, ta=ta)
+
+
 @pytest.mark.parametrize("fibers", ["x", "rotating"])
 def test_fused_step_equals_excitation_then_lattice_substeps(ti_f64, fibers):
     """One fused kernel per substep gives what "excitation step, then n lattice substeps with the
@@ -47,14 +61,7 @@ def test_fused_step_equals_excitation_then_lattice_substeps(ti_f64, fibers):
     ta = ti.field(ti.f64, shape=shape)
     ta.from_numpy(Ta0)
     lat.set_state(None, None, ta)
-    for _ in range(4):
-        em.step()
-        told = ex.Ta.to_numpy()
-        ex.step(dt)
-        tnew = ex.Ta.to_numpy()
-        for s in range(em.n_sub):
-            ta.from_numpy(told + (s + 1) / em.n_sub * (tnew - told))
-            lat.step(em.dt_mech, ta=ta)
+    step_apart(em, ex, lat, ta, dt, 4)
     u_ref = lat.u.to_numpy()
     assert np.abs(u_ref).max() > 1e-6            # the tension moved the lattice
     assert np.abs(em.lat.u.to_numpy() - u_ref).max() <= 1e-12 * np.abs(u_ref).max()

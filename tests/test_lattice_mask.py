@@ -232,6 +232,7 @@ def test_coupled_step_on_a_tissue_is_its_excitation_then_its_lattice(ti_f64, fie
     is 0."""
     from emtaichi.coupled.electromechanics import ElectroMechanics
     from emtaichi.excitation.karma import Excitation
+    from test_electromechanics import step_apart
 
     ti = ti_f64
     shape, dx, dt = (9, 8, 5), 3e-4, 1e-4
@@ -255,14 +256,7 @@ def test_coupled_step_on_a_tissue_is_its_excitation_then_its_lattice(ti_f64, fie
     ta = ti.field(ti.f64, shape=shape)
     ta.from_numpy(Ta0)
     lat.set_state(None, None, ta)
-    for _ in range(4):
-        em.step()
-        told = ex.Ta.to_numpy()
-        ex.step(dt)
-        tnew = ex.Ta.to_numpy()
-        for s in range(em.n_sub):
-            ta.from_numpy(told + (s + 1) / em.n_sub * (tnew - told))
-            lat.step(em.dt_mech, ta=ta)
+    step_apart(em, ex, lat, ta, dt, 4)
     u_ref = lat.u.to_numpy()
     assert np.abs(u_ref).max() > 1e-6
     assert np.abs(em.lat.u.to_numpy() - u_ref).max() <= 1e-12 * np.abs(u_ref).max()

@@ -141,12 +141,23 @@ def test_streamed_analysis_of_a_3d_field(tmp_path):
     assert rec.analysis_frames_logged["mech"] == 16
 
 
+def _logged(path, entity, component) -> dict:
+    """``{frame: value}`` of one component of one entity in a recording, read with rerun's reader."""
+    from rerun.chunk import RrdReader
+
+    out = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        if str(chunk.entity_path) == entity:
+            rb = chunk.to_record_batch()
+            for fr, v in zip(rb.column("frame").to_pylist(), rb.column(component).to_pylist()):
+                out[int(fr)] = v
+    return out
+
+
 def test_filament_tracks_are_3d_line_strips_of_each_tracks_centroid(tmp_path):
     """Two straight filaments drifting in x, their ids swapped every other frame, followed as two
     tracks (track_filaments): frame k of the recording holds, per track, the path of its centroid over
     frames 0..k (in mm), which is the known drift."""
-    from rerun.chunk import RrdReader
-
     from emtaichi.analysis.tracks import track_filaments
 
     dt = [("frame", "i4"), ("filament", "i4"), ("point", "i4"), ("x", "f8"), ("y", "f8"), ("z", "f8"),
@@ -165,12 +176,8 @@ def test_filament_tracks_are_3d_line_strips_of_each_tracks_centroid(tmp_path):
     rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
     rec.on_analysis("elec", 0.1 * np.arange(6), {"filaments": table, "filament_track_of": col, "first_frame": 0})
     rec.close(True)
-    got = {}
-    for chunk in RrdReader(str(path)).stream().to_chunks():
-        if str(chunk.entity_path) == "/filaments/elec_tracks":
-            rb = chunk.to_record_batch()
-            for fr, strips in zip(rb.column("frame").to_pylist(), rb.column("LineStrips3D:strips").to_pylist()):
-                got[int(fr)] = [np.asarray(s) for s in strips]
+    got = {fr: [np.asarray(st) for st in v]
+           for fr, v in _logged(path, "/filaments/elec_tracks", "LineStrips3D:strips").items()}
     assert sorted(got) == list(range(6)) and got[0] == []     # one point is no path yet
     last = sorted(got[5], key=lambda s: s[0][0])
     for s, (x, vx) in zip(last, start):
@@ -181,8 +188,6 @@ def test_filament_tracks_are_3d_line_strips_of_each_tracks_centroid(tmp_path):
 def test_singularities_of_another_grid_are_placed_by_its_coords(tmp_path):
     """A surface of the mechanics lattice (coarser than the record's grid): its singularities and
     tracks are placed in pixels of their own grid (``coords``), the pixel centre at a node."""
-    from rerun.chunk import RrdReader
-
     xm, ym = np.linspace(-1, 1, 11), np.linspace(-0.5, 1.0, 6)
     sing = np.array([(0, 0.2, 0.1, 1), (1, 0.3, 0.1, 1)],
                     dtype=[("frame", "i4"), ("x", "f8"), ("y", "f8"), ("charge", "i4")])
@@ -192,12 +197,8 @@ def test_singularities_of_another_grid_are_placed_by_its_coords(tmp_path):
                                                         "track_of": np.array([0, 0]), "coords": (xm, ym),
                                                         "first_frame": 0})
     rec.close(True)
-    pos = {}
-    for chunk in RrdReader(str(path)).stream().to_chunks():
-        if str(chunk.entity_path) == "/analysis/mech_top/singularities":
-            rb = chunk.to_record_batch()
-            for fr, p in zip(rb.column("frame").to_pylist(), rb.column("Points2D:positions").to_pylist()):
-                pos[int(fr)] = np.asarray(p)
+    pos = {fr: np.asarray(v) for fr, v in _logged(path, "/analysis/mech_top/singularities",
+                                                   "Points2D:positions").items()}
     # x = 0.2 is node 6 of xm (spacing 0.2), y = 0.1 node 2 of ym (0.3): row from the top, 5 - 2
     np.testing.assert_allclose(pos[0], [[6 + 0.5, 5 - 2 + 0.5]], atol=1e-6)
     np.testing.assert_allclose(pos[1], [[6.5 + 0.5, 5 - 2 + 0.5]], atol=1e-6)

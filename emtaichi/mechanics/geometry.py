@@ -92,16 +92,18 @@ def axis_cube_counts(shape) -> list:
     return [((np.arange(n) >= 1).astype(float) + (np.arange(n) <= n - 2)) for n in shape]
 
 
-def cube_counts(shape) -> np.ndarray:
-    """Number of cubes adjacent to each node (1 to 8), float ``(nx, ny, nz)``."""
+def cube_counts(shape, cube_mask=None) -> np.ndarray:
+    """Number of cubes adjacent to each node (1 to 8; with ``cube_mask``, of the kept ones, 0 to 8),
+    float ``(nx, ny, nz)``."""
+    if cube_mask is not None:
+        return _corner_sum(cube_mask)
     cnt = axis_cube_counts(shape)
     return cnt[0][:, None, None] * cnt[1][None, :, None] * cnt[2][None, None, :]
 
 
 def node_masses(params, shape, cube_mask=None) -> np.ndarray:
     """Lumped node masses (kg), ``rho a^3`` times the (kept) adjacent cubes over 8, f64 ``(nx, ny, nz)``."""
-    cnt = cube_counts(shape) if cube_mask is None else _corner_sum(cube_mask)
-    return params.rho * params.a ** 3 * cnt / 8.0
+    return params.rho * params.a ** 3 * cube_counts(shape, cube_mask) / 8.0
 
 
 def kept_cubes(mask) -> np.ndarray:

@@ -90,7 +90,7 @@ Fields (``nx, ny, nz`` nodes; ``dtype`` f32 or f64)
   ``1 - xi``); ``fiber_scale`` (nz-1,): factor on ``Ta_bar E a^2`` (1 for the seed's rule);
   ``fiber_w`` (nz-1,) 8-vector: ``w+ - w-`` of the 8 corners (order ``(sx, sy, sz)`` binary, x major).
   With a fiber field (``fiber_angles``) these four are cube-indexed, ``(nx-1, ny-1, nz-1)``; kernels read
-  them through :meth:`Lattice.fiber_index`.
+  them through ``fiber_w_of``, ``fiber_xi_of``, ``fiber_dir_of`` and ``fiber_scale_of`` (cube ``Q``).
 - ``cube_on`` (nx-1, ny-1, nz-1) i8 and ``full`` (nx, ny, nz) i8 (only with a ``mask``): 1 for a kept cube,
   and for a node all of whose 8 adjacent cubes are kept (the fast path's nodes without index tests).
 
@@ -283,8 +283,7 @@ def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True
     """
     idx = [np.arange(n) for n in shape]
     cnt = axis_cube_counts(shape)
-    ncubes = cube_counts(shape) if cube_mask is None else node_masses(params, shape, cube_mask) / (
-        params.rho * params.a ** 3 / 8.0)
+    ncubes = cube_counts(shape, cube_mask)
     mass = node_masses(params, shape, cube_mask)
     diag = np.zeros(shape + (3, 3))
     off = np.zeros(shape + (3,))

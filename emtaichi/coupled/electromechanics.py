@@ -316,7 +316,6 @@ class ElectroMechanics:
 
         # -- mechanics ----------------------------------------------------------------------------
         self.lat = self.strain = None
-        self.mech_mask = None
         self.n_sub = 0
         self.dt_mech = None
         if E.mechanics:
@@ -502,9 +501,7 @@ class ElectroMechanics:
         ang = None
         if fiber_angles is not None:
             ang = check_fiber_angles(fiber_angles, self.shape, m)[sel]
-        #: the mechanics nodes' tissue (None: the box), bool ``lat.shape``
-        self.mech_mask = None if m is None else m[sel]
-        return self.mech_mask, ang
+        return (None if m is None else m[sel]), ang
 
     @property
     def ta_cube(self):
@@ -612,7 +609,7 @@ class ElectroMechanics:
                         f += self._pd[Q, ti.static(2 * s[1] + s[2])]
                     else:
                         f -= self._pd[Q, ti.static(3 - 2 * s[1] - s[2])]
-                f -= lat.fiber_w_of(Q)[n8] * lat.act[Q]
+                f -= lat.fiber_of(lat.fiber_w, Q)[n8] * lat.act[Q]
         return f
 
     @ti.func

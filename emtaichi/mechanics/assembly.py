@@ -76,7 +76,9 @@ class TangentAssembly:
                 self.fiber_xi = np.broadcast_to(layers.xi, cs + (3,))
                 self.fiber_scale = np.broadcast_to(layers.scale, cs)
                 self.fiber_w = np.broadcast_to(layers.w, cs + (8,))
-        self._cnt = geometry.axis_cube_counts()
+            #: the active pair's force scale per cube, zero on a cube the mask removes (the force scale
+            #: of the quasi-static residual)
+            self.active_scale = self.fiber_scale if self._cm is None else self.fiber_scale * self._cm
         self._build_pattern()
 
     def _pair_slices(self, o):
@@ -113,14 +115,7 @@ class TangentAssembly:
         self._mult = {}
         for o, share in _SPRINGS:
             si, _ = self._pair_slices(o)
-            if self.geometry.masked:      # kept cubes containing the pair
-                m = self.geometry.bond_counts(o)[si]
-            else:
-                m = np.ones(tuple(s.stop - s.start for s in si))
-                for d in range(3):
-                    if o[d] == 0:
-                        m = m * self._cnt[d][si[d]].reshape([-1 if e == d else 1 for e in range(3)])
-            self._mult[o] = share * m
+            self._mult[o] = share * self.geometry.bond_counts(o)[si]     # the kept cubes containing the pair
 
     def _cube_corner(self, arr, s):
         return arr[tuple(slice(si, n - 1 + si) for si, n in zip(s, self.shape))]

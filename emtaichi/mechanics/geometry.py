@@ -334,10 +334,3 @@ class LatticeGeometry:
         c2 = sum(np.cos(2 * th[tuple(slice(s, n - 1 + s) for s, n in zip(c, self.shape))]) for c in CORNERS)
         s2 = sum(np.sin(2 * th[tuple(slice(s, n - 1 + s) for s, n in zip(c, self.shape))]) for c in CORNERS)
         return 0.5 * np.arctan2(s2, c2)
-
-    def cube_fiber_scale(self) -> np.ndarray:
-        """The active pair's force scale per cube, ``(nx-1, ny-1, nz-1)``, zero on a cube the mask
-        removes (the layers' or the fiber field's scale broadcast over the cubes)."""
-        sc = self.fiber_layers().scale
-        sc = np.broadcast_to(sc if self.cube_fibers else sc[None, None, :], self.cshape)
-        return sc * self.cube_mask()

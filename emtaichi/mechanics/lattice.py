@@ -90,7 +90,7 @@ Fields (``nx, ny, nz`` nodes; ``dtype`` f32 or f64)
   ``1 - xi``); ``fiber_scale`` (nz-1,): factor on ``Ta_bar E a^2`` (1 for the seed's rule);
   ``fiber_w`` (nz-1,) 8-vector: ``w+ - w-`` of the 8 corners (order ``(sx, sy, sz)`` binary, x major).
   With a fiber field (``fiber_angles``) these four are cube-indexed, ``(nx-1, ny-1, nz-1)``; kernels read
-  them through ``fiber_w_of``, ``fiber_xi_of``, ``fiber_dir_of`` and ``fiber_scale_of`` (cube ``Q``).
+  them through :meth:`Lattice.fiber_of` (cube ``Q``).
 - ``cube_on`` (nx-1, ny-1, nz-1) i8 and ``full`` (nx, ny, nz) i8 (only with a ``mask``): 1 for a kept cube,
   and for a node all of whose 8 adjacent cubes are kept (the fast path's nodes without index tests).
 
@@ -121,8 +121,8 @@ from emtaichi.core import units
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.core.fibers import Fibers
-from emtaichi.mechanics.geometry import (CORNERS, FACES, LatticeGeometry, axis_cube_counts, bond_counts,
-                                         corner_weight_diff, cube_counts, fiber_layers, node_masses)
+from emtaichi.mechanics.geometry import (CORNERS, FACES, LatticeGeometry, bond_counts, corner_weight_diff,
+                                         cube_counts, fiber_layers, node_masses)
 
 log = logging.getLogger(__name__)
 
@@ -281,26 +281,13 @@ def gershgorin_rates(shape, params: LatticeParams, *, damping=True, penalty=True
     (compression to half the chord allowed). ``cube_mask``: only those cubes kept (a user's tissue);
     frozen nodes (of no kept cube) have no row.
     """
-    idx = [np.arange(n) for n in shape]
-    cnt = axis_cube_counts(shape)
+    cubes = np.ones(tuple(n - 1 for n in shape), bool) if cube_mask is None else cube_mask
     ncubes = cube_counts(shape, cube_mask)
     mass = node_masses(params, shape, cube_mask)
     diag = np.zeros(shape + (3, 3))
     off = np.zeros(shape + (3,))
     for o, share in _NEIGHBOURS:
-        mult = np.ones(shape)
-        if cube_mask is not None:
-            mult = bond_counts(cube_mask, o)
-        else:
-            for d in range(3):
-                i = idx[d]
-                if o[d] == 0:
-                    m = cnt[d]
-                elif o[d] == 1:
-                    m = (i <= shape[d] - 2).astype(float)
-                else:
-                    m = (i >= 1).astype(float)
-                mult = mult * m.reshape([-1 if e == d else 1 for e in range(3)])
+        mult = bond_counts(cubes, o)
         n = np.array(o, float) / np.linalg.norm(o)
         ks = share * mult
         diag += ks[..., None, None] * np.outer(n, n)
@@ -542,44 +529,13 @@ class Lattice:
 
     # -- the per-node and per-cube pieces (ti.func, for fused steppers) -----------------------------
     @ti.func
-    def fiber_w_of(self, Q):
-        """``w+ - w-`` (8-vector) of cube ``Q``'s fiber (its layer's, or its own with a fiber field)."""
-        w = ti.Vector.zero(self.dtype, 8)
+    def fiber_of(self, f: ti.template(), Q):
+        """Cube ``Q``'s entry of the fiber field ``f`` (``fiber_w``, ``fiber_xi``, ``fiber_dir`` or
+        ``fiber_scale``): its layer's, or its own with a fiber field."""
         if ti.static(self.cube_fibers):
-            w = self.fiber_w[Q]
+            return f[Q]
         else:
-            w = self.fiber_w[Q[2]]
-        return w
-
-    @ti.func
-    def fiber_xi_of(self, Q):
-        """Cube coordinates of the "+" point of cube ``Q``'s fiber."""
-        xi = ti.Vector.zero(self.dtype, 3)
-        if ti.static(self.cube_fibers):
-            xi = self.fiber_xi[Q]
-        else:
-            xi = self.fiber_xi[Q[2]]
-        return xi
-
-    @ti.func
-    def fiber_dir_of(self, Q):
-        """Reference fiber direction of cube ``Q``."""
-        f = ti.Vector.zero(self.dtype, 3)
-        if ti.static(self.cube_fibers):
-            f = self.fiber_dir[Q]
-        else:
-            f = self.fiber_dir[Q[2]]
-        return f
-
-    @ti.func
-    def fiber_scale_of(self, Q):
-        """Factor on the active pair of cube ``Q`` (zero on a cube the mask removes, with a fiber field)."""
-        sc = ti.cast(0.0, self.dtype)
-        if ti.static(self.cube_fibers):
-            sc = self.fiber_scale[Q]
-        else:
-            sc = self.fiber_scale[Q[2]]
-        return sc
+            return f[Q[2]]
 
     @ti.func
     def corner_weight(self, s: ti.template(), xi):
@@ -666,7 +622,7 @@ class Lattice:
                 f_ = s32 - s10
                 g_ = (d1 - d0) + (d3 - d2)
             if ti.static(self.active):
-                w = self.fiber_w_of(Q)
+                w = self.fiber_of(self.fiber_w, Q)
                 dvec = (w[0] * u0 + w[1] * u1 + w[2] * u2 + w[3] * u3
                         + w[4] * u4 + w[5] * u5 + w[6] * u6 + w[7] * u7)
         else:
@@ -684,7 +640,7 @@ class Lattice:
                     f_ += (sy * sz) * uu
                     g_ += (sx * sz) * uu
                 if ti.static(self.active):
-                    dvec += self.fiber_w_of(Q)[n] * uu
+                    dvec += self.fiber_of(self.fiber_w, Q)[n] * uu
         return H0, H1, H2, e_, f_, g_, dvec
 
     @ti.func
@@ -713,9 +669,9 @@ class Lattice:
             pen = ti.static(math.sqrt(3.0) / 4.0) * p * a * a * (-(j1 + corr))
             self.pen[Q] = pen
         if ti.static(self.active):
-            xi = self.fiber_xi_of(Q)
+            xi = self.fiber_of(self.fiber_xi, Q)
             dvec += a * (2.0 * xi - 1.0)
-            T = tbar * e_act * a * a * self.fiber_scale_of(Q)
+            T = tbar * e_act * a * a * self.fiber_of(self.fiber_scale, Q)
             self.act[Q] = (T / dvec.norm()) * dvec
         return pen
 
@@ -835,7 +791,7 @@ class Lattice:
                             + (ui - self.u[I + ti.Vector(op)])
                         f += self.pen[Q] / r.norm() * r
                     if ti.static(self.active):
-                        f -= self.fiber_w_of(Q)[n8] * self.act[Q]
+                        f -= self.fiber_of(self.fiber_w, Q)[n8] * self.act[Q]
         return f
 
     @ti.func
@@ -955,7 +911,7 @@ class Lattice:
                         else:
                             f -= self.pd[Q, ti.static(3 - 2 * s[1] - s[2])]
                     if ti.static(self.active):
-                        f -= self.fiber_w_of(Q)[n8] * self.act[Q]
+                        f -= self.fiber_of(self.fiber_w, Q)[n8] * self.act[Q]
         return f
 
     @ti.func

@@ -406,7 +406,7 @@ class QuasiStatic:
         P = self.params
         s = 0.0
         if self.active and tabar is not None:
-            s = float(np.max(np.abs(tabar) * self.geometry.cube_fiber_scale())) * P.E * P.a ** 2
+            s = float(np.max(np.abs(tabar) * self.assembly.active_scale)) * P.E * P.a ** 2
         if s == 0.0 and self.clamp:
             umax = max(float(np.max(np.abs(v))) for v in self.supports.values.values())
             s = P.E * P.a ** 2 * umax / ((max(self.shape) - 1) * P.a)

@@ -69,7 +69,7 @@ class Strain:
             E = 0.5 * (H + H.transpose() + H.transpose() @ H)
             self.E[Q] = E
             if ti.static(self.fiber):
-                f = self.lattice.fiber_dir_of(Q)
+                f = self.lattice.fiber_of(self.lattice.fiber_dir, Q)
                 self.Ef[Q] = f.dot(E @ f)
 
     def compute(self) -> None:

@@ -113,7 +113,7 @@ class LatticeTangent:
                 df += (sy * sz) * vv
                 dg += (sx * sz) * vv
             if ti.static(lat.active):
-                w = lat.fiber_w_of(Q)[n]
+                w = lat.fiber_of(lat.fiber_w, Q)[n]
                 cv += w * uu
                 dcv += w * vv
         if ti.static(lat.penalty):
@@ -173,7 +173,7 @@ class LatticeTangent:
                         dr = dui - du[J]
                         f += self.dpen[Q] * rho + (lat.pen[Q] / rl) * (dr - rho.dot(dr) * rho)
                     if ti.static(lat.active):
-                        f -= lat.fiber_w_of(Q)[n8] * self.dact[Q]
+                        f -= lat.fiber_of(lat.fiber_w, Q)[n8] * self.dact[Q]
         return f
 
     # -- kernels ------------------------------------------------------------------------------------

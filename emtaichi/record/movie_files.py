@@ -925,11 +925,14 @@ FIBER_FIELD_HELP = ("a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:
 class TissueFiles:
     """What a 3D scene's parameters with ``mask`` and ``fiber_field`` (file specs, empty: none) and
     ``nx``, ``ny``, ``nz`` read: :meth:`tissue` and :meth:`fiber_angles`; :meth:`check_tissue_files`
-    reads and checks both (a scene's ``check`` calls it, before the run writes anything)."""
+    reads and checks both (a scene's ``check`` calls it, before the run writes anything) and returns the
+    tissue."""
 
-    def check_tissue_files(self) -> None:
-        if self.mask or self.fiber_field:
-            self.fiber_angles(self.tissue())
+    def check_tissue_files(self):
+        tissue = self.tissue()
+        if self.fiber_field:
+            self.fiber_angles(tissue)
+        return tissue
 
     def fiber_angles(self, tissue=None):
         """The fiber field (radians ``[x, y, z]``), or None for ``fibers``."""

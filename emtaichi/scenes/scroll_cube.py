@@ -121,11 +121,11 @@ class Params(Config, TissueFiles):
                               f"between t_analysis and t_end - (t_analysis - t_mech), got {frames:.1f}")
         if self.output_dt < self.dt:
             raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
-        self.check_tissue_files()   # read and checked here, before the run writes anything
-        if self.mask and "mechanics" in self.effects:
+        tissue = self.check_tissue_files()   # read and checked here, before the run writes anything
+        if tissue is not None and "mechanics" in self.effects:
             from emtaichi.coupled.electromechanics import check_mechanics_tissue
 
-            check_mechanics_tissue(self.tissue(), (self.nx, self.ny, self.nz), self.mech_coarsen)
+            check_mechanics_tissue(tissue, (self.nx, self.ny, self.nz), self.mech_coarsen)
 
 
 Params.PRESETS = presets.CUBE

@@ -376,6 +376,10 @@ class LatticeMultigrid:
         Gauss-Seidel sweeps before and after the coarse correction.
     coarse_dofs : int
         Coarsen until a level has at most this many unknowns; that level is solved by a sparse LU.
+    pin_coarsest : bool
+        Pin the coarsest level's free rigid modes by its own 3-2-1 support (the tangent is singular
+        along them). False for an operator without rigid modes, e.g. an implicit step's
+        ``K + c1 C + c0 M``, whose mass term makes it positive definite: pins would change it.
     degree : int
         Chebyshev degree of each pre- and post-smoothing sweep (applications of the level's stencil).
     smoothing_range : float
@@ -387,7 +391,7 @@ class LatticeMultigrid:
     def __init__(self, tangent, *, clamped: np.ndarray | None = None, pins=None, rigid_basis=None,
                  precision: str = "f32", coarse_dofs: int = 20_000, smoother: str = "chebyshev",
                  sweeps: int = 2, degree: int = 4, smoothing_range: float = 20.0,
-                 power_its: int = 12) -> None:
+                 power_its: int = 12, pin_coarsest: bool = True) -> None:
         if smoother not in SMOOTHERS:
             raise ConfigError(f"smoother must be one of {', '.join(SMOOTHERS)}, got {smoother!r}")
         if not (isinstance(sweeps, int) and sweeps >= 1):
@@ -437,6 +441,7 @@ class LatticeMultigrid:
             pos, mask = cpos, cmask
         self._lu = None
         self._coarse_pins = None
+        self.pin_coarsest = bool(pin_coarsest)
         self._probe = ti.Vector.field(3, tangent.dtype, shape=self.shape)
         self._jv = ti.Vector.field(3, tangent.dtype, shape=self.shape)
         self._fine_in = ti.Vector.field(3, self.dtype, shape=self.shape)
@@ -545,7 +550,7 @@ class LatticeMultigrid:
         # pin the free rigid modes of this level (its own 3-2-1 support)
         g = np.meshgrid(*[p * self.a for p in lv.pos], indexing="ij")
         x = np.stack(g, axis=-1)
-        pins, _ = choose_pins(x, lv.mask_np.reshape(lv.shape + (3,)) == 0)
+        pins = choose_pins(x, lv.mask_np.reshape(lv.shape + (3,)) == 0)[0] if self.pin_coarsest else []
         self._coarse_pins = pins
         if pins:
             keep = np.ones(K.shape[0])

@@ -360,7 +360,40 @@ def test_plot_redraws_the_figure_from_the_record(spiral_run, tmp_path):
 
     np.testing.assert_array_equal(mpimg.imread(tmp_path / "again.png"), mpimg.imread(res.png))
     r = _run(["-m", "emtaichi", "info", str(res.h5)], tmp_path)
-    assert r.returncode == 0 and "summary (iso_spiral_2d.json)" in r.stdout and "solver:" in r.stdout
+    assert r.returncode == 0 and "summary (the record):" in r.stdout and "solver:" in r.stdout
+
+
+def test_plot_never_draws_another_runs_summary_beside_the_record(spiral_run, tmp_path, capsys):
+    """Issue 31, item 1: a NAME.json of another run beside a record (its precision 0.33 where the run's
+    is 1.00) is not what emtaichi plot draws: the record carries its own summary, so the figure is the
+    run's own, pixel for pixel; info says the file beside is another run's. A record without its own copy
+    (written before records kept one) with such a file beside it is refused in one line."""
+    import shutil
+
+    import matplotlib.image as mpimg
+
+    from emtaichi.apps.cli import main
+
+    d = tmp_path / "set"
+    shutil.copytree(spiral_run.h5.parent, d)
+    h5, js = d / spiral_run.h5.name, d / spiral_run.json.name
+    other = json.loads(js.read_text())
+    assert other["analysis"]["classifier_r"]["precision"] == 1.0
+    other["analysis"]["classifier_r"]["precision"] = 0.33
+    other["config"]["cells"] = 48
+    js.write_text(json.dumps(other))
+    capsys.readouterr()
+    assert main(["plot", str(h5), "--out", str(tmp_path / "own.png")]) == 0
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "own.png"), mpimg.imread(spiral_run.png))
+    assert main(["info", str(h5)]) == 0
+    warn = [ln for ln in capsys.readouterr().out.splitlines() if "WARNING" in ln]
+    assert len(warn) == 1 and js.name in warn[0] and "config" in warn[0]
+    with h5py.File(h5, "a") as f:
+        del f.attrs["summary"]
+    assert main(["plot", str(h5), "--out", str(tmp_path / "other.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{js.name} does not describe {h5.name}" in err[0] and "config" in err[0]
+    assert not (tmp_path / "other.png").exists()
 
 
 def test_observer_module_below_runner_and_recorder():
@@ -555,12 +588,16 @@ def test_plot_of_a_record_without_a_field_its_figure_needs(spiral_run, tmp_path,
     assert not (tmp_path / "x.png").exists()
 
 
-@pytest.mark.parametrize("damage", ["json garbage", "json truncated", "json not an object", "h5 flipped"])
+@pytest.mark.parametrize("damage", ["json garbage", "json truncated", "json not an object", "h5 flipped",
+                                    "old record, json garbage"])
 def test_plot_of_a_damaged_set_is_one_line(pulse_run, tmp_path, capsys, damage):
-    """emtaichi plot on a record whose NAME.json is damaged (garbage, cut short by a crash, not an
-    object) or whose HDF5 has its data bytes flipped: exit 2 and one line naming the file, never a
-    traceback (the undamaged set redraws, exit 0)."""
+    """emtaichi plot on a set whose NAME.json is damaged (garbage, cut short by a crash, not an object):
+    the record carries its own summary, so the figure is redrawn as the run drew it (exit 0). A record
+    whose HDF5 has its data bytes flipped, or one without its own summary (written before records kept
+    one) beside a damaged NAME.json: exit 2 and one line naming the file, never a traceback."""
     import shutil
+
+    import matplotlib.image as mpimg
 
     from emtaichi.apps.cli import main
 
@@ -568,7 +605,10 @@ def test_plot_of_a_damaged_set_is_one_line(pulse_run, tmp_path, capsys, damage):
     shutil.copytree(pulse_run.h5.parent, d)
     h5, js = d / pulse_run.h5.name, d / pulse_run.json.name
     assert main(["plot", str(h5), "--out", str(tmp_path / "ok.png")]) == 0
-    if damage == "json garbage":
+    if damage.startswith("old record"):
+        with h5py.File(h5, "a") as f:
+            del f.attrs["summary"]
+    if damage.endswith("json garbage"):
         js.write_bytes(b"\x00\xff not json")
     elif damage == "json truncated":
         js.write_bytes(js.read_bytes()[: len(js.read_bytes()) // 2])
@@ -583,6 +623,10 @@ def test_plot_of_a_damaged_set_is_one_line(pulse_run, tmp_path, capsys, damage):
     rc = main(["plot", str(h5), "--out", str(tmp_path / "bad.png")])
     err = capsys.readouterr().err
     assert "Traceback" not in err
+    if damage.startswith("json"):
+        assert rc == 0, err
+        np.testing.assert_array_equal(mpimg.imread(tmp_path / "bad.png"), mpimg.imread(tmp_path / "ok.png"))
+        return
     lines = err.strip().splitlines()
     assert rc in (1, 2) and len(lines) == 1, err
-    assert (js.name if damage.startswith("json") else h5.name) in lines[0]
+    assert (js.name if "json" in damage else h5.name) in lines[0]

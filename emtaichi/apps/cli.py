@@ -179,8 +179,8 @@ def _xdmf(path_text: str) -> int:
 
 
 def _plot(path_text: str, out_text: str | None) -> int:
-    """``emtaichi plot FILE.h5``: the scene's figure from its record and summary, without rerunning."""
-    import json
+    """``emtaichi plot FILE.h5``: the scene's figure from its record and the summary it carries, without
+    rerunning."""
     import logging
     from pathlib import Path
 
@@ -209,14 +209,11 @@ def _plot(path_text: str, out_text: str | None) -> int:
             print(f"emtaichi: {path_text} is incomplete (complete=false): the figure needs a finished run",
                   file=sys.stderr)
             return 2
-        summary_path = path.with_suffix(".json")
-        try:
-            summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-            if not isinstance(summary, dict):
-                raise ValueError("not a JSON object")
-        except (OSError, ValueError) as exc:
-            print(f"emtaichi: the run's summary {summary_path} is damaged ({exc}); the figure needs it: "
-                  "restore it or run the scene again", file=sys.stderr)
+        try:   # the record's own summary; a NAME.json beside it only when it names this record
+            summary, _ = rec.summary_or_file()
+        except ValueError as exc:
+            print(f"emtaichi: {exc}; the figure needs the run's own summary: restore it or run the scene "
+                  "again", file=sys.stderr)
             return 2
         import matplotlib
 

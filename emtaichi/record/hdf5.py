@@ -2,7 +2,9 @@
 
 Layout::
 
-    /                 attrs: emtaichi_version, scene, config (JSON), complete (bool)
+    /                 attrs: emtaichi_version, scene, config (JSON), complete (bool), summary (JSON: the
+                      run's own copy of NAME.json, so a summary file beside the record is never taken
+                      for its own)
     /grid/x, y, z     1D coordinates of the field samples (attr ``units``)
     /grid_mech/x,...  a second grid where a scene has one (e.g. a coarser mechanics lattice)
     /time             sample times, shape (T,) (attr ``units``)
@@ -161,6 +163,8 @@ class RecordWriter:
             elif f[name].maxshape[:1] == (None,) and f[name].shape[0] > int(layout[name][0]):
                 f[name].resize(int(layout[name][0]), axis=0)
         f.attrs["complete"] = False
+        if "summary" in f.attrs:   # the stopped run's; the continued run writes its own at its end
+            del f.attrs["summary"]
         self._time = f["time"]
         self._fields = dict(f["fields"].items()) if "fields" in f else {}
         self._redeclare = set(self._fields)
@@ -437,6 +441,24 @@ class RecordWriter:
         for k, v in attrs.items():
             obj.attrs[k] = v
 
+    def set_summary(self, summary: Mapping[str, Any]) -> bool:
+        """Keep the run's summary (what ``NAME.json`` holds) in the record's ``summary`` attribute, so
+        the record carries its own figures and ``emtaichi plot`` never draws those of a ``NAME.json``
+        of another run beside it. Returns False (one warning) where this HDF5 library cannot store an
+        attribute that large; readers then fall back on ``NAME.json`` and check it belongs."""
+        from emtaichi.record.meta import json_text
+
+        if not self._file.id.valid:
+            return False
+        text = json_text(summary, indent=None)
+        try:
+            self._file.attrs["summary"] = text
+        except (OSError, RuntimeError, ValueError) as exc:   # HDF5 < 1.8 dense attributes: 64 KB
+            log.warning("record %s: its summary (%d bytes) cannot be kept in the record (%s); NAME.json "
+                        "beside it is its only copy", self.path.name, len(text), exc)
+            return False
+        return True
+
     def flush(self) -> None:
         if self._file.id.valid:
             self._write_pending()
@@ -510,6 +532,47 @@ class Record:
         self.grid = self.grids.get("grid", {})
         self.fields = _Fields(self.file["fields"].items() if "fields" in self.file else ())
 
+    @property
+    def summary(self) -> dict | None:
+        """The run's summary kept in the record (:meth:`RecordWriter.set_summary`), or None for a record
+        written before records kept it (or whose summary was too large to keep)."""
+        text = self.attrs.get("summary")
+        if text is None:
+            return None
+        data = json.loads(text.decode() if isinstance(text, bytes) else str(text))
+        if not isinstance(data, dict):
+            raise ValueError("its summary attribute is not a JSON object")
+        return data
+
+    def summary_or_file(self) -> tuple[dict, str]:
+        """The run's summary and where it was read: the record's own (``"the record"``), else the
+        ``NAME.json`` beside it when it describes this record (its scene, config and complete agree),
+        else ``{}`` when there is none.
+
+        Raises
+        ------
+        ValueError
+            When the summary file is damaged or describes another run (files of two runs side by side):
+            a figure drawn from it would show another run's numbers.
+        """
+        own = self.summary
+        if own is not None:
+            return own, "the record"
+        js = self.path.with_suffix(".json")
+        if not js.is_file():
+            return {}, ""
+        try:
+            data = json.loads(js.read_text())
+            if not isinstance(data, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"the run's summary {js} is damaged ({exc})") from None
+        bad = summary_mismatch(data, self)
+        if bad:
+            raise ValueError(f"{js.name} does not describe {self.path.name}: its {', '.join(bad)} differ(s) "
+                             "from the record's (files of two runs side by side?)")
+        return data, js.name
+
     def grid_of(self, field: str) -> dict[str, np.ndarray]:
         """The sample coordinates of a field (its ``grid`` attribute; ``/grid`` when it has none)."""
         name = str(self.fields[field].attrs.get("grid", "grid"))
@@ -536,6 +599,14 @@ class Record:
 def open_record(path: os.PathLike | str) -> Record:
     """Open a record for reading (:class:`NotARecordError` for an HDF5 file emtaichi did not write)."""
     return Record(path)
+
+
+def summary_mismatch(data: Mapping[str, Any], rec: "Record") -> list[str]:
+    """What of a summary ``data`` (scene, complete, config) disagrees with the record ``rec``."""
+    return [what for what, differ in (
+        ("scene", "scene" in data and data["scene"] != rec.scene),
+        ("complete", "complete" in data and bool(data["complete"]) != rec.complete),
+        ("config", "config" in data and data["config"] != rec.config)) if differ]
 
 
 def _fmt_value(v: Any) -> str:
@@ -613,32 +684,35 @@ def summarize(path: os.PathLike | str, with_summary: bool = True) -> str:
         rec.file.visititems(visit)
         cfg = ", ".join(f"{k}={v}" for k, v in sorted(rec.config.items()))
         lines.append(f"  config: {cfg}")
-        rec_complete, rec_config, rec_scene = rec.complete, rec.config, rec.scene
-    summary_path = path.with_suffix(".json")
-    if with_summary and summary_path.is_file():
+        if not with_summary:
+            return "\n".join(lines)
         try:
-            data = json.loads(summary_path.read_text())
-        except (OSError, ValueError) as exc:
-            lines.append(f"  summary {summary_path.name}: unreadable ({exc})")
-        else:
-            # a record and a summary of two different runs side by side (e.g. files copied by hand)
-            bad = [what for what, differ in (
-                ("scene", isinstance(data, dict) and "scene" in data and data["scene"] != rec_scene),
-                ("complete", isinstance(data, dict) and "complete" in data and bool(data["complete"]) != rec_complete),
-                ("config", isinstance(data, dict) and "config" in data and data["config"] != rec_config)) if differ]
+            data, where = rec.summary_or_file()
+        except ValueError as exc:   # damaged, or another run's NAME.json beside a record of its own
+            lines.insert(1, f"  WARNING: {exc}")
+            data, where = {}, ""
+        js = path.with_suffix(".json")
+        if where == "the record" and js.is_file():   # say so when the file beside is another run's
+            try:
+                beside = json.loads(js.read_text())
+                bad = summary_mismatch(beside, rec) if isinstance(beside, dict) else ["content"]
+            except (OSError, ValueError):
+                bad = ["content (damaged)"]
             if bad:
-                lines.insert(1, f"  WARNING: {summary_path.name} does not describe this record: its "
-                                f"{', '.join(bad)} differ(s) from the record's (files of two runs side by side?)")
-            lines.append(f"  summary ({summary_path.name}):")
+                lines.insert(1, f"  WARNING: {js.name} does not describe this record: its {', '.join(bad)} "
+                                "differ(s) from the record's (files of two runs side by side?); the summary "
+                                "below is the record's own")
+    if data:
+        lines.append(f"  summary ({where}):")
 
-            def put(d, indent):
-                for k, v in d.items():
-                    if k == "config":
-                        continue
-                    if isinstance(v, dict) and v and any(isinstance(x, (dict, list)) for x in v.values()):
-                        lines.append(" " * indent + f"{k}:")
-                        put(v, indent + 2)
-                    else:
-                        lines.append(" " * indent + f"{k}: {_fmt_value(v)}")
-            put(data, 4)
+        def put(d, indent):
+            for k, v in d.items():
+                if k == "config":
+                    continue
+                if isinstance(v, dict) and v and any(isinstance(x, (dict, list)) for x in v.values()):
+                    lines.append(" " * indent + f"{k}:")
+                    put(v, indent + 2)
+                else:
+                    lines.append(" " * indent + f"{k}: {_fmt_value(v)}")
+        put(data, 4)
     return "\n".join(lines)

@@ -1,6 +1,8 @@
 """A run's JSON summary file (``NAME.json``): numpy values converted, NaN and inf written as null, the
 file replaced atomically."""
 
+from __future__ import annotations
+
 import json
 import math
 import os
@@ -11,7 +13,7 @@ import numpy as np
 
 from emtaichi.core.config import Config
 
-__all__ = ["write_json"]
+__all__ = ["write_json", "json_text"]
 
 
 def _json_default(obj: Any) -> Any:
@@ -37,10 +39,16 @@ def _finite_json(obj: Any) -> Any:
     return obj
 
 
+def json_text(data: Mapping[str, Any], indent: int | None = 2) -> str:
+    """``data`` as JSON text (numpy values converted, NaN/inf as null): the text of ``NAME.json`` and of
+    the record's own copy (:meth:`emtaichi.record.hdf5.RecordWriter.set_summary`)."""
+    return json.dumps(_finite_json(json.loads(json.dumps(data, default=_json_default))),
+                      indent=indent, sort_keys=False)
+
+
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
     """Write ``data`` as JSON (numpy values converted, NaN/inf as null), atomically."""
-    text = json.dumps(_finite_json(json.loads(json.dumps(data, default=_json_default))),
-                      indent=2, sort_keys=False)
+    text = json_text(data)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(text + "\n")
     os.replace(tmp, path)

@@ -629,6 +629,7 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
                                       "NaN off the tissue), so emtaichi plot redraws the figure", frame=f)
         rec.set_attrs("/", source=m.source, analysis_params=_json(a.params), signal_units=m.units,
                       movie_shape=list(m.signal.shape))
+        rec.set_summary(a.summary)
         ok = True
     finally:
         rec.close(complete=ok)
@@ -689,8 +690,6 @@ FIGURE_FRAME = "analysis/figure_frame"
 def _save_figure(record_path: Path, png: Path) -> None:
     """The figure of an analysis record, drawn from the record as ``emtaichi plot`` draws it, so the
     two are the same pixels."""
-    import json
-
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -698,9 +697,8 @@ def _save_figure(record_path: Path, png: Path) -> None:
 
     from emtaichi.record.hdf5 import open_record
 
-    summary = json.loads(record_path.with_suffix(".json").read_text())
     with open_record(record_path) as rec:
-        fig = analysis_figure(rec, summary)
+        fig = analysis_figure(rec, rec.summary_or_file()[0])
     fig.savefig(png, dpi=110, bbox_inches="tight")
     plt.close(fig)
 

@@ -467,13 +467,7 @@ class RunContext:
                 obs.close(ok)
             except Exception:  # one broken observer must not lose the record
                 log.exception("observer %r failed to close", obs)
-        if self._record is not None:
-            self._record.close(complete=ok)
-            if ok:
-                self._write_xdmf()
-        ckpt = self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}"
-        if ok and ckpt.exists():   # a complete record needs no checkpoint
-            ckpt.unlink()
+        summary = None
         if self._record is not None or self.summary:
             meta = {
                 "scene": self.scene.name,
@@ -484,8 +478,22 @@ class RunContext:
             }
             if error:
                 meta["error"] = error
+            summary = {**meta, **self.summary}
+        if self._record is not None:
+            if summary is not None:   # the record's own copy: no NAME.json beside it is taken for it
+                try:
+                    self._record.set_summary(summary)
+                except Exception:     # the record is what matters; NAME.json still carries the summary
+                    log.exception("the summary could not be kept in the record")
+            self._record.close(complete=ok)
+            if ok:
+                self._write_xdmf()
+        ckpt = self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}"
+        if ok and ckpt.exists():   # a complete record needs no checkpoint
+            ckpt.unlink()
+        if summary is not None:
             self.stage()
-            write_json(self.json_path, {**meta, **self.summary})
+            write_json(self.json_path, summary)
         if not ok and self._staged and self._complete_set_exists():
             # the previous complete run's set stays; this run's files stay in the staging folder
             # (--resume continues from there; the next run that completes replaces both)

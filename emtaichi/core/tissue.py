@@ -1,8 +1,14 @@
 """A user's own tissue: the mask that says which nodes of the lattice are tissue (numpy and scipy).
 
 :func:`check_mask` validates a mask for a lattice (its shape, 0 and 1 only, some tissue, one connected
-part), :func:`check_fiber_angles` a fiber field (its shape, finite angles on the tissue); the excitation (:class:`~emtaichi.excitation.karma.Excitation`) takes the result. Reading a mask
-from a file is :func:`emtaichi.record.movie_files.load_tissue`.
+part), :func:`check_fiber_angles` a fiber field (its shape, finite angles in radians on the tissue); the
+excitation (:class:`~emtaichi.excitation.karma.Excitation`) takes the result. Reading a mask from a file
+is :func:`emtaichi.record.movie_files.load_tissue`.
+
+Fiber angles are radians everywhere: the Python API (``Excitation(fiber_angles=)``,
+``ElectroMechanics(fiber_angles=)``) and a scene's ``--set fiber_field=FILE`` alike. A fiber is an axis,
+so every direction is an angle in ``[-pi, pi]``; a field with values beyond ``2 pi`` on the tissue
+(:data:`MAX_FIBER_ANGLE`) cannot be radians (degrees, most likely) and is refused.
 """
 from __future__ import annotations
 
@@ -10,7 +16,12 @@ import numpy as np
 
 from emtaichi.core.config import ConfigError
 
-__all__ = ["check_mask", "check_fiber_angles"]
+__all__ = ["check_mask", "check_fiber_angles", "MAX_FIBER_ANGLE"]
+
+#: The largest magnitude a fiber angle in radians may have: a fiber is an axis, so ``[-pi, pi]`` holds
+#: every direction; ``2 pi`` leaves room for a field wound past it (a rotation through the wall from 0 to
+#: ``3 pi / 2``, say) and refuses a field in degrees, whose angles beyond 6.3 degrees lie outside.
+MAX_FIBER_ANGLE = 2.0 * np.pi
 
 
 def check_mask(mask, shape) -> np.ndarray:
@@ -40,8 +51,23 @@ def check_mask(mask, shape) -> np.ndarray:
 
 
 def check_fiber_angles(angles, shape, mask=None) -> np.ndarray:
-    """A fiber angle field (radians, float) of the lattice's ``shape``, finite on the tissue (off it,
-    where a mask says so, any value; it is not used), or a one-line :class:`ConfigError`."""
+    """A fiber angle field of the lattice's ``shape``, or a one-line :class:`ConfigError`.
+
+    Parameters
+    ----------
+    angles : array-like
+        In-plane fiber angle per node, radians from +x, finite and within ``[-2 pi, 2 pi]``
+        (:data:`MAX_FIBER_ANGLE`) on the tissue; off it, where a mask says so, any value (unused).
+    shape : tuple of int
+        The lattice's shape (2D or 3D).
+    mask : ndarray of bool, optional
+        The tissue (every node when None).
+
+    Returns
+    -------
+    ndarray of float64
+        The angles on the tissue, 0 off it.
+    """
     a = np.asarray(angles)
     if len(shape) < 2:
         raise ConfigError(f"fiber_angles needs a 2D or 3D lattice, got shape {tuple(shape)}")
@@ -55,4 +81,11 @@ def check_fiber_angles(angles, shape, mask=None) -> np.ndarray:
     if bad.any():
         raise ConfigError(f"fiber_angles has {int(bad.sum())} non-finite values on the tissue, the first at "
                           f"node {tuple(int(v) for v in np.argwhere(bad)[0])}")
+    big = where & (np.abs(a) > MAX_FIBER_ANGLE)
+    if big.any():
+        worst = float(a[big][np.argmax(np.abs(a[big]))])
+        raise ConfigError(f"fiber_angles must be radians within [-2 pi, 2 pi], got {int(big.sum())} values "
+                          f"beyond on the tissue (up to {worst:g}, first at node "
+                          f"{tuple(int(v) for v in np.argwhere(big)[0])}); degrees? multiply by pi/180 "
+                          f"({worst:g} degrees is {np.radians(worst):.4g} rad)")
     return np.where(where, a, 0.0)

@@ -487,21 +487,20 @@ def _read_array(spec, what: str) -> np.ndarray:
 
 
 def load_fiber_field(spec, shape, mask=None, what: str = "fiber_field"):
-    """A user's fiber field ``FILE[:DATASET]``: angles in degrees from +x in the (x, y) plane, one per
-    node of a lattice of ``shape``, or fiber vectors, shaped ``shape + (2,)`` or ``shape + (3,)`` (any
-    length but zero, in the (x, y) plane: the model's fibers have no z component); returned as angles
-    in radians, checked by :func:`emtaichi.core.tissue.check_fiber_angles` (finite on the tissue).
-    One-line refusals name ``what``."""
+    """A user's fiber field ``FILE[:DATASET]``: angles in radians from +x in the (x, y) plane (the unit
+    of the Python API's ``fiber_angles``), one per node of a lattice of ``shape``, or fiber vectors,
+    shaped ``shape + (2,)`` or ``shape + (3,)`` (any length but zero, in the (x, y) plane: the model's
+    fibers have no z component); returned as angles in radians, checked by
+    :func:`emtaichi.core.tissue.check_fiber_angles` (finite on the tissue, and within 2 pi: a field in
+    degrees is refused). One-line refusals name ``what``."""
     from emtaichi.core.tissue import check_fiber_angles
 
     a = _read_array(spec, what)
     if a.dtype.kind not in "iuf":
-        raise ConfigError(f"{what} {spec!r}: must hold angles in degrees, got dtype {a.dtype}")
+        raise ConfigError(f"{what} {spec!r}: must hold angles in radians, got dtype {a.dtype}")
     a = a.astype(np.float64)
     if a.ndim == len(shape) + 1 and a.shape[:-1] == tuple(shape) and a.shape[-1] in (2, 3):
         a = _vector_angles(a, spec, mask, what)
-    else:
-        a = np.radians(a)
     try:
         return check_fiber_angles(a, shape, mask)
     except ConfigError as exc:   # "fiber_angles must have ..." -> "fiber_field 'FILE': must have ..."
@@ -915,8 +914,8 @@ def _rerun(a: MovieAnalysis, path: Path, name: str) -> None:
 MASK_HELP = ("a user's own tissue: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET shaped (nx, ny, nz), "
              "non-zero: tissue, one connected part (empty: the whole box; docs/excitation.md)")
 #: help of a 3D scene's ``fiber_field`` parameter
-FIBER_FIELD_HELP = ("a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET of angles in degrees "
-                    "from +x in the (x, y) plane, shaped (nx, ny, nz), or of in-plane fiber vectors, shaped "
+FIBER_FIELD_HELP = ("a user's own fibers: FILE.npy, FILE.npz[:ARRAY] or FILE.h5:DATASET of angles in radians "
+                    "(within 2 pi; degrees are refused) from +x in the (x, y) plane, shaped (nx, ny, nz), or of in-plane fiber vectors, shaped "
                     "(nx, ny, nz, 2 or 3); replaces fibers (empty: fibers)")
 
 

@@ -19,17 +19,23 @@ def test_straight_scroll_one_filament_boundary_to_boundary_along_plus_z():
     assert f.points.shape[0] == ZS.size
     # oriented along +z (right-hand rule: phase increases counter-clockwise looking down -z)
     assert np.all(np.diff(f.points[:, 2]) > 0)
-    assert np.allclose(f.points[:, 0], x0, atol=0.03) and np.allclose(f.points[:, 1], y0, atol=0.03)
+    # a circular vortex in every slice: its four phases fix it exactly (phase-only input)
+    assert np.allclose(f.points[:, 0], x0, atol=1e-12) and np.allclose(f.points[:, 1], y0, atol=1e-12)
 
 
 def test_tilted_scroll_follows_its_axis():
     x0 = -0.27 + 0.5 * Z                             # axis drifts in x with z (off the nodes)
-    ph = np.arctan2(Y - 0.04, X - x0)[None]
-    fil = find_filaments(ph, coords=(XS, YS, ZS))
+    z = (X - x0) + 1j * (Y - 0.04)                   # linear in x, y and z: linear on every face
+    fil = find_filaments(np.angle(z)[None], np.abs(z)[None], coords=(XS, YS, ZS))
     assert len(fil) == 1 and fil[0].ends == ("boundary", "boundary")
     p = fil[0].points
-    # points on z-faces sit on the axis; those on x-faces too (within half a cell, 0.05)
-    assert np.all(np.abs(p[:, 0] - (-0.27 + 0.5 * p[:, 2])) < 0.05)
+    # with the amplitude every crossing (z-faces and the x-faces where the axis leans) is on the axis
+    # to round-off; the x-faces see an elliptic vortex (axis ratio 2), which phases alone cannot fix
+    assert np.any(np.abs(p[:, 2] - np.round(p[:, 2] / 0.1) * 0.1) > 1e-3)   # some off the z-slices
+    assert np.all(np.abs(p[:, 0] - (-0.27 + 0.5 * p[:, 2])) < 1e-12)
+    assert np.all(np.abs(p[:, 1] - 0.04) < 1e-12)
+    q = find_filaments(np.angle(z)[None], coords=(XS, YS, ZS))[0].points
+    assert np.all(np.abs(q[:, 0] - (-0.27 + 0.5 * q[:, 2])) < 0.5 * 0.1)   # within half a cell
 
 
 def test_scroll_ring_closes_on_itself():

@@ -28,9 +28,8 @@ def test_rotating_vortex_one_per_frame_charge_and_position():
     assert np.array_equal(s["frame"], T)  # exactly one per frame
     # docs/model.md, section 7: phase increasing counter-clockwise in (x, y), x the first axis -> +1
     assert np.all(s["charge"] == 1)
-    # within half a cell of (x0, y0) (the brief's tolerance); the bilinear zero of exp(i phi) does better
-    assert np.all(np.abs(s["x"] - X0) < 0.05) and np.all(np.abs(s["y"] - Y0) < 0.05)
-    assert np.all(np.hypot(s["x"] - X0, s["y"] - Y0) < 0.02)
+    # a circular vortex from its phases alone: the four phases fix it exactly (to round-off)
+    assert np.all(np.hypot(s["x"] - X0, s["y"] - Y0) < 1e-12)
 
 
 def test_axis_order_and_orientation_on_asymmetric_grid():
@@ -44,12 +43,108 @@ def test_axis_order_and_orientation_on_asymmetric_grid():
     assert np.allclose(st["x"], Y0, atol=0.02) and np.allclose(st["y"], X0, atol=0.02)
 
 
-def test_linear_vortex_position_is_exact():
-    # a vortex at a plaquette centre: the four corner phasors are symmetric about it, so the zero of
-    # their bilinear interpolant is exactly the centre (to rounding)
-    x0, y0 = 0.55, -0.25      # the centre of a plaquette
-    s = find_singularities(vortex_phase(x0, y0), coords=(XS, YS))
-    assert np.allclose(s["x"], x0, atol=1e-9) and np.allclose(s["y"], y0, atol=1e-9)
+# ----------------------------------------------------------------------- positions inside the plaquette
+# A 6 x 6 grid of unit cells, the vortex in plaquette (2, 2) at every one of 25 x 25 sub-cell positions
+# (cell centres of a 25 x 25 subdivision, so none on an edge), one position per frame.
+_N_SUB = 25
+_G = np.arange(6.0)
+_SUB = 2.0 + (np.arange(_N_SUB) + 0.5) / _N_SUB
+_U0, _V0 = (a.ravel() for a in np.meshgrid(_SUB, _SUB, indexing="ij"))
+_GX, _GY = np.meshgrid(_G, _G, indexing="ij")
+_W = (_GX[None] - _U0[:, None, None]) + 1j * (_GY[None] - _V0[:, None, None])   # [frame, x, y]
+
+
+def _scan_errors(z, amplitude=True, coords=(_G, _G)):
+    """Position errors (coordinate units) of the scan's singularities, one per frame, from a complex
+    field z [frame, x, y] with its zero at (_U0, _V0) * spacing."""
+    s = find_singularities(np.angle(z), np.abs(z) if amplitude else None, coords=coords)
+    assert np.array_equal(s["frame"], np.arange(_U0.size))     # one per frame, in the right plaquette
+    hx, hy = coords[0][1] - coords[0][0], coords[1][1] - coords[1][0]
+    return np.hypot(s["x"] - _U0 * hx, s["y"] - _V0 * hy), s
+
+
+def test_linear_vortex_subcell_scan_is_exact():
+    # the complex signal's bilinear zero is exact for any linear field: the circular vortex, an
+    # anisotropic one (z = a dx + b dy), and on a non-square grid (dy = 0.6 dx)
+    err, s = _scan_errors(_W)
+    assert err.max() < 1e-12 and np.all(s["charge"] == 1)
+    dx, dy = np.real(_W), np.imag(_W)
+    err, s = _scan_errors((0.7 - 0.2j) * dx + (0.9 + 1.6j) * dy)
+    assert err.max() < 1e-12 and np.all(s["charge"] == 1)
+    err, _ = _scan_errors(np.conj(_W))                                   # charge -1
+    assert err.max() < 1e-12
+    xs, ys = 0.1 * _G, 0.06 * _G
+    zr = (xs[:, None] - 0.1 * _U0[:, None, None]) + 1j * (ys[None, :] - 0.06 * _V0[:, None, None])
+    err, _ = _scan_errors(zr, coords=(xs, ys))
+    assert err.max() < 1e-13
+
+
+def test_phase_only_subcell_scan_of_a_circular_vortex_is_exact():
+    # four phases fix a circular vortex's three unknowns (angle, x0, y0): exact without the amplitude,
+    # where the zero of the unit phasors errs by up to 0.46 cells
+    err, _ = _scan_errors(_W, amplitude=False)
+    assert err.max() < 1e-10
+    unit, _ = _scan_errors(_W / np.abs(_W))          # the unit phasors as the complex signal
+    assert unit.max() > 0.4
+
+
+def test_vortex_with_curvature_within_its_taylor_bound():
+    # z = w + a w^2 (cell units, w measured from the zero): the bilinear interpolant I errs by at most
+    # (|z_xx| + |z_yy|) / 8 = |a| / 2 on a unit cell; at the estimate, |z| = |z - I| <= |a| / 2, and
+    # |z(w)| = |w| |1 + a w| >= |w| (1 - sqrt(2) |a|) for |w| <= sqrt(2): error <= |a| / 2 / (1 - sqrt(2) |a|)
+    for a in (0.05 * np.exp(0.7j), 0.15 * np.exp(-2.1j)):
+        bound = abs(a) / 2 / (1 - np.sqrt(2) * abs(a))
+        err, _ = _scan_errors(_W + a * _W ** 2)
+        assert err.max() <= bound
+        # the bound is not loose by orders of magnitude: the error is of the Taylor term's size
+        assert err.max() > 0.05 * bound
+
+
+def test_moving_vortex_tracked_along_a_straight_line():
+    # a vortex moving at constant velocity (0.37, -0.23) cells per frame across 40 frames and many
+    # plaquettes, found frame by frame and tracked: its positions lie on the straight line exactly
+    from emtaichi.analysis.tracks import track_points
+
+    g = np.arange(20.0)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    t = np.arange(40.0)
+    x0, y0 = 2.3 + 0.37 * t, 15.1 - 0.23 * t
+    z = (gx[None] - x0[:, None, None]) + 1j * (gy[None] - y0[:, None, None])
+    z = z * np.exp(-0.9j * t)[:, None, None]                        # the phase rotates too
+    s = find_singularities(np.angle(z), np.abs(z), coords=(g, g))
+    track_of, tracks = track_points(s, n_frames=t.size, max_step=1.0, max_gap=1)
+    assert tracks.size == 1 and np.array_equal(s["frame"], np.arange(t.size))
+    for col, truth in (("x", x0), ("y", y0)):
+        coef, res, *_ = np.polyfit(s["frame"].astype(float), s[col], 1, full=True)
+        assert np.sqrt(res[0] / t.size) < 1e-12                     # rms residual from a straight line
+        assert coef[0] == pytest.approx(truth[1] - truth[0], abs=1e-12)
+
+
+def test_analytic_signal_of_a_linear_rotor_gives_its_exact_core():
+    # s = Re(w exp(i W t)) over whole periods: the FFT analytic signal is w exp(i W t) itself, a linear
+    # field with its zero at the core, so the 2D scenes' estimator (analytic signal) is exact there
+    w = (X - X0) + 1j * (Y - Y0)
+    sig = np.real(w[None] * np.exp(1j * W * T)[:, None, None])
+    ph, amp = hilbert_phase(sig)
+    s = find_singularities(ph, amp, coords=(XS, YS))
+    assert np.array_equal(s["frame"], T) and np.all(s["charge"] == 1)
+    assert np.all(np.hypot(s["x"] - X0, s["y"] - Y0) < 1e-9)
+
+
+def test_nan_corners_are_masked_not_singular():
+    # a NaN sample (a dropped pixel, off a user's tissue) leaves its plaquettes' windings undefined: the
+    # vortex in a plaquette with a NaN corner is neither reported nor counted (without the guard the
+    # NaN winding cast to int8 is arbitrary); elsewhere nothing changes
+    ph = vortex_phase()
+    amp = np.abs((X - X0) + 1j * (Y - Y0))[None] * np.ones_like(ph)
+    i, j = int(np.searchsorted(XS, X0)), int(np.searchsorted(YS, Y0))   # the core plaquette's far corner
+    ph[:, i, j] = np.nan
+    s, nmask = find_singularities(ph, amp, coords=(XS, YS), return_masked=True)
+    assert s.size == 0 and np.all(nmask == 0)
+    amp[:, 0, 0] = np.nan                                # a NaN amplitude far off masks only itself
+    ph2 = vortex_phase()
+    s2 = find_singularities(ph2, amp, coords=(XS, YS))
+    assert np.array_equal(s2["frame"], T) and np.all(np.hypot(s2["x"] - X0, s2["y"] - Y0) < 1e-12)
 
 
 def test_vortex_pair_of_opposite_charges():

@@ -7,8 +7,10 @@ plaquette charge of :mod:`emtaichi.analysis.singularities`). A face with winding
 a filament going along ``sign(w)`` times its normal. The windings of a cube's six faces sum to zero
 exactly (every edge difference appears twice with opposite signs), so what enters a cube leaves it:
 inside each cube the entering crossings are joined to the leaving ones (nearest first) and the
-crossings are traced into oriented polylines, each point the zero of the bilinear interpolant of
-``exp(i phi)`` on its face. A filament ends only on the tissue boundary, or on a cube that has a face
+crossings are traced into oriented polylines, each point the singularity's position on its face from
+:func:`~emtaichi.analysis.singularities.plaquette_zeros`: the zero of the bilinear interpolant of the
+complex signal ``A exp(i phi)`` when the amplitude is given (exact for a linear field), else the
+circular vortex fitted to the face's four phases. A filament ends only on the tissue boundary, or on a cube that has a face
 below the amplitude noise floor (its phase is undefined there), or closes on itself.
 
 API
@@ -25,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emtaichi.analysis.singularities import DEFAULT_FLOOR, bilinear_roots, wrap_angle
+from emtaichi.analysis.singularities import DEFAULT_FLOOR, plaquette_zeros, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -76,8 +78,10 @@ def face_windings(phase):
 _UV = {0: (1, 2), 1: (2, 0), 2: (0, 1)}
 
 
-def _face_points(ph, a, idx, coords):
-    """Sub-face positions of crossings on faces of axis ``a`` at integer corner indices ``idx`` (N, 3)."""
+def _face_points(ph, a, idx, coords, amp=None, w=None):
+    """Sub-face positions of crossings on faces of axis ``a`` at integer corner indices ``idx`` (N, 3):
+    :func:`~emtaichi.analysis.singularities.plaquette_zeros` of the face's corners (the complex signal
+    ``amp exp(i ph)`` with ``amp``, else the four phases), ``w`` the faces' windings."""
     u_ax, v_ax = _UV[a]
     n = idx.shape[0]
     if n == 0:
@@ -86,21 +90,22 @@ def _face_points(ph, a, idx, coords):
     off[1, u_ax] = 1
     off[2, v_ax] = 1
     off[3, u_ax] = off[3, v_ax] = 1
-    z = [np.exp(1j * ph[tuple((idx + o).T)]) for o in off]
-    us, vs, ok = bilinear_roots(z[0], z[1], z[2], z[3])
-    d = np.where(ok, (us - 0.5) ** 2 + (vs - 0.5) ** 2, np.inf)
-    k = np.argmin(d, axis=1)
-    rows = np.arange(n)
-    has = np.isfinite(d[rows, k])
-    u = np.where(has, us[rows, k], 0.5)
-    v = np.where(has, vs[rows, k], 0.5)
+    corners = [tuple((idx + o).T) for o in off]
+    phases = np.stack([ph[c] for c in corners], axis=1)
+    amps = None if amp is None else np.stack([amp[c] for c in corners], axis=1)
+
+    def spacing(ax):
+        c, i = coords[ax], idx[:, ax]
+        return c[np.minimum(i + 1, c.size - 1)] - c[i]
+
+    u, v = plaquette_zeros(phases, np.sign(w), amps, spacing(v_ax) / spacing(u_ax))
     pos = np.empty((n, 3))
     for ax in range(3):
         c = coords[ax]
         i = idx[:, ax]
         if ax == u_ax or ax == v_ax:
             frac = u if ax == u_ax else v
-            pos[:, ax] = c[i] + frac * (c[np.minimum(i + 1, c.size - 1)] - c[i])
+            pos[:, ax] = c[i] + frac * spacing(ax)
         else:
             pos[:, ax] = c[i]
     return pos
@@ -129,6 +134,7 @@ def find_filaments(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, abs_
     if tuple(c.size for c in coords) != (nx, ny, nz):
         raise ValueError(f"coords lengths {[c.size for c in coords]} do not match the grid {(nx, ny, nz)}")
     bad = None
+    amp = None
     if amplitude is not None:
         amp = np.asarray(amplitude, dtype=np.float64)
         if amp.shape != ph.shape:
@@ -147,18 +153,18 @@ def find_filaments(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, abs_
     ncube = (nx - 1, ny - 1, nz - 1)
     for t in range(nt):
         out.extend(_trace_frame(t, ph[t], [w[t] for w in W], coords, ncube,
-                                None if bad is None else cube_bad[t]))
+                                None if bad is None else cube_bad[t], None if amp is None else amp[t]))
     return out
 
 
-def _trace_frame(t, ph, W, coords, ncube, cube_bad):
+def _trace_frame(t, ph, W, coords, ncube, cube_bad, amp=None):
     # crossings: (axis, i, j, k) -> multiplicity and direction; positions
     faces = {}
     for a in range(3):
         idx = np.argwhere(W[a] != 0)
         if idx.size == 0:
             continue
-        pos = _face_points(ph, a, idx, coords)
+        pos = _face_points(ph, a, idx, coords, amp, W[a][tuple(idx.T)])
         for (i, j, k), w, p in zip(idx, W[a][tuple(idx.T)], pos):
             faces[(a, int(i), int(j), int(k))] = [int(w), p]
     if not faces:

@@ -11,11 +11,13 @@ the (x, y) plane) the wrapped phase differences are summed; ``charge = round(sum
 0. Charge +1 means the phase increases counter-clockwise. A plaquette with any corner amplitude below
 the noise floor, ``A < floor * max(A of that frame)`` or ``A <= abs_floor``, has an undefined phase and is
 masked: never reported (:func:`plaquette_charges` returns the mask, :func:`masked_counts` counts the
-masked plaquettes that would otherwise be singular). The position is the zero of the bilinear
-interpolant of ``exp(i phi)`` over the plaquette (a winding of +-1 of the corner phasors forces exactly one
-zero inside: along each edge the interpolant is a chord between two unit phasors less than pi apart, so
-the boundary curve winds once around the origin). For an exact linear vortex ``(x - x0) + i (y - y0)``
-it is exact; the plaquette centre is the fallback.
+masked plaquettes that would otherwise be singular); so is a plaquette with a non-finite corner. The
+position inside the plaquette is :func:`plaquette_zeros`' (shared by the 2D scenes, the surfaces, the
+filaments and ``analyse``): with the amplitude, the zero of the bilinear interpolant of the complex
+signal ``A exp(i phi)``, exact to round-off for a linear field; with the phase alone, the circular
+linear vortex fitted to the four phases, exact for a circular vortex (docs/analysis.md states its
+measured error for elliptic ones). The unit phasors ``exp(i phi)`` alone pull the zero towards the
+centre (up to 0.46 cells for an exact linear vortex).
 
 Contour-intersection tips (:func:`find_tips`)
 ---------------------------------------------
@@ -51,12 +53,13 @@ This module uses numpy only (no taichi).
 from __future__ import annotations
 
 import logging
+import warnings
 
 import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["plaquette_charges", "find_singularities", "masked_counts", "find_tips", "normalise_amplitude",
+__all__ = ["plaquette_charges", "find_singularities", "plaquette_zeros", "circular_vortex_fit", "masked_counts", "find_tips", "normalise_amplitude",
            "seed_score", "circle_score", "classify", "pair", "precision_recall", "counts_per_frame",
            "sing_dtype", "DEFAULT_FLOOR", "DEFAULT_RADIUS", "DEFAULT_THRESHOLD_R", "SEED_THRESHOLD"]
 
@@ -110,11 +113,14 @@ def _as_txy(arr, name):
 
 def _frame_floor(amp_txy, nz, floor, abs_floor):
     """Per-(t[, z]) threshold array of shape (t*, 1, 1): floor relative to the frame's (volume's) max."""
-    if nz is None:
-        mx = amp_txy.reshape(amp_txy.shape[0], -1).max(axis=1)
-    else:
-        mx = amp_txy.reshape(-1, nz, amp_txy.shape[1] * amp_txy.shape[2]).max(axis=(1, 2))
-        mx = np.repeat(mx, nz)
+    # nanmax: a NaN sample (off a user's tissue, a dropped pixel) is masked itself, not its whole frame
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN frame: NaN, so all masked
+        if nz is None:
+            mx = np.nanmax(amp_txy.reshape(amp_txy.shape[0], -1), axis=1)
+        else:
+            mx = np.repeat(np.nanmax(amp_txy.reshape(-1, nz, amp_txy.shape[1] * amp_txy.shape[2]),
+                                     axis=(1, 2)), nz)
     return np.maximum(floor * mx, abs_floor)[:, None, None]
 
 
@@ -139,14 +145,18 @@ def _raw_and_mask(phase, amplitude, floor, abs_floor):
         d = b - a
         d -= two_pi * np.rint(d / two_pi)
         total += d
+    # a non-finite corner (NaN in the signal) leaves the winding undefined: masked, never singular
+    fin = np.isfinite(ph)
+    bad = ~(fin[:, :-1, :-1] & fin[:, 1:, :-1] & fin[:, 1:, 1:] & fin[:, :-1, 1:])
+    total[bad] = 0
     raw = np.rint(total / two_pi).astype(np.int8)
     if amplitude is not None:
         amp, _ = _as_txy(amplitude, "amplitude")
         if amp.shape != ph.shape:
             raise ValueError(f"amplitude shape {np.shape(amplitude)} differs from phase shape {np.shape(phase)}")
-        masked = ~_corner_ok(amp, _frame_floor(amp, nz, floor, abs_floor))
+        masked = ~_corner_ok(amp, _frame_floor(amp, nz, floor, abs_floor)) | bad
     else:
-        masked = np.zeros(raw.shape, dtype=bool)
+        masked = bad
     return raw, masked, ph, nz
 
 
@@ -232,6 +242,117 @@ def bilinear_roots(z00, z10, z01, z11):
     return np.clip(us, 0, 1), np.clip(vs, 0, 1), ok
 
 
+def _nearest_root(us, vs, ok, u_ref, v_ref):
+    """The valid root nearest ``(u_ref, v_ref)`` of each row of :func:`bilinear_roots`' output, and
+    whether there is one."""
+    d = np.where(ok, (us - np.reshape(u_ref, (-1, 1))) ** 2 + (vs - np.reshape(v_ref, (-1, 1))) ** 2,
+                 np.inf)
+    rows = np.arange(us.shape[0])
+    k = np.argmin(d, axis=1) if d.size else np.zeros(0, dtype=int)
+    has = np.isfinite(d[rows, k]) if d.size else np.zeros(0, dtype=bool)
+    return np.where(has, us[rows, k], np.nan), np.where(has, vs[rows, k], np.nan), has
+
+
+def circular_vortex_fit(phases, charge, u0, v0, aspect=1.0, max_iter=100, tol=1e-13):
+    """Position of the circular linear vortex that best fits four corner phases (phase-only input).
+
+    The model is ``phi = theta0 + charge * atan2(y - y0, x - x0)`` in physical units, the corners at
+    ``(0, 0), (1, 0), (0, aspect), (1, aspect)`` (one cell along u; ``aspect`` = the v spacing over the u
+    spacing); ``(theta0, x0, y0)`` minimise the wrapped phase residuals (Gauss-Newton from ``(u0, v0)``,
+    the position kept inside the plaquette). Four phases fix three unknowns: the fit is exact to
+    round-off for a circular vortex. An elliptic one has five unknowns, more than four phases can fix:
+    its error is measured (docs/analysis.md).
+
+    Parameters
+    ----------
+    phases : ndarray (N, 4)
+        Corner phases in the order (0, 0), (1, 0), (0, 1), (1, 1).
+    charge : ndarray (N,)
+        The plaquette's winding, +1 or -1 (u -> v counter-clockwise).
+    u0, v0 : ndarray (N,)
+        Starting position (fractions of the plaquette), e.g. the zero of the unit phasors.
+    aspect : float or ndarray (N,)
+
+    Returns
+    -------
+    u, v : ndarray (N,), fractions of the plaquette in [0, 1]; NaN where the fit failed.
+    """
+    ph = np.asarray(phases, dtype=np.float64)
+    n = ph.shape[0]
+    q = np.asarray(charge, dtype=np.float64).reshape(n, 1)
+    asp = np.broadcast_to(np.asarray(aspect, dtype=np.float64), (n,)).reshape(n, 1)
+    cx = np.broadcast_to(np.array([0.0, 1.0, 0.0, 1.0]), (n, 4))
+    cy = np.array([0.0, 0.0, 1.0, 1.0]) * asp
+    lo = 1e-9
+    px = np.clip(np.asarray(u0, dtype=np.float64), lo, 1 - lo)
+    py = np.clip(np.asarray(v0, dtype=np.float64), lo, 1 - lo) * asp[:, 0]
+    th = np.angle(np.exp(1j * (ph - q * np.arctan2(cy - py[:, None], cx - px[:, None]))).sum(axis=1))
+    eye = np.eye(3)
+    for _ in range(max_iter):
+        dx = cx - px[:, None]
+        dy = cy - py[:, None]
+        r2 = dx * dx + dy * dy
+        res = wrap_angle(ph - th[:, None] - q * np.arctan2(dy, dx))
+        jac = np.stack([np.ones_like(dx), q * dy / r2, -q * dx / r2], axis=-1)   # d model / d(th, x0, y0)
+        jtj = np.einsum("nki,nkj->nij", jac, jac)
+        jtj += 1e-12 * np.trace(jtj, axis1=1, axis2=2)[:, None, None] * eye   # a corner on the core
+        step = np.linalg.solve(jtj, np.einsum("nki,nk->ni", jac, res)[..., None])[..., 0]
+        th = th + step[:, 0]
+        px_new = np.clip(px + step[:, 1], lo, 1 - lo)
+        py_new = np.clip(py + step[:, 2], lo * asp[:, 0], (1 - lo) * asp[:, 0])
+        moved = np.maximum(np.abs(px_new - px), np.abs(py_new - py))
+        px, py = px_new, py_new
+        if not np.any(moved > tol):
+            break
+    u, v = px, py / asp[:, 0]
+    bad = ~(np.isfinite(u) & np.isfinite(v))
+    return np.where(bad, np.nan, u), np.where(bad, np.nan, v)
+
+
+def plaquette_zeros(phases, charge, amplitudes=None, aspect=1.0):
+    """The singularity's position inside each singular plaquette: the estimator of the whole package
+    (2D scenes, surfaces, filaments, ``analyse``).
+
+    With ``amplitudes``, the zero of the bilinear interpolant of the complex signal
+    ``A exp(i phi)`` at the four corners: exact to round-off for a linear field (a winding of +-1
+    forces exactly one zero inside, every edge being a chord between values less than pi apart). With
+    phases only, the circular linear vortex fitted to the four phases (:func:`circular_vortex_fit`,
+    started from the zero of the unit phasors, which is biased towards the centre by up to 0.46 cells).
+    Where neither gives a position, the unit phasors' zero, else the plaquette centre.
+
+    Parameters
+    ----------
+    phases : ndarray (N, 4), corners (0, 0), (1, 0), (0, 1), (1, 1)
+    charge : ndarray (N,) of +-1 (u -> v counter-clockwise)
+    amplitudes : ndarray (N, 4) or None
+    aspect : float or ndarray (N,): v spacing over u spacing (phase-only fit only)
+
+    Returns
+    -------
+    u, v : ndarray (N,): fractions of the plaquette along its first and second axis.
+    """
+    ph = np.asarray(phases, dtype=np.float64)
+    n = ph.shape[0]
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    e = np.exp(1j * ph)
+    us, vs, ok = bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
+    u_ph, v_ph, has_ph = _nearest_root(us, vs, ok, 0.5, 0.5)
+    u_ph = np.where(has_ph, u_ph, 0.5)
+    v_ph = np.where(has_ph, v_ph, 0.5)
+    if amplitudes is not None:
+        z = np.asarray(amplitudes, dtype=np.float64) * e
+        us, vs, ok = bilinear_roots(z[:, 0], z[:, 1], z[:, 2], z[:, 3])
+        u, v, has = _nearest_root(us, vs, ok, 0.5, 0.5)
+    else:
+        u, v = circular_vortex_fit(ph, charge, u_ph, v_ph, aspect)
+        has = np.isfinite(u)
+    if np.any(~has):
+        log.debug("%d singular plaquettes without a zero of the interpolant: the unit phasors' zero (or "
+                  "the centre) used", int((~has).sum()))
+    return np.where(has, u, u_ph), np.where(has, v, v_ph)
+
+
 def _coords(coords, nx, ny):
     if coords is None:
         return np.arange(nx, dtype=np.float64), np.arange(ny, dtype=np.float64)
@@ -280,7 +401,10 @@ def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, 
     Parameters
     ----------
     phase : ndarray [t, x, y] or [t, x, y, z], radians
-    amplitude : ndarray of the same shape, optional: plaquettes with a corner below the floor are masked
+    amplitude : ndarray of the same shape, optional
+        The Hilbert amplitude: plaquettes with a corner below the floor are masked, and the position is
+        the zero of ``amplitude * exp(i phase)`` (exact for a linear field); without it, the circular
+        vortex fitted to the phases (:func:`plaquette_zeros`).
     coords : (x, y) or (x, y, z) 1D coordinate arrays (default: indices)
     floor : float
         Relative amplitude noise floor (fraction of the frame's largest amplitude); default
@@ -302,17 +426,10 @@ def find_singularities(phase, amplitude=None, coords=None, floor=DEFAULT_FLOOR, 
     xs, ys = _coords(coords, ph.shape[1], ph.shape[2])
     zs = _zcoords(coords, nz)
     tstar, i, j = np.nonzero(ch)
-    e = np.exp(1j * ph[tstar[:, None], i[:, None] + np.array([0, 1, 0, 1]), j[:, None] + np.array([0, 0, 1, 1])])
-    us, vs, ok = bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
-    # one root expected; choose the valid root nearest the centre, else the centre
-    dist = np.where(ok, (us - 0.5) ** 2 + (vs - 0.5) ** 2, np.inf)
-    k = np.argmin(dist, axis=1) if dist.size else np.zeros(0, dtype=int)
-    rows = np.arange(tstar.size)
-    has = np.isfinite(dist[rows, k]) if dist.size else np.zeros(0, dtype=bool)
-    u = np.where(has, us[rows, k] if us.size else 0.5, 0.5)
-    v = np.where(has, vs[rows, k] if vs.size else 0.5, 0.5)
-    if np.any(~has):
-        log.debug("%d singular plaquettes without an interior zero: centre used", int((~has).sum()))
+    di, dj = np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1])
+    corners = (tstar[:, None], i[:, None] + di, j[:, None] + dj)
+    amp = None if amplitude is None else _as_txy(amplitude, "amplitude")[0][corners]
+    u, v = plaquette_zeros(ph[corners], ch[tstar, i, j], amp, (ys[j + 1] - ys[j]) / (xs[i + 1] - xs[i]))
     table = _table(tstar, i, j, u, v, ch[tstar, i, j], xs, ys, nz, zs)
     return (table, nmask) if return_masked else table
 

@@ -68,3 +68,72 @@ def test_make_wedge_tissue_help_shows_its_defaults(wedge_tool, capsys):
     for opt, default in (("--nx", "50"), ("--ny", "50"), ("--nz", "6"), ("--fibers", "none")):
         assert re.search(rf"{opt} \S+ ((?! --[a-z]).)*\(default: {default}\)", options), (opt, options)
     assert "radians" in options
+
+
+# -- items 4 and 5: analyse says what its counts are, and flags the Hilbert transform's edges -----------------
+
+def _vortex(nt, n=40, periods=None, drift=0.0):
+    """One vortex (a single singularity in every frame) turning ``periods`` times over ``nt`` frames
+    (None: one turn per 20 frames, whole periods), its core drifting by ``drift`` in x."""
+    x = np.linspace(-1, 1, n)
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    turns = np.arange(nt) / 20 if periods is None else np.arange(nt) / nt * periods
+    x0 = -0.5 * drift + drift * np.arange(nt) / nt
+    return np.stack([np.cos(np.arctan2(Y, X - x0[i]) - 2 * np.pi * turns[i] + 4 * np.hypot(X - x0[i], Y))
+                     for i in range(nt)]).astype(np.float32)
+
+
+def _analyse(args, capsys):
+    from emtaichi.apps.analyse import main
+
+    capsys.readouterr()
+    assert main(args + ["--no-rerun", "--no-figure"]) == 0
+    return capsys.readouterr()
+
+
+def test_analyse_of_a_3d_voltage_movie_counts_per_slice_and_calls_them_electrical(tmp_path, capsys):
+    """The finding: a 3D movie's count was the sum over its z-slices without a word, and a voltage movie's
+    singularities were "mechanical". One vortex through 5 slices of a voltage dataset U: the report says
+    electrical, summed over the 5 z-slices, mean 5 (1 per slice), as the summary does."""
+    import h5py
+
+    v = np.repeat(_vortex(60)[..., None], 5, axis=3)
+    with h5py.File(tmp_path / "volt.h5", "w") as f:
+        f["U"] = v
+    out = _analyse([str(tmp_path / "volt.h5"), "--out", str(tmp_path / "o")], capsys).out
+    line = next(ln for ln in out.splitlines() if "singularities per frame" in ln)
+    assert line.strip().startswith("electrical singularities per frame, summed over its 5 z-slices: mean 5.00 "
+                                   "(1 per slice)"), line
+    assert "mechanical" not in out
+    s = json.loads((tmp_path / "o" / "volt_analysis.json").read_text())
+    assert s["movie_kind"] == "electrical" and s["mech_count_per_slice_mean"] == 1.0
+    assert "5 z-slices" in s["count_counted_over"]
+    # --kind says what the name does not
+    out = _analyse([str(tmp_path / "volt.h5"), "--kind", "mechanical", "--out", str(tmp_path / "o")], capsys).out
+    assert "mechanical singularities per frame, summed over its 5 z-slices" in out
+
+
+def test_analyse_flags_the_hilbert_edges_of_a_movie_that_is_not_whole_periods(tmp_path, capsys, caplog):
+    """The finding: a moving core's movie (not whole periods) had spurious singularities in its first and
+    last frames without a warning. One vortex, so one singularity in every frame: the edge frames are
+    flagged (a warning and the report), and the mean away from them is the truth, 1; a movie of whole
+    periods (the Hilbert transform sees it as periodic) is not flagged."""
+    import logging
+
+    np.save(tmp_path / "moving.npy", _vortex(60, periods=2.37, drift=0.6))
+    with caplog.at_level(logging.WARNING, logger="emtaichi.apps.analyse"):
+        out = _analyse([str(tmp_path / "moving.npy"), "--out", str(tmp_path / "o")], capsys).out
+    warned = [r.getMessage() for r in caplog.records if "Hilbert transform's edges" in r.getMessage()]
+    assert len(warned) == 1
+    s = json.loads((tmp_path / "o" / "moving_analysis.json").read_text())
+    e = s["hilbert_edges"]
+    assert not e["periodic"] and e["count_mean_away_from_edges"] == 1.0
+    assert max(e["counts_first_frames"][0], e["counts_last_frames"][-1]) > 1   # what the edges do here
+    assert "away from them (frames 3 to 56): mean 1.00 per frame" in out
+    caplog.clear()
+    np.save(tmp_path / "whole.npy", _vortex(60))
+    with caplog.at_level(logging.WARNING, logger="emtaichi.apps.analyse"):
+        out = _analyse([str(tmp_path / "whole.npy"), "--out", str(tmp_path / "o")], capsys).out
+    assert not [r for r in caplog.records if "edges" in r.getMessage()] and "not whole periods" not in out
+    s = json.loads((tmp_path / "o" / "whole_analysis.json").read_text())
+    assert s["hilbert_edges"] == {"periodic": True} and s["mech_count_mean"] == 1.0

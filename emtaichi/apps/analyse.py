@@ -11,6 +11,8 @@ import argparse
 import logging
 import math
 import sys
+
+import numpy as np
 from pathlib import Path
 from typing import Sequence
 
@@ -101,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(a point finite in no frame leaves the tissue)")
     g.add_argument("--electrical", metavar="FILE[:PATH]", help="electrical movie (voltage, activation, "
                    "tension) on the same grid: pairing, precision and recall")
+    g.add_argument("--kind", choices=("auto", "mechanical", "electrical"), default="auto",
+                   help="what FILE's movie is, for the report's and the figure's words: auto (default): "
+                        "electrical for a voltage (a dataset named U, v, V, Vm or voltage), else mechanical")
     g = p.add_argument_group("preprocessing (docs/analyse.md; off by default)")
     g.add_argument("--smooth", type=_number, default=0.0, metavar="SIGMA",
                    help="Gaussian smoothing in space, standard deviation in coordinate units")
@@ -358,6 +363,77 @@ def _activation(a, args) -> None:
     a.summary["activation"] = a.activation.summary(m.length_units, m.time_units)
 
 
+#: dataset names (the last part of the path, any case) that --kind auto reads as a voltage movie: Karma's
+#: U and v of an emtaichi record, and the usual names of a membrane potential
+VOLTAGE_NAMES = frozenset({"u", "v", "vm", "v_m", "voltage", "membrane_potential"})
+
+
+def movie_kind(kind: str, source: str) -> str:
+    """``"electrical"`` or ``"mechanical"``: ``kind`` as given, or for ``auto`` what the dataset's name
+    says (``source`` is ``FILE:DATASET`` or ``FILE``)."""
+    if kind != "auto":
+        return kind
+    name = source.rsplit(":", 1)[-1].rsplit("/", 1)[-1] if ":" in source else ""
+    return "electrical" if name.lower() in VOLTAGE_NAMES else "mechanical"
+
+
+#: the fraction of a non-periodic movie's frames at either end that the Hilbert transform's edges
+#: spoil (the scenes drop t_analysis - t_mech at each end, a fifth of their window at the defaults;
+#: the spurious singularities of a moving core measured here fill the first and last frame or two)
+EDGE_FRACTION = 0.05
+
+
+def closes_on_itself(signal, tissue=None) -> bool:
+    """Whether a movie's last frame is about one step away from its first (a whole number of periods,
+    sampled periodically), so that the Hilbert transform, which takes the movie as periodic, has no
+    edges."""
+    n = signal.shape[0]
+    flat = signal.reshape(n, -1)
+    if tissue is not None:
+        flat = flat[:, np.asarray(tissue, bool).ravel()]
+    flat = flat[:, ::max(1, flat.shape[1] // _PERIOD_POINTS)]
+    steps = np.sqrt(np.mean(np.diff(flat, axis=0) ** 2, axis=1))
+    wrap = float(np.sqrt(np.mean((flat[0] - flat[-1]) ** 2)))
+    return bool(wrap <= 2.0 * float(np.median(steps)))
+
+
+def _describe(a, args) -> None:
+    """What the summary's counts are: the movie's kind, per slice or per volume (3D), and whether the
+    first and last frames carry the Hilbert transform's edge artefacts (a movie that is not a whole
+    number of periods); logs a warning for those edges."""
+    from emtaichi.analysis.singularities import counts_per_frame
+
+    s = a.summary
+    m = a.movie
+    nt = m.signal.shape[0]
+    s["movie_kind"] = movie_kind(args.kind, m.source)
+    counts = counts_per_frame(a.result.mech["singularities"], nt)
+    if m.ndim == 3:
+        nz = int(m.signal.shape[3])
+        s["count_counted_over"] = f"the {nz} z-slices of each frame, summed (a 2D count per slice)"
+        s["mech_count_per_slice_mean"] = float(counts.mean()) / nz if nt else float("nan")
+    else:
+        s["count_counted_over"] = "each frame"
+    if args.window is not None and args.window < nt:
+        return   # windows: each has its own edges; the user chose them
+    k = max(1, int(round(EDGE_FRACTION * nt)))
+    if closes_on_itself(m.signal, m.tissue) or nt < 2 * k + 4:
+        s["hilbert_edges"] = {"periodic": True}
+        return
+    inner = counts[k:nt - k]
+    edges = np.concatenate([counts[:k], counts[nt - k:]])
+    med = float(np.median(inner))
+    s["hilbert_edges"] = {"periodic": False, "edge_frames": k,
+                          "counts_first_frames": counts[:k].tolist(), "counts_last_frames": counts[nt - k:].tolist(),
+                          "count_mean_away_from_edges": float(inner.mean()),
+                          "frames_away_from_edges": [k, nt - k - 1]}
+    if edges.max(initial=0) > med + max(1.0, 0.5 * med):
+        log.warning("the movie is not a whole number of periods, so the Hilbert transform's edges put "
+                    "spurious singularities in its first and last frames (%s and %s, against a median of "
+                    "%g in frames %d to %d); the report gives the mean away from them, as the scenes drop "
+                    "their edge frames", counts[:k].tolist(), counts[nt - k:].tolist(), med, k, nt - k - 1)
+
+
 def _report(a, paths) -> str:
     s = a.summary
     wl = a.params.get("wavelength")
@@ -368,11 +444,26 @@ def _report(a, paths) -> str:
     parts.append(f"radius {a.params['radius']:.4g}, pairing distance {a.params['pair_distance']:.4g} "
                  f"{a.movie.length_units}")
     lines = [", ".join(parts)]
-    lines.append(f"  mechanical singularities per frame: mean {s['mech_count_mean']:.2f}, histogram "
-                 f"{s['mech_count_hist']}")
+    kind = s.get("movie_kind", "mechanical")
+    if a.movie.ndim == 3:
+        nz = a.movie.signal.shape[3]
+        lines.append(f"  {kind} singularities per frame, summed over its {nz} z-slices: mean "
+                     f"{s['mech_count_mean']:.2f} ({s['mech_count_per_slice_mean']:.3g} per slice), histogram "
+                     f"{s['mech_count_hist']}")
+    else:
+        lines.append(f"  {kind} singularities per frame: mean {s['mech_count_mean']:.2f}, histogram "
+                     f"{s['mech_count_hist']}")
+    edges = s.get("hilbert_edges", {})
+    if not edges.get("periodic", True):
+        k = edges["edge_frames"]
+        lines.append(f"  not whole periods: the first and last {k} frame(s) lie at the Hilbert transform's "
+                     f"edges ({edges['counts_first_frames']} and {edges['counts_last_frames']} singularities); "
+                     f"away from them (frames {k} to {edges['frames_away_from_edges'][1]}): mean "
+                     f"{edges['count_mean_away_from_edges']:.2f} per frame")
     if "elec_count_mean" in s:
-        lines.append(f"  electrical singularities per frame: mean {s['elec_count_mean']:.2f}; paired "
-                     f"mechanical {s['mech_paired_total']}, unpaired {s['mech_unpaired_total']}")
+        lines.append(f"  electrical reference (--electrical) singularities per frame: mean "
+                     f"{s['elec_count_mean']:.2f}; paired {kind} {s['mech_paired_total']}, unpaired "
+                     f"{s['mech_unpaired_total']}")
         for key, lab in (("classifier_seed", "seed's 4-corner score"), ("classifier_r", "circle score")):
             c = s[key]
             lines.append(f"  {lab} > {c['threshold']:g}: precision {_fmt(c.get('precision'))}, recall "
@@ -385,7 +476,7 @@ def _report(a, paths) -> str:
             lines.append(f"  {lab}: {c['predicted_paired_total']} classified paired, "
                          f"{c['predicted_unpaired_total']} unpaired")
     if "mech_filaments_per_frame_mean" in s:
-        lines.append(f"  mechanical filaments per frame: {s['mech_filaments_per_frame_mean']:.2f}")
+        lines.append(f"  {kind} filaments per frame: {s['mech_filaments_per_frame_mean']:.2f}")
     if "activation" in s:
         act = s["activation"]
         lines.append(f"  activation at {act['level']:g}: {len(act['beats'])} beat(s)")
@@ -429,6 +520,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           radius=args.radius, distance=args.pair_distance, wavelength=args.wavelength,
                           margin=args.margin, threshold_seed=args.threshold_seed,
                           threshold_r=args.threshold_r, tips=not args.no_tips)
+        _describe(a, args)
         if pre.active:
             a.summary["preprocess"] = pre.to_dict()
         if args.activation is not None:

@@ -795,16 +795,18 @@ def analysis_figure(rec, summary: dict):
     ax = axes[1, 0]
     full = mech["singularities"]
     # electrical wide and translucent underneath, so equal counts leave every curve visible
+    kind = str(summary.get("movie_kind", "mechanical"))
     if elec is not None:
         ax.step(np.arange(nt), counts_per_frame(elec["singularities"], nt), where="mid", color="k", lw=5,
-                alpha=0.3, label="electrical")
+                alpha=0.3, label="electrical reference")
     ax.step(np.arange(nt), counts_per_frame(full, nt), where="mid", color="tab:blue", lw=1.5,
-            label="mechanical")
+            label=kind)
     ax.step(np.arange(nt), counts_per_frame(full[full["pred_r"]], nt), where="mid", ls="--", lw=1.5,
             color="tab:orange", label="classified paired (circle)")
     ax.set_xlabel("frame")
-    ax.set_ylabel("singularities")
-    ax.set_title("singularities per frame")
+    ax.set_ylabel("singularities" + (f", summed over {m.shape[3]} z-slices" if m.ndim == 3 and len(m.shape) == 4
+                                     else ""))
+    ax.set_title(f"{kind} singularities per frame")
     ax.legend(fontsize=8)
     from matplotlib.ticker import MaxNLocator
 

@@ -137,3 +137,70 @@ def test_analyse_flags_the_hilbert_edges_of_a_movie_that_is_not_whole_periods(tm
     assert not [r for r in caplog.records if "edges" in r.getMessage()] and "not whole periods" not in out
     s = json.loads((tmp_path / "o" / "whole_analysis.json").read_text())
     assert s["hilbert_edges"] == {"periodic": True} and s["mech_count_mean"] == 1.0
+
+
+# -- item 7 and issue 30: analyse on an interrupted 3D record, and the window its summary gives ---------------
+
+def _cube_record(path, frames, complete, summary=None):
+    """A 3D coupled scene's record as scroll_cube writes it (fields E_f and U on a 10 x 10 x 3 grid, its
+    config's analysis window), with ``frames`` frames of one vortex every 20 frames, 1 ms apart."""
+    from emtaichi.record.hdf5 import RecordWriter
+
+    cfg = {"t_mech": 0.0, "t_analysis": 0.01, "t_end": 0.06, "circle_radius": 0.5, "pairing_distance": 1.0}
+    w = RecordWriter(path, "scroll_cube", cfg)
+    x = np.arange(10.0)
+    w.set_grid(x=x, y=x, z=np.arange(3.0))
+    w.add_field("E_f", (10, 10, 3), units="1", description="fiber strain")
+    w.add_field("U", (10, 10, 3), units="1", description="voltage")
+    v = np.repeat(_vortex(max(frames, 1), n=10)[..., None], 3, axis=3)
+    for i in range(frames):
+        w.append(1e-3 * i, E_f=v[i], U=v[i])
+    if summary is not None:
+        w.set_summary(summary)
+    w.close(complete=complete)
+    return path
+
+
+def test_analyse_of_an_interrupted_3d_record_without_frames_is_one_line(tmp_path, capsys):
+    """The finding: ``emtaichi analyse fields/scroll_cube.h5`` on a run interrupted before its first frame
+    was an IndexError traceback. Now: exit 2, one line saying the run did not finish and holds no frame,
+    and no output folder."""
+    from emtaichi.apps.analyse import main
+
+    h5 = _cube_record(tmp_path / "scroll_cube.h5", 0, complete=False)
+    capsys.readouterr()
+    assert main([str(h5), "--out", str(tmp_path / "o")]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if " INFO " not in ln]
+    assert len(err) == 1 and "did not finish" in err[0] and "holds no frame" in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_analyse_says_where_a_records_window_comes_from(tmp_path, capsys, caplog):
+    """Issue 30: an unreadable summary changed analyse's window without a word. The record's own summary
+    gives the window (a damaged NAME.json beside it does not matter); without any summary (a run that
+    did not finish) the scene's rule gives it, in one warning line naming the cause; a record without its
+    own summary beside a damaged NAME.json is refused in one line (a guess would analyse other frames)."""
+    import logging
+
+    from emtaichi.apps.analyse import main
+
+    own = _cube_record(tmp_path / "a" / "scroll_cube.h5", 60, True, {"analysis_window_s": [0.02, 0.05]})
+    own.with_suffix(".json").write_text("{ damaged")
+    _analyse([str(own), "--out", str(tmp_path / "o"), "--name", "own"], capsys)
+    s = json.loads((tmp_path / "o" / "own_analysis.json").read_text())
+    assert s["shape_t_x_y_z"][0] == 31                  # 20 ms to 50 ms at 1 ms
+
+    bare = _cube_record(tmp_path / "b" / "scroll_cube.h5", 60, False)
+    with caplog.at_level(logging.WARNING):
+        _analyse([str(bare), "--out", str(tmp_path / "o"), "--name", "bare"], capsys)
+    why = [r.getMessage() for r in caplog.records if "no summary of its run" in r.getMessage()]
+    assert len(why) == 1 and "0.01 to 0.05 s" in why[0]
+    s = json.loads((tmp_path / "o" / "bare_analysis.json").read_text())
+    assert s["shape_t_x_y_z"][0] == 41                  # t_analysis 10 ms to t_end - 10 ms
+
+    bare.with_suffix(".json").write_text("{ damaged")
+    capsys.readouterr()
+    assert main([str(bare), "--out", str(tmp_path / "o"), "--name", "bad", "--no-rerun", "--no-figure"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if " INFO " not in ln and "WARNING" not in ln]
+    assert len(err) == 1 and "damaged" in err[0] and "--as-recorded no" in err[0], err
+    assert not (tmp_path / "o" / "bad_analysis.h5").exists()

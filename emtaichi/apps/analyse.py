@@ -238,12 +238,21 @@ def _prepare(args):
     t_range = _apply_scene_defaults(args)
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
                 length_units=args.length_units, time_units=args.time_units)
-    movie = load_movie(args.file, args.dataset, **opts)
     stopped = interrupted_run(args.file)
+    if stopped and stopped.endswith("it holds no frame"):   # stopped before its first frame
+        raise ConfigError(f"{stopped}: nothing to analyse; run the scene again (or --resume it)")
+    movie = load_movie(args.file, args.dataset, **opts)
     if stopped:
         log.warning("%s; the analysis covers the frames it has", stopped)
     if t_range is not None:   # the scene's analysed window
         sel = (movie.times >= t_range[0] - 1e-9) & (movie.times <= t_range[1] + 1e-9)
+        from emtaichi.analysis.movie import MIN_FRAMES
+
+        if sel.sum() < MIN_FRAMES:
+            raise ConfigError(f"{Path(args.file).name} holds {int(sel.sum())} frames in the window its scene "
+                              f"analyses ({t_range[0]:g} to {t_range[1]:g} {movie.time_units}; its frames span "
+                              f"{movie.times[0]:g} to {movie.times[-1]:g}), the analysis needs {MIN_FRAMES}; "
+                              "--as-recorded no analyses all its frames")
         log.info("the scene's analysed window %.4g to %.4g %s: %d of %d frames", t_range[0], t_range[1],
                  movie.time_units, int(sel.sum()), sel.size)
         if movie.times[-1] < t_range[1] - 0.5 * float(np.mean(np.diff(movie.times))):

@@ -287,17 +287,50 @@ def scene_defaults(path) -> dict | None:
                  threshold_seed=cfg.get("seed_threshold"), floor=cfg.get("floor"),
                  abs_floor=abs_floor, elec_abs_floor=abs_floor)
     elif "E_f" in names and "t_analysis" in cfg and times is not None:
-        window = (float(cfg["t_analysis"]), float(cfg.get("t_end", times[-1])))
-        summary = Path(path).with_suffix(".json")
-        try:   # the window the scene says it analysed (its last frames may lie past it)
-            window = tuple(float(v) for v in json.loads(summary.read_text())["analysis_window_s"])
-        except (OSError, ValueError, KeyError, TypeError):
-            pass
         d = dict(dataset="fields/E_f", radius=cfg.get("circle_radius"),
-                 pair_distance=cfg.get("pairing_distance"), t_range=window)
+                 pair_distance=cfg.get("pairing_distance"), t_range=_analysed_window(path, cfg, times))
     else:
         return None
     return {"scene": scene, **{k: v for k, v in d.items() if v is not None}}
+
+
+def _analysed_window(path, cfg: dict, times) -> tuple[float, float] | None:
+    """The window a 3D coupled scene analysed: its summary's ``analysis_window_s`` (the record's own
+    summary, else its ``NAME.json`` when that describes it). Without one (a run that did not finish
+    writes none) the scene's rule from its config, said in one log line: frames from ``t_analysis`` to
+    ``t_end - (t_analysis - t_mech)``. None for a record without frames.
+
+    Raises
+    ------
+    ConfigError
+        When the summary is damaged or is another run's: the window it gives is unknown, and a guess would
+        silently analyse other frames than the scene did.
+    """
+    from emtaichi.record.hdf5 import open_record
+
+    if times.size == 0:
+        return None
+    try:
+        with open_record(path) as rec:
+            summary, where = rec.summary_or_file()
+    except ValueError as exc:
+        raise ConfigError(f"{exc}, so the window its scene analysed is unknown; restore it, or give "
+                          "--as-recorded no (the whole record) or --window") from None
+    if "analysis_window_s" in summary:
+        try:
+            lo, hi = (float(v) for v in summary["analysis_window_s"])
+            return lo, hi
+        except (TypeError, ValueError):
+            raise ConfigError(f"the summary of {Path(path).name} ({where}) has an analysis_window_s that is "
+                              f"not two times: {summary['analysis_window_s']!r}; give --as-recorded no or "
+                              "--window") from None
+    t_end = float(cfg.get("t_end", times[-1]))
+    t_mech = float(cfg.get("t_mech", 0.0))
+    lo, hi = float(cfg["t_analysis"]), t_end - (float(cfg["t_analysis"]) - t_mech)
+    why = f"{where} has no analysis_window_s" if where else "no summary of its run (the record's or a NAME.json)"
+    log.warning("%s: %s (a run that did not finish writes none): analysing %g to %g s, the window the scene "
+             "takes by its rule (t_analysis to t_end - (t_analysis - t_mech))", Path(path).name, why, lo, hi)
+    return lo, hi
 
 
 def interrupted_run(path) -> str | None:

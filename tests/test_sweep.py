@@ -148,20 +148,42 @@ def test_resume_of_a_complete_sweep_from_the_command_line_draws_the_figure(swept
     assert (out / f"{SCENE}-sweep" / "sweep_ta_peak.png").is_file()
     assert sweep.main(argv[:-1] + ["no_such_value"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--plot must name a value of pulse_1d's summary" in err[0] and "no_such_value" in err[0]
+    assert sweep.main(argv[:-1] + ["mech_count_mean"]) == 2     # another scene's value, not pulse_1d's
+    err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--plot must be a numeric summary value" in err[0] and "apd_s" in err[0]
 
 
-def test_a_wrong_plot_key_stops_the_sweep_after_its_first_point(client, tmp_path):
-    """--plot names a value no point's summary has: the sweep stops when the first point finishes (one
-    ConfigError naming the key and the values there are), not after every point ran; the finished
-    point is kept in the table, the others are cancelled for --resume."""
+def test_a_typo_in_the_plot_key_is_refused_before_any_point_runs(tmp_path, capsys):
+    """Issue 31, item 6: ``emtaichi sweep pulse_1d --set cells=20,30 --plot apd_ss`` found the typo only
+    after the first point finished, and marked the other, complete point cancelled. Now: exit 2, one line
+    naming the key and what it is close to, before any folder or worker exists."""
+    from emtaichi.apps.cli import main
+
+    assert main(["sweep", SCENE, "--quick", "--out", str(tmp_path / "o"), "--set", "cells=20,30",
+                 "--set", "t_end=0.04", "--plot", "apd_ss"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'apd_ss'" in err[0] and "did you mean apd_s" in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_plot_key_of_another_scene_stops_the_sweep_after_its_first_point(client, tmp_path):
+    """--plot names a value of some scene's summary but not of this one's: found when the first point
+    finishes (one ConfigError naming the key and the values there are); every point whose record is
+    complete is ok in the table (a point that ended meanwhile is not marked cancelled), the others are
+    cancelled for --resume."""
     sets = {"cells": ["20", "30", "40", "50", "60", "70"], **BASE}
-    with pytest.raises(ConfigError, match=r"--plot must be a value of pulse_1d's summary, got 'no_such_value'; "
+    with pytest.raises(ConfigError, match=r"--plot must be a value of pulse_1d's summary, got 'mech_count_mean'; "
                                           r"point .* has .*apd_s"):
-        sweep.run_sweep(SCENE, sets, quick=True, out=tmp_path, client=client, plot="no_such_value")
-    table = json.loads((tmp_path / f"{SCENE}-sweep" / "sweep.json").read_text())
+        sweep.run_sweep(SCENE, sets, quick=True, out=tmp_path, client=client, plot="mech_count_mean")
+    root = tmp_path / f"{SCENE}-sweep"
+    table = json.loads((root / "sweep.json").read_text())
     status = [p["status"] for p in table["points"]]
-    assert status.count("ok") >= 1 and status.count("cancelled") >= 2, status
+    assert status.count("ok") >= 1 and status.count("cancelled") >= 1, status
+    for p in table["points"]:   # the table agrees with each point's own record
+        own = root / p["folder"] / "point.json"
+        if own.is_file() and json.loads(own.read_text()).get("status") == "ok":
+            assert p["status"] == "ok", (p["id"], p["status"])
 
 
 @pytest.mark.parametrize("sets, match", [

@@ -302,6 +302,8 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
 
     scene = find_scene(scene_name)
     points = plan(scene, sets, zip_, quick)
+    if plot is not None:   # a typo is found before any point runs, not after the first one
+        check_plot_key(scene.name, plot)
     if workers is not None and not (isinstance(workers, int) and 1 <= workers <= _MAX_WORKERS):
         raise ConfigError(f"--workers must be an integer from 1 to {_MAX_WORKERS}, got {workers!r}")
     if resume and fresh:
@@ -367,6 +369,68 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     return result
 
 
+#: the keys every run's summary has (emtaichi.run.context), beside those its scene writes
+_RUN_KEYS = ("wall_time_s", "resumed_from")
+
+
+def _summary_names() -> tuple[set[str], list]:
+    """Every name emtaichi's code could give a summary value, read from its source without running
+    anything: its string constants and keyword-argument names (``ctx.result(key=...)``), and the
+    f-strings with a literal part as patterns (``f"{kind}_count_mean"``: ``\\w+_count_mean``). A
+    superset of any scene's summary keys."""
+    import ast
+    import re
+
+    names: set[str] = set(_RUN_KEYS)
+    patterns = []
+    pkg = Path(__file__).resolve().parents[1]
+    for path in pkg.rglob("*.py"):
+        try:
+            tree = ast.parse(path.read_text(encoding="utf-8"))
+        except (OSError, SyntaxError, UnicodeDecodeError):
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and len(node.value) < 80:
+                names.add(node.value)
+            elif isinstance(node, ast.keyword) and node.arg:
+                names.add(node.arg)
+            elif isinstance(node, ast.JoinedStr):
+                parts = [v.value if isinstance(v, ast.Constant) else None for v in node.values]
+                literal = "".join(v for v in parts if v)
+                if len(literal) >= 2 and re.fullmatch(r"\w+", literal):   # a name, not a message
+                    patterns.append(re.compile("".join(re.escape(v) if v else r"(\w+)" for v in parts)))
+    return names, patterns
+
+
+def check_plot_key(scene_name: str, key: str) -> None:
+    """Refuse (one-line :class:`ConfigError`) a ``--plot`` key that no summary of ``scene_name`` can have,
+    before any point runs: every part of the dotted key (``analysis.mech_count_mean``) must be a name
+    emtaichi's code writes or builds (:func:`_summary_names`) or a list index. A key that passes may
+    still be absent from a point's summary: that is checked when the first point ends."""
+    import difflib
+
+    if not key or not key.strip():
+        raise ConfigError(f"--plot must name a value of {scene_name}'s summary, got {key!r}")
+    names, patterns = _summary_names()
+
+    def known(part: str) -> bool:   # a built name's variable parts must be names too (mech_{k}: k)
+        if part in names or part.isdigit():
+            return True
+        for pat in patterns:
+            m = pat.fullmatch(part)
+            if m and all(g in names or g.isdigit() for g in m.groups()):
+                return True
+        return False
+    unknown = [part for part in key.split(".") if not known(part)]
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], [n for n in names if n.isidentifier() and n[0] != "_"],
+                                            n=3, cutoff=0.75)
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise ConfigError(f"--plot must name a value of {scene_name}'s summary (NAME.json; dotted for a "
+                          f"nested one: analysis.mech_count_mean), got {key!r}: no summary has "
+                          f"{unknown[0]!r}{hint}")
+
+
 class _WrongPlotKey(ConfigError):
     """``--plot`` names no value of the points' summary (raised after the first finished point)."""
 
@@ -422,7 +486,7 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
             where = " (no dashboard)"
         result.dashboard = link
         nthreads = sum(client.nthreads().values())
-        log.info("sweep %s: %d points on %d worker thread(s) at %s%s", name, len(todo), nthreads,
+        log.info("sweep %s: %d points on %d worker process(es) at %s%s", name, len(todo), nthreads,
                  client.scheduler.address, where)
         by_id = {r["id"]: r for r in rows}
         waiting = list(todo)
@@ -485,7 +549,12 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                 own_client.run(quiet_dask)
         for r in rows:
             if r["status"] == "pending":
-                r["status"] = "cancelled"
+                # a point that ended while the sweep stopped keeps what it wrote: its row says ok
+                done = point_complete(name, root / r["folder"], r["values"], quick)
+                if done is not None:
+                    r.update(done)
+                else:
+                    r["status"] = "cancelled"
         write_table(result.table_json, result.table_h5, meta, rows)
         raise
     finally:

@@ -337,7 +337,10 @@ def preset_setting(name: str) -> Setting:
     if mode == "auto":                 # as the scene resolves it: the modal check on this box
         b = box_for(False)
         lp = LatticeParams.from_wave_speed(C=BASE.C, D_e=BASE.D_e, a=b.dx, p_over_E=b.p_over_E)
-        mode, _ = modal.resolve_mode(mode, lp, b.shape, b.dx, 1.0 / modal.SCROLL_PERIOD_S)
+        from emtaichi.core.fibers import Fibers
+
+        mode, _ = modal.resolve_mode(mode, lp, b.shape, b.dx, 1.0 / modal.SCROLL_PERIOD_S,
+                                     fibers=Fibers.parse(BASE.fibers), load="scroll")
     return replace(BASE, dt_frac=frac, mech_coarsen=p["mech_coarsen"], precision=p["precision"], mode=mode)
 
 

@@ -7,9 +7,10 @@ mechanics mode), never of tissue parameters. What each costs and changes was mea
 - ``seed``: the seed's own steps, excitation 0.2 ms and mechanics 3.27 us, on one lattice, in f64 (the
   study's reference for the mechanics);
 - ``balanced``: excitation 0.1 ms, the single lattice in f32, quasi-static (the multigrid's equilibrium
-  at each frame) where the modal check says the tissue is quasi-static (the cube: its lowest free mode is
-  7x the scroll's frequency), dynamic at 0.9 of its stability bound where it is not (the slab: its
-  plate modes sit at the scroll's frequency; emtaichi.mechanics.modal);
+  at each frame) where the modal check finds the load's quasi-static error within 5 % of the strain
+  (the cube, and the slab's straight scroll, which does not drive its plate modes), dynamic at 0.9 of
+  its stability bound where it does not (breakup and pacing, which have no load model;
+  emtaichi.mechanics.modal);
 - ``fast``: as balanced with the mechanics on a lattice 2a (the cube) or 3a (the slab) apart: several
   times cheaper, outside the budget (the mechanical filaments move by one to four cells).
 """
@@ -29,7 +30,8 @@ CUBE = {
 }
 
 #: the slab (scroll_slab): fast puts the mechanics 3a apart (the slab's default: minutes per simulated
-#: second; balanced, the single lattice, runs dynamic there, as the modal check finds: hours on 2 cores)
+#: second; balanced, the single lattice, is quasi-static for one scroll and dynamic for breakup and
+#: pacing, as the modal check finds: 45 min to hours on 2 cores)
 SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
 
 #: excitation only (scroll_3d_ep): the time step and the precision

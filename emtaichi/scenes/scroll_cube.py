@@ -86,8 +86,8 @@ class Params(Config, TissueFiles):
     output_dt: float = param(5 * units.MS, "record cadence", unit="s", gt=0.0)
     mechanics_mode: str = param("auto", "dynamic (inertia and damping, the seed), quasistatic (the "
                                 "equilibrium under each frame's tension, no substeps) or auto (quasistatic "
-                                "where the tissue's lowest free mode is at least 4.6x the drive frequency, "
-                                "so the error stays within 5 % of the strain; dynamic otherwise)",
+                                "where the modal check finds the load's quasi-static error within 5 % of "
+                                "the strain; dynamic otherwise)",
                                 choices=("auto", "dynamic", "quasistatic"))
     qs_solver: str = param("auto", "linear solver of the quasi-static frames: mg (the Taichi multigrid), "
                            "lu (sparse LU), amg (pyamg, the numpy reference) or auto (the multigrid above 20 000 "
@@ -167,7 +167,12 @@ def run(ctx):
         drive = 1.0 / modal.SCROLL_PERIOD_S
         if p.protocol == "focal":   # a paced beat's tension rises and falls over about a rotation period
             drive = max(drive, 1.0 / p.pacing_period)
-        mode, modal_check = modal.resolve_mode(p.mechanics_mode, lp, shape, dx, drive, tissue)
+        # the load the check judges: one straight scroll (S1-S2 at Re < 1) with the scene's fibers; a
+        # paced beat, a breakup (Re 1.0) or a user's fiber field has no load model: the worst case
+        scroll = p.protocol == "s1s2" and p.Re < 1.0 and not p.fiber_field
+        mode, modal_check = modal.resolve_mode(p.mechanics_mode, lp, shape, dx, drive, tissue,
+                                               fibers=fib if scroll else None,
+                                               load="scroll" if scroll else None)
     else:
         mode = "dynamic"
     em = ElectroMechanics(shape, dx, dt, effects, karma=KarmaParams(Re=p.Re), lattice=lp, fibers=fib,

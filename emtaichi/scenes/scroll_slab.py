@@ -42,8 +42,9 @@ class Params(CubeParams):
     t_end: float = param(1.55, "simulated time", unit="s", gt=0.0, le=100.0)
     mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed; the default here: "
                                 "the slab's plate modes sit near the scroll's frequency), quasistatic or "
-                                "auto (quasistatic where the tissue's lowest free mode is at least 4.6x "
-                                "the drive frequency, dynamic otherwise)",
+                                "auto (quasistatic where the modal check finds the load's quasi-static error "
+                                "within 5 % of the strain: one straight scroll, not breakup or pacing; "
+                                "dynamic otherwise)",
                                 choices=("auto", "dynamic", "quasistatic"))
 
 

@@ -164,3 +164,120 @@ def test_analyse_a_users_voltage_movie(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["emtaichi analyse: --cv-radius needs --activation LEVEL (the activation maps' level)"]
     assert not (tmp_path / "never").exists()
+
+
+# ----------------------------------------------------------------------- beats as waves, hard cases
+P_BEAT, D_AP = 12e-3, 6e-3          # pacing period and action potential duration (s)
+
+
+def _paced(n_beats=3, blocked=None, tt=None):
+    """Plane waves along x at period P_BEAT, each an action potential of duration D_AP (0 -> 4 -> 0),
+    beat k reaching x at T0 + k P_BEAT + x / C; ``blocked`` (beat, mask): that beat skips those points."""
+    tt = np.arange(0.0, T0 + n_beats * P_BEAT + XS[-1] / C + 2e-3, 0.1e-3) if tt is None else tt
+    X, _ = np.meshgrid(XS, YS, indexing="ij")
+    arrive = T0 + X / C
+    U = np.zeros((tt.size,) + X.shape)
+    exact = []
+    for k in range(n_beats):
+        s = (tt[:, None, None] - arrive[None] - k * P_BEAT) * C / W
+        ap = (np.tanh(s) - np.tanh(s - D_AP * C / W)) * 2.0
+        ex = arrive + k * P_BEAT
+        if blocked is not None and blocked[0] == k:
+            ap[:, blocked[1]] = 0.0
+            ex = np.where(blocked[1], np.nan, ex)
+        U += ap
+        exact.append(ex)
+    return U, tt, np.array(exact)
+
+
+def test_a_missed_beat_keeps_the_later_beats_index():
+    # a region the second wave does not reach (a block): its points have two activations, but the
+    # third beat is still beat 3 there, and beat 2 is missing there, as the waves are
+    X, Y = np.meshgrid(XS, YS, indexing="ij")
+    block = (X > 20 * H) & (Y < 10 * H)
+    U, tt, exact = _paced(blocked=(1, block))
+    ta = activation_times(U, tt, level=2.0)
+    assert ta.shape[0] == 3
+    np.testing.assert_array_equal(np.isnan(ta), np.isnan(exact))
+    # linear interpolation of the tanh upstroke between frames of 0.1 ms: (dt^2 / 8) max|U''| / U' =
+    # dt^2 / 8 * (C / W) * 0.77 = 1.2e-6 s
+    np.testing.assert_allclose(ta[np.isfinite(exact)], exact[np.isfinite(exact)], atol=1.5e-6)
+
+
+def test_a_short_bump_is_not_a_beat():
+    # 12 points cross the level for 0.3 ms between two beats (a sub-threshold bump at a wave's edge,
+    # 1/20 of the APD): with the half-median-APD minimum it is no beat, the beats keep their maps
+    U, tt, exact = _paced()
+    bump = np.exp(-0.5 * ((tt - (T0 + P_BEAT - 1.5e-3)) / 0.15e-3) ** 2)   # at rest between beats 1 and 2
+    U[:, 3:6, 7:11] += 2.5 * bump[:, None, None]
+    ta = activation_times(U, tt, level=2.0)
+    assert ta.shape[0] == 3
+    np.testing.assert_allclose(ta, exact, atol=1.5e-6)
+    assert activation_times(U, tt, level=2.0, min_apd=None).shape[0] == 4   # the bump, unfiltered
+
+
+def test_a_nan_sample_is_skipped_not_read_as_no_crossing():
+    # the frame right after each crossing is NaN at a quarter of the points: the crossing is still
+    # found, interpolated between the finite samples two intervals apart: error below
+    # (2 dt)^2 / 8 * (C / W) * 0.77 = 1.9e-5 s for frames of 0.2 ms (the tanh front's curvature)
+    U, tt, exact = _plane(0.6)
+    rng = np.random.default_rng(5)
+    hole = rng.random(exact.shape) < 0.25
+    k = np.searchsorted(tt, exact)                       # first frame at or past the crossing
+    ii, jj = np.nonzero(hole)
+    U[k[ii, jj], ii, jj] = np.nan
+    ta = activation_times(U, tt, level=2.0)
+    assert ta.shape[0] == 1 and np.isfinite(ta[0]).all()
+    np.testing.assert_allclose(ta[0], exact, atol=1.9e-5)
+
+
+def test_non_uniform_coordinates_give_the_exact_speed():
+    # a plane activation map t = d / C sampled on a stretched grid: the local plane fit is exact on
+    # any grid when each neighbour's own offset is used (with the mean spacing it errs by ~30 %)
+    xs = H * (np.arange(40) + 0.45 * np.sin(np.arange(40) / 3.0))
+    ys = H * (np.arange(32) ** 1.3)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    theta = 0.7
+    ta = (X * np.cos(theta) + Y * np.sin(theta)) / C
+    speed, vel = conduction_velocity(ta, (xs, ys), radius=2)
+    assert np.isfinite(speed).mean() > 0.9
+    np.testing.assert_allclose(speed[np.isfinite(speed)], C, rtol=1e-9)
+    ang = np.arctan2(vel[1], vel[0])[np.isfinite(speed)]
+    np.testing.assert_allclose(ang, theta, atol=1e-9)
+
+
+def test_an_oblique_plane_wave_in_3d():
+    # 3D: direction (0.48, 0.6, 0.64) (unit), speed C: the maps from the movie as in 2D
+    zs = np.arange(12) * H
+    n = np.array([0.48, 0.6, 0.64])
+    X, Y, Z = np.meshgrid(XS[:20], YS[:16], zs, indexing="ij")
+    dist = n[0] * X + n[1] * Y + n[2] * Z
+    tt = np.arange(0.0, 20e-3, 0.2e-3)
+    U = 2.0 * (1.0 + np.tanh((C * (tt[:, None, None, None] - T0) - dist[None]) / W))
+    m = activation_maps(U, tt, (XS[:20], YS[:16], zs), level=2.0)
+    assert m.n_beats == 1
+    # frames of 0.2 ms: (dt^2 / 8) (C / W) 0.77 = 4.8e-6 s
+    np.testing.assert_allclose(m.t_act[0], T0 + dist / C, atol=4.8e-6)
+    ok = np.isfinite(m.speed[0])
+    assert ok.mean() > 0.5
+    np.testing.assert_allclose(m.speed[0][ok], C, rtol=2e-3)
+    np.testing.assert_allclose(m.velocity[0][:, ok] / m.speed[0][ok], n[:, None] * np.ones(ok.sum()),
+                               atol=2e-3)
+
+
+def test_masked_activation_maps():
+    # an L-shaped tissue (NaN off it, as analyse passes a user's mask): no activation off the tissue,
+    # the exact times on it, and the speed of every fitted point on it the wave's (the fit uses only
+    # tissue neighbours), including those at the L's inner corner
+    U, tt, exact = _plane(0.6)
+    X, Y = np.meshgrid(XS, YS, indexing="ij")
+    tissue = (X < 20 * H) | (Y < 12 * H)
+    U = np.where(tissue[None], U, np.nan)
+    m = activation_maps(U, tt, (XS, YS), level=2.0)
+    assert m.n_beats == 1
+    assert np.all(np.isnan(m.t_act[0][~tissue])) and np.all(np.isnan(m.speed[0][~tissue]))
+    np.testing.assert_allclose(m.t_act[0][tissue], exact[tissue], atol=4e-6)
+    fitted = np.isfinite(m.speed[0])
+    corner = tissue & (np.abs(X - 20 * H) < 2.5 * H) & (np.abs(Y - 12 * H) < 2.5 * H)
+    assert fitted[tissue].mean() > 0.9 and fitted[corner].all()
+    np.testing.assert_allclose(m.speed[0][fitted], C, rtol=2e-3)

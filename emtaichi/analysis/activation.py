@@ -1,8 +1,18 @@
 """Activation times, conduction velocity and action potential duration maps (numpy only), in 1D, 2D or
 3D, for a simulated voltage movie or a user's optical-mapping one.
 
-- :func:`activation_times`: every upward crossing of ``level`` at every point, linearly interpolated
-  between frames, as beats: ``t_act[k]`` is each point's k-th activation (NaN where it has fewer).
+- :func:`activation_times`: the upward crossings of ``level`` at every point, linearly interpolated
+  between frames (across a point's NaN samples, which are skipped), grouped into beats that are waves:
+  an upward crossing whose own repolarisation (the next downward crossing of ``level_repol``) comes
+  sooner than ``min_apd`` is not an activation (a sub-threshold bump, a few points at a wave's edge);
+  the activations left are joined into one wave where neighbouring points (face neighbours of the grid)
+  activate within ``link_time`` of each other, and each connected set in space and time is a wave. A
+  wave that passes a point more than once (a rotor's spiral is one connected helicoid in space and time)
+  gives one beat per passage, in time order at each point. Beats are ordered by their first
+  activation; ``t_act[k]`` is the k-th beat's map, NaN where that wave did not pass, so a point that
+  misses a beat keeps the later beats' indices. The default ``min_apd`` and ``link_time`` are half the
+  median APD of all crossings (unit-free: the wave's own time scale): a front's neighbours activate
+  ``dx / CV`` apart, far less, and two waves at one point are a cycle apart, more.
   A crossing within ``refractory`` of the point's previous one is noise and is not a beat.
 - :func:`repolarisation_times`: the first downward crossing of ``level_repol`` after each activation;
   :func:`action_potential_duration` is their difference.
@@ -15,7 +25,7 @@
   direction), gets NaN.
 
 Shapes follow the analysis package: movies are ``[t, x(, y(, z))]``; maps are the spatial shape; the
-coordinates are one 1D array per spatial axis (uniform spacing).
+coordinates are one 1D array per spatial axis (strictly increasing, not necessarily uniform).
 """
 from __future__ import annotations
 
@@ -65,7 +75,8 @@ class Crossings:
     def __init__(self, level: float, level_repol: float | None = None) -> None:
         self.level = float(level)
         self.level_repol = self.level if level_repol is None else float(level_repol)
-        self._prev = None
+        self._prev = None           # each point's last finite sample and its time (NaN samples skipped)
+        self._t_prev_pt = None
         self._t_prev = None
         self._up: list[tuple[np.ndarray, np.ndarray]] = []
         self._down: list[tuple[np.ndarray, np.ndarray]] = []
@@ -81,13 +92,25 @@ class Crossings:
             raise ConfigError(f"frame of shape {frame.shape} after frames of shape {self.shape}")
         elif not t > self._t_prev:
             raise ConfigError("times must increase strictly")
+        flat = frame.ravel()
+        fin = np.isfinite(flat)
         if self._prev is not None:
-            pair = np.stack([self._prev, frame])
-            tt = np.array([self._t_prev, t])
+            # a crossing between each point's last finite sample and this one: a NaN sample (a dropped
+            # frame of one pixel) is skipped, not read as the absence of a crossing
+            a, ta = self._prev, self._t_prev_pt
             for level, up, out in ((self.level, True, self._up), (self.level_repol, False, self._down)):
-                _, p, tc = _crossings(pair, tt, level, up)
-                out.append((p, tc))
-        self._prev, self._t_prev, self.t_last = frame, t, t
+                hit = fin & np.isfinite(a) & (((a < level) & (flat >= level)) if up
+                                              else ((a >= level) & (flat < level)))
+                p = np.nonzero(hit)[0]
+                frac = (level - a[p]) / (flat[p] - a[p])
+                out.append((p, ta[p] + frac * (t - ta[p])))
+        if self._prev is None:
+            self._prev = np.where(fin, flat, np.nan)
+            self._t_prev_pt = np.full(flat.size, t)
+        else:
+            self._prev = np.where(fin, flat, self._prev)
+            self._t_prev_pt = np.where(fin, t, self._t_prev_pt)
+        self._t_prev, self.t_last = t, t
 
     @staticmethod
     def _sorted(parts):
@@ -98,9 +121,47 @@ class Crossings:
         order = np.lexsort((tc, p))
         return p[order], tc[order]
 
-    def activation_times(self, refractory: float = 0.0) -> np.ndarray:
-        """``[n_beats, *shape]``: each point's k-th activation (NaN where it has fewer); a crossing within
-        ``refractory`` of the point's previous activation is not a beat."""
+    def _apd_of(self, p, ta, refractory):
+        """Each up-crossing's time to the point's repolarisation (NaN: none in the movie): its next
+        downward crossing of ``level_repol`` that no upward crossing follows within ``refractory`` (a
+        noisy plateau's dips below the level and back are not a repolarisation)."""
+        q, tr = self._sorted(self._down)
+        out = np.full(p.size, np.nan)
+        if not q.size or not p.size:
+            return out
+        band = 2.0 * (self.t_last - self.t_first) + 1.0
+        if refractory > 0:
+            pu, tu = self._sorted(self._up)
+            up_keys = pu * band + (tu - self.t_first)
+            j = np.searchsorted(up_keys, q * band + (tr - self.t_first), side="right")
+            jj = np.minimum(j, max(tu.size - 1, 0))
+            back_up = (j < tu.size) & (pu[jj] == q) & (tu[jj] - tr < refractory) if tu.size else \
+                np.zeros(q.size, dtype=bool)
+            q, tr = q[~back_up], tr[~back_up]
+            if not q.size:
+                return out
+        keys = q * band + (tr - self.t_first)
+        j = np.searchsorted(keys, p * band + (ta - self.t_first), side="right")
+        jj = np.minimum(j, tr.size - 1)
+        ok = (j < tr.size) & (q[jj] == p)
+        out[ok] = tr[jj[ok]] - ta[ok]
+        return out
+
+    def activation_times(self, refractory: float = 0.0, min_apd: float | str | None = "auto",
+                         link_time: float | str = "auto") -> np.ndarray:
+        """``[n_beats, *shape]``: the beats as waves (module docstring), NaN where a beat did not pass.
+
+        Parameters
+        ----------
+        refractory : float
+            A crossing within this of the point's previous activation is not a beat.
+        min_apd : float, "auto" or None
+            An upward crossing repolarising sooner than this is not an activation; "auto": half the
+            median APD of all crossings; None: no minimum.
+        link_time : float or "auto"
+            Neighbouring points' activations within this of each other belong to one wave; "auto":
+            half the median APD of all crossings (the movie's span without a repolarisation).
+        """
         p, ta = self._sorted(self._up)
         while refractory > 0 and p.size > 1:
             # a beat starts a refractory interval: drop a crossing too close to a predecessor that is
@@ -110,15 +171,32 @@ class Crossings:
             if not drop.any():
                 break
             p, ta = p[~drop], ta[~drop]
-        shape = self.shape or (0,)
+        apd = self._apd_of(p, ta, refractory)
+        half_median = (0.5 * float(np.median(apd[np.isfinite(apd)])) if np.isfinite(apd).any()
+                       else None)
+        if isinstance(min_apd, str):
+            if min_apd != "auto":
+                raise ConfigError(f"min_apd must be a time, None or 'auto', got {min_apd!r}")
+            min_apd = half_median
+        if min_apd is not None:
+            short = apd < min_apd                        # NaN (no repolarisation in the movie): kept
+            if short.any():
+                log.info("activation: %d upward crossings repolarise within %.4g (min_apd): not beats",
+                         int(short.sum()), min_apd)
+            p, ta = p[~short], ta[~short]
+        if isinstance(link_time, str):
+            if link_time != "auto":
+                raise ConfigError(f"link_time must be a time or 'auto', got {link_time!r}")
+            link_time = half_median if half_median is not None else self.t_last - self.t_first
+        if not link_time > 0 and p.size:
+            raise ConfigError(f"link_time must be > 0, got {link_time}")
+        shape = tuple(self.shape or (0,))
+        beat = _waves(p, ta, shape, link_time)
         n_pts = int(np.prod(shape))
-        counts = np.bincount(p, minlength=n_pts)
-        n_beats = int(counts.max()) if counts.size else 0
+        n_beats = int(beat.max()) + 1 if beat.size else 0
         out = np.full((n_beats, n_pts), np.nan)
-        if p.size:
-            first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            out[np.arange(p.size) - first[p], p] = ta
-        return out.reshape((n_beats,) + tuple(shape))
+        out[beat, p] = ta
+        return out.reshape((n_beats,) + shape)
 
     def repolarisation_times(self, t_act) -> np.ndarray:
         """The first downward crossing of ``level_repol`` after each activation of ``t_act`` (NaN where
@@ -149,6 +227,55 @@ class Crossings:
         return out.reshape(t_act.shape)
 
 
+def _waves(p, ta, shape, link_time) -> np.ndarray:
+    """The beat of every activation ``(p, ta)`` (sorted by point, then time): waves are the connected
+    sets of activations whose grid neighbours activate within ``link_time``; a wave passing a point
+    more than once is one beat per passage (time order at each point); beats ordered by first time."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = p.size
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    span = float(ta.max() - ta.min())
+    band = 2.0 * span + 4.0 * link_time + 1.0
+    keys = p * band + (ta - ta.min())             # sorted: p, then time
+    idx = np.unravel_index(p, shape)
+    rows, cols = [], []
+    stride = 1
+    for axis in range(len(shape) - 1, -1, -1):    # face neighbours along each axis (C order strides)
+        has = idx[axis] + 1 < shape[axis]
+        e = np.nonzero(has)[0]
+        q = p[e] + stride
+        target = q * band + (ta[e] - ta.min())
+        j = np.searchsorted(keys, target)
+        for jj in (j - 1, j):                      # the neighbour's activations just before and after
+            ok = (jj >= 0) & (jj < n)
+            jj = np.clip(jj, 0, n - 1)
+            ok &= (p[jj] == q) & (np.abs(ta[jj] - ta[e]) <= link_time)
+            rows.append(e[ok])
+            cols.append(jj[ok])
+        stride *= shape[axis]
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    # passages: the rank of each activation among its point's activations in the same wave
+    order = np.lexsort((ta, p, comp))
+    cs, ps = comp[order], p[order]
+    new_run = np.concatenate([[True], (cs[1:] != cs[:-1]) | (ps[1:] != ps[:-1])])
+    run_start = np.maximum.accumulate(np.where(new_run, np.arange(n), 0))
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n) - run_start
+    key = comp.astype(np.int64) * (int(rank.max()) + 1) + rank
+    uniq, inv = np.unique(key, return_inverse=True)
+    first = np.full(uniq.size, np.inf)
+    np.minimum.at(first, inv, ta)
+    beat_of_key = np.empty(uniq.size, dtype=np.int64)
+    beat_of_key[np.argsort(first, kind="stable")] = np.arange(uniq.size)
+    return beat_of_key[inv]
+
+
 def _crossings_of(signal, times, level, level_repol=None) -> Crossings:
     s, t = _check(signal, times)
     c = Crossings(level, level_repol)
@@ -157,27 +284,35 @@ def _crossings_of(signal, times, level, level_repol=None) -> Crossings:
     return c
 
 
-def activation_times(signal, times, level: float, refractory: float = 0.0) -> np.ndarray:
-    """Every point's activations (upward crossings of ``level``), beat by beat.
+def activation_times(signal, times, level: float, refractory: float = 0.0, level_repol: float | None = None,
+                     min_apd: float | str | None = "auto", link_time: float | str = "auto") -> np.ndarray:
+    """Every point's activations (upward crossings of ``level``), grouped into beats that are waves.
 
     Parameters
     ----------
     signal : ndarray [t, x(, y(, z))]
-        The voltage movie.
+        The voltage movie (NaN samples are skipped; a point NaN throughout never activates).
     times : ndarray [t]
         Frame times.
     level : float
         The activation level (for the Karma model emtaichi simulates, the gate's switch voltage U_v = 1).
     refractory : float
         Crossings closer than this to the point's previous activation are not beats (noise).
+    level_repol : float, optional
+        The repolarisation level of the minimum APD (default ``level``).
+    min_apd : float, "auto" or None
+        An upward crossing that repolarises sooner than this is not an activation ("auto": half the
+        median APD of all crossings; None: every crossing counts).
+    link_time : float or "auto"
+        Neighbouring points activating within this of each other are one wave ("auto": half the median
+        APD).
 
     Returns
     -------
     ndarray [n_beats, x(, y(, z))]
-        Activation times, NaN where a point activated fewer times; n_beats is the most any point has
-        (0 beats: shape ``(0, ...)``).
+        Activation times, NaN where a beat did not pass (0 beats: shape ``(0, ...)``).
     """
-    return _crossings_of(signal, times, level).activation_times(refractory)
+    return _crossings_of(signal, times, level, level_repol).activation_times(refractory, min_apd, link_time)
 
 
 def repolarisation_times(signal, times, t_act, level_repol: float) -> np.ndarray:
@@ -200,7 +335,8 @@ def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None =
     t_act : ndarray [x(, y(, z))]
         One beat's activation times (NaN: not activated, off the tissue).
     coords : sequence of 1D arrays
-        Sample coordinates per spatial axis (uniform spacing).
+        Sample coordinates per spatial axis, strictly increasing (the fit uses each neighbour's own
+        offset, so the spacing need not be uniform).
     radius : int
         Half width (samples) of the neighbourhood of the local fit (a (2 radius + 1)^d block).
     min_points : int, optional
@@ -226,23 +362,39 @@ def conduction_velocity(t_act, coords, radius: int = 2, min_points: int | None =
         raise ConfigError(f"coords must give one array per axis of the map {ta.shape}")
     if radius < 1:
         raise ConfigError(f"radius must be an integer >= 1, got {radius}")
-    h = [float(np.mean(np.diff(c))) if c.size > 1 else 1.0 for c in coords]
+    for c in coords:
+        if c.size > 1 and not np.all(np.diff(c) > 0):
+            raise ConfigError("coords must increase strictly along every axis")
     block = (2 * radius + 1) ** d
     min_points = max(d + 2, block // 2) if min_points is None else int(min_points)
     valid = np.isfinite(ta)
-    # normal equations of t = a + g . r over the block, r the neighbour's offset: the sums of w r_i r_j
-    # and w t r_i, w = 1 at valid neighbours. Each is a correlation of w (or w t) with a separable
-    # kernel (offset powers per axis), done as 1D correlations along each axis
-    from scipy.ndimage import correlate1d
-
+    # normal equations of t = a + g . r over the block, r the neighbour's offset from the point in
+    # coordinates (non-uniform spacing allowed): the sums of w r_i r_j and w t r_i, w = 1 at valid
+    # neighbours. The block is separable, so each sum is a pass along each axis of the offsets' powers
     w = valid.astype(np.float64)
     wt = np.where(valid, ta, 0.0)
-    offs = np.arange(-radius, radius + 1, dtype=np.float64)
+
+    def pass_along(img, axis, pw):
+        c = coords[axis]
+        n = c.size
+        out = np.zeros_like(img)
+        for o in range(-radius, radius + 1):
+            lo, hi = max(0, -o), min(n, n - o)        # points whose neighbour i + o is inside
+            if lo >= hi:
+                continue
+            dst = [slice(None)] * img.ndim
+            src = [slice(None)] * img.ndim
+            dst[axis], src[axis] = slice(lo, hi), slice(lo + o, hi + o)
+            off = (c[lo + o:hi + o] - c[lo:hi]) ** pw
+            shape = [1] * img.ndim
+            shape[axis] = hi - lo
+            out[tuple(dst)] += img[tuple(src)] * off.reshape(shape)
+        return out
 
     def moment(img, powers):
         out = img
         for axis, pw in enumerate(powers):
-            out = correlate1d(out, (offs * h[axis]) ** pw, axis=axis, mode="constant", cval=0.0)
+            out = pass_along(out, axis, pw)
         return out
 
     def e(i):   # the unit power vector of axis i (0: the constant)
@@ -323,16 +475,18 @@ class ActivationMaps:
 
 def activation_maps(signal, times, coords, level: float, level_repol: float | None = None,
                     refractory: float = 0.0, radius: int = 2, min_slowness: float = 0.0,
-                    max_jump: float | str | None = None) -> ActivationMaps:
+                    max_jump: float | str | None = None, min_apd: float | str | None = "auto",
+                    link_time: float | str = "auto") -> ActivationMaps:
     """:func:`activation_times`, :func:`repolarisation_times` (at ``level_repol``, default ``level``) and
     :func:`conduction_velocity` of every beat of a movie ``[t, x(, y(, z))]``, or of a :class:`Crossings`
     already fed frame by frame (``signal``; ``times`` and ``level`` are then its own and ignored).
 
     ``max_jump="auto"``: half the median interval between a point's consecutive activations (half the
-    cycle length; none with fewer than two beats)."""
+    cycle length; none with fewer than two beats). ``min_apd`` and ``link_time`` group the crossings
+    into beats as in :func:`activation_times`."""
     c = signal if isinstance(signal, Crossings) else _crossings_of(signal, times, level, level_repol)
     level, level_repol = c.level, c.level_repol
-    t_act = c.activation_times(refractory)
+    t_act = c.activation_times(refractory, min_apd, link_time)
     t_rep = c.repolarisation_times(t_act)
     if isinstance(max_jump, str):
         if max_jump != "auto":

@@ -268,7 +268,10 @@ def test_resume_with_a_record_left_unreadable_says_what_to_do(tmp_path, monkeypa
     with pytest.raises(ConfigError) as exc:
         scene.execute(out, quick=True, rerun=False, overrides=BOX, resume=True)
     msg = str(exc.value)
-    assert "\n" not in msg and "scroll_cube.h5" in msg and "unreadable" in msg and "without --resume" in msg
+    assert "\n" not in msg and "scroll_cube.h5" in msg and "unreadable" in msg and "--restart" in msg
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
+    with pytest.raises(ConfigError, match=r"holds the checkpoint of a stopped run .* --restart discards it"):
+        scene.execute(out, quick=True, rerun=False, overrides=BOX)     # nor is it discarded unasked
     assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
 
 

@@ -55,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from emtaichi.apps.registry import find_scene
 
         usage = ("usage: emtaichi run NAME [--quick] [--out DIR] [--set key=value ...] [--no-rerun]\n"
-                 "                         [--log-level LEVEL] [--resume] [--checkpoint-every SECONDS] [--help]")
+                 "                         [--log-level LEVEL] [--resume | --restart] [--checkpoint-every SECONDS] [--help]")
         if not args.name and ("-h" in rest or "--help" in rest):
             print(f"""{usage}
 
@@ -64,11 +64,13 @@ Run the scene NAME (emtaichi list names them) and write NAME.h5, NAME.json, NAME
 options:
   --quick            the scene's small preset (the one the tests run)
   --out DIR          output folder (default fields/); a complete earlier set there is replaced only
-                     when this run completes
+                     when this run completes, and a full run's set never by a --quick run
   --set key=value    set one of the scene's parameters (repeatable)
   --no-rerun         do not write the rerun recording
   --log-level LEVEL  DEBUG, INFO, WARNING or ERROR (default INFO)
   --resume           continue a stopped run in --out from its checkpoint (resumable scenes)
+  --restart          start over where a stopped run left its checkpoint, discarding it (without
+                     --resume or --restart such a run is refused, so no checkpoint is lost unasked)
   --checkpoint-every SECONDS
                      wall-clock seconds between checkpoints (resumable scenes)
 

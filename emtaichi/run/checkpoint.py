@@ -301,10 +301,23 @@ class Checkpointer:
                 self.save(t, step, "end of the time loop" if last else "interval")
         if sig is not None:
             if self.held:
-                log.warning("stopped inside a stretch that a checkpoint cannot hold (%s); the last "
-                            "checkpoint (step %s) is kept", self.held, self._saved_step)
+                log.warning("stopped inside a stretch that a checkpoint cannot hold (%s); %s", self.held,
+                            self.kept())
             self.active = False
             self.ctx.raise_if_stopped()
+
+    def kept(self) -> str:
+        """What a stop now leaves to ``--resume``, in words: the last checkpoint, or none."""
+        if self._saved_step is None:
+            return "no checkpoint was written yet, so --resume cannot continue this run"
+        return f"the last checkpoint (step {self._saved_step}) is kept for --resume"
+
+    def stop_now(self, where: str) -> None:
+        """Stop the run at once where no checkpoint can be written (inside a step: a long start's solve,
+        a second signal): the last checkpoint stays. Raises the stop's exception."""
+        log.warning("stopped %s; %s", where, self.kept())
+        self.active = False
+        self.ctx.raise_if_stopped()
 
     def hold(self, why: str | bool) -> None:
         """No checkpoint until :meth:`release` (state that is not saved is live, e.g. a solver's warm

@@ -121,9 +121,8 @@ class RunContext:
         if not self._staged:
             if self.stage_dir.exists():   # left by a run that was killed outright
                 log.info("removing %s left by an earlier run that did not end", self.stage_dir)
-                if (self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}").exists():
-                    log.warning("%s held a checkpoint of that run, which --resume would have continued",
-                                self.stage_dir)
+                if (self.stage_dir / f"{self.scene.name}{CHECKPOINT_SUFFIX}").exists():   # --restart
+                    log.warning("discarding the checkpoint of that run in %s (--restart)", self.stage_dir)
                 shutil.rmtree(self.stage_dir)
             self.stage_dir.mkdir(parents=True)
             self._staged = True
@@ -389,12 +388,36 @@ class RunContext:
 
     # -- signals ------------------------------------------------------------------------------------
     def _on_signal(self, signum, frame) -> None:
-        """SIGINT/SIGTERM handler: remember the signal and raise at once.
+        """SIGINT/SIGTERM handler: remember the signal and raise at once, or, inside the checkpointed
+        time loop, say at once that the run stops at the end of the step (after its checkpoint); a
+        second signal meanwhile stops it at once.
 
         The exception can be swallowed when the signal lands inside a finaliser (``__del__``, a weakref
-        callback), so the run also checks the remembered signal at every frame and at its end.
+        callback), so the run also checks the remembered signal at every frame and at its end. Python
+        runs this handler between bytecodes only: a kernel Taichi is compiling (or one long numeric call)
+        delays it until it returns, which the progress line says ("compiling kernels").
         """
+        again = self._stop_signal is not None
         self._stop_signal = signum
+        ck = self._checkpointer
+        if ck is not None and ck.active:
+            if again:
+                ck.stop_now(f"by a second {signal.Signals(signum).name}")
+            log.warning("%s: stopping at the end of this step, once its checkpoint is written; %s again "
+                        "stops at once (%s)", signal.Signals(signum).name, signal.Signals(signum).name,
+                        ck.kept().replace(" for --resume", ""))
+            return
+        self.raise_if_stopped()
+
+    def poll_stop(self) -> None:
+        """A point inside a long phase of a step (a start's solve between two of its iterations, a long
+        analysis) where the run may stop: a signal already received stops it here, at once, keeping the
+        last checkpoint (the step cannot be checkpointed half done). Pass it as a solver's callback."""
+        if self._stop_signal is None:
+            return
+        ck = self._checkpointer
+        if ck is not None and ck.active:
+            ck.stop_now("inside a step (a long phase of it, polled)")
         self.raise_if_stopped()
 
     def raise_if_stopped(self) -> None:

@@ -118,7 +118,7 @@ class Scene:
         w = [max(len(r[i]) for r in rows) if rows else 4 for i in range(3)]
         lines = [
             f"usage: emtaichi run {self.name} [--quick] [--out DIR] [--set key=value ...] "
-            f"[--no-rerun] [--log-level LEVEL]" + (" [--resume] [--checkpoint-every SECONDS]"
+            f"[--no-rerun] [--log-level LEVEL]" + (" [--resume | --restart] [--checkpoint-every SECONDS]"
                                                    if self.resumable else ""),
             f"       python scenes/{self.name}.py [same options]   (in a source checkout)",
             "",
@@ -128,11 +128,13 @@ class Scene:
             "  --quick            the small preset used by the tests: "
             + (", ".join(f"{k}={v}" for k, v in self.quick.items()) or "(none)"),
             f"  --out DIR          output folder (default {DEFAULT_OUT}/): NAME.h5, NAME.rrd, NAME.json, "
-            "NAME.png, replacing an earlier run's set",
+            "NAME.png, replacing an earlier run's set (a --quick run never replaces a full run's)",
             "  --set key=value    set a parameter (repeatable)",
             "  --no-rerun         do not write the rerun recording",
             f"  --log-level LEVEL  {', '.join(LOG_LEVELS)} (default INFO)",
             *(["  --resume           continue the stopped run in --out from its checkpoint (same parameters)",
+               "  --restart          start over where a stopped run left a checkpoint, discarding it (without "
+               "--resume or --restart such a run is refused)",
                f"  --checkpoint-every SECONDS  wall-clock seconds between checkpoints (default "
                f"{DEFAULT_EVERY_S:g}; 0: none); one is also written at SIGINT/SIGTERM"]
               if self.resumable else []),
@@ -157,6 +159,7 @@ class Scene:
         p.add_argument("--no-rerun", action="store_true")
         p.add_argument("--log-level", default="INFO")
         p.add_argument("--resume", action="store_true")
+        p.add_argument("--restart", action="store_true")
         p.add_argument("--checkpoint-every", default=None)
         p.add_argument("-h", "--help", action="store_true")
         return p
@@ -226,31 +229,73 @@ class Scene:
                                           "counts it (not the record of that checkpoint)")
         except (OSError, RuntimeError) as exc:
             raise ConfigError(f"--resume: the stopped run's record {h5} is missing or unreadable "
-                              f"({exc}), so its checkpoint cannot be continued; run again without --resume "
-                              "to start over (that removes the stopped run's files)") from None
+                              f"({exc}), so its checkpoint cannot be continued; run again with --restart "
+                              "instead of --resume to start over (that removes the stopped run's files)") from None
         return ck, where
 
     def execute(self, out_dir: os.PathLike | str = DEFAULT_OUT, quick: bool = False,
                 overrides: Mapping[str, Any] | None = None, rerun: bool = True, resume: bool = False,
-                checkpoint_every: float | None = None) -> RunResult:
+                checkpoint_every: float | None = None, restart: bool = False) -> RunResult:
         """Validate, run and record the scene; returns the output paths and summary.
 
         Raises :class:`ConfigError` before anything is written when a parameter is refused (see
         :meth:`preflight`). The outputs replace an earlier run's set in ``out_dir`` when the run ends.
         ``resume``: continue the stopped run in ``out_dir`` from its checkpoint (:meth:`find_checkpoint`);
         ``checkpoint_every``: wall-clock seconds between checkpoints of a resumable scene (default
-        :data:`~emtaichi.run.checkpoint.DEFAULT_EVERY_S`, 0: none).
+        :data:`~emtaichi.run.checkpoint.DEFAULT_EVERY_S`, 0: none); ``restart``: start over where a
+        stopped run left a checkpoint (discarding it; without ``resume`` or ``restart`` such a run is
+        refused, :meth:`check_replaces`).
         """
         params = self.preflight(out_dir, quick, overrides)
         every = DEFAULT_EVERY_S if checkpoint_every is None else check_every(checkpoint_every)
+        if resume and restart:
+            raise ConfigError("--resume continues the stopped run, --restart discards it: give one")
         lock = OutputLock(Path(out_dir), self.name).acquire()    # held until the outputs are in place
         try:
-            return self._execute_locked(params, Path(out_dir), quick, rerun, resume, every)
+            return self._execute_locked(params, Path(out_dir), quick, rerun, resume, every, restart)
         finally:
             lock.release()
 
-    def _execute_locked(self, params, out_dir: Path, quick, rerun, resume, every) -> RunResult:
+    def check_replaces(self, out_dir: os.PathLike | str, quick: bool, restart: bool = False) -> None:
+        """Refuse (one-line :class:`ConfigError`, nothing touched) a new run that would lose work in
+        ``out_dir``: a ``--quick`` run where a complete full run's set lies (it would replace it), and,
+        without ``restart``, a run where a stopped run left its checkpoint (``--resume`` continues it)."""
+        out = Path(out_dir)
+        own = self._set_config(out)
+        if quick and own is not None and own[0] and not own[1].get("quick", False):
+            raise ConfigError(f"--quick would replace the full run's set of {self.name} in {out} (its "
+                              f"{self.name}.h5 is complete and not quick): give another --out for the quick "
+                              f"run (e.g. --out {out / 'quick'})")
+        if restart:
+            return
+        fname = f"{self.name}{CHECKPOINT_SUFFIX}"
+        for d in (out / f".{self.name}.partial", out):
+            if (d / fname).is_file():
+                try:
+                    ck = read_checkpoint(d / fname)
+                    at = f"at t = {ck.t:.6g} s (step {ck.step}) "
+                except ConfigError:
+                    at = ""
+                raise ConfigError(f"{out} holds the checkpoint of a stopped run of {self.name} {at}({d / fname}): "
+                                  "--resume continues it, --restart discards it and starts over")
+
+    def _set_config(self, out: Path):
+        """``(complete, config)`` of the scene's record in ``out``, or None when there is none readable."""
+        from emtaichi.record.hdf5 import open_record
+
+        h5 = out / f"{self.name}.h5"
+        if not h5.is_file():
+            return None
+        try:
+            with open_record(h5) as rec:
+                return rec.complete, dict(rec.config)
+        except (OSError, RuntimeError, ValueError):
+            return None
+
+    def _execute_locked(self, params, out_dir: Path, quick, rerun, resume, every, restart=False) -> RunResult:
         self.kept_in = None
+        if not resume:
+            self.check_replaces(out_dir, quick, restart)
         ckpt, where = self.find_checkpoint(out_dir, params) if resume else (None, None)
         ctx = RunContext(self, params, Path(out_dir), quick, rerun=rerun, resume=ckpt, checkpoint_every=every)
         log.info("scene %s: %s", self.name, ", ".join(f"{k}={v}" for k, v in params.to_dict().items()))
@@ -298,11 +343,12 @@ class Scene:
 
         try:
             overrides = self._parse_sets(args.set)
-            if (args.resume or args.checkpoint_every is not None) and not self.resumable:
-                raise ConfigError(f"{'--resume' if args.resume else '--checkpoint-every'}: scene {self.name} "
-                                  "writes no checkpoints, so a stopped run of it cannot be continued")
+            if (args.resume or args.restart or args.checkpoint_every is not None) and not self.resumable:
+                opt = '--resume' if args.resume else '--restart' if args.restart else '--checkpoint-every'
+                raise ConfigError(f"{opt}: scene {self.name} writes no checkpoints, so a stopped run of it "
+                                  "cannot be continued")
             result = self.execute(out, args.quick, overrides, rerun=not args.no_rerun, resume=args.resume,
-                                  checkpoint_every=args.checkpoint_every)
+                                  checkpoint_every=args.checkpoint_every, restart=args.restart)
         except ConfigError as exc:
             _say(f"{self.name}: {exc}")
             return 2

@@ -434,7 +434,32 @@ def test_progress_says_compiling_kernels_where_the_bar_cannot_move():
     drv.at(0.5, lambda t, s: None, name="phase")
     drv.run(progress=Recording(1.0, stream=io.StringIO()))
     assert seen == [(0.0, "compiling kernels", "compiling kernels"),
+                    (0.5, "phase (compiling its kernels)", "phase (compiling its kernels)"),
                     (0.5, "compiling kernels", "compiling kernels")]
+
+
+def test_progress_eta_never_extrapolates_a_compile(monkeypatch):
+    """The finding: "ETA 4:57:36" on a run that ended 18 s later, right after a compile. A run at 1 % per
+    wall second, then a 200 s compile (noted, as the driver notes it) at 30 %: the ETA after it is "?"
+    until it has measured the run's rate again, then the remaining 65 % at that rate (65 s), never
+    200 s of compile extrapolated. The clock is a counter the test advances, not the machine's."""
+    from emtaichi.run import progress as prog
+
+    now = [0.0]
+    monkeypatch.setattr(prog.time, "perf_counter", lambda: now[0])
+    bar = prog.Progress(1.0, stream=io.StringIO())
+    for k in range(1, 31):
+        now[0] += 1.0
+        bar.update(0.01 * k)
+    assert bar.eta() == "1:10"                 # 70 % left at 1 % per second
+    bar.note("compiling kernels")
+    now[0] += 200.0
+    bar.update(0.31)
+    assert bar.eta() == "?"
+    for k in range(32, 36):
+        now[0] += 1.0
+        bar.update(0.01 * k)
+    assert bar.eta() == "1:05"
 
 
 def test_driver_hands_the_steppers_own_clock_to_its_handlers():

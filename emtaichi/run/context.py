@@ -361,7 +361,9 @@ class RunContext:
                     log_level=ti.WARN, **kwargs)
         # the version banner Taichi prints on import is switched off by the command line (it would
         # come before a one-line refusal); the run's log says it here, once Taichi is needed
-        log.info("Taichi %s on %s, default float %s", ".".join(map(str, ti.__version__)), arch, precision)
+        log.info("Taichi %s on %s, default float %s; each kernel compiles on its first use (the first run "
+                 "of a 3D scene on a machine: minutes; its cache then serves later runs), while the progress "
+                 "line says \"compiling kernels\"", ".".join(map(str, ti.__version__)), arch, precision)
         self._taichi = precision
         return ti
 

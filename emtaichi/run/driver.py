@@ -179,6 +179,8 @@ class Driver:
                 if not ev.done and ev.step <= s:
                     fresh = True
                     ev.done = True
+                    if progress is not None and hasattr(progress, "note"):   # before it, not after
+                        progress.note(f"{ev.name.removesuffix('_s').replace('_', ' ')} (compiling its kernels)")
                     t_ev = time.perf_counter()
                     ev.fn(self.t, s)
                     self.timings[ev.name] = self.timings.get(ev.name, 0.0) + time.perf_counter() - t_ev

@@ -33,11 +33,11 @@ def format_duration(s: float | None) -> str:
 
 def eta_text(fraction: float, since_first: float, fraction_first: float) -> str:
     """The ETA as text, extrapolated from the rate since the first update (not since the start, which
-    includes set-up), or ``"?"`` while too little has been done to say."""
+    includes set-up), or ``"?"`` while too little has been done since then to say."""
     done = fraction - fraction_first
     if fraction >= 1.0:
         return "0:00"
-    if fraction < ETA_MIN_FRACTION or since_first < ETA_MIN_SECONDS or done <= 0:
+    if done < ETA_MIN_FRACTION or since_first < ETA_MIN_SECONDS or done <= 0:
         return "?"
     return format_duration(since_first * (1.0 - fraction) / done)
 
@@ -86,6 +86,7 @@ class Progress:
         self.value = self.start
         self.closed = False
         self._note: str | None = None      # shown in place of the ETA until the next update
+        self._remeasure = False            # the next update starts the ETA's measurement again
         self._rich = None
         if self.tty:
             self._start_rich()
@@ -123,6 +124,9 @@ class Progress:
         if self.closed:
             return
         self._note = str(text)
+        # what follows a note (a compile, a phase's start) is no rate of the run: the ETA measures anew
+        # from the update that ends it, so it never extrapolates a compile
+        self._remeasure = True
         if self._rich is not None:
             self._rich.update(self._task, eta=self._note)
         else:
@@ -161,8 +165,10 @@ class Progress:
         self.value = float(value)
         self._note = None
         now = time.perf_counter()
-        if self._first is None:
+        if self._first is None or self._remeasure:
             self._first = (now, self.fraction)
+            self._samples = []
+            self._remeasure = False
         if self.work is not None and (not self._samples or now - self._samples[-1][0] >= 1.0):
             self._samples.append((now, self.fraction))
             while len(self._samples) > 2 and now - self._samples[1][0] > self.rate_window:

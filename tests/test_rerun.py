@@ -43,23 +43,32 @@ def test_recorder_entities_and_frames(tmp_path):
 
 
 def test_tracks_are_line_strips_of_each_live_tracks_path(tmp_path):
-    """A rotating singularity followed as one track: every analysed frame logs the live tracks' paths so
-    far as line strips under /analysis/mech/tracks."""
+    """Two singularities on known paths, tracked: frame k of the recording holds, for every track alive
+    in frame k with two points or more, its path over frames 0..k in pixels (node i at i + 0.5, rows
+    from the top), and nothing for a track that has died. Track A moves along x on nodes 5..10 of XS (y = 0.2: node 7 of YS) over
+    frames 0..5; track B (charge -1) sits at x = -0.8, y = -0.3 + 0.1 f from frame 2 to 3 only."""
     from emtaichi.analysis.tracks import track_points
 
+    rows = [(f, -0.5 + 0.1 * f, 0.2, 1) for f in range(6)] + [(f, -0.8, -0.3 + 0.1 * f, -1) for f in (2, 3)]
+    sing = np.array(rows, dtype=[("frame", "i4"), ("x", "f8"), ("y", "f8"), ("charge", "i4")])
+    track_of, tracks = track_points(sing, n_frames=6, max_step=0.5)
+    assert tracks.size == 2
     path = tmp_path / "t.rrd"
     rec = RerunRecorder(path, "test", coords={"x": XS, "y": YS})
-    frames = [_frame(t) for t in range(16)]
-    for t, s in enumerate(frames):
-        rec.on_frame(0.1 * t, {"strain": s})
-    ph, amp = hilbert_phase(np.stack(frames))
-    sing = find_singularities(ph, amp, coords=(XS, YS))
-    track_of, tracks = track_points(sing, n_frames=16, max_step=0.5)
-    assert tracks.size == 1
-    rec.on_analysis("mech", 0.1 * np.arange(16), {"singularities": sing, "track_of": track_of})
+    rec.on_analysis("mech", 0.1 * np.arange(6), {"singularities": sing, "track_of": track_of})
     rec.close(True)
-    info = read_rrd_summary(path)
-    assert info["/analysis/mech/tracks"]["frames"] == list(range(16))
+    got = _logged(path, "/analysis/mech/tracks", "LineStrips2D:strips")
+    assert sorted(got) == list(range(6))
+    ny = YS.size
+    for k in range(6):
+        want = [np.array([[5 + f + 0.5, ny - 1 - 7 + 0.5] for f in range(k + 1)])]
+        if k == 3:
+            want.append(np.array([[2 + 0.5, ny - 1 - (2 + f) + 0.5] for f in range(2, k + 1)]))
+        want = [w for w in want if len(w) > 1]                      # one point is no path yet
+        strips = sorted((np.asarray(st) for st in got[k]), key=lambda a: -a[0][0])
+        assert len(strips) == len(want), k
+        for a, b in zip(strips, want):
+            np.testing.assert_allclose(a, b, atol=1e-5)
 
 
 def test_cadence_and_streamed_analysis(tmp_path):

@@ -655,3 +655,25 @@ def test_plot_of_a_damaged_set_is_one_line(pulse_run, tmp_path, capsys, damage):
     lines = err.strip().splitlines()
     assert rc in (1, 2) and len(lines) == 1, err
     assert (js.name if "json" in damage else h5.name) in lines[0]
+
+
+def test_plot_of_an_interrupted_run_is_refused_as_the_readme_says(spiral_run, tmp_path, capsys):
+    """Issue 31, item 9: the README said plot reads an interrupted run's files; plot refuses every
+    incomplete record. They agree now: the README says plot draws complete records only, and plot on a
+    record with complete=false is one line saying so (info still summarises it)."""
+    import shutil
+
+    from emtaichi.apps.cli import main
+
+    d = tmp_path / "set"
+    shutil.copytree(spiral_run.h5.parent, d)
+    h5 = d / spiral_run.h5.name
+    with h5py.File(h5, "a") as f:
+        f.attrs["complete"] = False
+    capsys.readouterr()
+    assert main(["plot", str(h5), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "incomplete" in err[0] and not (tmp_path / "x.png").exists()
+    assert main(["info", str(h5)]) == 0 and "complete=False" in capsys.readouterr().out
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert "`emtaichi plot` draws complete records only" in readme

@@ -143,6 +143,52 @@ def test_drifting_filaments_are_two_tracks():
     assert len(first) == 1
 
 
+def test_a_track_missed_for_one_frame_goes_on_with_max_gap_1():
+    """A singularity moving 0.1 per frame along x, missing in frame 4 (what max_gap=1, every caller's
+    setting, is for): one track of 9 frames whose displacement is the 0.9 it moved; the prediction
+    across the gap is the constant-velocity one (0.2 further), so a second singularity of the same
+    charge 0.03 from the track's last position (where a predictor without the velocity would link,
+    links up to 0.15) starts its own track. Missed for two frames, or with max_gap=0, the track is cut in two."""
+    def rows(missing):
+        r = [(f, -0.5 + 0.1 * f, 0.0, 1) for f in range(10) if f not in missing]
+        return r + [(f, -0.2, 0.03, 1) for f in range(5, 10)]     # where the mover was in frame 3
+    tab = np.array(rows({4}), dtype=SING)
+    track_of, tracks = track_points(tab, n_frames=10, max_step=0.15, max_gap=1)
+    assert tracks.size == 2
+    mover = tracks[track_of[0]]
+    assert mover["frames"] == 9 and (mover["birth_frame"], mover["death_frame"]) == (0, 9)
+    assert mover["displacement"] == pytest.approx(0.9)
+    assert len(set(track_of[:9])) == 1 and len(set(track_of[9:])) == 1 and track_of[9] != track_of[0]
+    assert track_points(tab, n_frames=10, max_step=0.15, max_gap=0)[1].size == 3
+    assert track_points(np.array(rows({4, 5}), dtype=SING), n_frames=10, max_step=0.15,
+                        max_gap=1)[1].size == 3
+
+
+def _line(f, k, x, z0, z1, n=6):
+    return [(f, k, p, x, 0.5, z) for p, z in enumerate(np.linspace(z0, z1, n))]
+
+
+def test_a_filament_that_splits_and_merges():
+    """A straight filament (x = 0.5, z from 0 to 0.3) splits in frame 3: its lower half stays, its upper
+    half jumps 0.05 in x and drifts on; they merge again in frame 6. The lower half is nearer the whole
+    filament (symmetric mean distance 0.03 against 0.07), so it continues the track through the split
+    and the merge: one track over all 9 frames, one born at the split (3) that dies at the merge (5)."""
+    dt = [("frame", "i4"), ("filament", "i4"), ("point", "i4"), ("x", "f8"), ("y", "f8"), ("z", "f8")]
+    rows = []
+    for f in range(9):
+        if 3 <= f <= 5:
+            rows += _line(f, 0, 0.5, 0.0, 0.12, 3) + _line(f, 1, 0.55 + 0.005 * (f - 3), 0.18, 0.3, 3)
+        else:
+            rows += _line(f, 0, 0.5, 0.0, 0.3)
+    track_of, tracks = track_filaments(np.array(rows, dtype=dt), max_step=0.1, max_gap=1)
+    assert tracks.size == 2
+    whole = tracks[track_of[(0, 0)]]
+    assert (whole["birth_frame"], whole["death_frame"], whole["frames"]) == (0, 8, 9)
+    assert all(track_of[(f, 0)] == whole["track"] for f in range(9))
+    upper = tracks[track_of[(3, 1)]]
+    assert (upper["birth_frame"], upper["death_frame"], upper["frames"]) == (3, 5, 3)
+
+
 def test_refusals():
     with pytest.raises(ConfigError, match="max_step"):
         track_points(np.zeros(0, dtype=SING), max_step=0.0)

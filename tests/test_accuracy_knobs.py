@@ -1,7 +1,8 @@
 """The 2D-solver and excitation knobs of the accuracy/cost study (emtaichi.accuracy.solver2d, .excitation).
 
-Every knob runs once, quick, for the whole module (about 15 s together); the tests check the row
-contract and the physics the rows must show: the 2D strain converges at the Q1 scheme's second order,
+Every knob runs once, quick, for the whole module (about 15 s together); the tests check the physics
+the rows must show (the row contract, every knob's settings once with one reference, is
+tests/test_accuracy_cost.py's, on the whole study): the 2D strain converges at the Q1 scheme's second order,
 the conduction velocity at second order in dx (dt ~ dx^2) and first order in dt, the along/across speed
 ratio tends to sqrt(D_par / D_perp) = sqrt 5, and f32 and the h(U) table change the activation times by
 far less than a time step.
@@ -38,26 +39,6 @@ def rows():
 
 def _by_value(rs):
     return {r.value: r for r in rs if not r.reference}
-
-
-def test_every_knob_gives_each_setting_once_and_one_reference(rows):
-    expected = {"solver2d.cells", "solver2d.rtol", "solver2d.frames", "excitation.dx", "excitation.dt",
-                "excitation.precision", "excitation.h_table"}
-    assert set(rows) == expected
-    for key, rs in rows.items():
-        assert len(rs) >= 2, key
-        refs = [r for r in rs if r.reference]
-        assert len(refs) == 1, key
-        values = [r.value for r in rs]
-        assert len(set(values)) == len(values), (key, values)
-        for r in rs:
-            assert r.knob == key and r.metric
-            assert math.isfinite(r.wall_s) and r.wall_s > 0.0, (key, r.value, r.wall_s)
-            assert math.isfinite(r.error), (key, r.value, r.error)
-            d = r.to_dict()
-            assert d["knob"] == key and isinstance(d["errors"], dict)
-        # some setting differs from the reference (a row wired to the reference's output gives 0)
-        assert any(r.error > 0 for r in rs if not r.reference), key
 
 
 def test_2d_strain_converges_at_second_order(rows):

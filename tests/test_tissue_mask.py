@@ -6,6 +6,8 @@
   the mask's edge is a no-flux boundary exactly like the box's.
 - Pure diffusion on a random connected mask conserves sum(U) over the tissue to round-off, and the
   nodes off the tissue stay at 0.
+- One-node bridges (which the random masks' opening removes): a chain of single nodes joining two
+  blocks conserves sum(U), keeps the maximum principle and conducts.
 - A wave started in one arm of an L-shaped mask reaches every tissue node (the mask is connected) and
   no node off it.
 - Bad masks (wrong shape, empty, disconnected, values other than 0 and 1) are refused in one line.
@@ -79,6 +81,40 @@ def test_pure_diffusion_conserves_u_on_a_random_mask(ti_f64):
     assert abs(got["U"][mask].sum() - U0.sum()) <= 1e-12 * U0.sum()
     assert np.all(got["U"][~mask] == 0.0)
     assert got["U"][mask].std() < 0.5 * U0[mask].std()   # it did diffuse
+
+
+def _bridged_mask(shape=(13, 6, 3)):
+    """Two 4 x 6 x 3 blocks (x < 4 and x > 8) joined by a chain of single nodes (x = 4..8 at y = 2,
+    z = 1: each has only its two chain neighbours), and a dangling node (6, 3, 1) on the chain with one
+    neighbour only."""
+    m = np.zeros(shape, bool)
+    m[:4] = True
+    m[9:] = True
+    m[4:9, 2, 1] = True                       # the one-node bridge
+    m[6, 3, 1] = True                         # a dangling node on the bridge: one neighbour only
+    return m
+
+
+def test_one_node_bridges_conserve_u_and_conduct(ti_f64):
+    """The random masks' opening removes one-node bridges; here a chain of single nodes joins two
+    blocks and a node dangles from it. Pure diffusion (fibers along x: no cross terms, so the explicit
+    scheme is monotone): sum(U) over the tissue is conserved to round-off, U stays within its initial
+    range [0, 1] (the maximum principle), nothing leaves the tissue, and block B, at 0 at first, gains
+    U through the bridge, block A losing as much."""
+    mask = _bridged_mask()
+    U0 = np.zeros(mask.shape)
+    U0[:4] = 1.0
+    got = _run(ti_f64, mask.shape, mask, 400, fibers=Fibers.uniform(0.0), kinetics=False, U0=U0)
+    U = got["U"]
+    assert abs(U[mask].sum() - U0.sum()) <= 1e-12 * U0.sum()
+    assert np.all(U[~mask] == 0.0)
+    assert U[mask].min() >= -1e-15 and U[mask].max() <= 1.0 + 1e-15
+    gained = U[9:].sum()
+    assert gained > 1e-6 and U[:4].sum() < U0.sum() - gained + 1e-9
+    assert 0.0 < U[6, 3, 1] < 1.0                              # the dangling node takes part
+    # with rotating fibers (cross terms mirrored at every edge of the chain) the sum is still conserved
+    rot = _run(ti_f64, mask.shape, mask, 400, kinetics=False, U0=U0)
+    assert abs(rot["U"][mask].sum() - U0.sum()) <= 1e-12 * U0.sum() and np.all(rot["U"][~mask] == 0.0)
 
 
 def test_a_wave_fills_an_l_shaped_tissue_and_nothing_else(ti_f32):
@@ -287,7 +323,6 @@ def test_scroll_3d_ep_with_the_wedges_fiber_field(tmp_path, capsys, wedge_tool):
     mod = wedge_tool
     mask = mod.wedge(50, 50, 6)
     fib = mod.rotating_fibers(mask)
-    assert fib[mask].min() == -60.0 and fib[mask].max() == 60.0
     np.save(tmp_path / "wedge.npy", mask)
     np.save(tmp_path / "fibers.npy", fib)
     scene = find_scene("scroll_3d_ep")

@@ -281,3 +281,38 @@ def test_masked_activation_maps():
     corner = tissue & (np.abs(X - 20 * H) < 2.5 * H) & (np.abs(Y - 12 * H) < 2.5 * H)
     assert fitted[tissue].mean() > 0.9 and fitted[corner].all()
     np.testing.assert_allclose(m.speed[0][fitted], C, rtol=2e-3)
+
+
+def test_a_rotors_flickering_core_is_no_beat():
+    """How it was found: ``emtaichi analyse`` of the default cube's voltage (``--activation 1``) gave
+    10 to 11 "beats", 4 to 5 of them the 40 nodes of the scroll's filament, which hover within 1e-3
+    of the level and cross it between frames with an APD of a frame or less (the cube's core column:
+    measured). Here a rigidly rotating wave, ``U = 1 + A(r) cos(w t - theta)`` with A growing from 0
+    at the core node, three periods, and the core node flickering around the level every 3 frames:
+    three beats, each every other node's crossing at ``((theta - pi / 2) mod 2 pi) / w + k T`` (the
+    cosine's upward zero), the core in none."""
+    T, n_per = 1.0, 3
+    tt = np.arange(0.0, n_per * T, T / 40)
+    w = 2 * np.pi / T
+    g = np.arange(21.0)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    theta = np.arctan2(Y - 10, X - 10)
+    amp = np.minimum(np.hypot(X - 10, Y - 10) / 3.0, 1.0)
+    U = 1.0 + amp[None] * np.cos(w * tt[:, None, None] - theta[None])
+    U[:, 10, 10] = 1.0 + 1e-3 * np.sin(2 * np.pi * np.arange(tt.size) / 3 + 0.5)   # the flickering core
+    ta = activation_times(U, tt, level=1.0)
+    assert ta.shape[0] == n_per
+    first = np.mod(theta - np.pi / 2, 2 * np.pi) / w        # w t - theta = -pi/2 (mod 2 pi), upward
+    core = np.zeros(theta.shape, bool)
+    core[10, 10] = True
+    assert np.all(np.isnan(ta[:, core]))
+    # linear interpolation at the cosine's zero: (dt^2 / 8) max|U''| / |U'| = dt^2 w / 8 = 4.9e-4 T
+    # (nodes crossing at the first frame itself, theta = pi / 2, are not seen to cross: their passages
+    # start a period later, on the seam every rotor's beat-by-beat map has; they are left out)
+    seen = ~core & (first > tt[1])
+    for k in range(n_per):
+        got = ta[k][seen]
+        want = first[seen] + k * T
+        ok = want < tt[-1]                                   # the last period's latest ones fall off
+        np.testing.assert_allclose(got[ok], want[ok], atol=4.9e-4)
+    assert activation_times(U, tt, level=1.0, min_apd=None).shape[0] > n_per   # the flicker, unfiltered

@@ -7,10 +7,13 @@ share; docs/quasistatic.md). The check judges what the **load** drives (:func:`c
 the shares of the load's first harmonic on the lowest :data:`N_MODES` modes, each weighted by its
 amplification, and the rest of the static response bounded by the highest computed mode
 (:func:`emtaichi.mechanics.vibration.quasistatic_error`), against :data:`BUDGET`, 5 % of the strain. A
-plate mode beside the drive does not matter when the load does not drive it: a straight scroll loads the
-slab's plate modes with a share below 1e-3. Without a load model (``load=None``: a paced beat, a breakup,
-a user's fiber field) the check assumes the worst case, the lowest mode fully driven, which stays within
-the budget when ``f_n / f >= sqrt(1 + 1 / 0.05)``, about 4.6: :data:`MODE_RATIO`.
+plate mode beside the drive does not matter when the load does not drive it: with fibers uniform
+through the wall the scroll's tension is uniform through it too, and by symmetry it leaves every mode
+antisymmetric through the wall (the slab's bending and twisting) alone. Without a load model
+(``load=None``: a paced beat, a breakup, a user's fiber field, fibers rotating through the wall, where the
+filament bends and a real scroll's first harmonic puts 0.006 of its static strain on the slab's lowest
+mode, docs/quasistatic.md) the check assumes the worst case, the lowest mode fully driven, which stays
+within the budget when ``f_n / f >= sqrt(1 + 1 / 0.05)``, about 4.6: :data:`MODE_RATIO`.
 
 Beside the lattice's verdict the check states the verdict at the seed's estimate of the heart's elastic
 wave speed, :data:`C_PHYSICAL` = 353 m/s, against the lattice's reduced 5 m/s (chosen for explicit
@@ -94,6 +97,8 @@ class ModalCheck:
         The wave speed of the physical verdict, m/s (:data:`C_PHYSICAL`).
     physical_error : float or None
         The load's error at ``physical_wave_speed`` (None without a load model).
+    note : str
+        Why a load asked for was not modelled ("" otherwise).
     """
 
     lowest_hz: float
@@ -109,6 +114,7 @@ class ModalCheck:
     wave_speed: float = 0.0
     physical_wave_speed: float = C_PHYSICAL
     physical_error: float | None = None
+    note: str = ""
 
     @property
     def ratio(self) -> float:
@@ -163,7 +169,8 @@ class ModalCheck:
                 f"error {_pct(self.physical_strain_error)}: "
                 f"{'quasi-static' if self.physical_holds else 'dynamic'} there")
         if self.error is None:
-            return (f"no load model, so the worst case: {low}, quasi-static needs at least "
+            why = f" ({self.note})" if self.note else ""
+            return (f"no load model{why}, so the worst case: {low}, quasi-static needs at least "
                     f"{MODE_RATIO:.2f} to keep a fully driven mode within {BUDGET:.0%} of the strain "
                     f"(error {_pct(self.worst_error)}); {phys}")
         return (f"{self.load} at {self.drive_hz:.1f} Hz: quasi-static strain error {_pct(self.error)} "
@@ -176,7 +183,7 @@ class ModalCheck:
         fin = lambda x: None if x is None or math.isinf(x) else float(x)   # noqa: E731
         return {"lowest_hz": self.lowest_hz, "drive_hz": self.drive_hz, "ratio": self.ratio,
                 "required_ratio": MODE_RATIO, "holds": self.holds, "budget": BUDGET,
-                "load": self.load, "strain_error": fin(self.strain_error),
+                "load": self.load, "load_note": self.note, "strain_error": fin(self.strain_error),
                 "worst_case_error": fin(self.worst_error),
                 "modes_hz": list(self.modes_hz), "strain_shares": list(self.shares),
                 "rest_share": self.rest, "near_share": self.near_share,
@@ -200,9 +207,9 @@ def _pct(x: float) -> str:
 def scroll_harmonic(wavelength: float = SCROLL_WAVELENGTH_M):
     """The load model of one straight scroll: the first harmonic of its tension, a one-armed spiral
     ``exp(i (theta - 2 pi r / wavelength))`` about the z axis through the box's centre, uniform in z (a
-    straight filament through the wall, as the S1-S2 protocol makes it). Returns the load function
-    :func:`check` takes: ``(X, Y, Z, extent) -> complex Ta`` at the cube centres (m, from the box's
-    corner)."""
+    straight filament through the wall, as the S1-S2 protocol makes it with fibers uniform through the
+    wall: the excitation is then uniform in z exactly). Returns the load function :func:`check` takes:
+    ``(X, Y, Z, extent) -> complex Ta`` at the cube centres (m, from the box's corner)."""
     def load(X, Y, Z, extent):
         import numpy as np
 
@@ -276,7 +283,8 @@ def check(params, shape, a: float, drive_hz: float, mask=None, fibers=None, load
     fibers : Fibers, optional
         The fibers the active force follows (needed with a load).
     load : None, "scroll" or callable
-        What drives the tissue: ``"scroll"`` (:func:`scroll_harmonic`), a function
+        What drives the tissue: ``"scroll"`` (:func:`scroll_harmonic`; with fibers uniform through
+        the wall, else no load model, said in :attr:`ModalCheck.note`), a function
         ``(X, Y, Z, extent) -> complex`` giving the first harmonic of the tension at the cube centres,
         or None: the worst case, the lowest mode fully driven.
     n_modes : int or tuple of int
@@ -296,17 +304,24 @@ def check(params, shape, a: float, drive_hz: float, mask=None, fibers=None, load
     from emtaichi.mechanics.vibration import harmonic_error, modes, quasistatic_error
 
     t0 = time.perf_counter()
+    if load is not None:
+        if isinstance(load, str) and load not in LOADS:
+            raise ConfigError(f"load must be one of {', '.join(LOADS)} or a function, got {load!r}")
+        if fibers is None:
+            raise ConfigError("fibers must be given with a load (the active force follows them), got None")
+    note = ""
+    if load == "scroll" and fibers.kind != "uniform":
+        # the straight, z-uniform model would zero the shares a bent filament puts on the plate modes
+        note = (f"the straight scroll's model needs fibers uniform through the wall, got {fibers.kind}: "
+                f"with rotating fibers the filament bends and loads the plate modes")
+        load = None
+    if isinstance(load, str):
+        load = LOADS[load]()
     if load is None:
         f, h, nodes = lowest_modes(params, shape, a, n=1, mask=mask)
         res = ModalCheck(float(f[0]), float(drive_hz), float(h), tuple(nodes), time.perf_counter() - t0,
-                         wave_speed=params.C, physical_wave_speed=physical_wave_speed)
+                         wave_speed=params.C, physical_wave_speed=physical_wave_speed, note=note)
     else:
-        if isinstance(load, str):
-            if load not in LOADS:
-                raise ConfigError(f"load must be one of {', '.join(LOADS)} or a function, got {load!r}")
-            load = LOADS[load]()
-        if fibers is None:
-            raise ConfigError("fibers must be given with a load (the active force follows them), got None")
         h, nodes = estimate_lattice(shape, a)
         lp = LatticeParams.from_moduli(params.E, params.eta, params.rho, h, params.p_bar,
                                        active_rule=params.active_rule, ta_max=params.ta_max)

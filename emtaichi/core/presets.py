@@ -8,9 +8,9 @@ mechanics mode), never of tissue parameters. What each costs and changes was mea
   study's reference for the mechanics);
 - ``balanced``: excitation 0.1 ms, the single lattice in f32, quasi-static (the multigrid's equilibrium
   at each frame) where the modal check finds the load's quasi-static error within 5 % of the strain
-  (the cube, and the slab's straight scroll, which does not drive its plate modes), dynamic at 0.9 of
-  its stability bound where it does not (breakup and pacing, which have no load model;
-  emtaichi.mechanics.modal);
+  (the cube, and the slab's scroll with fibers along x, which does not drive its plate modes), dynamic
+  at 0.9 of its stability bound where it does not (the slab with rotating fibers, breakup and pacing,
+  which have no load model; emtaichi.mechanics.modal);
 - ``fast``: as balanced with the mechanics on a lattice 2a (the cube) or 3a (the slab) apart: several
   times cheaper, outside the budget (the mechanical filaments move by one to four cells).
 """
@@ -30,8 +30,8 @@ CUBE = {
 }
 
 #: the slab (scroll_slab): fast puts the mechanics 3a apart (the slab's default: minutes per simulated
-#: second; balanced, the single lattice, is quasi-static for one scroll and dynamic for breakup and
-#: pacing, as the modal check finds: 45 min to hours on 2 cores)
+#: second; balanced, the single lattice, is quasi-static for the scroll with fibers along x and dynamic
+#: with rotating fibers, breakup and pacing, as the modal check finds: 45 min to hours on 2 cores)
 SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
 
 #: excitation only (scroll_3d_ep): the time step and the precision

@@ -167,8 +167,9 @@ def run(ctx):
         drive = 1.0 / modal.SCROLL_PERIOD_S
         if p.protocol == "focal":   # a paced beat's tension rises and falls over about a rotation period
             drive = max(drive, 1.0 / p.pacing_period)
-        # the load the check judges: one straight scroll (S1-S2 at Re < 1) with the scene's fibers; a
-        # paced beat, a breakup (Re 1.0) or a user's fiber field has no load model: the worst case
+        # the load the check judges: one straight scroll (S1-S2 at Re < 1) with the scene's fibers (the
+        # check models it with fibers uniform through the wall only); a paced beat, a breakup (Re 1.0) or
+        # a user's fiber field has no load model: the worst case
         scroll = p.protocol == "s1s2" and p.Re < 1.0 and not p.fiber_field
         mode, modal_check = modal.resolve_mode(p.mechanics_mode, lp, shape, dx, drive, tissue,
                                                fibers=fib if scroll else None,

@@ -43,7 +43,8 @@ class Params(CubeParams):
     mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed; the default here: "
                                 "the slab's plate modes sit near the scroll's frequency), quasistatic or "
                                 "auto (quasistatic where the modal check finds the load's quasi-static error "
-                                "within 5 % of the strain: one straight scroll, not breakup or pacing; "
+                                "within 5 % of the strain: one straight scroll with fibers along x, not "
+                                "rotating fibers, breakup or pacing; "
                                 "dynamic otherwise)",
                                 choices=("auto", "dynamic", "quasistatic"))
 

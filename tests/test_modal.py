@@ -261,6 +261,18 @@ def test_physical_wave_speed_verdict_is_the_check_at_that_speed():
     assert chk.physical_lowest_hz == pytest.approx(chk.lowest_hz * modal.C_PHYSICAL / 5.0, rel=1e-12)
 
 
+def test_straight_scroll_model_is_not_applied_with_fibers_rotating_through_the_wall(caplog):
+    """With rotating fibers the scroll's filament bends, and the z-uniform model would zero the shares it
+    puts on the bending modes: the check keeps the worst case and says why in its one line."""
+    with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
+        mode, chk = modal.resolve_mode("auto", P, STRIP, A, STRIP_DRIVE, fibers=Fibers.rotating(),
+                                       load="scroll")
+    assert mode == "dynamic" and chk.load is None and chk.error is None
+    assert chk.strain_error == chk.worst_error
+    assert [r.message for r in caplog.records][0].startswith(
+        "mechanics dynamic: no load model (the straight scroll's model needs fibers uniform through the wall")
+
+
 def test_check_refuses_a_load_without_fibers_or_an_unknown_one():
     with pytest.raises(modal.ConfigError, match="fibers must be given with a load"):
         modal.check(P, STRIP, A, STRIP_DRIVE, load="scroll")

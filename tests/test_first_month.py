@@ -204,3 +204,38 @@ def test_analyse_says_where_a_records_window_comes_from(tmp_path, capsys, caplog
     err = [ln for ln in capsys.readouterr().err.splitlines() if " INFO " not in ln and "WARNING" not in ln]
     assert len(err) == 1 and "damaged" in err[0] and "--as-recorded no" in err[0], err
     assert not (tmp_path / "o" / "bad_analysis.h5").exists()
+
+
+# -- item 16: files that say what they hold -------------------------------------------------------------------
+
+def test_electrical_npy_beside_an_hdf5_movie_with_dx_dt_takes_its_grid(tmp_path, capsys):
+    """The finding: ``emtaichi analyse strain.h5 --electrical volt.npy``, the HDF5 movie carrying dx and
+    dt attributes, was refused ("x coordinates differ") unless --dx and --dt were given again. A bare
+    .npy of the movie's shape takes the movie's coordinates and times: the vortex's singularity pairs
+    with its own electrical twin in every frame."""
+    import h5py
+
+    v = _vortex(60)
+    with h5py.File(tmp_path / "strain.h5", "w") as f:
+        d = f.create_dataset("strain", data=v)
+        d.attrs["dx"], d.attrs["dt"] = 1e-4, 1e-3
+    np.save(tmp_path / "volt.npy", v)
+    out = _analyse([str(tmp_path / "strain.h5"), "--electrical", str(tmp_path / "volt.npy"),
+                    "--out", str(tmp_path / "o")], capsys).out
+    assert "paired mechanical 60, unpaired 0" in out, out
+
+
+def test_analyse_filament_table_has_the_scenes_length_and_ends(tmp_path, capsys):
+    """analyse's filament table has the scene's ``length`` and ``ends`` columns: a vortex line straight
+    through 5 z-slices 1 sample apart is 4 samples long and ends on the boundary at both ends."""
+    import h5py
+
+    with h5py.File(tmp_path / "volt.h5", "w") as f:
+        f["U"] = np.repeat(_vortex(60)[..., None], 5, axis=3)
+    _analyse([str(tmp_path / "volt.h5"), "--out", str(tmp_path / "o")], capsys)
+    with h5py.File(tmp_path / "o" / "volt_analysis.h5") as f:
+        t = f["analysis/mech/filaments"][()]
+        units = json.loads(f["analysis/mech/filaments"].attrs["units"])
+    assert {"length", "ends"} <= set(t.dtype.names) and units["length"] == "samples"
+    np.testing.assert_allclose(t["length"], 4.0, rtol=1e-12)
+    assert set(t["ends"]) == {b"boundary"}

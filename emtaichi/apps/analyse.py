@@ -264,7 +264,7 @@ def _prepare(args):
     elec = None
     if args.electrical:
         path, key = split_spec(args.electrical, "--electrical")
-        elec = load_movie(path, key, **opts)
+        elec = _on_the_movies_grid(load_movie(path, key, **opts), movie)
         check_same_grid(movie, elec)
         elec = replace(elec, tissue=movie.tissue)
     if args.fill == "interpolate":
@@ -305,6 +305,27 @@ def _prepare(args):
     _check_memory(movie, args.no_tips)
     _warn_partial_period(movie)
     return movie, elec, pre
+
+
+def _on_the_movies_grid(elec, movie):
+    """An electrical movie whose file gives no coordinates or times of its own (a bare ``.npy``: samples,
+    frames) beside a movie whose file does (``dx``, ``dt`` attributes, a record's grid) takes the movie's,
+    when its shape is the movie's (one log line says so); anything else is left for the grid check."""
+    from dataclasses import replace
+
+    if elec.signal.shape != movie.signal.shape:
+        return elec
+    taken = []
+    if elec.length_units == "samples" and movie.length_units != "samples":
+        elec = replace(elec, coords=movie.coords, length_units=movie.length_units)
+        taken.append("coordinates")
+    if elec.time_units == "frames" and movie.time_units != "frames":
+        elec = replace(elec, times=movie.times, time_units=movie.time_units)
+        taken.append("times")
+    if taken:
+        log.info("--electrical %s gives no %s of its own: it takes the movie's (%s, its shape)", elec.source,
+                 " or ".join(taken), movie.source)
+    return elec
 
 
 #: points of the movie whose spectrum estimates its dominant period (a strided subset keeps it cheap)

@@ -632,11 +632,16 @@ def write_movie_analysis(a: MovieAnalysis, out_dir, name: str, figure: bool = Tr
                               description=f"points analysed: tissue farther than margin = "
                                           f"{a.params['margin']} samples from a non-tissue point")
         for kind in ("mech", "elec"):
-            tab = a.filaments.get(f"{kind}_table")
-            if tab is not None:
+            if a.filaments.get(f"{kind}_table") is not None:
+                from emtaichi.analysis.volume import filament_table_with_pairing
+
+                # the scenes' columns: each point carries its filament's length and how it ends
+                tab = filament_table_with_pairing(a.filaments[kind])
                 rec.write_table(f"analysis/{kind}/filaments", tab,
+                                units={"length": m.length_units, "ends": "1"},
                                 description="phase-singularity filaments: frame, filament index in the "
-                                            "frame, point index along it, position, closed loop")
+                                            "frame, point index along it, position, closed loop, its "
+                                            "length, how it ends (closed, boundary, masked or mixed)")
         if a.activation is not None:
             write_activation(rec, a.activation, m.time_units, m.length_units)
         if "tracks" in a.tracks:

@@ -239,3 +239,21 @@ def test_analyse_filament_table_has_the_scenes_length_and_ends(tmp_path, capsys)
     assert {"length", "ends"} <= set(t.dtype.names) and units["length"] == "samples"
     np.testing.assert_allclose(t["length"], 4.0, rtol=1e-12)
     assert set(t["ends"]) == {b"boundary"}
+
+
+def test_analyse_sidecar_names_its_blocks_by_what_they_analyse(tmp_path, capsys):
+    """Item 15: analyse's mechanical phase sat in a ParaView block named "excitation analysis" (the grid's
+    name). A 3D strain movie's blocks are "mechanical analysis" and "mechanical filaments"; a voltage
+    movie's "electrical analysis" and "electrical filaments"."""
+    import xml.etree.ElementTree as ET
+
+    import h5py
+
+    v = np.repeat(_vortex(60)[..., None], 5, axis=3)
+    for name, kind in (("U", "electrical"), ("strain", "mechanical")):
+        with h5py.File(tmp_path / f"{name}.h5", "w") as f:
+            f[name] = v
+        _analyse([str(tmp_path / f"{name}.h5"), "--out", str(tmp_path / "o")], capsys)
+        root = ET.parse(tmp_path / "o" / f"{name}_analysis.xdmf").getroot()
+        blocks = {g.get("Name") for g in root.find("Domain")}
+        assert {f"{kind} analysis", f"{kind} filaments"} <= blocks and not any("excitation" in b for b in blocks), blocks

@@ -113,7 +113,7 @@ def test_every_reference_exists_with_its_shape_and_type(record):
     root = check_references(xdmf)
     # the collections and their times
     coll = {g.get("Name"): g for g in root.find("Domain") if g.get("CollectionType") == "Temporal"}
-    assert set(coll) == {"excitation", "mechanics", "mechanics analysis", "mechanical filaments",
+    assert set(coll) == {"excitation", "mechanics", "mechanical analysis", "mechanical filaments",
                          "mechanical singularities, top"}
     t_of = lambda g: [float(s.find("Time").get("Value")) for s in g]   # noqa: E731
     assert t_of(coll["excitation"]) == list(TIMES) == t_of(coll["mechanics"])
@@ -213,3 +213,50 @@ def test_emtaichi_xdmf_writes_them_for_an_existing_record_and_refuses_in_one_lin
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and why in err[0], err
         assert not path.with_suffix(".xdmf").exists()
+
+
+def test_a_masked_records_sidecar_carries_its_tissue_and_places_surface_points_on_it(record, tmp_path):
+    """Issue 31, item 15: a masked record's sidecar showed off-tissue nodes as tissue at 0 and its top
+    singularities at the box's top z, above a wedge's tissue. With the tissue a wedge (x < 2 nodes all
+    layers, beyond them only the lowest two): the excitation block carries the mask as the node
+    attribute ``tissue`` (read from the record), and each top singularity sits at the top tissue node of
+    its nearest column (z[2] at x = 1 mm, z[1] at x = 3 mm), the box's z where the mask is absent."""
+    import shutil
+
+    masked = tmp_path / "wedge.h5"
+    shutil.copy(record, masked)
+    tissue = np.ones((NX, NY, NZ), np.uint8)
+    tissue[2:, :, 2:] = 0                                  # x >= X[2] = 2.5 mm: the lowest two layers
+    tissue_mech = np.ones((MX.size, MY.size, MZ.size), np.uint8)
+    tissue_mech[1:, :, 1:] = 0                             # x >= MX[1] = 2.5 mm: the lowest layer
+    with h5py.File(masked, "a") as f:
+        f["analysis/tissue"] = tissue
+        f["analysis/tissue_mech"] = tissue_mech
+    xdmf, side = write_xdmf(masked)
+    root = check_references(xdmf)
+    exc = next(g for g in root.find("Domain") if g.get("Name") == "excitation")
+    attr = list(exc)[0].find("Attribute[@Name='tissue']/DataItem")
+    assert attr.text.endswith(":/analysis/tissue")
+    with h5py.File(side) as f:
+        z = f["singularities/mech/surface_top/points"][:, 2]
+        x = f["singularities/mech/surface_top/points"][:, 0]
+    # the three top singularities, frame order: x = 1, 3, 2 mm; nearest mech columns MX = 0, 2.5, 2.5 (2.5 is
+    # nearer 3 and, at 2, nearer than 0)
+    np.testing.assert_array_equal(x, [1e-3, 3e-3, 2e-3])
+    np.testing.assert_array_equal(z, [MZ[-1], MZ[0], MZ[0]])
+    write_xdmf(record)
+    with h5py.File(record.with_suffix(".xdmf.h5")) as f:   # the box's: the top face
+        np.testing.assert_array_equal(f["singularities/mech/surface_top/points"][:, 2], [MZ[-1]] * 3)
+    vtk_xdmf = pytest.importorskip("vtkmodules.vtkIOXdmf2")
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    r = vtk_xdmf.vtkXdmfReader()
+    r.SetFileName(str(xdmf))
+    r.UpdateInformation()
+    r.UpdateTimeStep(float(TIMES[0]))
+    out = r.GetOutputDataObject(0)
+    blocks = {out.GetMetaData(i).Get(out.NAME()): out.GetBlock(i) for i in range(out.GetNumberOfBlocks())}
+    got = vtk_to_numpy(blocks["excitation"].GetPointData().GetArray("tissue"))
+    np.testing.assert_array_equal(got, tissue.ravel())
+    got = vtk_to_numpy(blocks["mechanics"].GetPointData().GetArray("tissue"))
+    np.testing.assert_array_equal(got, tissue_mech.ravel())

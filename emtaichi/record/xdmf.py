@@ -4,10 +4,13 @@ fields.
 :func:`write_xdmf` writes, beside ``NAME.h5``:
 
 - ``NAME.xdmf`` (XDMF 2, read by ParaView's and VTK's XDMF readers): one temporal collection per grid
-  of the record's fields (``excitation`` on ``/grid``, ``mechanics`` on ``/grid_mech``), one per grid of
-  the analysis arrays (``excitation analysis``, ``mechanics analysis``: Hilbert phase and amplitude over
-  the analysed window), the filaments of each kind as polylines and the surface singularities as
-  points. Every field value is read from ``NAME.h5`` itself through a hyperslab of its
+  of the record's fields (``excitation`` on ``/grid``, ``mechanics`` on ``/grid_mech``), one per kind of
+  analysis arrays (``electrical analysis``, ``mechanical analysis``: Hilbert phase and amplitude over
+  the analysed window; an ``emtaichi analyse`` record of a voltage movie calls its own ``electrical``),
+  the filaments of each kind as polylines and the surface singularities as points. A masked record's
+  tissue is the node attribute ``tissue`` (1 on it, 0 off it: ParaView's Threshold keeps the tissue),
+  and its surface singularities sit on the tissue's top and bottom surfaces (each column's highest and
+  lowest tissue node), not on the box's. Every field value is read from ``NAME.h5`` itself through a hyperslab of its
   ``[t, x, y, z]`` dataset.
 - ``NAME.xdmf.h5``: what XDMF cannot take from the record as it is. The node positions of each grid
   (XDMF's rectilinear meshes put x fastest, the record stores z fastest, so the grids are written as
@@ -95,24 +98,78 @@ def _fields_by_grid(f) -> dict[str, list[tuple[str, object]]]:
     return out
 
 
-def _analysis_by_grid(f) -> dict[str, list[tuple[str, object]]]:
-    out: dict[str, list] = {}
+def _kind_names(f) -> dict[str, str]:
+    """The words of each analysis kind: ``mech`` is the mechanical signal of a scene's record, but in
+    ``emtaichi analyse``'s record of a voltage movie it is an electrical one (its summary's
+    ``movie_kind``)."""
+    names = dict(_KIND_NAME)
+    if str(f.attrs.get("scene", "")) == "analyse" and "summary" in f.attrs:
+        import json
+
+        try:
+            kind = json.loads(f.attrs["summary"]).get("movie_kind")
+        except (ValueError, AttributeError):
+            kind = None
+        if kind in ("mechanical", "electrical"):
+            names["mech"] = kind
+            if kind == "electrical":
+                names["elec"] = "electrical reference"
+    return names
+
+
+def _analysis_by_kind(f) -> list[tuple[str, str, list[tuple[str, object]]]]:
+    """``(kind, grid, [(label, dataset)])`` of the analysis arrays, one entry per kind (electrical,
+    mechanical), so a block is named by what it analyses, not by the grid it lies on."""
+    names = _kind_names(f)
+    out = []
     for kind in ("elec", "mech"):
+        items, grid = [], None
         for q in ("phase", "amplitude"):
             path = f"analysis/{kind}/{q}"
             if path in f and f[path].ndim == 4:
-                grid = f[path].attrs.get("grid", "grid")
-                grid = grid.decode() if isinstance(grid, bytes) else str(grid)
-                out.setdefault(grid, []).append((f"{_KIND_NAME[kind]} {q}", f[path]))
+                g = f[path].attrs.get("grid", "grid")
+                grid = g.decode() if isinstance(g, bytes) else str(g)
+                items.append((f"{names[kind]} {q}", f[path]))
+        if items:
+            out.append((names[kind], grid, items))
     return out
+
+
+#: the tissue mask of each grid (a user's tissue): exported as a node attribute, 1 on the tissue
+_TISSUE = {"grid": "analysis/tissue", "grid_mech": "analysis/tissue_mech"}
+
+
+def _tissue_of(f, grid: str, dims):
+    """The record's tissue mask dataset of ``grid`` (None for the whole box)."""
+    path = _TISSUE.get(grid)
+    if path is None or path not in f or list(f[path].shape) != list(dims):
+        return None
+    return f[path]
+
+
+def _on_tissue_surface(pts, xyz, tissue, top: bool) -> np.ndarray:
+    """The z of each point (x, y) on the tissue's top (or bottom) surface: the highest (lowest) tissue
+    node of the column nearest to it; the box's face where a column holds no tissue."""
+    zs = xyz[2]
+    t = np.asarray(tissue[()], bool)
+    any_t = t.any(axis=2)
+    k = (t.shape[2] - 1 - np.argmax(t[:, :, ::-1], axis=2)) if top else np.argmax(t, axis=2)
+    k = np.where(any_t, k, t.shape[2] - 1 if top else 0)
+
+    def nearest(c, v):
+        i = np.clip(np.searchsorted(c, v), 1, len(c) - 1)
+        return np.where(np.abs(v - c[i - 1]) <= np.abs(c[i] - v), i - 1, i)
+    i, j = nearest(xyz[0], pts[:, 0]), nearest(xyz[1], pts[:, 1])
+    return zs[k[i, j]]
 
 
 def _grid_label(grid: str) -> str:
     return {"grid": "excitation", "grid_mech": "mechanics"}.get(grid, grid)
 
 
-def _structured_collection(name, times, grid, dims, side, record, attrs, frame_of) -> list[str]:
-    """A temporal collection of a structured grid whose attributes are hyperslabs of the record."""
+def _structured_collection(name, times, grid, dims, side, record, attrs, frame_of, tissue=None) -> list[str]:
+    """A temporal collection of a structured grid whose attributes are hyperslabs of the record (and,
+    with ``tissue``, the record's tissue mask as the static node attribute ``tissue``)."""
     npts = int(np.prod(dims))
     geo = _hdf_item(side, f"{grid}/points", (npts, 3), np.float64)
     lines = [f'<Grid Name={quoteattr(name)} GridType="Collection" CollectionType="Temporal">']
@@ -120,6 +177,9 @@ def _structured_collection(name, times, grid, dims, side, record, attrs, frame_o
         lines.append(f'<Grid Name={quoteattr(f"{name} {k}")} GridType="Uniform"><Time Value="{float(t)!r}"/>')
         lines.append(f'<Topology TopologyType="3DSMesh" Dimensions="{" ".join(map(str, dims))}"/>')
         lines.append(f'<Geometry GeometryType="XYZ">{geo}</Geometry>')
+        if tissue is not None:   # 1 on the tissue, 0 off it (its nodes are not simulated: threshold it away)
+            lines.append(f'<Attribute Name="tissue" AttributeType="Scalar" Center="Node">'
+                         f'{_hdf_item(record, tissue.name, tissue.shape, tissue.dtype)}</Attribute>')
         for label, ds in attrs:
             i = frame_of(k, ds)
             if i is None:
@@ -205,10 +265,13 @@ def _write_filaments(g, tab, n_frames):
     return rows, np.asarray(seg_rows), cols
 
 
-def _write_points(g, tab, n_frames, z):
+def _write_points(g, tab, n_frames, z, surface=None):
+    """``surface``: ``(xyz, tissue, top)`` to place each point on the tissue's surface (a mask's)."""
     order = np.argsort(tab["frame"], kind="stable")
     tab = tab[order]
     pts, cols = _table_arrays(tab, z)
+    if surface is not None and "z" not in (tab.dtype.names or ()) and pts.shape[0]:
+        pts[:, 2] = _on_tissue_surface(pts, *surface)
     counts = np.bincount(tab["frame"], minlength=n_frames)[:n_frames]
     g.create_dataset("points", data=pts)
     for c, v in cols.items():
@@ -247,19 +310,22 @@ def write_xdmf(record: os.PathLike | str, out: os.PathLike | str | None = None) 
                 # a field with fewer frames than /time (a later start) covers its last frames
                 body += _structured_collection(
                     _grid_label(grid), times, grid, dims, side_rel, rel, attrs,
-                    lambda k, ds: (k - (times.size - ds.shape[0])) if k >= times.size - ds.shape[0] else None)
+                    lambda k, ds: (k - (times.size - ds.shape[0])) if k >= times.size - ds.shape[0] else None,
+                    tissue=_tissue_of(f, grid, dims))
+            names = _kind_names(f)
             if an_times is not None:
-                for grid, attrs in _analysis_by_grid(f).items():
+                for kind_name, grid, attrs in _analysis_by_kind(f):
                     if grid not in grids:
                         continue
                     dims = [len(a) for a in grids[grid]]
-                    body += _structured_collection(f"{_grid_label(grid)} analysis", an_times, grid, dims,
-                                                   side_rel, rel, attrs, lambda k, ds: k)
+                    body += _structured_collection(f"{kind_name} analysis", an_times, grid, dims,
+                                                   side_rel, rel, attrs, lambda k, ds: k,
+                                                   tissue=_tissue_of(f, grid, dims))
                 for kind, path in _FILAMENTS:
                     if path in f and f[path].shape[0]:
                         g = s.create_group(f"filaments/{kind}")
                         rows, seg_rows, cols = _write_filaments(g, f[path][()], an_times.size)
-                        body += _polydata_collection(f"{_KIND_NAME[kind]} filaments", an_times, side_rel,
+                        body += _polydata_collection(f"{names[kind]} filaments", an_times, side_rel,
                                                      g.name.lstrip("/"), rows, seg_rows, cols)
                 for kind in ("elec", "mech"):
                     for surf in _SURFACES:
@@ -267,10 +333,12 @@ def write_xdmf(record: os.PathLike | str, out: os.PathLike | str | None = None) 
                         grid = "grid_mech" if kind == "mech" and "grid_mech" in grids else "grid"
                         if path in f and f[path].shape[0] and grid in grids:
                             zs = grids[grid][2]
+                            tissue = _tissue_of(f, grid, [len(a) for a in grids[grid]])
                             g = s.create_group(f"singularities/{kind}/{surf}")
-                            rows, cols = _write_points(g, f[path][()], an_times.size,
-                                                       zs[-1] if surf == "surface_top" else zs[0])
-                            label = f"{_KIND_NAME[kind]} singularities, {surf.replace('surface_', '')}"
+                            rows, cols = _write_points(
+                                g, f[path][()], an_times.size, zs[-1] if surf == "surface_top" else zs[0],
+                                None if tissue is None else (grids[grid], tissue, surf == "surface_top"))
+                            label = f"{names[kind]} singularities, {surf.replace('surface_', '')}"
                             body += _polydata_collection(label, an_times, side_rel, g.name.lstrip("/"),
                                                          rows, None, cols)
         os.replace(tmp, side)

@@ -98,9 +98,16 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
         assert top[k] == bottom[k], k
     assert top["elec_per_frame"] == [1] * n
     assert np.mean(np.array(top["mech_paired_per_frame"]) >= 1) >= 0.8
-    assert top["classifier_seed"]["tp"] + top["classifier_seed"]["fn"] == sum(top["mech_paired_per_frame"])
     with open_record(res.h5) as r:
         f = r.file
+        # the ground truth recomputed by brute force from the record's surface tables: a mechanical
+        # singularity is paired when an electrical one of the same frame lies within the pairing distance
+        ms, es = f["analysis/mech/surface_top/singularities"][:], f["analysis/elec/surface_top/singularities"][:]
+        for row in ms:
+            e = es[es["frame"] == row["frame"]]
+            near = bool(e.size) and np.hypot(e["x"] - row["x"], e["y"] - row["y"]).min() <= s["config"]["pairing_distance"]
+            assert bool(row["paired"]) == near
+        assert np.bincount(ms["frame"][ms["paired"]], minlength=n).tolist() == top["mech_paired_per_frame"]
         assert f["fields/E_f"].attrs["grid"] == "grid_mech"
         assert f["fields/U"].attrs["grid"] == "grid"
         xm = f["grid_mech/x"][:]
@@ -132,10 +139,16 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
     assert ef["tracks"] == {"tracks": 1, "lifetime_frames_median": float(n), "lifetime_frames_max": n,
                             "lifetime_median_s": pytest.approx(n * s["config"]["output_dt"]), "whole_window": 1}
     assert top["tracks"]["paired"]["lifetime_frames_max"] >= 0.8 * n
-    # the voltage's activation maps: every node activated in the first recorded beat, with a positive
-    # speed where the wave has one direction (docs/analysis.md)
+    # the voltage's activation maps: beats are waves (the window of 0.1 s holds the remnant of the
+    # scroll's earlier arm and a rotation and a half of the next, period about 0.07 s), so every node
+    # activates in some beat, and no beat passes a node twice, so each holds at most every node (the
+    # maps' speeds are tested against analytic waves in test_activation.py)
     act = s["activation"]
-    assert act["beats"][0]["activated_points"] == 24 * 24 * 6 and act["beats"][0]["cv_median"] > 0
+    with open_record(res.h5) as r:
+        t_act = r.file["analysis/activation/t_act"][()]
+    assert t_act.shape[0] == len(act["beats"]) >= 2
+    assert np.isfinite(t_act).any(axis=0).all()
+    assert [b["activated_points"] for b in act["beats"]] == [int(np.isfinite(b).sum()) for b in t_act]
     # ParaView's sidecars beside the record, loaded by the XDMF test's checks
     assert (tmp_path / "scroll_cube.xdmf").is_file() and (tmp_path / "scroll_cube.xdmf.h5").is_file()
     from test_xdmf import check_references

@@ -8,8 +8,8 @@
   the activations left are joined into one wave where neighbouring points (face neighbours of the grid)
   activate within ``link_time`` of each other, and each connected set in space and time is a wave. A
   wave that passes a point more than once (a rotor's spiral is one connected helicoid in space and time)
-  gives one beat per passage, in time order at each point. Beats are ordered by their first
-  activation; ``t_act[k]`` is the k-th beat's map, NaN where that wave did not pass, so a point that
+  gives one beat per passage, in time order at each point. Beats are ordered by their mean
+  activation time; ``t_act[k]`` is the k-th beat's map, NaN where that wave did not pass, so a point that
   misses a beat keeps the later beats' indices. The default ``min_apd`` and ``link_time`` are half the
   median APD of all crossings (unit-free: the wave's own time scale): a front's neighbours activate
   ``dx / CV`` apart, far less, and two waves at one point are a cycle apart, more.
@@ -230,7 +230,7 @@ class Crossings:
 def _waves(p, ta, shape, link_time) -> np.ndarray:
     """The beat of every activation ``(p, ta)`` (sorted by point, then time): waves are the connected
     sets of activations whose grid neighbours activate within ``link_time``; a wave passing a point
-    more than once is one beat per passage (time order at each point); beats ordered by first time."""
+    more than once is one beat per passage (time order at each point); beats ordered by mean time."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -269,10 +269,11 @@ def _waves(p, ta, shape, link_time) -> np.ndarray:
     rank[order] = np.arange(n) - run_start
     key = comp.astype(np.int64) * (int(rank.max()) + 1) + rank
     uniq, inv = np.unique(key, return_inverse=True)
-    first = np.full(uniq.size, np.inf)
-    np.minimum.at(first, inv, ta)
+    # ordered by mean time: two waves already under way at the movie's start (a rotor's earlier arm and
+    # its next) both begin at the first frame, and the mean puts the older first
+    mean = np.bincount(inv, weights=ta) / np.bincount(inv)
     beat_of_key = np.empty(uniq.size, dtype=np.int64)
-    beat_of_key[np.argsort(first, kind="stable")] = np.arange(uniq.size)
+    beat_of_key[np.argsort(mean, kind="stable")] = np.arange(uniq.size)
     return beat_of_key[inv]
 
 

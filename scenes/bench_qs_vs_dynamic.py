@@ -142,14 +142,14 @@ def run_case(args):
         Ed.append(e_dyn)
         Eq.append(e_qs)
         fr = {"t": em.t, "dyn_s": t_dyn, "qs_s": t_qs, "qs_solver_s": qi.time_s,
-              "newton": qi.newton_iterations, "krylov": list(qi.krylov_iterations),
+              "steps": qi.steps, "krylov": list(qi.krylov_iterations),
               "amg_setups": qi.amg_setups, "residuals": list(qi.residuals),
               "rel_l2": relative_l2(e_qs, e_dyn), "ef_max_abs": float(np.abs(e_dyn).max())}
         for k in ("tangent_builds", "force_evals"):
             if hasattr(qi, k):
                 fr[k] = getattr(qi, k)
         frames.append(fr)
-        print(f"  t={em.t:.4f} dyn {t_dyn:.2f} s, qs {t_qs:.2f} s (Newton {qi.newton_iterations}, "
+        print(f"  t={em.t:.4f} dyn {t_dyn:.2f} s, qs {t_qs:.2f} s (steps {qi.steps}, "
               f"Krylov {qi.krylov_iterations}, setups {qi.amg_setups}), E_f rel L2 {fr['rel_l2']:.3%}, "
               f"|E_f| max {fr['ef_max_abs']:.3g}", flush=True)
     Ed, Eq = np.array(Ed), np.array(Eq)

@@ -104,11 +104,11 @@ def bench_case(name, shape0, m, args):
         info = qs.solve(scroll_ta(shape, f * dphi, args.ta_max))
         wall = time.perf_counter() - t0 + (row["setup_s"] if f == 0 else 0.0)
         solves.append({"kind": "cold" if f == 0 else "warm", "wall_s": wall,
-                       "newton": info.newton_iterations, "krylov": info.krylov_iterations,
+                       "steps": info.steps, "krylov": info.krylov_iterations,
                        "amg_setups": info.amg_setups, "residual": info.residual,
                        "residuals": info.residuals})
-        print(f"{name} {m}a {shape}: {solves[-1]['kind']} solve {wall:.1f} s, Newton "
-              f"{info.newton_iterations}, Krylov {info.krylov_iterations}, AMG setups "
+        print(f"{name} {m}a {shape}: {solves[-1]['kind']} solve {wall:.1f} s, steps "
+              f"{info.steps}, Krylov {info.krylov_iterations}, AMG setups "
               f"{info.amg_setups}", flush=True)
     row["solves"] = solves
     if args.modes and m in args.mode_spacings:
@@ -188,15 +188,15 @@ def main(argv=None):
     write(args, rows, load0)
     load1 = os.getloadavg()[0]
     out = Path(args.out)
-    print(f"\n| case | spacing | nodes | cold s (Newton) | warm s (Newton) | dynamic frame s (dt_max) |")
+    print(f"\n| case | spacing | nodes | cold s (steps) | warm s (steps) | dynamic frame s (dt_max) |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         cold = r["solves"][0]
         warm = r["solves"][1:]
-        ws = (f"{np.mean([w['wall_s'] for w in warm]):.1f} ({'/'.join(str(w['newton']) for w in warm)})"
+        ws = (f"{np.mean([w['wall_s'] for w in warm]):.1f} ({'/'.join(str(w['steps']) for w in warm)})"
               if warm else "-")
         dyn = f"{r['dynamic']['frame_s_at_dt_max']:.1f}" if "dynamic" in r else "-"
-        print(f"| {r['case']} | {r['spacing_a']}a | {r['nodes']} | {cold['wall_s']:.1f} ({cold['newton']}) "
+        print(f"| {r['case']} | {r['spacing_a']}a | {r['nodes']} | {cold['wall_s']:.1f} ({cold['steps']}) "
               f"| {ws} | {dyn} |")
     print(f"load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} threads; wrote "
           f"{out / 'bench_quasistatic.json'}")

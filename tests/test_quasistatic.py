@@ -198,7 +198,7 @@ def test_newton_converges_quadratically():
         qs = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-14, reuse_tangent=False,
                          linear_solver=linear)
         info = qs.solve(_smooth_ta(shape, 0.1))
-        assert info.tangent_builds == info.newton_iterations       # Newton: a tangent every step
+        assert info.tangent_builds == info.steps       # Newton: a tangent every step
         _assert_quadratic(info.residuals)
 
 
@@ -233,7 +233,7 @@ def test_rigid_modes_removed_and_reactions_vanish():
     rot = np.cross(Xc, m * qs.u).sum((0, 1, 2))
     assert np.abs(rot).max() < 1e-10 * np.abs(qs.u).max() * np.abs(Xc).max() * m.sum()
     again = qs.solve(ta)
-    assert again.newton_iterations == 0
+    assert again.steps == 0
     # clamped face
     qc = QuasiStatic(P, shape, Fibers.rotating(), active=True, clamp={"x-": "xyz"}, tol=1e-10)
     assert qc.constrained.sum() == 3 * shape[1] * shape[2]
@@ -403,3 +403,43 @@ def test_stiffest_penalty_uniform_tension_equilibrium(linear_solver):
     assert E[0, 0] == pytest.approx(e_f, rel=0.01)
     assert E[1, 1] == pytest.approx(-P.nu_v * e_f, rel=0.01)
     assert E[2, 2] == pytest.approx(-P.nu_v * e_f, rel=0.01)
+
+
+def test_load_steps_reach_the_direct_equilibrium_and_the_callback_sees_every_step():
+    """A start from rest in load steps (``stages``) is a path to the same equilibrium: the lattice's
+    equilibrium under a given tension is unique near the reference, so the staged and the direct
+    solutions (both to 1e-10 of the force scale, displacement error of order 1e-10 of the largest
+    displacement over the stiffness' condition) agree to 1e-7 of max |u|. The callback is called before
+    every step with the steps done so far, and an exception it raises ends the solve with the solver's
+    previous solution kept."""
+    P = LatticeParams.seed_slab()
+    shape = (7, 6, 4)
+    ta = _smooth_ta(shape, 0.1)
+    direct = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10, linear_solver="lu")
+    direct.solve(ta)
+    staged = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10, linear_solver="lu")
+    assert staged.at_rest
+    seen = []
+    info = staged.solve(ta, stages=3, callback=lambda step, r: seen.append((step, r)))
+    assert not staged.at_rest
+    umax = np.abs(direct.u).max()
+    assert np.abs(staged.u - direct.u).max() < 1e-7 * umax
+    assert [s for s, _ in seen] == list(range(info.steps))       # every step, counted over the stages
+    assert info.residual < 1e-10
+    # an interrupt at the second step: the solve ends, the previous solution stays
+    before = staged.u.copy()
+
+    class Stop(Exception):
+        pass
+
+    def stop_at_two(step, r):
+        if step == 2:
+            raise Stop
+
+    with pytest.raises(Stop):
+        staged.solve(_smooth_ta(shape, 0.1, phase=1.0), callback=stop_at_two)
+    assert np.array_equal(staged.u, before)
+    with pytest.raises(ConfigError, match="stages"):
+        staged.solve(ta, stages=0)
+    with pytest.raises(ConfigError, match="stage_tol"):
+        staged.solve(ta, stages=2, stage_tol=-1.0)

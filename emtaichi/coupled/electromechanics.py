@@ -73,6 +73,11 @@ __all__ = ["Effects", "ElectroMechanics", "restriction_weights", "mechanics_node
            "EFFECTS"]
 
 EFFECTS = ("excitation", "tension", "mechanics")
+#: load steps of the mechanics start's equilibrium from rest (:meth:`QuasiStatic.solve`'s ``stages``): on
+#: the slab at 3a under a scroll of Ta 0.1 the direct solve built 13 multigrids in 46 chord steps (Newton
+#: stalls at a residual of 1e-2 for 30 steps: the free plate bends and twists far), four load steps 5 in 38;
+#: the 40^3 cube built 2 either way (18 against 27 steps)
+START_LOAD_STAGES = 4
 
 #: the 9 forward neighbour offsets (each unordered spring once) and their per-cube share of k
 _FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
@@ -825,17 +830,21 @@ class ElectroMechanics:
             self._qs = qs
         return self._qs
 
-    def equilibrium(self, tol: float = 1e-6):
+    def equilibrium(self, tol: float = 1e-6, callback=None):
         """Static equilibrium displacement (m, ``(nx, ny, nz, 3)`` of the mechanics lattice) under the
         current tension, by Newton-Krylov (:class:`~emtaichi.mechanics.quasistatic.QuasiStatic`, warm-started
-        from its previous solve). Returns ``(u, info)``; the lattice itself is not changed."""
+        from its previous solve; from rest, in :data:`START_LOAD_STAGES` load steps).
+        ``callback(step, residual)`` is called between the solver's steps (progress, interrupts).
+        Returns ``(u, info)``; the lattice itself is not changed."""
         self._restrict_now()
         qs = self.quasistatic_solver(tol)
-        info = qs.solve(self.ta_cube.to_numpy().astype(np.float64), tol=tol)
+        stages = START_LOAD_STAGES if qs.at_rest else 1
+        info = qs.solve(self.ta_cube.to_numpy().astype(np.float64), tol=tol, stages=stages,
+                        callback=callback)
         return qs.u.copy(), info
 
     def start_mechanics(self, mode: str = "quasistatic", tol: float = 1e-6, previous=None,
-                        max_steps: int = 200_000) -> dict:
+                        max_steps: int = 200_000, callback=None) -> dict:
         """Switch the mechanics on at the current time, without a jolt.
 
         Parameters
@@ -850,6 +859,9 @@ class ElectroMechanics:
             An equilibrium displacement at an earlier time ``t`` (from :meth:`equilibrium`): the start
             velocity is then the quasi-static one, ``(u_now - u) / (t_now - t)``, so the lattice does
             not start at rest while its quasi-static state moves (which would ring at its lowest modes).
+        callback : callable, optional
+            ``callback(step, residual)`` between the steps of a quasi-static start's solve (a progress
+            line, an interrupt: an exception it raises ends the start).
 
         Returns
         -------
@@ -871,8 +883,8 @@ class ElectroMechanics:
         info: dict = {"mode": mode, "converged": True}
         u = None
         if mode == "quasistatic":
-            u, qi = self.equilibrium(tol)
-            info.update(residual=qi.residual, newton_iterations=qi.newton_iterations,
+            u, qi = self.equilibrium(tol, callback)
+            info.update(residual=qi.residual, steps=qi.steps, tangent_builds=qi.tangent_builds,
                         krylov_iterations=list(qi.krylov_iterations), force_scale_N=qi.force_scale)
         elif mode == "relax":
             lat.set_state(None, None, self.ta_cube)
@@ -987,7 +999,7 @@ class ElectroMechanics:
         self._qs_t = self.t
         self.qs_solves += 1
         self.qs_wall_s += info.time_s
-        self.qs_newton += info.newton_iterations
+        self.qs_newton += info.steps
 
     def mark_equilibrium_current(self) -> None:
         """In quasi-static mode: the lattice's state, set by the caller, is the equilibrium of the current

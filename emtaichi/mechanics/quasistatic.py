@@ -106,7 +106,9 @@ class SolveInfo:
         Largest force on a free degree of freedom over the force scale (dimensionless).
     force_scale : float
         N; the scale the residual is relative to.
-    newton_iterations : int
+    steps : int
+        Steps taken: Newton steps (``reuse_tangent=False``), else chord steps with a kept tangent
+        (a tangent is built where ``tangent_builds`` counts).
     krylov_iterations : list of int
         Inner iterations per Newton step.
     residuals : list of float
@@ -124,7 +126,7 @@ class SolveInfo:
     converged: bool
     residual: float
     force_scale: float
-    newton_iterations: int
+    steps: int
     krylov_iterations: list = field(default_factory=list)
     residuals: list = field(default_factory=list)
     amg_setups: int = 0
@@ -423,7 +425,8 @@ class QuasiStatic:
         n = float(np.linalg.norm(F.reshape(-1) * self.supports.free))
         return n if math.isfinite(n) else math.inf
 
-    def solve(self, ta=None, u0: np.ndarray | None = None, tol: float | None = None) -> SolveInfo:
+    def solve(self, ta=None, u0: np.ndarray | None = None, tol: float | None = None, *,
+              stages: int = 1, stage_tol: float = 1e-2, callback=None) -> SolveInfo:
         """Static equilibrium under ``ta``; the solution is left in :attr:`u`.
 
         Parameters
@@ -437,10 +440,23 @@ class QuasiStatic:
             when its residual is the smaller (frames of a smoothly varying tension).
         tol : float, optional
             Overrides the solver's ``tol`` for this solve.
+        stages : int
+            Load steps: the equilibria under ``ta * s`` for ``s = 1/stages, 2/stages, ..., 1``, each
+            from the last (a continuation in the load), the intermediate ones to ``stage_tol`` only.
+            For a start from rest under a strong tension: Newton's steps then stay in their basin
+            (measured on the slab at 3a under a scroll of Ta 0.1: 13 tangent builds and 46 steps from
+            rest in one stage, 5 and 38 in four; the 40^3 cube took 2 builds either way).
+        stage_tol : float
+            Tolerance of the intermediate load steps (the last one takes ``tol``).
+        callback : callable, optional
+            ``callback(step, residual)`` after every step (the step's index counted over all stages,
+            the relative residual reached): a progress line's and an interrupt's point inside a long
+            solve. An exception it raises ends the solve (the solver keeps its last solution).
 
         Returns
         -------
         SolveInfo
+            With ``stages > 1``, the sums over the stages (``residuals`` end with the last stage's).
 
         Raises
         ------
@@ -448,9 +464,39 @@ class QuasiStatic:
             When the residual is still above ``tol`` after ``max_newton`` Newton steps
             (``reuse_tangent=False``) or ``max_steps`` steps with kept tangents.
         """
+        if not (isinstance(stages, int) and stages >= 1):
+            raise ConfigError(f"stages must be an integer >= 1, got {stages!r}")
+        if not (isinstance(stage_tol, (int, float)) and stage_tol > 0):
+            raise ConfigError(f"stage_tol must be > 0, got {stage_tol!r}")
+        if stages > 1:
+            return self._solve_stages(ta, u0, tol, stages, float(stage_tol), callback)
+        return self._solve(self.tension(ta), u0, tol, callback, 0)
+
+    def _solve_stages(self, ta, u0, tol, stages, stage_tol, callback) -> SolveInfo:
+        """:meth:`solve` along the load path ``ta * k / stages`` (the continuation of ``stages``)."""
         t0 = time.perf_counter()
         tol = self.tol if tol is None else float(tol)
         tabar = self.tension(ta)
+        infos = []
+        for k in range(1, stages + 1):
+            last = k == stages
+            # each stage from the last one's solution (no extrapolation across a change of load)
+            start = u0 if k == 1 else self.u
+            info = self._solve(tabar * (k / stages), start, tol if last else max(tol, stage_tol),
+                               callback, sum(i.steps for i in infos))
+            infos.append(info)
+            log.debug("load step %d/%d: %d steps, %d tangents, residual %.2e", k, stages, info.steps,
+                      info.tangent_builds, info.residual)
+        end = infos[-1]
+        return SolveInfo(True, end.residual, end.force_scale, sum(i.steps for i in infos),
+                         [k for i in infos for k in i.krylov_iterations], end.residuals,
+                         sum(i.amg_setups for i in infos), time.perf_counter() - t0,
+                         sum(i.tangent_builds for i in infos), sum(i.force_evals for i in infos))
+
+    def _solve(self, tabar, u0, tol, callback, step0: int) -> SolveInfo:
+        """One equilibrium solve under the cube-indexed ``tabar`` (:meth:`solve`, one stage)."""
+        t0 = time.perf_counter()
+        tol = self.tol if tol is None else float(tol)
         u = np.array(self.u if u0 is None else u0, np.float64)
         if u.shape != self.shape + (3,) or not np.all(np.isfinite(u)):
             raise ConfigError(f"u0 must be finite with shape {self.shape + (3,)}, got {u.shape}")
@@ -481,6 +527,8 @@ class QuasiStatic:
         since_build = 0 if rebuild else 1   # steps with the tangent; 0: it was built at this u
         limit = self.max_newton if newton else self.max_steps
         while r > tol and it < limit:
+            if callback is not None:
+                callback(step0 + it, r)
             if rebuild:
                 n_built, F_built = self.kept.build(u, tabar, X)
                 setups += n_built
@@ -570,7 +618,8 @@ class QuasiStatic:
         elapsed = time.perf_counter() - t0
         if r > tol:
             raise ConvergenceError(
-                f"quasi-static solve did not converge in {it} Newton iterations: largest free force "
+                f"quasi-static solve did not converge in {it} {'Newton' if newton else 'chord'} steps "
+                f"({builds} tangents built): largest free force "
                 f"{r * scale:.3e} N = {r:.3e} of the force scale {scale:.3e} N, {r / tol:.3g} times the "
                 f"tolerance {tol:g}")
         if not self.clamp:
@@ -582,6 +631,12 @@ class QuasiStatic:
         self._u_prev = self.u if u0 is None else None
         self.u = u
         return SolveInfo(True, r, scale, it, kits, residuals, setups, elapsed, builds, nforce)
+
+    @property
+    def at_rest(self) -> bool:
+        """Whether the solver's state is the reference (no solve yet, or every one at zero load): a
+        solve from here is a cold start."""
+        return not np.any(self.u)
 
     def state_dict(self) -> dict:
         """What the next solves depend on: the last two solutions (warm start, extrapolation), where

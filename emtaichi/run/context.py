@@ -21,6 +21,7 @@ import contextlib
 import io
 import json
 import logging
+import math
 import os
 import shutil
 import signal
@@ -421,6 +422,21 @@ class RunContext:
         if ck is not None and ck.active:
             ck.stop_now("inside a step (a long phase of it, polled)")
         self.raise_if_stopped()
+
+    def solver_callback(self, what: str, every_s: float = 5.0):
+        """A solver's ``callback(step, residual)`` for a long solve inside a step (a mechanics start):
+        it stops the run at a signal (:meth:`poll_stop`) and shows ``what``, the step and the residual
+        in place of the progress line's ETA, at most every ``every_s`` wall seconds."""
+        last = [-math.inf]
+
+        def callback(step, residual):
+            self.poll_stop()
+            now = time.perf_counter()
+            if self._progress and now - last[0] >= every_s:
+                last[0] = now
+                self._progress[-1].note(f"{what}: step {step}, residual {residual:.1e}")
+
+        return callback
 
     def raise_if_stopped(self) -> None:
         sig = self._stop_signal

@@ -236,20 +236,25 @@ def run(ctx):
         lead = 20 * dt             # the earlier equilibrium for the start velocity
         prev = {}
 
+        # the start's solves take minutes on the slab: the progress line says what they do, Ctrl-C answers
+        start_cb = ctx.solver_callback("mechanics start (equilibrium)")
+
         def first_equilibrium(t, s):
-            prev["u"], _ = em.equilibrium()
+            prev["u"], _ = em.equilibrium(callback=start_cb)
             prev["t"] = em.t
             ck.hold("between the two equilibria of the mechanics start")   # prev and the solver's warm state
 
         def start(t, s):
-            start_info.update(em.start_mechanics("quasistatic", previous=(prev["u"], prev["t"])))
+            start_info.update(em.start_mechanics("quasistatic", previous=(prev["u"], prev["t"]),
+                                                 callback=start_cb))
             ck.release()
 
         if p.t_mech - lead > 0 and mode == "dynamic":
             drv.at(p.t_mech - lead, first_equilibrium, name="equilibrium_s")
             drv.at(p.t_mech, start, name="mechanics_start_s")
         else:
-            drv.at(p.t_mech, lambda t, s: start_info.update(em.start_mechanics("quasistatic")),
+            drv.at(p.t_mech, lambda t, s: start_info.update(em.start_mechanics("quasistatic",
+                                                                               callback=start_cb)),
                    name="mechanics_start_s")
     drv.every(p.output_dt, frame, start=p.t_mech, name="frames_s")
     drv.every_steps(watchdog.every, lambda t, s: watchdog.check(t, s), name="watchdog_s")
@@ -383,7 +388,7 @@ def run(ctx):
         if mode == "quasistatic":
             qs = em.quasistatic_solver()
             cost.update(quasistatic_solves=em.qs_solves, quasistatic_wall_s=em.qs_wall_s,
-                        quasistatic_newton_iterations=em.qs_newton, quasistatic_solver=qs.linear_solver)
+                        quasistatic_steps=em.qs_newton, quasistatic_solver=qs.linear_solver)
             if qs.linear_solver == "mg" and qs.multigrid_levels is not None:
                 cost["multigrid_levels"] = qs.multigrid_levels
     summary["cost"] = cost

@@ -257,3 +257,48 @@ def test_analyse_sidecar_names_its_blocks_by_what_they_analyse(tmp_path, capsys)
         root = ET.parse(tmp_path / "o" / f"{name}_analysis.xdmf").getroot()
         blocks = {g.get("Name") for g in root.find("Domain")}
         assert {f"{kind} analysis", f"{kind} filaments"} <= blocks and not any("excitation" in b for b in blocks), blocks
+
+
+# -- item 13: analyse's figure, read as a reader would ----------------------------------------------------------
+
+def test_analyse_figure_maps_at_equal_aspect_in_mm_with_its_markers_explained(tmp_path, capsys):
+    """The findings: a 16 x 8 mm field drawn square, overlapping metre tick labels, an unexplained green
+    "+", empty score panels on a movie without singularities. A 16 x 8 mm spiral with an electrical
+    reference: every map at equal aspect (its axes box 2:1), coordinates in mm, the phase map's legend
+    names the "+"; a plane wave (no singularity): each score panel says there is nothing to score. The
+    suite's figure audit (conftest) reads both saved figures for overlapping labels."""
+    import h5py
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from emtaichi.apps.analyse import main
+    from emtaichi.record.hdf5 import open_record
+    from emtaichi.record.movie_files import analysis_figure
+
+    x, y = np.linspace(-8e-3, 8e-3, 64), np.linspace(-4e-3, 4e-3, 32)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    spiral = np.stack([np.cos(np.arctan2(Y, X) - 2 * np.pi * i / 20 + 800 * np.hypot(X, Y)) for i in range(40)])
+    plane = np.stack([np.cos(2 * np.pi * i / 20 - 500 * X) for i in range(40)])
+    for name, movie in (("rect", spiral), ("plane", plane)):
+        with h5py.File(tmp_path / f"{name}.h5", "w") as f:
+            d = f.create_dataset("strain", data=movie.astype(np.float32))
+            d.attrs["dx"], d.attrs["dt"] = x[1] - x[0], 1e-3
+    np.save(tmp_path / "v.npy", spiral.astype(np.float32))
+    capsys.readouterr()
+    assert main([str(tmp_path / "rect.h5"), "--electrical", str(tmp_path / "v.npy"), "--out", str(tmp_path / "o"),
+                 "--no-rerun"]) == 0
+    assert main([str(tmp_path / "plane.h5"), "--out", str(tmp_path / "o"), "--no-rerun"]) == 0
+    with open_record(tmp_path / "o" / "rect_analysis.h5") as rec:
+        fig = analysis_figure(rec, rec.summary)
+    fig.canvas.draw()
+    maps = fig.axes[0], fig.axes[1], fig.axes[2]
+    for ax in maps:
+        box = ax.get_window_extent()
+        assert ax.get_xlabel() == "x (mm)" and ax.get_aspect() == 1.0
+        assert box.width / box.height == pytest.approx(16 / (8 * 31 / 32 * 64 / 63), rel=0.02)
+    legend = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
+    assert "electrical reference singularity" in legend
+    with open_record(tmp_path / "o" / "plane_analysis.h5") as rec:
+        fig = analysis_figure(rec, rec.summary)
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert sum("nothing to score" in t for t in texts) == 2

@@ -769,6 +769,9 @@ def analysis_figure(rec, summary: dict):
         raise KeyError(f"the record has no {FIGURE_FRAME!r} (written by emtaichi analyse since the "
                        "figure is redrawn from the record; analyse the movie again)")
     m = _Grid(rec)
+    # metres drawn as millimetres: a tissue's size in metres gives tick labels of six characters that
+    # overlap; positions from the tables are scaled alike
+    sc, lu = (1e3, "mm") if m.length_units == "m" else (1.0, m.length_units)
     params = json.loads(_text(rec.attrs["analysis_params"]))
     mech = {k: rec[f"analysis/mech/{k}"] for k in ("phase", "amplitude")}
     mech["singularities"] = rec["analysis/mech/singularities"][()]
@@ -777,7 +780,7 @@ def analysis_figure(rec, summary: dict):
     analysed = rec["analysis/analysed"][()].astype(bool) if "analysis/analysed" in rec else None
     f = int(rec[FIGURE_FRAME].attrs["frame"])
     sig = np.asarray(rec[FIGURE_FRAME][()], dtype=np.float64)
-    xs, ys = m.coords[0], m.coords[1]
+    xs, ys = sc * m.coords[0], sc * m.coords[1]
     ext = (xs[0], xs[-1], ys[0], ys[-1])
     top = (lambda arr: arr[..., -1]) if m.ndim == 3 else (lambda arr: arr)
     cls = mech["singularities"]
@@ -786,54 +789,74 @@ def analysis_figure(rec, summary: dict):
     act = "analysis/activation/t_act" in rec and rec["analysis/activation/t_act"].shape[0] > 0
     fig, axes = plt.subplots(3 if act else 2, 3, figsize=(15, 13.5 if act else 9), constrained_layout=True)
     if act:
-        _activation_row(fig, axes[2], rec, m, ext, top)
+        _activation_row(fig, axes[2], rec, m, ext, top, (xs, ys), lu)
     ax = axes[0, 0]
     # a diverging map centred on 0, so red is stretch and blue shortening whatever the frame's mean
     lim = float(np.nanmax(np.abs(sig))) if np.isfinite(sig).any() else 1.0
-    im = ax.imshow(sig.T, origin="lower", extent=ext, cmap="RdBu_r", aspect="auto", vmin=-(lim or 1.0),
+    im = ax.imshow(sig.T, origin="lower", extent=ext, cmap="RdBu_r", aspect="equal", vmin=-(lim or 1.0),
                    vmax=lim or 1.0)
     ax.set_title(f"movie, frame {f} (t = {m.times[f]:.4g} {m.time_units})" + (", top slice" if m.ndim == 3 else ""))
-    fig.colorbar(im, ax=ax, shrink=0.8, label=f"signal ({m.units})")
+    _bar(fig, im, ax, f"signal ({m.units})")
     ax = axes[0, 1]
     if m.ndim == 2 and "analysis/mech/track_of" in rec:   # each track's path through the movie
         from emtaichi.analysis.tracks import track_paths
 
         for _, rows in track_paths(cls, rec["analysis/mech/track_of"][()]):
-            ax.plot(cls["x"][rows], cls["y"][rows], "-", color="k", lw=0.9, zorder=3)
+            ax.plot(sc * cls["x"][rows], sc * cls["y"][rows], "-", color="k", lw=0.9, zorder=3)
     im = ax.imshow(top(np.asarray(mech["phase"][f], dtype=np.float64)).T, origin="lower", extent=ext, cmap="twilight",
-                   vmin=-np.pi, vmax=np.pi, aspect="auto")
-    ax.set_title("Hilbert phase; o classified paired, x unpaired (circle score)"
-                 + ("; lines: tracks" if m.ndim == 2 and "analysis/mech/track_of" in rec else ""))
-    fig.colorbar(im, ax=ax, shrink=0.8, label="phase (rad)")
+                   vmin=-np.pi, vmax=np.pi, aspect="equal")
+    ax.set_title("Hilbert phase" + (", top slice" if m.ndim == 3 else ""))
+    tracks_drawn = m.ndim == 2 and "analysis/mech/track_of" in rec
+    _bar(fig, im, ax, "phase (rad)")
     ax2 = axes[0, 2]
     amp = top(np.asarray(mech["amplitude"][f], dtype=np.float64))
     mx = float(np.nanmax(amp)) or 1.0
-    im = ax2.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1, aspect="auto")
+    im = ax2.imshow((amp / mx).T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1, aspect="equal")
     ax2.set_title("amplitude / frame max")
-    fig.colorbar(im, ax=ax2, shrink=0.8, label="amplitude / its frame maximum (1)")
+    _bar(fig, im, ax2, "amplitude / frame max (1)")
     r = cls[cls["frame"] == f]
     for a_ in (ax, ax2):
         for sel, mk in ((r["pred_r"], "o"), (~r["pred_r"], "X")):
             for q, col in ((1, "red"), (-1, "blue")):
                 k = sel & (r["charge"] == q)
                 if k.any():
-                    a_.scatter(r["x"][k], r["y"][k], marker=mk, s=46, c=col, edgecolors="white", zorder=4)
+                    a_.scatter(sc * r["x"][k], sc * r["y"][k], marker=mk, s=46, c=col, edgecolors="white",
+                               zorder=4)
         if elec is not None:
             e = elec["singularities"]
             e = e[e["frame"] == f]
             if m.ndim == 3 and e.size:
                 e = e[np.isclose(e["z"], m.coords[2][-1])]
-            a_.scatter(e["x"], e["y"], marker="+", s=80, c="lime", zorder=5)
+            a_.scatter(sc * e["x"], sc * e["y"], marker="+", s=80, c="lime", zorder=5)
         if analysed is not None:
             a_.contour(xs, ys, top(analysed).T.astype(float), levels=[0.5], colors="k", linewidths=0.8)
     for a_ in axes[0]:
-        a_.set_xlabel(f"x ({m.length_units})")
-        a_.set_ylabel(f"y ({m.length_units})")
+        a_.set_xlabel(f"x ({lu})")
+        a_.set_ylabel(f"y ({lu})")
+    # what the markers are, under the phase map (the "+" was unexplained)
+    from matplotlib.lines import Line2D
+
+    kind = str(summary.get("movie_kind", "mechanical"))
+    keys = [Line2D([], [], ls="", marker="o", mfc="0.5", mec="white", ms=7,
+                   label=f"{kind} singularity classified paired (circle score; red +1, blue -1)"),
+            Line2D([], [], ls="", marker="X", mfc="0.5", mec="white", ms=7, label="classified unpaired")]
+    if elec is not None:
+        keys.append(Line2D([], [], ls="", marker="+", color="lime", ms=9, mew=2,
+                           label="electrical reference singularity"))
+    if tracks_drawn:
+        keys.append(Line2D([], [], color="k", lw=0.9, label="track through the movie"))
+    if analysed is not None:
+        keys.append(Line2D([], [], color="k", lw=0.8, label="edge of the analysed tissue"))
+    from matplotlib.transforms import ScaledTranslation
+
+    # 34 points below the map, under its tick labels and x label whatever the map's height
+    below = axes[0, 1].transAxes + ScaledTranslation(0, -34 / 72, fig.dpi_scale_trans)
+    axes[0, 1].legend(handles=keys, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                      bbox_transform=below, ncol=1, frameon=False)
     nt = m.times.size
     ax = axes[1, 0]
     full = mech["singularities"]
     # electrical wide and translucent underneath, so equal counts leave every curve visible
-    kind = str(summary.get("movie_kind", "mechanical"))
     if elec is not None:
         ax.step(np.arange(nt), counts_per_frame(elec["singularities"], nt), where="mid", color="k", lw=5,
                 alpha=0.3, label="electrical reference")
@@ -845,7 +868,7 @@ def analysis_figure(rec, summary: dict):
     ax.set_ylabel("singularities" + (f", summed over {m.shape[3]} z-slices" if m.ndim == 3 and len(m.shape) == 4
                                      else ""))
     ax.set_title(f"{kind} singularities per frame")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     from matplotlib.ticker import MaxNLocator
 
     for a_ in axes[1]:                 # frames and counts are whole numbers
@@ -856,6 +879,13 @@ def analysis_figure(rec, summary: dict):
                        if elec is not None else 0) + 0.5)
     for ax, key, thr, lab in ((axes[1, 1], "score", params["threshold_seed"], "seed's 4-corner score"),
                               (axes[1, 2], "score_r", params["threshold_r"], "circle score")):
+        if full.size == 0:   # nothing to score: say so rather than draw empty axes
+            ax.set_title(lab, fontsize=10)
+            ax.text(0.5, 0.5, f"no {kind} singularity in the movie:\nnothing to score", ha="center",
+                    va="center", transform=ax.transAxes)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
         vals = full[key]
         truth = full["paired"] if elec is not None else np.ones(full.size, bool)
         for sel, lb, col in ((truth, "paired (electrical within distance)" if elec is not None
@@ -870,10 +900,10 @@ def analysis_figure(rec, summary: dict):
         ax.set_title(lab + pr, fontsize=10)
         ax.set_xlabel("frame")
         ax.set_ylabel(key)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.suptitle(f"emtaichi analyse {m.source}: {m.shape} (t, x, y{', z' if m.ndim == 3 else ''}), "
-                 f"radius {params['radius']:.3g}, pairing distance {params['pair_distance']:.3g} "
-                 f"{m.length_units}")
+                 f"radius {sc * params['radius']:.3g}, pairing distance {sc * params['pair_distance']:.3g} "
+                 f"{lu}")
     return fig
 
 
@@ -881,7 +911,14 @@ def _fmt(v) -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
 
 
-def _activation_row(fig, axes, rec, m, ext, top) -> None:
+def _bar(fig, im, ax, label: str) -> None:
+    """A colour bar as tall as the map beside it (a map at equal aspect is shorter than its cell, and a
+    bar of the cell's height stood far from it)."""
+    cax = ax.inset_axes([1.04, 0.0, 0.05, 1.0])
+    fig.colorbar(im, cax=cax, label=label)
+
+
+def _activation_row(fig, axes, rec, m, ext, top, coords, lu) -> None:
     """The activation map of the beat that reached the most points, with isochrones, its conduction
     velocity and its APD (the top slice of a 3D movie)."""
     t_act = rec["analysis/activation/t_act"]
@@ -894,13 +931,13 @@ def _activation_row(fig, axes, rec, m, ext, top) -> None:
     tu, cvu = m.time_units, _text(rec["analysis/activation/speed"].attrs.get("units", ""))
     where = ", top slice" if m.ndim == 3 else ""
     ax = axes[0]
-    im = ax.imshow(ta.T, origin="lower", extent=ext, cmap="viridis", aspect="auto")
+    im = ax.imshow(ta.T, origin="lower", extent=ext, cmap="viridis", aspect="equal")
     if np.isfinite(ta).sum() > 3 and np.nanmax(ta) > np.nanmin(ta):
-        xs, ys = m.coords[0], m.coords[1]
+        xs, ys = coords
         ax.contour(xs, ys, ta.T, levels=8, colors="w", linewidths=0.7)
     ax.set_title(f"activation, beat {b + 1} of {t_act.shape[0]} (upward through {level:g}){where}",
                  fontsize=10)
-    fig.colorbar(im, ax=ax, shrink=0.8, label=f"activation time ({tu})")
+    _bar(fig, im, ax, f"activation time ({tu})")
     for ax, img, cmap, title, label, none in (
             (axes[1], speed, "plasma", "conduction velocity (local fit)", f"speed ({cvu})",
              "no conduction-velocity fit"),
@@ -916,12 +953,12 @@ def _activation_row(fig, axes, rec, m, ext, top) -> None:
         # from 0 (a speed, a duration) to the 98th percentile: a uniform map reads as one colour, and a
         # few fits at a collision do not set the range
         hi = float(np.percentile(img[ok], 98))
-        im = ax.imshow(img.T, origin="lower", extent=ext, cmap=cmap, aspect="auto", vmin=0.0,
+        im = ax.imshow(img.T, origin="lower", extent=ext, cmap=cmap, aspect="equal", vmin=0.0,
                        vmax=hi if hi > 0 else 1.0)
-        fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+        _bar(fig, im, ax, label)
     for ax in axes:
-        ax.set_xlabel(f"x ({m.length_units})")
-        ax.set_ylabel(f"y ({m.length_units})")
+        ax.set_xlabel(f"x ({lu})")
+        ax.set_ylabel(f"y ({lu})")
 
 
 def _rerun(a: MovieAnalysis, path: Path, name: str) -> None:

@@ -204,6 +204,13 @@ def _pct(x: float) -> str:
     return "unbounded (resonance)" if math.isinf(x) else f"{100 * x:.2g} %"
 
 
+def _uniform_in_z(mask) -> bool:
+    import numpy as np
+
+    m = np.asarray(mask, bool)
+    return bool((m == m[:, :, :1]).all())
+
+
 def scroll_harmonic(wavelength: float = SCROLL_WAVELENGTH_M):
     """The load model of one straight scroll: the first harmonic of its tension, a one-armed spiral
     ``exp(i (theta - 2 pi r / wavelength))`` about the z axis through the box's centre, uniform in z (a
@@ -283,8 +290,8 @@ def check(params, shape, a: float, drive_hz: float, mask=None, fibers=None, load
     fibers : Fibers, optional
         The fibers the active force follows (needed with a load).
     load : None, "scroll" or callable
-        What drives the tissue: ``"scroll"`` (:func:`scroll_harmonic`; with fibers uniform through
-        the wall, else no load model, said in :attr:`ModalCheck.note`), a function
+        What drives the tissue: ``"scroll"`` (:func:`scroll_harmonic`; with fibers, and a tissue,
+        uniform through the wall, else no load model, said in :attr:`ModalCheck.note`), a function
         ``(X, Y, Z, extent) -> complex`` giving the first harmonic of the tension at the cube centres,
         or None: the worst case, the lowest mode fully driven.
     n_modes : int or tuple of int
@@ -314,6 +321,10 @@ def check(params, shape, a: float, drive_hz: float, mask=None, fibers=None, load
         # the straight, z-uniform model would zero the shares a bent filament puts on the plate modes
         note = (f"the straight scroll's model needs fibers uniform through the wall, got {fibers.kind}: "
                 f"with rotating fibers the filament bends and loads the plate modes")
+        load = None
+    elif load == "scroll" and mask is not None and not _uniform_in_z(mask):
+        # a real scroll is uniform through the wall only in a tissue that is
+        note = "the straight scroll's model needs a tissue uniform through the wall, and this mask is not"
         load = None
     if isinstance(load, str):
         load = LOADS[load]()

@@ -273,6 +273,19 @@ def test_straight_scroll_model_is_not_applied_with_fibers_rotating_through_the_w
         "mechanics dynamic: no load model (the straight scroll's model needs fibers uniform through the wall")
 
 
+def test_straight_scroll_model_is_not_applied_in_a_tissue_not_uniform_through_the_wall():
+    """A strip whose top layer is cut back at one end: a real scroll there is not uniform through the
+    wall, so the z-uniform model is not applied (worst case, with the reason); the uncut strip's mask,
+    uniform through the wall, keeps the model."""
+    cut = np.ones(STRIP, bool)
+    cut[:10, :, -1] = False
+    chk = modal.check(P, STRIP, A, STRIP_DRIVE, mask=cut, fibers=FIB, load="scroll")
+    assert chk.load is None and "tissue uniform through the wall" in chk.note
+    whole = modal.check(P, STRIP, A, STRIP_DRIVE, mask=np.ones(STRIP, bool), fibers=FIB, load="scroll",
+                        n_modes=12)
+    assert whole.load.startswith("one straight scroll") and whole.note == ""
+
+
 def test_check_refuses_a_load_without_fibers_or_an_unknown_one():
     with pytest.raises(modal.ConfigError, match="fibers must be given with a load"):
         modal.check(P, STRIP, A, STRIP_DRIVE, load="scroll")

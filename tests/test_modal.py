@@ -293,6 +293,20 @@ def test_check_refuses_a_load_without_fibers_or_an_unknown_one():
         modal.check(P, STRIP, A, STRIP_DRIVE, fibers=FIB, load="spiral")
 
 
+@pytest.mark.slow
+def test_seed_slab_scroll_leaves_its_plate_modes_alone():
+    """The seed's slab (150 x 150 x 40 at 0.3 mm, fibers along x) on the check's 24 x 24 x 7 lattice: its
+    three lowest modes within the estimate's stated 5 % of the 3a lattice's eigensolve (16.4, 24.4,
+    32.7 Hz, docs/quasistatic.md), the lowest beside the scroll's drive; the z-uniform scroll has no share
+    on the lowest (antisymmetric through the wall: zero by symmetry, round-off 1e-12), so the check keeps
+    the quasi-static limit that the worst case refuses. About 15 s."""
+    lp = LatticeParams.from_wave_speed(C=5.0, D_e=11e-4, a=3e-4, p_over_E=3.0)
+    chk = modal.check(lp, (150, 150, 40), 3e-4, DRIVE, fibers=FIB, load="scroll")
+    assert chk.modes_hz[:3] == pytest.approx([16.4, 24.4, 32.7], rel=0.05)
+    assert chk.ratio < 1.1 and chk.shares[0] < 1e-12
+    assert chk.holds and not modal.ModalCheck(chk.lowest_hz, DRIVE, chk.spacing, chk.shape, 0.0).holds
+
+
 # -- the mode a scene runs -------------------------------------------------------------------------
 
 def test_resolve_mode_cube_quasistatic_plate_dynamic(caplog):

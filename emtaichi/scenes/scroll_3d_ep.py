@@ -205,9 +205,11 @@ def _figure(p, U, Ta, t, times, tips_top, tips_bottom, fibers_text, period, tiss
     dx = p.dx
     fig, axs = plt.subplots(1, 4, figsize=(17, 4.3), layout="constrained")
     ext = [-dx / 2 * 100, (p.nx - 0.5) * dx * 100, -dx / 2 * 100, (p.ny - 0.5) * dx * 100]
+    # every panel shows one time: each title says it
     panels = [(U[:, :, -1], 4.0, top_label, "U (1)"),
-              (U[:, :, 0], 4.0, "U bottom surface (z = 0)", "U (1)"),
-              (Ta[:, :, -1], 0.1, "Ta top surface" if tissue is None else "Ta on the tissue's top", "Ta / E (1)")]
+              (U[:, :, 0], 4.0, f"U bottom surface (z = 0), t = {t:.2f} s", "U (1)"),
+              (Ta[:, :, -1], 0.1, ("Ta top surface" if tissue is None else "Ta on the tissue's top")
+               + f", t = {t:.2f} s", "Ta / E (1)")]
     for ax, (img, vmax, title, lab) in zip(axs[:3], panels):
         im = ax.imshow(np.asarray(img).T, origin="lower", extent=ext, vmin=0, vmax=vmax)
         ax.set_title(title, fontsize=9)

@@ -592,23 +592,25 @@ def _figure(f, summary, p, name):
     ext_e = [xe[0][0] * mm, xe[0][-1] * mm, xe[1][0] * mm, xe[1][-1] * mm]
     se, sm = _surfaces(f, "analysis/tissue"), _surfaces(f, "analysis/tissue_mech")
     top_e, top_m = se["top"], sm["top"]
-    panels = [("U", _blank(top_e(f["fields/U"][first + k]), se["off"]), ext_e, "U, top", "voltage U (1)",
+    at = f"t = {win[k]:.3f} s"   # every top panel shows the filaments' frame: say its time
+    panels = [("U", _blank(top_e(f["fields/U"][first + k]), se["off"]), ext_e, f"U, top, {at}", "voltage U (1)",
                "viridis", None)]
     if "fields/Ta" in f:
-        panels.append(("Ta", _blank(top_e(f["fields/Ta"][first + k]), se["off"]), ext_e, "Ta, top",
+        panels.append(("Ta", _blank(top_e(f["fields/Ta"][first + k]), se["off"]), ext_e, f"Ta, top, {at}",
                        "active tension Ta / E (1)", "viridis", None))
     if mech:
         ext_m = [xm[0][0] * mm, xm[0][-1] * mm, xm[1][0] * mm, xm[1][-1] * mm]
         ef = _blank(top_m(f["fields/E_f"][first + k]), sm["off"])
-        panels.append(("E_f", ef, ext_m, "E_f, top (blue: shortening)", "fiber strain E_f (1)", "RdBu_r",
+        panels.append(("E_f", ef, ext_m, f"E_f, top, {at}\n(blue: shortening)", "fiber strain E_f (1)", "RdBu_r",
                        _sym(ef)))
         # the surface's own transform; records of earlier versions have only the volume's (its top layer)
         sp = "analysis/mech/surface_top/" if "analysis/mech/surface_top/phase" in f else None
         ph = _blank(f[sp + "phase"][k] if sp else f["analysis/mech/phase"][k][..., -1], sm["off"])
         am = _blank(f[sp + "amplitude"][k] if sp else f["analysis/mech/amplitude"][k][..., -1], sm["off"])
-        panels.append(("phase", ph, ext_m, "mechanical phase, top", "phase of E_f (rad)", "twilight",
+        panels.append(("phase", ph, ext_m, f"mech. phase, top, {at}", "phase of E_f (rad)", "twilight",
                        (-np.pi, np.pi)))
-        panels.append(("amp", am, ext_m, "mechanical amplitude, top", "amplitude of E_f (1)", "magma", None))
+        panels.append(("amp", am, ext_m, f"mech. amplitude, top, {at}", "amplitude of E_f (1)", "magma",
+                       None))
         ms = f["analysis/mech/surface_top/singularities"][()]
         es = f["analysis/elec/surface_top/singularities"][()]
     slots = [gs[0, 2], gs[0, 3], gs[0, 4], gs[0, 5], gs[1, 2]]
@@ -623,10 +625,15 @@ def _figure(f, summary, p, name):
             pr = rk["pred_seed"]
             ax.plot(rk["x"][pr] * mm, rk["y"][pr] * mm, "o", color="tab:blue", ms=5, mec="w", mew=0.6)
             ax.plot(rk["x"][~pr] * mm, rk["y"][~pr] * mm, "x", color="tab:red", ms=7, mew=1.8)
-        ax.set_title(title)
+        ax.set_title(title, fontsize=10)
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        fig.colorbar(im, ax=ax, shrink=0.8, label=cl)
+        if slot is slots[3]:
+            # the last column's bar went to the figure's right edge, far from its map (the column is as
+            # wide as the plane below needs): drawn beside the map itself, nothing lies to its right
+            fig.colorbar(im, cax=ax.inset_axes([1.05, 0.1, 0.05, 0.8]), label=cl)
+        else:
+            fig.colorbar(im, ax=ax, shrink=0.8, label=cl)
 
     # filament counts per frame
     ax = fig.add_subplot(gs[1, 3])

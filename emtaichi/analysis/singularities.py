@@ -78,7 +78,7 @@ ABS_FLOOR_REL = 1e-6
 
 #: Default radius (lambda_s, the 2D scenes' unit) and threshold of the circle score: the arm thickness
 #: sigma_s; on the 2D scenes at 80, 160 and 320 cells paired singularities score >= 0.23 there and
-#: unpaired ones <= 0.089 (docs/analysis.md); 0.14 is their geometric mean.
+#: unpaired ones <= 0.090 (docs/analysis.md); 0.14 is their geometric mean.
 DEFAULT_RADIUS = 0.15
 DEFAULT_THRESHOLD_R = 0.14
 #: The seed's threshold on its 4-corner score.

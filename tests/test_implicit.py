@@ -52,7 +52,7 @@ def test_probed_operator_is_the_assembled_k_c_m(ti_f64):
     ta = _smooth_ta(SHAPE, 0.1)
     im.state(ta=ta)                                   # primes the lattice at u = 0 under ta
     dt = 4e-5
-    im._build(dt)
+    im.build_operator(dt)
     A_mg = stencil_to_bsr(im.mg.stencil(0)).toarray()
     qs = QuasiStatic(P, SHAPE, Fibers.rotating(), active=True)
     _, K = qs.evaluate(np.zeros(SHAPE + (3,)), qs.tension(ta), tangent=True)

@@ -41,8 +41,9 @@ geometric multigrid (:class:`~emtaichi.mechanics.multigrid.LatticeMultigrid`) on
 level (``pin_coarsest=False``). The residual is the f64 Taichi lattice's force (the quasi-static solver's
 twin, here with dampers and velocities), so the stencil may be f32: it only proposes steps. The
 operator is kept across steps and rebuilt when the step changes, when a chord step made no progress
-with it, or (the quasi-static solver's ski-rental rule) once the steps after the first one with it have
-needed ``rebuild_steps`` chord steps more in all than that first one, about what a build costs.
+with it, or by a ski-rental rule: once the chord steps the later steps took beyond what the first step's
+contraction per chord step would have needed (a stale operator contracts less) add up to
+``rebuild_steps``, about what a build costs.
 
 Convergence: the largest residual component below ``tol`` times the step's force scale, the largest of
 the active pair force ``max(Ta_bar scale) E a^2``, the inertial force ``max m |a_n|`` and ``max 2 m |v_n| /
@@ -109,8 +110,8 @@ class NewmarkParams(Config):
     max_iter: int = param(40, "chord steps allowed per time step", ge=1)
     cycles: int = param(1, "multigrid V-cycles per chord step", ge=1)
     anderson: int = param(6, "Anderson history depth of the chord steps (0: plain chord steps)", ge=0)
-    rebuild_steps: int = param(20, "rebuild the kept operator once the steps after its first have "
-                               "needed this many chord steps more than that first one", ge=1)
+    rebuild_steps: int = param(20, "rebuild the kept operator once the chord steps beyond what its "
+                               "first step's contraction would need add up to this", ge=1)
     mg_precision: str = param("f32", "precision of the multigrid's stencils and cycles",
                               choices=("f32", "f64"))
     mg_coarse_dofs: int = param(20_000, "coarsen until a level has at most this many unknowns", ge=3)
@@ -275,7 +276,7 @@ class ImplicitLattice:
         self.mg = None
         self._built_dt = None       # the step the kept operator was built for (None: none kept)
         self._stale = False
-        self._cost = {"base": None, "excess": 0}
+        self._cost = {"base": None, "excess": 0.0}
         #: operators built so far, force evaluations, chord steps
         self.counts = {"builds": 0, "forces": 0, "iterations": 0, "steps": 0}
 
@@ -357,7 +358,7 @@ class ImplicitLattice:
         return {"kinetic": ek, "spring": es, "penalty": ep, "total": ek + es + ep}
 
     # -- the step -----------------------------------------------------------------------------------
-    def _build(self, dt: float) -> None:
+    def build_operator(self, dt: float) -> None:
         """Probe ``A`` at the lattice's current (primed) state for the step ``dt``."""
         from emtaichi.mechanics.multigrid import LatticeMultigrid
 
@@ -371,7 +372,7 @@ class ImplicitLattice:
         self.mg.build()
         self._built_dt = dt
         self._stale = False
-        self._cost = {"base": None, "excess": 0}
+        self._cost = {"base": None, "excess": 0.0}
         self.counts["builds"] += 1
 
     def step(self, state_in: NewmarkState, state_out: NewmarkState, dt: float, ta=None) -> StepInfo:
@@ -410,7 +411,7 @@ class ImplicitLattice:
         scale = max(float(np.max(np.abs(self._m * an))), float(np.max(np.abs(2.0 * self._m * vn))) / dt)
         if self.active:
             scale = max(scale, float(np.max(np.abs(tabar) * self._active_scale)))
-        r = float(np.max(np.abs(R)))
+        r = r0 = float(np.max(np.abs(R)))
         builds = self.counts["builds"]
         if scale == 0.0:
             scale = r if r > 0 else 1.0              # at rest without load: R is exactly zero then
@@ -425,7 +426,7 @@ class ImplicitLattice:
                     f"steps: largest residual force {r:.3e} N = {r / scale:.3e} of the force scale "
                     f"{scale:.3e} N, {r / scale / nm.tol:.3g} times the tolerance {nm.tol:g}")
             if self.mg is None or self._built_dt != dt or self._stale:
-                self._build(dt)                      # at u: the lattice is primed there
+                self.build_operator(dt)                    # at u: the lattice is primed there
                 hist_u, hist_g, g_prev = [], [], None
             g = self.mg.solve(R, nm.cycles).reshape(u.shape)
             it += 1
@@ -457,12 +458,15 @@ class ImplicitLattice:
                 hist_u.append(d)
             u, R, acc, vel, nR = u_try, R_try, acc_t, vel_t, n_try
             r = float(np.max(np.abs(R)))
-        c = self._cost
-        if c["base"] is None:
-            c["base"] = it
-        else:
-            c["excess"] += max(0, it - c["base"])
-        self._stale = self._stale or c["excess"] > nm.rebuild_steps
+        if it and 0.0 < r < r0:
+            # contraction per chord step; the first step with an operator sets what it can do
+            rho = (r / r0) ** (1.0 / it)
+            c = self._cost
+            if c["base"] is None:
+                c["base"] = min(max(rho, 1e-3), 0.9)
+            else:
+                c["excess"] += max(0.0, it - math.ceil(math.log(r / r0) / math.log(c["base"])))
+            self._stale = self._stale or c["excess"] > nm.rebuild_steps
         self.counts["iterations"] += it
         self.counts["steps"] += 1
         state_out.u, state_out.v, state_out.a = u, vel, acc

@@ -188,3 +188,19 @@ def test_a_quick_run_never_replaces_a_full_runs_set(tmp_path, capsys):
     assert len(err) == 1 and "--quick would replace the full run's set" in err[0] and str(out / "quick") in err[0]
     assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
     assert SCENE.main(["--out", str(out / "quick"), "--no-rerun", "--quick"], exit=False) == 0
+
+
+def test_a_sweep_point_stopped_earlier_continues_from_its_checkpoint(tmp_path, capsys, monkeypatch):
+    """A sweep point stopped by a cancelled sweep left its checkpoint: the next sweep (--resume) continues
+    it rather than being refused or starting over; --fresh (restart) starts it over."""
+    import emtaichi.apps.registry as registry
+    from emtaichi.apps.sweep_point import run_point
+
+    monkeypatch.setattr(registry, "find_scene", lambda name: SCENE)
+    for restart in (False, True):
+        out, _ = _stopped(tmp_path / str(restart), capsys, signal_at=37)
+        values = {} if restart else {"signal_at": "37"}   # a resume takes the stopped run's parameters
+        row = run_point("tick", values, False, str(out), restart=restart)
+        assert row["status"] == "ok", row["error"]
+        s = json.loads((out / "tick.json").read_text())
+        assert s["complete"] and ("resumed_from" in s) is not restart and s["steps_taken"] == 200

@@ -348,7 +348,7 @@ def run_sweep(scene_name: str, sets: Mapping[str, Sequence[str]], *, zip_: bool 
     result = SweepResult(root, rows, table_json, table_h5)
     if todo:   # the folder and the table are created once the workers are reached
         _execute(scene.name, todo, rows, root, quick, rerun, meta, result, n_local, scheduler, security,
-                 client, plot=plot)
+                 client, plot=plot, restart=fresh)
     root.mkdir(parents=True, exist_ok=True)
     write_table(table_json, table_h5, meta, rows)
     failed = result.failed
@@ -437,7 +437,7 @@ class _WrongPlotKey(ConfigError):
 
 def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: bool, rerun: bool,
              meta: dict, result: SweepResult, n_local: int, scheduler, security, client,
-             plot: str | None = None) -> None:
+             plot: str | None = None, restart: bool = False) -> None:
     """Submit the points, follow them to the end (progress, table after every point), close what was
     started here; Ctrl-C cancels the rest (their rows stay ``pending``/``cancelled``: ``--resume``), and
     so does a ``plot`` key that the first finished point's summary does not have (a ConfigError then:
@@ -500,7 +500,8 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                 p = waiting.pop(0)
                 by_id[p.id]["submitted_at"] = time.time()
                 fut = client.submit(run_point, name, dict(p.values), bool(quick), str(root / p.id),
-                                    bool(rerun), key=f"emtaichi-{name}-{p.id}-{os.getpid()}-{time.time_ns()}",
+                                    bool(rerun), bool(restart),
+                                    key=f"emtaichi-{name}-{p.id}-{os.getpid()}-{time.time_ns()}",
                                     pure=False, retries=0)
                 in_flight[fut] = p.id
 

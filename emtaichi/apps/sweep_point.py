@@ -50,12 +50,14 @@ class _NotATerminal(io.TextIOBase):
 
 
 def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: str,
-              rerun: bool = False) -> dict:
+              rerun: bool = False, restart: bool = False) -> dict:
     """Run one point of a sweep (in whatever process calls it: a Dask worker, or this one).
 
     Only data come in: the scene is looked up by name and the value strings are parsed and validated by
     its parameter class (as ``--set`` is). Never raises for a failed run: the returned row has
-    ``status = "failed"`` and the error. The row is also written to ``folder/point.json``.
+    ``status = "failed"`` and the error. The row is also written to ``folder/point.json``. A point
+    stopped earlier (a cancelled sweep) whose folder holds its checkpoint continues from it; ``restart``
+    (``--fresh``) starts it over instead.
 
     Returns
     -------
@@ -83,7 +85,13 @@ def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: s
     try:
         with contextlib.redirect_stderr(_NotATerminal(handler.stream)):
             scene = find_scene(scene_name)
-            result = scene.execute(out, quick, dict(values), rerun=rerun)
+            from emtaichi.run.checkpoint import CHECKPOINT_SUFFIX
+
+            ck = f"{scene.name}{CHECKPOINT_SUFFIX}"
+            stopped = scene.resumable and not restart and any(
+                (d / ck).is_file() for d in (out, out / f".{scene.name}.partial"))
+            result = scene.execute(out, quick, dict(values), rerun=rerun, resume=stopped,
+                                   restart=restart and scene.resumable)
         row.update(status="ok", wall_time_s=result.wall_time_s,
                    summary=scalar_summary(result.summary))
     except Exception as exc:   # one failed point is a row of the table, never the end of the sweep

@@ -434,7 +434,7 @@ def test_progress_says_compiling_kernels_where_the_bar_cannot_move():
     drv.at(0.5, lambda t, s: None, name="phase")
     drv.run(progress=Recording(1.0, stream=io.StringIO()))
     assert seen == [(0.0, "compiling kernels", "compiling kernels"),
-                    (0.5, "phase (compiling its kernels)", "phase (compiling its kernels)"),
+                    (0.5, "phase (may compile kernels)", "phase (may compile kernels)"),
                     (0.5, "compiling kernels", "compiling kernels")]
 
 

@@ -180,7 +180,7 @@ class Driver:
                     fresh = True
                     ev.done = True
                     if progress is not None and hasattr(progress, "note"):   # before it, not after
-                        progress.note(f"{ev.name.removesuffix('_s').replace('_', ' ')} (compiling its kernels)")
+                        progress.note(f"{ev.name.removesuffix('_s').replace('_', ' ')} (may compile kernels)")
                     t_ev = time.perf_counter()
                     ev.fn(self.t, s)
                     self.timings[ev.name] = self.timings.get(ev.name, 0.0) + time.perf_counter() - t_ev

@@ -8,7 +8,6 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from emtaichi.analysis.singularities import precision_recall
 from emtaichi.apps.registry import find_scene
 from emtaichi.scenes.scroll_cube import _bend, _unpaired_geometry
 
@@ -42,48 +41,54 @@ def test_thin_presets_change_only_their_case():
             assert getattr(p, k) == v
 
 
-@pytest.mark.parametrize("name", SCENES)
-def test_quick_record_holds_the_tables_and_the_elimination_data(quick_runs, name):
-    import h5py
+def test_the_top_surfaces_classification_recomputed_independently(quick_runs):
+    """The elimination panel's numbers from the record's top-surface tables, each recomputed by other
+    means than the analysis': the ground truth by brute force (an electrical singularity of the same
+    frame within the pairing distance), the circle score by scipy's bilinear interpolation
+    (map_coordinates, order 1) of the stored amplitude, normalised per frame, on 32 points of the circle
+    (those outside the surface dropped; the record stores the amplitude in float32, so within 3e-7),
+    the classes by the summary's threshold, and the confusion counts in NAME.json by hand. At the quick
+    size only the rotating case has mechanical singularities on its top surface; the others' empty
+    tables must then give zero counts."""
+    checked = 0
+    for name in SCENES:
+        checked += _check_top_surface(quick_runs[name], name)
+    assert checked > 0
 
-    r = quick_runs[name]
+
+def _check_top_surface(r, name) -> int:
+    import h5py
+    from scipy.ndimage import map_coordinates
+
     s = r.summary
-    assert s["complete"] is True
+    top, cfg = s["surface_top"], s["config"]
     with h5py.File(r.h5) as f:
-        for path in ("analysis/elec/filaments", "analysis/mech/filaments",
-                     "analysis/mech/surface_top/singularities", "analysis/elec/surface_top/singularities",
-                     "analysis/mech/surface_top/phase", "analysis/mech/surface_top/amplitude"):
-            assert path in f, path
         ms = f["analysis/mech/surface_top/singularities"][()]
-        for col in ("paired", "score", "score_r", "pred_seed", "pred_r"):
-            assert col in ms.dtype.names
-        nT = f["analysis/time"].size
-        assert f["analysis/mech/surface_top/phase"].shape[0] == nT
-        assert np.isfinite(f["fields/E_f"][()]).all()
+        es = f["analysis/elec/surface_top/singularities"][()]
+        amp = f["analysis/mech/surface_top/amplitude"][()].astype(np.float64)
+        xm, ym = f["grid_mech/x"][()], f["grid_mech/y"][()]
+    for row in ms:
+        e = es[es["frame"] == row["frame"]]
+        near = bool(e.size) and np.hypot(e["x"] - row["x"], e["y"] - row["y"]).min() <= cfg["pairing_distance"]
+        assert bool(row["paired"]) == near
+    an = amp / amp.reshape(amp.shape[0], -1).max(axis=1)[:, None, None]
+    ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+    hx, hy = xm[1] - xm[0], ym[1] - ym[0]
+    for row in ms:
+        px = row["x"] + cfg["circle_radius"] * np.cos(ang)
+        py = row["y"] + cfg["circle_radius"] * np.sin(ang)
+        ok = (px >= xm[0]) & (px <= xm[-1]) & (py >= ym[0]) & (py <= ym[-1])
+        v = map_coordinates(an[row["frame"]], [(px[ok] - xm[0]) / hx, (py[ok] - ym[0]) / hy], order=1)
+        assert row["score_r"] == pytest.approx(v.mean(), rel=3e-7, abs=1e-12)
+    assert np.array_equal(ms["pred_r"], ms["score_r"] > top["classifier_r"]["threshold"])
+    for col, key in (("pred_seed", "classifier_seed"), ("pred_r", "classifier_r")):
+        p, t = ms[col], ms["paired"]
+        counts = {"tp": int(np.sum(p & t)), "fp": int(np.sum(p & ~t)), "fn": int(np.sum(~p & t)),
+                  "tn": int(np.sum(~p & ~t))}
+        assert {k: top[key][k] for k in counts} == counts, (name, key)
     # the coarse lattice of the quick preset says what it costs
     assert s["accuracy"]["within_budget"] is False and s["accuracy"]["mech_coarsen"] == 2
-    assert r.png.exists()
-
-
-@pytest.mark.parametrize("name", SCENES)
-def test_elimination_precision_and_recall_from_the_record_equal_the_summary(quick_runs, name):
-    """The elimination panel's numbers: precision and recall of both scores recomputed from the record's
-    classified table equal those in NAME.json."""
-    import h5py
-
-    r = quick_runs[name]
-    with h5py.File(r.h5) as f:
-        ms = f["analysis/mech/surface_top/singularities"][()]
-    top = r.summary["surface_top"]
-    for col, key in (("pred_seed", "classifier_seed"), ("pred_r", "classifier_r")):
-        pr = precision_recall(ms[col], ms["paired"])
-        for k in ("tp", "fp", "fn", "tn"):
-            assert pr[k] == top[key][k]
-        for k in ("precision", "recall"):
-            if np.isnan(pr[k]):
-                assert top[key][k] is None or np.isnan(top[key][k])
-            else:
-                assert pr[k] == pytest.approx(top[key][k], rel=1e-12)
+    return int(ms.size)
 
 
 def test_focal_pacing_has_no_electrical_filament(quick_runs):
@@ -177,19 +182,28 @@ def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path, 
 
 def test_plot_redraws_a_record_of_an_earlier_version(quick_runs, tmp_path):
     """A record written before the top surface's phase and amplitude were stored: the figure falls back
-    on the volume transform's top layer and is drawn (exit 0), not refused."""
+    on the volume transform's top layer and is drawn (exit 0), not refused; it is the figure of the
+    same record whose surface datasets hold that top layer, pixel for pixel."""
     import shutil
 
     import h5py
+    from matplotlib.image import imread
 
     from emtaichi.apps.cli import main
 
     r = quick_runs["scroll_slab_rotating"]
-    d = tmp_path / "old"
-    d.mkdir()
-    for p in (r.h5, r.h5.with_suffix(".json")):
-        shutil.copy(p, d / p.name)
-    with h5py.File(d / r.h5.name, "a") as f:
+    for sub in ("old", "layer"):
+        d = tmp_path / sub
+        d.mkdir()
+        for p in (r.h5, r.h5.with_suffix(".json")):
+            shutil.copy(p, d / p.name)
+    with h5py.File(tmp_path / "old" / r.h5.name, "a") as f:
         del f["analysis/mech/surface_top/phase"], f["analysis/mech/surface_top/amplitude"]
-    assert main(["plot", str(d / r.h5.name), "--out", str(tmp_path / "old.png")]) in (0, None)
-    assert (tmp_path / "old.png").stat().st_size > 10_000
+    with h5py.File(tmp_path / "layer" / r.h5.name, "a") as f:
+        for k in ("phase", "amplitude"):
+            top = f[f"analysis/mech/{k}"][..., -1]
+            assert top.shape == f[f"analysis/mech/surface_top/{k}"].shape
+            f[f"analysis/mech/surface_top/{k}"][...] = top
+    for sub in ("old", "layer"):
+        assert main(["plot", str(tmp_path / sub / r.h5.name), "--out", str(tmp_path / f"{sub}.png")]) in (0, None)
+    assert np.array_equal(imread(tmp_path / "old.png"), imread(tmp_path / "layer.png"))

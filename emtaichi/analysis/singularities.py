@@ -336,21 +336,27 @@ def plaquette_zeros(phases, charge, amplitudes=None, aspect=1.0):
     if n == 0:
         return np.zeros(0), np.zeros(0)
     e = np.exp(1j * ph)
-    us, vs, ok = bilinear_roots(e[:, 0], e[:, 1], e[:, 2], e[:, 3])
-    u_ph, v_ph, has_ph = _nearest_root(us, vs, ok, 0.5, 0.5)
-    u_ph = np.where(has_ph, u_ph, 0.5)
-    v_ph = np.where(has_ph, v_ph, 0.5)
+
+    def unit_phasors_zero(rows):
+        us, vs, ok = bilinear_roots(e[rows, 0], e[rows, 1], e[rows, 2], e[rows, 3])
+        u0, v0, has0 = _nearest_root(us, vs, ok, 0.5, 0.5)
+        return np.where(has0, u0, 0.5), np.where(has0, v0, 0.5)
+
     if amplitudes is not None:
         z = np.asarray(amplitudes, dtype=np.float64) * e
         us, vs, ok = bilinear_roots(z[:, 0], z[:, 1], z[:, 2], z[:, 3])
         u, v, has = _nearest_root(us, vs, ok, 0.5, 0.5)
     else:
+        u_ph, v_ph = unit_phasors_zero(np.arange(n))
         u, v = circular_vortex_fit(ph, charge, u_ph, v_ph, aspect)
         has = np.isfinite(u)
     if np.any(~has):
         log.debug("%d singular plaquettes without a zero of the interpolant: the unit phasors' zero (or "
                   "the centre) used", int((~has).sum()))
-    return np.where(has, u, u_ph), np.where(has, v, v_ph)
+        rows = np.nonzero(~has)[0]
+        u, v = u.copy(), v.copy()
+        u[rows], v[rows] = unit_phasors_zero(rows)
+    return u, v
 
 
 def _coords(coords, nx, ny):

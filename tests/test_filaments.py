@@ -78,3 +78,25 @@ def test_masked_slab_cuts_the_filament():
     fil = find_filaments(ph, amp, coords=(XS, YS, ZS))
     ends = sorted(f.ends for f in fil)
     assert ends == [("boundary", "masked"), ("masked", "boundary")]
+
+
+def test_subcell_scan_of_a_leaning_linear_scroll_is_exact():
+    """A linear field w = (x - x0 - 0.3 z) + i (y - y0 - 0.2 z), its zero a straight line leaning in x and
+    y, at 25 x 25 sub-cell starts (x0, y0) inside one plaquette (one frame each): with the amplitude
+    every crossing, on z-, x- and y-faces alike, lies on the line to round-off."""
+    g = np.arange(6.0)
+    gz = np.arange(4.0)
+    sub = 2.0 + (np.arange(25) + 0.5) / 25
+    x0, y0 = (a.ravel() for a in np.meshgrid(sub, sub, indexing="ij"))
+    gx, gy, gzz = np.meshgrid(g, g, gz, indexing="ij")
+    w = ((gx[None] - x0[:, None, None, None] - 0.3 * gzz[None])
+         + 1j * (gy[None] - y0[:, None, None, None] - 0.2 * gzz[None]))
+    fil = find_filaments(np.angle(w), np.abs(w), coords=(g, g, gz))
+    assert sorted(f.frame for f in fil) == list(range(x0.size))      # one filament per start
+    faces = 0
+    for f in fil:
+        p = f.points
+        assert np.all(np.abs(p[:, 0] - x0[f.frame] - 0.3 * p[:, 2]) < 1e-12)
+        assert np.all(np.abs(p[:, 1] - y0[f.frame] - 0.2 * p[:, 2]) < 1e-12)
+        faces += np.sum(np.abs(p[:, 2] - np.round(p[:, 2])) > 1e-9)   # crossings between the z-slices
+    assert faces > 0

@@ -114,7 +114,9 @@ class NewmarkParams(Config):
                                "first step's contraction would need add up to this", ge=1)
     mg_precision: str = param("f32", "precision of the multigrid's stencils and cycles",
                               choices=("f32", "f64"))
-    mg_coarse_dofs: int = param(20_000, "coarsen until a level has at most this many unknowns", ge=3)
+    mg_coarse_dofs: int = param(5_000, "coarsen until a level has at most this many unknowns (5000: "
+                                "the slab at m = 3 took the same chord steps as with the quasi-static "
+                                "20000, a third faster)", ge=3)
     mg_degree: int = param(4, "Chebyshev degree of the multigrid's smoothing sweeps", ge=1)
 
 
@@ -125,8 +127,9 @@ def newmark_dt(mode_hz: float, output_interval: float, params: NewmarkParams | N
     Parameters
     ----------
     mode_hz : float
-        The lowest mode the load drives, Hz (e.g. the modal check's, or a load frequency when no mode is
-        driven).
+        The driven mode the step must resolve, Hz: the highest mode the load drives with a share that
+        matters (on the seed's slab the in-plane pair at 38 to 50 Hz, not the 16 Hz plate mode the
+        scroll hardly loads), or the load's own highest frequency when it drives no mode.
     output_interval : float
         Time between outputs, s; every output then falls on a step.
     """
@@ -277,8 +280,8 @@ class ImplicitLattice:
         self._built_dt = None       # the step the kept operator was built for (None: none kept)
         self._stale = False
         self._cost = {"base": None, "excess": 0.0}
-        #: operators built so far, force evaluations, chord steps
-        self.counts = {"builds": 0, "forces": 0, "iterations": 0, "steps": 0}
+        #: operators built so far and their wall time (s), force evaluations, chord steps, time steps
+        self.counts = {"builds": 0, "build_s": 0.0, "forces": 0, "iterations": 0, "steps": 0}
 
     @classmethod
     def from_lattice(cls, lat: Lattice, newmark: NewmarkParams | None = None) -> "ImplicitLattice":
@@ -369,7 +372,7 @@ class ImplicitLattice:
                                        coarse_dofs=nm.mg_coarse_dofs, degree=nm.mg_degree,
                                        pin_coarsest=False)
             log.debug("implicit lattice multigrid levels %s", self.mg.level_shapes)
-        self.mg.build()
+        self.counts["build_s"] += self.mg.build()
         self._built_dt = dt
         self._stale = False
         self._cost = {"base": None, "excess": 0.0}

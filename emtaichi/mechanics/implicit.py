@@ -4,7 +4,8 @@ The explicit :class:`~emtaichi.mechanics.lattice.Lattice` is stable only below `
 + W^2))`` (Gershgorin rates of the stiffest and most damped node: 8 us on the seed's slab), whatever the
 motion. :class:`ImplicitLattice` integrates the same lattice (its exact forces: springs, volumetric
 penalty, active pair, Kelvin-Voigt dampers) with a step chosen for accuracy instead: a stated fraction
-of the period of the lowest mode the load drives and of the output interval (:func:`newmark_dt`).
+of the period of the driven mode to resolve (the highest the load drives with a share that matters) and
+of the output interval (:func:`newmark_dt`).
 
 The scheme
 ----------

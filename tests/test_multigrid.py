@@ -331,3 +331,69 @@ def test_scene_stops_with_one_line_when_a_frame_cannot_converge(tmp_path, monkey
         assert not f.attrs["complete"]
     summary = json.loads((out / "scroll_cube.json").read_text())
     assert summary["complete"] is False and "ConvergenceError" in summary["error"]
+
+
+def _pinned_reference(qs, b):
+    """The pinned system's solution by a direct solve of the assembled tangent at rest (scipy): zero at
+    the pins, ``(K x)_f = b_f`` on every other dof. Independent of the multigrid's levels and cycle."""
+    import scipy.sparse.linalg as spla
+
+    _, K = qs.evaluate(np.zeros(qs.shape + (3,)), np.zeros(tuple(n - 1 for n in qs.shape)), tangent=True)
+    K = K.tocsr()
+    free = np.ones(K.shape[0], bool)
+    free[qs._pins] = False
+    x = np.zeros(K.shape[0])
+    x[free] = spla.spsolve(K[free][:, free].tocsc(), b[free])
+    return x
+
+
+@pytest.mark.parametrize("shape,smoother,cycles", [
+    ((10, 10, 10), "chebyshev", 30),        # 9 cells per axis: odd, as the scenes' 39 and 149
+    ((16, 14, 3), "chebyshev", 120),        # a thin plate: z stops coarsening at 2 nodes
+    pytest.param((10, 10, 10), "gauss-seidel", 30, marks=pytest.mark.slow),
+])
+def test_vcycles_converge_to_the_direct_solution_on_odd_counts_and_a_thin_plate(ti_f64, shape, smoother,
+                                                                                 cycles):
+    """Repeated V-cycles on ``K x = b`` (a random right-hand side, the tangent at rest, pinned 3-2-1)
+    reach the direct solution of the assembled pinned system to 1e-6 of its largest component: in 30
+    cycles on the odd box (a contraction below 0.63 per cycle; measured 0.3), in 120 on the plate (below
+    0.89; measured 0.84: the multigrid's known weakness, its coarse levels are one or two cubes thick
+    and trilinear cubes lock in bending, so the plate's soft bending modes are corrected too little;
+    coarsening only in plane did not help, 0.88). A coarse level that does not represent the fine one
+    at all stalls at 1, which this fails. The levels really are uneven: an odd count's last coarse cell
+    is one fine cell wide, the plate's z levels stop at 2 nodes."""
+    ti = ti_f64
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, active=True,
+                  cube_tension=True, serial=False)
+    lat.set_state(None, None, _field(ti, np.zeros(tuple(n - 1 for n in shape))))
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
+    mg = LatticeMultigrid(LatticeTangent(lat), pins=qs._pins, rigid_basis=qs._rigid_basis,
+                          precision="f64", coarse_dofs=60, smoother=smoother)
+    shapes = mg.level_shapes
+    assert len(shapes) >= 3, shapes
+    if shape[2] == 3:
+        assert shapes[1][2] == 2 and shapes[-1][2] == 2, shapes
+    else:
+        assert shapes[1] == (6, 6, 6), shapes          # 9 cells: 4 of 2a and a last one of a
+    mg.build()
+    b = np.random.default_rng(7).standard_normal(3 * int(np.prod(shape)))
+    ref = _pinned_reference(qs, b)
+    x = mg.solve(b, cycles=cycles)
+    assert np.abs(x - ref).max() < 1e-6 * np.abs(ref).max()
+
+
+def test_a_tangent_that_is_not_positive_is_refused_at_build(ti_f64):
+    """A lattice crushed to a tenth of its size (springs only): every spring's geometric term
+    ``k (1 - L/l)`` is -9 k, so the tangent's diagonal, ``k (3 - 2 L/l)`` per spring, is negative; the
+    build refuses it, naming the level and its mean diagonal, instead of smoothing with a negative
+    inverse."""
+    ti = ti_f64
+    shape = (5, 5, 5)
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, penalty=False,
+                  active=False, serial=False)
+    X = np.stack(np.meshgrid(*[np.arange(n) * P.a for n in shape], indexing="ij"), -1)
+    lat.set_state(-0.9 * X, None, None)
+    lat.prime(None)
+    mg = LatticeMultigrid(LatticeTangent(lat), precision="f64", coarse_dofs=60)
+    with pytest.raises(FloatingPointError, match=r"level \(5, 5, 5\): mean diagonal -"):
+        mg.build()

@@ -443,3 +443,19 @@ def test_load_steps_reach_the_direct_equilibrium_and_the_callback_sees_every_ste
         staged.solve(ta, stages=0)
     with pytest.raises(ConfigError, match="stage_tol"):
         staged.solve(ta, stages=2, stage_tol=-1.0)
+
+
+def test_a_taichi_whose_runtime_cannot_be_read_is_said_not_skipped_silently(monkeypatch, caplog):
+    """Where Taichi's internals do not show whether it is initialised (another version's layout), the
+    solver's ``auto`` falls back to the numpy paths and says so in one warning naming the cause."""
+    import logging
+    import sys
+    import types
+
+    from emtaichi.mechanics.kept_tangent import taichi_ready
+
+    monkeypatch.setitem(sys.modules, "taichi", types.SimpleNamespace(lang=types.SimpleNamespace()))
+    with caplog.at_level(logging.WARNING, logger="emtaichi.mechanics.kept_tangent"):
+        assert taichi_ready() is False
+    assert len(caplog.records) == 1 and "LU or pyamg" in caplog.records[0].getMessage()
+    assert "impl" in caplog.records[0].getMessage()

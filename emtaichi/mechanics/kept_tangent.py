@@ -65,7 +65,11 @@ def taichi_ready() -> bool:
         return False
     try:
         return ti.lang.impl.get_runtime().prog is not None
-    except Exception:  # an API change: treat as not initialised (the numpy paths still work)
+    except AttributeError as err:
+        # Taichi's internals moved (another version): the numpy paths still work, but say why the
+        # multigrid is not used rather than skip it silently
+        log.warning("cannot tell whether Taichi is initialised (%s): the quasi-static solver uses "
+                    "the LU or pyamg, not the Taichi multigrid", err)
         return False
 
 

@@ -336,5 +336,5 @@ def test_scroll_3d_ep_with_the_wedges_fiber_field(tmp_path, capsys, wedge_tool):
     capsys.readouterr()
     assert scene.main(["--quick", "--set", f"fiber_field={tmp_path / 'wedge.npy'}", "--out", str(tmp_path / "n")],
                       exit=False) == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("must hold angles in degrees, got dtype bool")
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("must hold angles in radians, got dtype bool")
     assert not (tmp_path / "n").exists()

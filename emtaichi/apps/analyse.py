@@ -239,11 +239,11 @@ def _prepare(args):
     opts = dict(dx=args.dx, dt=args.dt, axes=args.axes, origin=args.origin, t0=args.t0,
                 length_units=args.length_units, time_units=args.time_units)
     stopped = interrupted_run(args.file)
-    if stopped and stopped.endswith("it holds no frame"):   # stopped before its first frame
-        raise ConfigError(f"{stopped}: nothing to analyse; run the scene again (or --resume it)")
+    if stopped and stopped[1] == 0:   # stopped before its first frame
+        raise ConfigError(f"{stopped[0]}: nothing to analyse; run the scene again (or --resume it)")
     movie = load_movie(args.file, args.dataset, **opts)
     if stopped:
-        log.warning("%s; the analysis covers the frames it has", stopped)
+        log.warning("%s; the analysis covers the frames it has", stopped[0])
     if t_range is not None:   # the scene's analysed window
         sel = (movie.times >= t_range[0] - 1e-9) & (movie.times <= t_range[1] + 1e-9)
         from emtaichi.analysis.movie import MIN_FRAMES

@@ -97,12 +97,12 @@ def newmark_frequency(omega: float, dt: float) -> float:
 class NewmarkParams(Config):
     """The implicit lattice's time step rule and solver settings.
 
-    The step (:func:`newmark_dt`) is at most ``mode_fraction`` of the lowest driven mode's period and
+    The step (:func:`newmark_dt`) is at most ``mode_fraction`` of the highest driven mode's period and
     ``output_fraction`` of the output interval. At ``mode_fraction = 0.05`` (``w dt = 0.31``) the rule
     lengthens that mode's period by 0.8 % (``w / w_num - 1``); the error falls as ``dt^2``.
     """
 
-    mode_fraction: float = param(0.05, "largest step as a fraction of the lowest driven mode's period",
+    mode_fraction: float = param(0.05, "largest step as a fraction of the highest driven mode's period",
                                  unit="1", gt=0.0, le=0.25)
     output_fraction: float = param(0.5, "largest step as a fraction of the output interval", unit="1",
                                    gt=0.0, le=1.0)

@@ -333,9 +333,9 @@ def _analysed_window(path, cfg: dict, times) -> tuple[float, float] | None:
     return lo, hi
 
 
-def interrupted_run(path) -> str | None:
-    """How an emtaichi record whose run did not finish ends (``complete`` false), in words; None for a
-    complete record or any other file."""
+def interrupted_run(path) -> tuple[str, int] | None:
+    """How an emtaichi record whose run did not finish ends (``complete`` false): in words, and the
+    number of frames it holds; None for a complete record or any other file."""
     import h5py
     import json
 
@@ -343,14 +343,15 @@ def interrupted_run(path) -> str | None:
         with h5py.File(path, "r") as f:
             if "emtaichi_version" not in f.attrs or bool(f.attrs.get("complete", False)):
                 return None
-            t_last = float(f["time"][-1]) if "time" in f and f["time"].shape[0] else None
+            frames = int(f["time"].shape[0]) if "time" in f else 0
+            t_last = float(f["time"][-1]) if frames else None
             unit = _text(f["time"].attrs.get("units", "s")) if "time" in f else "s"
             cfg = json.loads(_text(f.attrs.get("config", "{}")) or "{}")
     except (OSError, ValueError, KeyError):
         return None
     end = f" of the t_end = {float(cfg['t_end']):g} s it was to reach" if "t_end" in cfg else ""
     at = f"its last frame is at t = {t_last:g} {unit}{end}" if t_last is not None else "it holds no frame"
-    return f"{Path(path).name} is the record of a run that did not finish (complete=false): {at}"
+    return f"{Path(path).name} is the record of a run that did not finish (complete=false): {at}", frames
 
 
 def load_movie(path, dataset: str | None = None, dx=None, dt=None, axes=None, origin=None,

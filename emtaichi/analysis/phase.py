@@ -38,10 +38,17 @@ import scipy.fft
 
 log = logging.getLogger(__name__)
 
-__all__ = ["analytic_signal", "hilbert_phase", "window_plan", "Window", "WindowResult",
+__all__ = ["edge_trimmed_window", "analytic_signal", "hilbert_phase", "window_plan", "Window", "WindowResult",
            "StreamingHilbert"]
 
 _WORKERS = max(1, os.cpu_count() or 1)
+
+
+def edge_trimmed_window(t_start: float, t_analysis: float, t_end: float) -> tuple[float, float]:
+    """The analysed window of a record from ``t_start`` to ``t_end`` whose Hilbert transform runs over
+    all of it: its first ``t_analysis - t_start`` and its last as much are dropped (the transform's edge
+    artefacts fall there), so ``(t_analysis, t_end - (t_analysis - t_start))`` (s)."""
+    return float(t_analysis), float(t_end) - (float(t_analysis) - float(t_start))
 
 
 def analytic_signal(signal: np.ndarray, subtract_mean: bool = True) -> np.ndarray:

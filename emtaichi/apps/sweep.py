@@ -412,6 +412,11 @@ def check_plot_key(scene_name: str, key: str) -> None:
     if not key or not key.strip():
         raise ConfigError(f"--plot must name a value of {scene_name}'s summary, got {key!r}")
     names, patterns = _summary_names()
+    if names == set(_RUN_KEYS):
+        # no source to read (an install of compiled modules only): the check after the first point
+        # is the only one then, rather than refusing every key
+        log.debug("--plot %r: emtaichi's sources are not readable here; checked after the first point", key)
+        return
 
     def known(part: str) -> bool:   # a built name's variable parts must be names too (mech_{k}: k)
         if part in names or part.isdigit():

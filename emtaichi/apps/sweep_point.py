@@ -85,11 +85,7 @@ def run_point(scene_name: str, values: Mapping[str, str], quick: bool, folder: s
     try:
         with contextlib.redirect_stderr(_NotATerminal(handler.stream)):
             scene = find_scene(scene_name)
-            from emtaichi.run.checkpoint import CHECKPOINT_SUFFIX
-
-            ck = f"{scene.name}{CHECKPOINT_SUFFIX}"
-            stopped = scene.resumable and not restart and any(
-                (d / ck).is_file() for d in (out, out / f".{scene.name}.partial"))
+            stopped = scene.resumable and not restart and scene.stopped_checkpoint(out) is not None
             result = scene.execute(out, quick, dict(values), rerun=rerun, resume=stopped,
                                    restart=restart and scene.resumable)
         row.update(status="ok", wall_time_s=result.wall_time_s,

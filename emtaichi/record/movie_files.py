@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from emtaichi.analysis.movie import MIN_FRAMES, Movie, MovieAnalysis
+from emtaichi.analysis.phase import edge_trimmed_window
 from emtaichi.analysis.singularities import counts_per_frame
 from emtaichi.core.config import ConfigError
 
@@ -324,9 +325,7 @@ def _analysed_window(path, cfg: dict, times) -> tuple[float, float] | None:
             raise ConfigError(f"the summary of {Path(path).name} ({where}) has an analysis_window_s that is "
                               f"not two times: {summary['analysis_window_s']!r}; give --as-recorded no or "
                               "--window") from None
-    t_end = float(cfg.get("t_end", times[-1]))
-    t_mech = float(cfg.get("t_mech", 0.0))
-    lo, hi = float(cfg["t_analysis"]), t_end - (float(cfg["t_analysis"]) - t_mech)
+    lo, hi = edge_trimmed_window(cfg.get("t_mech", 0.0), cfg["t_analysis"], cfg.get("t_end", times[-1]))
     why = f"{where} has no analysis_window_s" if where else "no summary of its run (the record's or a NAME.json)"
     log.warning("%s: %s (a run that did not finish writes none): analysing %g to %g s, the window the scene "
              "takes by its rule (t_analysis to t_end - (t_analysis - t_mech))", Path(path).name, why, lo, hi)

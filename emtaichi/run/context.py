@@ -86,6 +86,11 @@ class RunContext:
     observers : list of Observer
     """
 
+    @staticmethod
+    def stage_dir_of(out_dir: Path, name: str) -> Path:
+        """Where a run of scene ``name`` into ``out_dir`` writes until it completes (``.NAME.partial``)."""
+        return Path(out_dir) / f".{name}.partial"
+
     def __init__(self, scene, params: Config, out_dir: Path, quick: bool,
                  rerun: bool = True, resume: Checkpoint | None = None,
                  checkpoint_every: float = DEFAULT_EVERY_S) -> None:
@@ -95,7 +100,7 @@ class RunContext:
         self.rerun = rerun
         self.out_dir = Path(out_dir)
         name = scene.name
-        self.stage_dir = self.out_dir / f".{name}.partial"
+        self.stage_dir = self.stage_dir_of(self.out_dir, name)
         self.h5_path = self.stage_dir / f"{name}.h5"
         self.rrd_path = self.stage_dir / f"{name}.rrd"
         self.json_path = self.stage_dir / f"{name}.json"

@@ -188,6 +188,14 @@ class Scene:
             check_needs(self.needs(params), Path(out_dir), self.name)
         return params
 
+    def stopped_checkpoint(self, out_dir: os.PathLike | str) -> Path | None:
+        """The checkpoint a stopped run of this scene left in ``out_dir`` (in its partial folder, or
+        moved into ``out_dir`` with its set), or None."""
+        out = Path(out_dir)
+        fname = f"{self.name}{CHECKPOINT_SUFFIX}"
+        return next((d / fname for d in (RunContext.stage_dir_of(out, self.name), out)
+                     if (d / fname).is_file()), None)
+
     def find_checkpoint(self, out_dir: os.PathLike | str, params: Config) -> tuple[Checkpoint, Path]:
         """The stopped run's checkpoint in ``out_dir`` and the folder holding it with its record (the
         staging folder of a killed run first, then ``out_dir`` where a stopped run published its set).
@@ -199,12 +207,13 @@ class Scene:
             raise ConfigError(f"--resume: scene {self.name} writes no checkpoints, so a stopped run of it "
                               "cannot be continued; run it again without --resume")
         out = Path(out_dir)
-        stage = out / f".{self.name}.partial"
         fname = f"{self.name}{CHECKPOINT_SUFFIX}"
-        where = next((d for d in (stage, out) if (d / fname).is_file()), None)
-        if where is None:
+        found = self.stopped_checkpoint(out)
+        if found is None:
             raise ConfigError(f"--resume: no checkpoint of {self.name} in {out} (neither {fname} nor "
-                              f".{self.name}.partial/{fname}); nothing to resume, run without --resume")
+                              f"{RunContext.stage_dir_of(out, self.name).name}/{fname}); nothing to resume, "
+                              "run without --resume")
+        where = found.parent
         ck = read_checkpoint(where / fname)
         if ck.meta.get("scene") != self.name:
             raise ConfigError(f"--resume: {where / fname} is a checkpoint of scene {ck.meta.get('scene')!r}, "
@@ -268,16 +277,15 @@ class Scene:
                               f"run (e.g. --out {out / 'quick'})")
         if restart:
             return
-        fname = f"{self.name}{CHECKPOINT_SUFFIX}"
-        for d in (out / f".{self.name}.partial", out):
-            if (d / fname).is_file():
-                try:
-                    ck = read_checkpoint(d / fname)
-                    at = f"at t = {ck.t:.6g} s (step {ck.step}) "
-                except ConfigError:
-                    at = ""
-                raise ConfigError(f"{out} holds the checkpoint of a stopped run of {self.name} {at}({d / fname}): "
-                                  "--resume continues it, --restart discards it and starts over")
+        found = self.stopped_checkpoint(out)
+        if found is not None:
+            try:
+                ck = read_checkpoint(found)
+                at = f"at t = {ck.t:.6g} s (step {ck.step}) "
+            except ConfigError:
+                at = ""
+            raise ConfigError(f"{out} holds the checkpoint of a stopped run of {self.name} {at}({found}): "
+                              "--resume continues it, --restart discards it and starts over")
 
     def _set_config(self, out: Path):
         """``(complete, config)`` of the scene's record in ``out``, or None when there is none readable."""

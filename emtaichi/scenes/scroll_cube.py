@@ -115,7 +115,10 @@ class Params(Config, TissueFiles):
         if not self.t_mech <= self.t_analysis < self.t_end:
             raise ConfigError(f"t_analysis must be in [t_mech, t_end) = [{self.t_mech:g}, {self.t_end:g}) s, "
                               f"got {self.t_analysis:g}")
-        frames = (self.t_end - 2 * self.t_analysis + self.t_mech) / self.output_dt
+        from emtaichi.analysis.phase import edge_trimmed_window
+
+        lo, hi = edge_trimmed_window(self.t_mech, self.t_analysis, self.t_end)
+        frames = (hi - lo) / self.output_dt
         if frames < 8:
             raise ConfigError(f"t_end must leave at least 8 analysed frames of output_dt = {self.output_dt:g} s "
                               f"between t_analysis and t_end - (t_analysis - t_mech), got {frames:.1f}")
@@ -145,6 +148,7 @@ def run(ctx):
     p = ctx.params
     ti = _init_arch(ctx, p)
     from emtaichi.analysis import volume
+    from emtaichi.analysis.phase import edge_trimmed_window
     from emtaichi.run.driver import Driver
     from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
     from emtaichi.excitation.karma import KarmaParams
@@ -274,8 +278,9 @@ def run(ctx):
     times = np.asarray(times)
     # The Hilbert transform runs over every recorded frame (t_mech to t_end); the frames within
     # t_analysis - t_mech of either end are dropped (its edge artefacts fall there).
-    first = int(np.searchsorted(times, p.t_analysis - 1e-9))
-    last = max(first + 1, int(np.searchsorted(times, p.t_end - (p.t_analysis - p.t_mech) + 1e-9)))
+    lo, hi = edge_trimmed_window(p.t_mech, p.t_analysis, p.t_end)
+    first = int(np.searchsorted(times, lo - 1e-9))
+    last = max(first + 1, int(np.searchsorted(times, hi + 1e-9)))
     sl = slice(first, last)
     win = times[sl]
     xe = em.coords()

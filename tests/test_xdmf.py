@@ -220,7 +220,7 @@ def test_a_masked_records_sidecar_carries_its_tissue_and_places_surface_points_o
     singularities at the box's top z, above a wedge's tissue. With the tissue a wedge (x < 2 nodes all
     layers, beyond them only the lowest two): the excitation block carries the mask as the node
     attribute ``tissue`` (read from the record), and each top singularity sits at the top tissue node of
-    its nearest column (z[2] at x = 1 mm, z[1] at x = 3 mm), the box's z where the mask is absent."""
+    its nearest column (z[2] at x = 1 mm, z[0] beyond x = 2 nodes), the box's z where the mask is absent."""
     import shutil
 
     masked = tmp_path / "wedge.h5"

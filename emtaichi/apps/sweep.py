@@ -490,8 +490,8 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
         else:
             where = " (no dashboard)"
         result.dashboard = link
-        nthreads = sum(client.nthreads().values())
-        log.info("sweep %s: %d points on %d worker process(es) at %s%s", name, len(todo), nthreads,
+        workers = len(client.nthreads())        # one entry per worker process (its threads the value)
+        log.info("sweep %s: %d points on %d worker process(es) at %s%s", name, len(todo), workers,
                  client.scheduler.address, where)
         by_id = {r["id"]: r for r in rows}
         waiting = list(todo)

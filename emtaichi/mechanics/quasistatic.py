@@ -449,9 +449,9 @@ class QuasiStatic:
         stage_tol : float
             Tolerance of the intermediate load steps (the last one takes ``tol``).
         callback : callable, optional
-            ``callback(step, residual)`` after every step (the step's index counted over all stages,
-            the relative residual reached): a progress line's and an interrupt's point inside a long
-            solve. An exception it raises ends the solve (the solver keeps its last solution).
+            ``callback(step, residual)`` before every step (the steps done so far, counted over all
+            stages, and the relative residual reached): a progress line's and an interrupt's point
+            inside a long solve. An exception it raises ends the solve (the solver keeps its last solution).
 
         Returns
         -------

@@ -383,7 +383,7 @@ def make_figure(ctx, xs: np.ndarray, Ta: np.ndarray, strain: np.ndarray, frame: 
         from emtaichi.analysis.singularities import counts_per_frame
         # Ta and the paired count often coincide: Ta drawn wide and pale underneath, paired on top
         ax_ct.step(np.arange(p.frames), counts_per_frame(res.elec["singularities"], p.frames),
-                   where="mid", lw=5, alpha=0.35, color="tab:orange", label="Ta (electrical)", zorder=2)
+                   where="mid", lw=8, alpha=0.45, color="tab:orange", label="Ta (electrical)", zorder=2)
         ax_ct.step(np.arange(p.frames), counts_per_frame(m, p.frames), where="mid", color="tab:blue",
                    label="mechanical, all", zorder=3)
         ax_ct.step(np.arange(p.frames), counts_per_frame(m[m["paired"]], p.frames), where="mid",

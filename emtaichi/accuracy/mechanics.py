@@ -340,7 +340,7 @@ def preset_setting(name: str) -> Setting:
         from emtaichi.core.fibers import Fibers
 
         mode, _ = modal.resolve_mode(mode, lp, b.shape, b.dx, 1.0 / modal.SCROLL_PERIOD_S,
-                                     fibers=Fibers.parse(BASE.fibers), load="scroll")
+                                     fibers=Fibers.parse(b.fibers), load="scroll")
     return replace(BASE, dt_frac=frac, mech_coarsen=p["mech_coarsen"], precision=p["precision"], mode=mode)
 
 

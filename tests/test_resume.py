@@ -276,13 +276,16 @@ def test_resume_with_a_record_left_unreadable_says_what_to_do(tmp_path, monkeypa
 
 
 # the multigrid (the cube's default solver) in the default suite; the LU, the same checkpoint logic, with -m slow
-@pytest.mark.parametrize("solver", [pytest.param("lu", marks=pytest.mark.slow), "mg"])
-def test_quasistatic_mechanics_resume_bit_for_bit(tmp_path, monkeypatch, solver):
+@pytest.mark.parametrize("solver,tissue", [pytest.param("lu", False, marks=pytest.mark.slow), ("mg", False),
+                                           pytest.param("lu", True, marks=pytest.mark.slow)])
+def test_quasistatic_mechanics_resume_bit_for_bit(tmp_path, monkeypatch, solver, tissue):
     """Quasi-static mechanics (a frame's equilibrium every 10 steps from step 100) stopped by SIGTERM at
     step 250 and resumed: the record equals the uninterrupted run's bit for bit, because the
     checkpoint carries the solver's state (the last solutions, where its operator was built, its
     rebuild counters) and the operator is rebuilt there; with the sparse LU and with the multigrid
-    (its coarsest level made small enough for two levels on this lattice)."""
+    (its coarsest level made small enough for two levels on this lattice), and on a user's tissue (a
+    step: the half x >= 6 only 2 layers thick; the masked lattice, its frozen nodes and its record's
+    mask survive the stop too)."""
     from emtaichi.mechanics.quasistatic import QuasiStatic
 
     init = QuasiStatic.__init__
@@ -293,6 +296,11 @@ def test_quasistatic_mechanics_resume_bit_for_bit(tmp_path, monkeypatch, solver)
 
     monkeypatch.setattr(QuasiStatic, "__init__", small_coarse)
     box = {**BOX, "mechanics_mode": "quasistatic", "qs_solver": solver}
+    if tissue:
+        mask = np.ones((BOX["nx"], BOX["ny"], BOX["nz"]), bool)
+        mask[6:, :, 2:] = False
+        np.save(tmp_path / "step.npy", mask)
+        box["mask"] = str(tmp_path / "step.npy")
     scene = find_scene("scroll_cube")
     ref_res = scene.execute(tmp_path / "ref", quick=True, rerun=False, overrides=box)
     s = json.loads(ref_res.json.read_text())

@@ -285,7 +285,7 @@ class ElectroMechanics:
         self._qs_t = None
         self.qs_solves = 0
         self.qs_wall_s = 0.0
-        self.qs_newton = 0
+        self.qs_steps = 0
         #: residual tolerance of the quasi-static frames (largest free force over the active force
         #: scale; E_f's relative L2 error is below half of it, docs/quasistatic.md)
         self.qs_tol = 1e-4
@@ -442,7 +442,7 @@ class ElectroMechanics:
     # -- checkpoints ----------------------------------------------------------------------------------
     _STATE_FIELDS = ("_tc", "_sf", "_pd", "ta_prescribed")
     _STATE_SCALARS = ("t", "steps", "mech_on", "mech_substeps_done", "dt", "n_sub", "dt_mech",
-                      "interpolate_tension", "_qs_t", "qs_solves", "qs_wall_s", "qs_newton")
+                      "interpolate_tension", "_qs_t", "qs_solves", "qs_wall_s", "qs_steps")
 
     def state_dict(self) -> dict:
         """Everything a checkpoint needs to continue: the excitation's and the lattice's
@@ -466,6 +466,8 @@ class ElectroMechanics:
         """Restore :meth:`state_dict` into an ElectroMechanics built with the same parameters."""
         from emtaichi.core.state import load_fields_state
 
+        if "qs_newton" in d:              # a checkpoint from before the steps were called steps
+            d = {**d, "qs_steps": d["qs_newton"]}
         for k in self._STATE_SCALARS:
             setattr(self, k, d[k])
         self.t, self.dt = float(self.t), float(self.dt)
@@ -999,7 +1001,7 @@ class ElectroMechanics:
         self._qs_t = self.t
         self.qs_solves += 1
         self.qs_wall_s += info.time_s
-        self.qs_newton += info.steps
+        self.qs_steps += info.steps
 
     def mark_equilibrium_current(self) -> None:
         """In quasi-static mode: the lattice's state, set by the caller, is the equilibrium of the current

@@ -393,7 +393,7 @@ def run(ctx):
         if mode == "quasistatic":
             qs = em.quasistatic_solver()
             cost.update(quasistatic_solves=em.qs_solves, quasistatic_wall_s=em.qs_wall_s,
-                        quasistatic_steps=em.qs_newton, quasistatic_solver=qs.linear_solver)
+                        quasistatic_steps=em.qs_steps, quasistatic_solver=qs.linear_solver)
             if qs.linear_solver == "mg" and qs.multigrid_levels is not None:
                 cost["multigrid_levels"] = qs.multigrid_levels
     summary["cost"] = cost

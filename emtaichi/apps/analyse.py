@@ -105,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "tension) on the same grid: pairing, precision and recall")
     g.add_argument("--kind", choices=("auto", "mechanical", "electrical"), default="auto",
                    help="what FILE's movie is, for the report's and the figure's words: auto (default): "
-                        "electrical for a voltage (a dataset named U, v, V, Vm or voltage), else mechanical")
+                        "electrical for an excitation variable (a dataset named U, v, Vm, V_m, voltage or "
+                        "membrane_potential, any case), else mechanical")
     g = p.add_argument_group("preprocessing (docs/analyse.md; off by default)")
     g.add_argument("--smooth", type=_number, default=0.0, metavar="SIGMA",
                    help="Gaussian smoothing in space, standard deviation in coordinate units")

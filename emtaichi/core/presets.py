@@ -31,7 +31,7 @@ CUBE = {
 
 #: the slab (scroll_slab): fast puts the mechanics 3a apart (the slab's default: minutes per simulated
 #: second; balanced, the single lattice, is quasi-static for the scroll with fibers along x and dynamic
-#: with rotating fibers, breakup and pacing, as the modal check finds: 45 min to hours on 2 cores)
+#: with rotating fibers, breakup and pacing, as the modal check finds: 85 min measured once on the rotating slab forced quasi-static, hours dynamic, on 2 cores)
 SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
 
 #: excitation only (scroll_3d_ep): the time step and the precision

@@ -284,6 +284,21 @@ class LatticeGeometry:
         raise ConfigError(f"Ta must be node-indexed {self.shape} or cube-indexed {self.cshape}, "
                           f"got {ta.shape}")
 
+    def active_tension(self, ta, active: bool, who: str) -> np.ndarray | None:
+        """:meth:`cube_tension` of ``ta`` (an ndarray or anything with ``to_numpy()``) for a solver built
+        with or without the active force (``who`` names it in the refusals): None without it; a missing,
+        mis-shaped or non-finite ``Ta`` is refused in one line."""
+        if not active:
+            if ta is not None:
+                raise ConfigError(f"Ta given to {who} built with active=False")
+            return None
+        if ta is None:
+            raise ConfigError("an active lattice needs the tension Ta (node- or cube-indexed)")
+        tab = self.cube_tension(ta.to_numpy() if hasattr(ta, "to_numpy") else ta)
+        if not np.all(np.isfinite(tab)):
+            raise ConfigError("Ta must be finite everywhere")
+        return tab
+
     # -- faces and clamps -----------------------------------------------------------------------------
     def face_slice(self, face: str) -> tuple:
         """Index of the nodes of ``face`` into a node-shaped array (3 entries, one an int)."""

@@ -313,16 +313,7 @@ class ImplicitLattice:
     def tension(self, ta) -> np.ndarray | None:
         """Cube-indexed ``Ta_bar`` from a node-indexed ``Ta`` (mean of the 8 corners, as the Lattice) or a
         cube-indexed one (ndarray or anything with ``to_numpy()``); None without the active force."""
-        if not self.active:
-            if ta is not None:
-                raise ConfigError("Ta given to an implicit lattice built with active=False")
-            return None
-        if ta is None:
-            raise ConfigError("an active lattice needs the tension Ta (node- or cube-indexed)")
-        tab = self.geometry.cube_tension(ta.to_numpy() if hasattr(ta, "to_numpy") else ta)
-        if not np.all(np.isfinite(tab)):
-            raise ConfigError("Ta must be finite everywhere")
-        return tab
+        return self.geometry.active_tension(ta, self.active, "an implicit lattice")
 
     def _load(self, tabar) -> None:
         if self.ta_f is not None:

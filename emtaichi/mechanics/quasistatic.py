@@ -371,16 +371,7 @@ class QuasiStatic:
     def tension(self, ta) -> np.ndarray:
         """Cube-indexed ``Ta_bar`` ``(nx-1, ny-1, nz-1)`` from a node-indexed ``Ta`` (mean of 8 corners)
         or a cube-indexed ``Ta_bar`` (returned as is)."""
-        if not self.active:
-            if ta is not None:
-                raise ConfigError("Ta given to a quasi-static lattice built with active=False")
-            return None
-        if ta is None:
-            raise ConfigError("an active lattice needs the tension Ta (node- or cube-indexed)")
-        tab = self.geometry.cube_tension(ta.to_numpy() if hasattr(ta, "to_numpy") else ta)
-        if not np.all(np.isfinite(tab)):
-            raise ConfigError("Ta must be finite everywhere")
-        return tab
+        return self.geometry.active_tension(ta, self.active, "a quasi-static lattice")
 
     # -- forces and tangent (TangentAssembly) ---------------------------------------------------------
     def evaluate(self, u: np.ndarray, tabar=None, tangent: bool = False):

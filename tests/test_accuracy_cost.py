@@ -28,6 +28,7 @@ def quick_study(tmp_path_factory):
     return json.loads(res.json.read_text())
 
 
+@pytest.mark.slow   # the quick study runs 1.5 min: with -m slow
 def test_quick_study_has_every_knob_with_one_reference(quick_study):
     rows = quick_study["rows"]
     groups = accuracy_cost.GROUPS
@@ -90,6 +91,7 @@ def _dynamic_departure(f_s, c_over_k, f_d, lead_s):
     return sum(parts.values()), parts
 
 
+@pytest.mark.slow   # the quick study runs 1.5 min: with -m slow
 def test_mechanics_rows_obey_their_error_bounds(quick_study):
     rows = quick_study["rows"]
     # The primary error is relative to E_f's fluctuation, about a tenth of the static strain.
@@ -141,6 +143,7 @@ def test_mechanics_rows_obey_their_error_bounds(quick_study):
     assert de["value"] == pytest.approx(base.D_e / 2) and de["error"] < B_De
 
 
+@pytest.mark.slow   # the quick study runs 1.5 min: with -m slow
 def test_mechanics_preset_rows_are_the_knob_rows(quick_study):
     """The presets' mechanics are settings of the knobs: fast is the coarse lattice (2a, f32, 0.9 of
     the bound, dynamic), balanced the quasi-static mode (the modal check passes on the study's box);
@@ -159,6 +162,7 @@ def test_mechanics_preset_rows_are_the_knob_rows(quick_study):
         _row(rows, "mechanics.mech_coarsen", 2)["error"], abs=2 * eps)
 
 
+@pytest.mark.slow   # the quick study runs 1.5 min: with -m slow
 def test_mechanics_coarse_lattice_error_bounds(quick_study):
     """The 2a lattice's E_f, interpolated trilinearly onto the reference's nodes, is a field of the
     trilinear space on the 2a nodes: no field there comes closer to the reference's fluctuation than

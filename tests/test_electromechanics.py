@@ -38,7 +38,8 @@ def step_apart(em, ex, lat, ta, dt, steps):
             lat.step(em.dt_mech, ta=ta)
 
 
-@pytest.mark.parametrize("fibers", ["x", "rotating"])
+# fibers x with -m slow: the rotating case runs the same fused kernel through every fiber angle
+@pytest.mark.parametrize("fibers", [pytest.param("x", marks=pytest.mark.slow), "rotating"])
 def test_fused_step_equals_excitation_then_lattice_substeps(ti_f64, fibers):
     """One fused kernel per substep gives what "excitation step, then n lattice substeps with the
     tension interpolated linearly in time" gives with the standalone Excitation and Lattice (round-off)."""

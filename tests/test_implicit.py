@@ -124,6 +124,7 @@ def test_damped_mode_follows_the_newmark_recurrence(ti_f64):
     assert math.hypot(y[0], y[1] / w) < 0.7              # it did decay, by the lattice's own dampers
 
 
+@pytest.mark.slow   # the default suite's 20 minutes: the mode tests keep Newmark's arithmetic in it
 def test_undamped_energy_is_conserved_to_the_order_of_the_strain(ti_f64):
     """A free box without dampers and penalty (its energy, springs plus kinetic, is then exact), started
     from random displacements at rest, stepped at four times the explicit lattice's stability bound (every
@@ -193,6 +194,7 @@ def test_converges_to_the_quasistatic_solution_as_the_wave_speed_grows(ti_f64):
     assert errs[10.0] < errs[5.0] / 3 and errs[20.0] < errs[10.0] / 3, errs
 
 
+@pytest.mark.slow
 def test_short_driven_run_agrees_with_the_explicit_lattice(ti_f64):
     """The seed's material (C 5 m/s, D_e 11 cm^2/s) on the box, a rotating spiral of tension at 200 Hz
     ramped in over 2.5 ms, 5 ms, outputs every ms; the explicit ``Lattice.step`` at 0.9 of its stability

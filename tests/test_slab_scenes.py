@@ -152,6 +152,7 @@ def test_bend_of_straight_and_tilted_filaments():
     assert _bend([], 2)["lateral_wander_max_m"] is None
 
 
+@pytest.mark.slow   # breakup's mechanics (test_breakup_mechanics.py) is all in the slow set
 def test_breakup_with_mechanics_stays_finite_and_multiplies_filaments(tmp_path, caplog):
     """breakup_slab on a small slab (48 x 48 x 9 nodes at 0.6 mm: 2.9 cm, rotating fibers, f32,
     mechanics at 2a over 0.95 to 1.12 s): the record's E_f is finite in every frame, and at Re = 1.0 the

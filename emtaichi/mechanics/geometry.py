@@ -17,9 +17,12 @@ A user's own tissue
 multiplicity is then the number of *kept* cubes that contain it, a node's mass ``rho a^3`` times its kept
 adjacent cubes over 8, and a node of no kept cube is *frozen*: no force reaches it, it has no mass and it
 stays at rest (not simulated). Free surfaces follow wherever the kept cubes end, as at the box's faces. The
-kept cubes must form one part through shared faces (a part hanging by an edge or a corner is a hinge the
-static solve cannot hold). ``fiber_angles`` (node-indexed, radians in the x-y plane) replaces the fiber
-layers by one fiber per cube: the direction of the mean of its 8 corners' fiber tensors ``f f^T``.
+kept cubes must form one part through shared faces: parts that touch only along an edge (a hinge, one
+zero-energy mode more than one rigid body), only at a node (a ball joint, three more) or nowhere (joined by
+tissue too thin for a cube: two free bodies, 12 zero-energy modes) are refused in one line that says which
+and where (tests/test_mask_bridges.py). One kept cube between two blocks joins them rigidly (6 modes).
+``fiber_angles`` (node-indexed, radians in the x-y plane) replaces the fiber layers by one fiber per cube:
+the direction of the mean of its 8 corners' fiber tensors ``f f^T``.
 """
 
 from __future__ import annotations
@@ -125,6 +128,34 @@ def _corner_sum(cube_mask) -> np.ndarray:
     return out
 
 
+def _part_contact(labels) -> str:
+    """How the kept cubes' parts (``labels``: cube-indexed part numbers from 1, 0 for a removed cube)
+    touch, for the refusal of a mask: along an edge (a hinge: one more zero-energy mode than a rigid
+    body), at a node (a ball joint: three more) or nowhere (tissue without a cube between them: each part
+    a free body). Reports the pair of parts sharing the most nodes; part numbers are ``labels``'."""
+    lab = np.pad(np.asarray(labels), 1)                   # cube Q at lab[Q + 1]; outside: no part
+    shape = tuple(n - 1 for n in lab.shape)               # node counts
+    # per node, the part numbers of its 8 cubes (a node of two parts is where they touch)
+    around = np.stack([lab[tuple(slice(1 - s, 1 - s + n) for s, n in zip(c, shape))] for c in CORNERS])
+    hi = around.max(0)
+    lo = np.where(around > 0, around, np.iinfo(around.dtype).max).min(0)
+    touch = (hi > 0) & (lo < hi)
+    if not touch.any():
+        return ("no two share a node (tissue too thin for a cube, under 2 nodes thick, lies between them: "
+                "free bodies)")
+    pairs, counts = np.unique(np.stack([lo[touch], hi[touch]], 1), axis=0, return_counts=True)
+    p, q = pairs[int(np.argmax(counts))]
+    nodes = np.argwhere(touch & (lo == p) & (hi == q))
+    first = tuple(int(v) for v in nodes[0])
+    if len(nodes) > 1 and (np.abs(nodes[:, None, :] - nodes[None, :, :]).sum(-1) == 1).any():
+        last = tuple(int(v) for v in nodes[-1])
+        return (f"two touch only along an edge of {len(nodes)} lattice nodes, {first} to {last} (a hinge: "
+                f"one zero-energy mode more than one body)")
+    where = (f"lattice node {first}" if len(nodes) == 1
+             else f"{len(nodes)} separate lattice nodes, the first {first}")
+    return f"two touch only at {where} (a ball joint: three zero-energy modes more than one body)"
+
+
 def bond_counts(cube_mask, o) -> np.ndarray:
     """Per node ``I``, the number of kept cubes that contain both ``I`` and ``I + o`` (``o`` in
     ``{-1, 0, 1}^3``, not zero; 0 where ``I + o`` is outside), float ``(nx, ny, nz)``.
@@ -206,8 +237,8 @@ class LatticeGeometry:
                 sizes = np.sort(np.bincount(lab.ravel())[1:])[::-1]
                 raise ConfigError(
                     f"mask's cubes (those with 8 tissue corners) form {n} parts joined by no face (of "
-                    f"{', '.join(map(str, sizes[:4]))}{', ...' if n > 4 else ''} cubes); the mechanics "
-                    f"needs one: thicken the tissue where it narrows to a node or an edge")
+                    f"{', '.join(map(str, sizes[:4]))}{', ...' if n > 4 else ''} cubes); "
+                    f"{_part_contact(lab)}; the mechanics needs one body: thicken the tissue there")
             object.__setattr__(self, "mask", m)
             object.__setattr__(self, "_cubes", cubes)
         if self.fiber_angles is not None:

@@ -16,12 +16,31 @@ Galerkin coarse operator ``P^T K P``:
   patches;
 - ``cheb4 + smoothed P``: the nodal Chebyshev smoother with the trilinear prolongation smoothed once by
   damped block Jacobi, ``P_s = (I - w D^-1 K) P`` (smoothed aggregation's step, ``w = 4 / (3 lambda_max)``):
-  an energy-minimising coarse space, whose Galerkin operator is no longer a 27-point stencil.
+  an energy-minimising coarse space, whose Galerkin operator is no longer a 27-point stencil;
+- ``SA rigid``: smoothed aggregation proper (the structured form that keeps 27-point coarse stencils):
+  aggregates of 3 consecutive nodes per axis (the last one of an axis takes the 4 or 5 nodes a count
+  that is not a multiple of 3 leaves; an axis of fewer than 6 nodes is one aggregate), the 6 rigid-body
+  modes of each aggregate (translations, rotations about its centroid) orthonormalised on its free dofs
+  as the tentative prolongation ``T`` (6 coarse unknowns per aggregate), smoothed once,
+  ``P_s = (I - w D^-1 K) T``, with the same ``w``. Every aggregate is at least 3 nodes wide, so a
+  smoothed aggregate reaches only its neighbours' and ``P_s^T K P_s`` is 27-point with 6x6 blocks;
+- ``SA tentative``: the same ``T`` unsmoothed (piecewise rigid coarse functions);
+- ``SA affine``: the same with the 12 affine modes per aggregate (``u = t + G (x - x_c)``, the rigid
+  ones plus the 6 strains; 12 unknowns per aggregate, about as many coarse unknowns as the trilinear
+  ``P``), smoothed once.
+
+The coarse unknowns of each space are printed too (``n_c ...``). ``--columns sa`` runs only the nodal
+Chebyshev columns (trilinear, smoothed trilinear, the three aggregations), which is cheap enough for
+lattices up to 8000 nodes; ``--degree`` and ``--smoothing-range`` set that Chebyshev smoother;
+``--aggregate-width 2`` makes the aggregates 2 nodes wide (a diagnostic: the coarsening ratio against
+the modes; the smoothed coarse operator is then 125-point). The column names keep ``cheb4`` whatever
+``--degree``.
 
 Prints a markdown table of the contraction per cycle (geometric mean over cycles 5 to 14 from a random
 error) and writes ``OUT/bench_mg_coarse_space.json``.
 
-    python scenes/bench_mg_coarse_space.py [--shapes 9x9x9,16x14x3] [--out DIR]
+    python scenes/bench_mg_coarse_space.py [--shapes 9x9x9,16x14x3] [--columns all|sa] [--degree 4]
+        [--smoothing-range 20] [--aggregate-width 3] [--out DIR]
 """
 
 import argparse
@@ -38,6 +57,7 @@ from emtaichi.core.fibers import Fibers
 from emtaichi.mechanics.lattice import LatticeParams
 from emtaichi.mechanics.multigrid import axis_transfer
 from emtaichi.mechanics.quasistatic import QuasiStatic
+from emtaichi.mechanics.supports import rigid_modes
 
 P = LatticeParams.seed_slab()
 
@@ -59,6 +79,50 @@ def pinned_system(shape):
         mats.append(sp.csr_matrix(M))
     Pm = sp.kron(sp.kron(sp.kron(mats[0], mats[1]), mats[2]), sp.eye(3)).tocsr()
     return K[free][:, free].tocsr(), Pm[free].tocsr(), free
+
+
+def axis_aggregates(n, width=3):
+    """``(start, stop)`` of the aggregates along an axis of ``n`` nodes: ``width`` consecutive nodes
+    each, the last one taking the remainder (with width 3: 4 or 5 nodes); fewer than ``2 width`` nodes
+    are one aggregate."""
+    if n < 2 * width:
+        return [(0, n)]
+    starts = list(range(0, width * (n // width), width)) + [n]
+    return list(zip(starts[:-1], starts[1:]))
+
+
+def affine_modes(x):
+    """The 12 affine modes ``u = t + G (x - x_c)`` at positions ``x`` ``(..., 3)``, as the columns of a
+    ``(3 n_nodes, 12)`` array (translations first, then ``G``'s entries row by row)."""
+    xc = (x - x.reshape(-1, 3).mean(0)).reshape(-1, 3)
+    R = np.zeros((xc.shape[0], 3, 12))
+    for d in range(3):
+        R[:, d, d] = 1.0
+        R[:, d, 3 + 3 * d:6 + 3 * d] = xc
+    return R.reshape(-1, 12)
+
+
+def tentative(shape, free, modes, width=3):
+    """The tentative aggregation prolongation onto the free dofs: per aggregate, the near-null modes
+    ``modes(x_aggregate)`` restricted to its free dofs and orthonormalised (the Q of a QR)."""
+    X = np.stack(np.meshgrid(*[np.arange(n) * P.a for n in shape], indexing="ij"), -1).reshape(-1, 3)
+    fmap = -np.ones(len(free), int)
+    fmap[free] = np.arange(free.sum())
+    idx = np.arange(int(np.prod(shape))).reshape(shape)
+    rows, cols, vals = [], [], []
+    nc = 0
+    for (x0, x1), (y0, y1), (z0, z1) in itertools.product(*[axis_aggregates(n, width) for n in shape]):
+        nodes = idx[x0:x1, y0:y1, z0:z1].reshape(-1)
+        d = fmap[(3 * nodes[:, None] + np.arange(3)).reshape(-1)]
+        B = modes(X[nodes])[d >= 0]
+        Q = np.linalg.qr(B)[0]
+        r, c = np.nonzero(np.ones_like(Q))
+        rows.append(d[d >= 0][r])
+        cols.append(nc + c)
+        vals.append(Q[r, c])
+        nc += Q.shape[1]
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(int(free.sum()), nc))
 
 
 def patches(shape, kind):
@@ -141,15 +205,15 @@ def contraction(A, Pc, pre, post, cycles=14, skip=4):
     return float((norms[-1] / norms[skip - 1]) ** (1.0 / (cycles - skip)))
 
 
-def bench(shape):
+def bench(shape, columns="all", degree=4, smoothing_range=20.0, width=3):
     A, Pt, free = pinned_system(shape)
     n = A.shape[0]
     nodal = local_solvers(shape, free, A, "node")
     Mn = lambda r: additive(nodal, r)                         # noqa: E731
     lam = lam_max(A, Mn, n)
-    cheb4 = lambda x, b: chebyshev(A, Mn, lam, 4, x, b)       # noqa: E731
+    cheb4 = lambda x, b: chebyshev(A, Mn, lam, degree, x, b, smoothing_range)   # noqa: E731
     row = {"cheb4-jacobi": contraction(A, Pt, cheb4, cheb4)}
-    for kind in ("cube", "vertex"):
+    for kind in ("cube", "vertex") if columns == "all" else ():
         blocks = local_solvers(shape, free, A, kind)
         row[f"mult-{kind}"] = contraction(A, Pt, lambda x, b, bl=blocks: multiplicative(A, bl, x, b, False),
                                           lambda x, b, bl=blocks: multiplicative(A, bl, x, b, True))
@@ -164,37 +228,66 @@ def bench(shape):
             cols.append(d[c])
             vals.append(Ai[a, c])
     Dinv = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
-    Ps = (Pt - (4.0 / (3.0 * lam)) * (Dinv @ (A @ Pt))).tocsr()
+    smooth = lambda T: (T - (4.0 / (3.0 * lam)) * (Dinv @ (A @ T))).tocsr()   # noqa: E731
+    Ps = smooth(Pt)
     row["cheb4 + smoothed P"] = contraction(A, Ps, cheb4, cheb4)
     row["smoothed P nonzeros / trilinear"] = Ps.nnz / Pt.nnz
+    T = tentative(shape, free, rigid_modes, width)
+    row["SA rigid"] = contraction(A, smooth(T), cheb4, cheb4)
+    row["SA tentative"] = contraction(A, T, cheb4, cheb4)
+    Ta = tentative(shape, free, affine_modes, width)
+    row["SA affine"] = contraction(A, smooth(Ta), cheb4, cheb4)
+    row["n_c trilinear"] = Pt.shape[1]
+    row["n_c SA rigid"] = T.shape[1]
+    row["n_c SA affine"] = Ta.shape[1]
     return row
+
+
+def _fmt(v):
+    return str(v) if isinstance(v, (int, np.integer)) else f"{v:.3f}"
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", default="9x9x9,16x14x3", help="comma list of NXxNYxNZ node counts")
+    ap.add_argument("--columns", choices=("all", "sa"), default="all",
+                    help="all: every smoother; sa: the nodal Chebyshev with the trilinear, smoothed "
+                         "trilinear and aggregation coarse spaces only (cheaper)")
+    ap.add_argument("--degree", type=int, default=4, help="degree of the nodal Chebyshev smoother")
+    ap.add_argument("--smoothing-range", type=float, default=20.0,
+                    help="its interval is [lambda_max / range, 1.1 lambda_max]")
+    ap.add_argument("--aggregate-width", type=int, default=3, choices=(2, 3),
+                    help="nodes per aggregate and axis (3: 27-point coarse stencils; 2: a diagnostic, "
+                         "whose smoothed coarse operator couples aggregates two apart)")
     ap.add_argument("--out", default="fields", help="folder of bench_mg_coarse_space.json")
     args = ap.parse_args(argv)
+    cap = 4000 if args.columns == "all" else 8000
     try:
         shapes = [tuple(int(v) for v in s.split("x")) for s in args.shapes.split(",")]
-        if any(len(s) != 3 or min(s) < 3 or np.prod(s) > 4000 for s in shapes):
+        if any(len(s) != 3 or min(s) < 3 or np.prod(s) > cap for s in shapes):
             raise ValueError
     except ValueError:
-        print(f"--shapes: {args.shapes!r} is not a list of NXxNYxNZ with 3 to 4000 nodes in all",
-              file=sys.stderr)
+        print(f"--shapes: {args.shapes!r} is not a list of NXxNYxNZ, each axis >= 3 and at most {cap} "
+              f"nodes in all (with --columns {args.columns})", file=sys.stderr)
+        return 2
+    if args.degree < 1 or args.smoothing_range <= 1:
+        print(f"--degree {args.degree} / --smoothing-range {args.smoothing_range}: need a degree >= 1 "
+              "and a range > 1", file=sys.stderr)
         return 2
     rows = {}
     for s in shapes:
-        rows["x".join(map(str, s))] = bench(s)
-        print(f"{s}: " + ", ".join(f"{k} {v:.3f}" for k, v in rows["x".join(map(str, s))].items()),
-              flush=True)
+        name = "x".join(map(str, s))
+        rows[name] = bench(s, args.columns, args.degree, args.smoothing_range, args.aggregate_width)
+        print(f"{s}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in rows[name].items()), flush=True)
     keys = list(next(iter(rows.values())))
     print("\n| lattice | " + " | ".join(keys) + " |")
     print("|---|" + "---|" * len(keys))
     for name, r in rows.items():
-        print(f"| {name} | " + " | ".join(f"{r[k]:.3f}" for k in keys) + " |")
+        print(f"| {name} | " + " | ".join(_fmt(r[k]) for k in keys) + " |")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    rows = {k: {c: (int(v) if isinstance(v, (int, np.integer)) else float(v)) for c, v in r.items()}
+            for k, r in rows.items()}
     (out / "bench_mg_coarse_space.json").write_text(json.dumps(rows, indent=2) + "\n")
     return 0
 

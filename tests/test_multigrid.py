@@ -3,7 +3,8 @@ matrix-free Jacobian-vector product against finite differences of the lattice's 
 the assembled tangent; the probed stencils against the tangent and the explicit Galerkin products
 ``P^T K P``; the V-cycle's contraction bounded and independent of the lattice size; multigrid equilibria
 equal to the sparse-LU solver's (free and clamped, fibers x and rotating, f32 and f64, a coarse lattice);
-an unreachable tension refused with ConvergenceError.
+an unreachable tension refused with ConvergenceError; the smoothed aggregation of the numpy
+prototype ``scenes/bench_mg_coarse_space.py`` rigid, orthonormal and 27-point.
 
 Boxes are small; ``coarse_dofs`` is lowered so that they still have two or three levels.
 """
@@ -397,3 +398,61 @@ def test_a_tangent_that_is_not_positive_is_refused_at_build(ti_f64):
     mg = LatticeMultigrid(LatticeTangent(lat), precision="f64", coarse_dofs=60)
     with pytest.raises(FloatingPointError, match=r"level \(5, 5, 5\): mean diagonal -"):
         mg.build()
+
+
+def _coarse_space_bench():
+    """``scenes/bench_mg_coarse_space.py`` (the numpy two-grid prototype) as a module."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "_bench_mg_coarse_space", Path(__file__).resolve().parents[1] / "scenes" / "bench_mg_coarse_space.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_prototype_aggregation_is_rigid_orthonormal_and_keeps_27_point_coarse_stencils():
+    """The smoothed aggregation of the prototype whose rates docs/multigrid_bench.md reports (the
+    negative result of issue 29, item 2): on a thin plate 14 x 11 x 3 with aggregates 3, 3, 3, 5 and
+    3, 3, 5 wide (the remainders) and the 3-2-1 pins removed, the tentative prolongation ``T`` has
+    orthonormal columns, reproduces the 6 rigid modes exactly (least squares residual at round-off),
+    and the Galerkin operator of ``P_s = (I - w D^-1 K) T`` couples only aggregates at most one apart
+    per axis (27-point, 6x6 blocks; here 9-point in plane, the plate being one aggregate thick), with
+    all 9 present at the interior aggregates."""
+    import scipy.sparse.linalg as spla
+
+    from emtaichi.mechanics.supports import rigid_modes
+
+    B = _coarse_space_bench()
+    shape = (14, 11, 3)
+    A, _, free = B.pinned_system(shape)
+    assert [b - a for a, b in B.axis_aggregates(14)] == [3, 3, 3, 5]
+    assert [b - a for a, b in B.axis_aggregates(11)] == [3, 3, 5]
+    assert B.axis_aggregates(3) == [(0, 3)]
+    T = B.tentative(shape, free, rigid_modes)
+    cshape = (4, 3, 1)
+    assert T.shape == (int(free.sum()), 6 * int(np.prod(cshape)))
+    np.testing.assert_allclose((T.T @ T).toarray(), np.eye(T.shape[1]), atol=1e-13)
+    X = np.stack(np.meshgrid(*[np.arange(n) * P.a for n in shape], indexing="ij"), -1)
+    R = rigid_modes(X)[free]
+    coef = T.T @ R                        # T orthonormal: the least-squares coefficients
+    assert np.linalg.norm(T @ coef - R) <= 1e-12 * np.linalg.norm(R)
+    # P_s with the nodal block-diagonal inverse (the pinned dofs removed: blocks 1 to 3 wide)
+    rows, cols, vals = [], [], []
+    for d, Ai in B.local_solvers(shape, free, A, "node"):
+        rows += np.repeat(d, len(d)).tolist()
+        cols += np.tile(d, len(d)).tolist()
+        vals += Ai.reshape(-1).tolist()
+    Dinv = sp.csr_matrix((vals, (rows, cols)), shape=A.shape)
+    lam = float(np.max(np.abs(spla.eigs(Dinv @ A, k=1, which="LM", return_eigenvectors=False))))
+    Ps = T - (4.0 / (3.0 * lam)) * (Dinv @ (A @ T))
+    Ac = (Ps.T @ A @ Ps).tocoo()
+    big = np.abs(Ac.data) > 1e-12 * np.abs(Ac.data).max()
+    ci = np.array(np.unravel_index(Ac.row[big] // 6, cshape))
+    cj = np.array(np.unravel_index(Ac.col[big] // 6, cshape))
+    assert np.abs(ci - cj).max() == 1
+    # the interior aggregates (1, 1, 0) and (2, 1, 0) see all 9 in-plane neighbours (one aggregate thick)
+    for centre in ((1, 1, 0), (2, 1, 0)):
+        at = np.all(ci == np.array(centre)[:, None], axis=0)
+        assert len({tuple(o) for o in (cj[:, at] - np.array(centre)[:, None]).T}) == 9

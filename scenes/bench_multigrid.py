@@ -13,7 +13,8 @@ and precision of the multigrid (f32, f64), in one process:
   in force passes and in substeps whatever the machine's load.
 
 Writes ``OUT/bench_multigrid.json`` and a Markdown table on stdout (and, unless ``--no-docs``, into
-``docs/multigrid_bench.md``). ``--quick``: 16^3 and 20^3 only.
+the head of ``docs/multigrid_bench.md``, keeping its sections from the first ``## `` heading on).
+``--quick``: 16^3 and 20^3 only.
 
     python scenes/bench_multigrid.py [--quick] [--sizes 20,40,80,slab] [--out DIR] [--no-docs]
 """
@@ -140,7 +141,12 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_multigrid.json").write_text(json.dumps({"rows": rows, "load": [load0, load1]}, indent=1))
     if not args.no_docs and not args.quick:
-        (REPO / "docs" / "multigrid_bench.md").write_text(md)
+        # the table replaces the generated head only; the measured sections below it (from the first
+        # "## " heading: the coarse-space prototype, smoothed aggregation) are kept
+        doc = REPO / "docs" / "multigrid_bench.md"
+        old = doc.read_text() if doc.exists() else ""
+        tail = old[old.index("\n## ") + 1:] if "\n## " in old else ""
+        doc.write_text(md + ("\n" + tail if tail else ""))
     return 0
 
 

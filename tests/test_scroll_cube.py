@@ -140,15 +140,45 @@ def test_scroll_cube_quick_finds_the_paired_filament(tmp_path):
                             "lifetime_median_s": pytest.approx(n * s["config"]["output_dt"]), "whole_window": 1}
     assert top["tracks"]["paired"]["lifetime_frames_max"] >= 0.8 * n
     # the voltage's activation maps: beats are waves (the window of 0.1 s holds the remnant of the
-    # scroll's earlier arm and a rotation and a half of the next, period about 0.07 s), so every node
-    # activates in some beat, and no beat passes a node twice, so each holds at most every node (the
-    # maps' speeds are tested against analytic waves in test_activation.py)
+    # scroll's earlier arm and a rotation and a half of the next), so every node activates in some beat
+    # (the maps' speeds are tested against analytic waves in test_activation.py). Against the record's
+    # voltage, independently of the activation module: the scroll rotates with a period T (measured here
+    # as the interval between a node's two upward crossings of the level in U, by brute force over the
+    # frames; 74 ms), so in the recorded span W (97.5 ms) a node's voltage crosses upward floor(W / T)
+    # or ceil(W / T) times, and each crossing is one beat at that node. Only at the filament, where the
+    # phase is undefined and U hovers at the level (its sub-threshold bumps are not beats), may a node's
+    # beats differ from its crossings or from that count: such nodes lie within a cell of the electrical
+    # filament. So the summary's activated points, summed over the beats, lie between N floor(W / T)
+    # and N ceil(W / T) for the N nodes, and no beat holds a node twice (at most N each).
     act = s["activation"]
     with open_record(res.h5) as r:
         t_act = r.file["analysis/activation/t_act"][()]
-    assert t_act.shape[0] == len(act["beats"]) >= 2
+        U = r.file["fields/U"][()].astype(np.float64)
+        tu = r.file["time"][()]
+        grid = [r.file[f"grid/{k}"][()] for k in "xyz"]
+        fil = r.file["analysis/elec/filaments"][()]
+    assert act["field"] == "U" and t_act.shape[0] == len(act["beats"]) >= 2
     assert np.isfinite(t_act).any(axis=0).all()
-    assert [b["activated_points"] for b in act["beats"]] == [int(np.isfinite(b).sum()) for b in t_act]
+    lev = act["level"]
+    up = (U[:-1] < lev) & (U[1:] >= lev)
+    crossings = up.sum(axis=0)
+    w = (lev - U[:-1]) / np.where(up, U[1:] - U[:-1], 1.0)          # where between the frames
+    tc = np.where(up, tu[:-1, None, None, None] + w * np.diff(tu)[:, None, None, None], np.nan)
+    two = crossings == 2
+    period = float(np.median(np.diff(np.sort(tc[:, two], axis=0)[:2], axis=0)))
+    span = tu[-1] - tu[0]
+    lo, hi = int(np.floor(span / period)), int(np.ceil(span / period))
+    assert 0.06 < period < 0.09 and (lo, hi) == (1, 2)            # the README's cube: 70 ms
+    beats = np.isfinite(t_act).sum(axis=0)
+    odd = np.argwhere((beats != crossings) | (beats < lo) | (beats > hi))
+    pts = np.stack([fil["x"], fil["y"], fil["z"]], axis=1)
+    for i, j, k in odd:
+        node = np.array([grid[0][i], grid[1][j], grid[2][k]])
+        assert np.linalg.norm(pts - node, axis=1).min() <= s["config"]["dx"] * 1.01, (i, j, k)
+    assert odd.shape[0] <= 2 * U.shape[3]                         # two columns along the filament
+    N = U[0].size
+    counts = [b["activated_points"] for b in act["beats"]]
+    assert N * lo <= sum(counts) <= N * hi and max(counts) <= N
     # ParaView's sidecars beside the record, loaded by the XDMF test's checks
     assert (tmp_path / "scroll_cube.xdmf").is_file() and (tmp_path / "scroll_cube.xdmf.h5").is_file()
     from test_xdmf import check_references

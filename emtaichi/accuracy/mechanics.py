@@ -22,7 +22,7 @@ D_e = 11 cm^2/s, the seed's):
   argument L << C T appeals to);
 - ``D_e``: 2.75, 5.5, 11 (reference, the seed's), 22 cm^2/s;
 - ``precision``: f64 (reference), f32;
-- ``mode``: dynamic (reference), quasistatic.
+- ``mode``: dynamic (reference), quasistatic, implicit (Newmark steps of 1 ms, at most half a frame).
 
 Errors against the knob's reference, over the analysed frames (the window less its Hilbert edges):
 the relative L2 of ``E_f``'s fluctuation (each node's time mean removed, the signal the phase analysis
@@ -151,7 +151,7 @@ def excitation_record(quick: bool) -> dict:
 def mechanics_run(quick: bool, s: Setting) -> dict:
     """Run the lattice of setting ``s`` over the window on the recorded tension: ``E_f`` per frame at the
     mechanics nodes, the mechanics grid, and the wall time of the window (the start separately)."""
-    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
+    from emtaichi.coupled.electromechanics import IMPLICIT_MODE_HZ, Effects, ElectroMechanics
     from emtaichi.core.fibers import Fibers
     from emtaichi.mechanics.lattice import LatticeParams
 
@@ -164,6 +164,9 @@ def mechanics_run(quick: bool, s: Setting) -> dict:
                           precision=s.precision, mech_coarsen=s.mech_coarsen, mechanics_mode=s.mode)
     bound = em.lat.stability(0.0)["dt_max"]
     em.set_time_step(b.dt, s.dt_frac * bound)
+    if s.mode == "implicit":       # the scenes' rule: 1/20 of a 50 Hz period, at most half a frame
+        em.set_implicit_step(min(em.newmark.mode_fraction / IMPLICIT_MODE_HZ,
+                                 em.newmark.output_fraction * b.output_dt), b.output_dt)
     ta = rec["ta"]
     j0 = rec["k_mech"] - rec["k_first"]        # index of t_mech in ta
     t_mech = rec["k_mech"] * b.dt
@@ -185,23 +188,27 @@ def mechanics_run(quick: bool, s: Setting) -> dict:
         em.t = t_mech
         em.set_tension(ta[j0])
         em.start_mechanics("rest")
-        em.lat.set_state(u0, (u0 - u_prev) / (t_mech - t_prev), em.ta_cube, t=t_mech)
-        em.mark_equilibrium_current()
+        em.set_mechanics_state(u0, (u0 - u_prev) / (t_mech - t_prev))
     spf = b.steps_per_frame
     frames = [em.fiber_strain_nodes()]
     n_steps = (b.n_frames - 1) * spf
-    if s.mode == "dynamic":
-        # the first excitation interval compiles the kernels: it runs outside the stopwatch, and the
-        # window's wall time is the rest scaled by n / (n - 1)
-        em.set_tension(ta[j0], ta[j0 + 1])
-        em.step(1)
+    if s.mode in ("dynamic", "implicit"):
+        # the first excitation interval (implicit: the first mechanics step, its multigrid's first
+        # build) compiles the kernels: it runs outside the stopwatch, and the window's wall time is the
+        # rest scaled by n / (n - n0)
+        n0 = round(em.implicit_dt / b.dt) if s.mode == "implicit" else 1
+        for j in range(n0):
+            em.set_tension(ta[j0 + j], ta[j0 + j + 1])
+            em.step(1)
+            if (j + 1) % spf == 0:
+                frames.append(em.fiber_strain_nodes())
         with Stopwatch() as sw:
-            for j in range(1, n_steps):
+            for j in range(n0, n_steps):
                 em.set_tension(ta[j0 + j], ta[j0 + j + 1])
                 em.step(1)
                 if (j + 1) % spf == 0:
                     frames.append(em.fiber_strain_nodes())
-        wall = sw.wall * n_steps / (n_steps - 1)
+        wall = sw.wall * n_steps / (n_steps - n0)
     else:
         with Stopwatch() as sw:
             for f in range(1, b.n_frames):
@@ -214,6 +221,8 @@ def mechanics_run(quick: bool, s: Setting) -> dict:
         raise RuntimeError(f"accuracy mechanics: setting {s} produced a non-finite fiber strain")
     return {"E_f": E, "coords": em.mech_coords(), "wall_s": wall, "start_s": start.wall,
             "dt_mech_s": em.dt_mech if s.mode == "dynamic" else None,
+            "implicit_dt_s": em.implicit_dt if s.mode == "implicit" else None,
+            "implicit_chord_steps": em.implicit_iterations, "implicit_builds": em.implicit_builds,
             "substeps": em.mech_substeps_done, "nodes": int(np.prod(em.lat.shape))}
 
 
@@ -310,6 +319,9 @@ def _rows(quick: bool, name: str, values, ref_value, to_setting, note: str = "")
             errs = compare(quick, s, ref)
         cost = {"start_s": run["start_s"], "nodes": run["nodes"], "substeps": run["substeps"],
                 "dt_mech_s": run["dt_mech_s"]}
+        if s.mode == "implicit":
+            cost.update(implicit_dt_s=run["implicit_dt_s"], implicit_chord_steps=run["implicit_chord_steps"],
+                        implicit_builds=run["implicit_builds"])
         rows.append(Row(knob=f"mechanics.{name}", value=v, wall_s=run["wall_s"],
                         error=0.0 if is_ref else errs["E_f_fluct_rel_l2"], metric=METRIC, errors=errs,
                         reference=is_ref, note=note, cost=cost))
@@ -359,9 +371,10 @@ KNOBS = [
           lambda v: replace(BASE, D_e=v), "the seed's D_e = 11 cm^2/s",
           note="elastic diffusion eta / rho, m^2/s"),
     _knob("precision", ("f64", "f32"), ("f64", "f32"), "f64", lambda v: replace(BASE, precision=v), "f64"),
-    _knob("mode", ("dynamic", "quasistatic"), ("dynamic", "quasistatic"), "dynamic",
+    _knob("mode", ("dynamic", "quasistatic", "implicit"), ("dynamic", "quasistatic", "implicit"), "dynamic",
           lambda v: replace(BASE, mode=v), "dynamic (inertia and damping, the seed)",
-          note="quasistatic: the lattice's equilibrium at each frame, no substeps"),
+          note="quasistatic: the lattice's equilibrium at each frame, no substeps; implicit: the same "
+               "dynamics in Newmark steps of 1/20 of a 50 Hz period (1 ms; at most half a frame)"),
     _knob("preset", ("seed", "balanced", "fast"), ("seed", "balanced", "fast"), "seed", preset_setting,
           "the seed preset (the seed's substep, one lattice, f64)",
           note="the mechanics of the 3D scenes' presets (emtaichi.core.presets); their excitation steps are the "

@@ -79,6 +79,14 @@ EFFECTS = ("excitation", "tension", "mechanics")
 #: the 40^3 cube built 2 either way (18 against 27 steps)
 START_LOAD_STAGES = 4
 
+#: the mechanics modes (docs/electromechanics.md)
+MECHANICS_MODES = ("dynamic", "quasistatic", "implicit")
+
+#: the highest frequency the implicit step resolves by default (Hz): the scroll's load has harmonics at
+#: about 15, 29 and 44 Hz and drives the slab's in-plane modes at 38 to 50 Hz (docs/quasistatic.md); the
+#: step is a fraction of its period (NewmarkParams.mode_fraction, 0.05: 1 ms)
+IMPLICIT_MODE_HZ = 50.0
+
 #: the 9 forward neighbour offsets (each unordered spring once) and their per-cube share of k
 _FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
             + [((1, sy, 0), 0.5) for sy in (1, -1)] + [((1, 0, sz), 0.5) for sz in (1, -1)]
@@ -247,12 +255,16 @@ class ElectroMechanics:
         three) and the tension restricted from nodes (``(K + 1)^3`` reads per mechanics cube instead
         of ``8 K^3``). ``split`` and ``gather`` are kept as references; all three give the same
         forces and tension up to the order of summation.
-    mechanics_mode : {"dynamic", "quasistatic"}
-        ``dynamic``: the lattice is stepped with inertia and damping (the seed). ``quasistatic``: no
-        substeps; whenever the strain is asked for (:meth:`fiber_strain_nodes`, output frames) the
-        lattice is put at its static equilibrium under the tension of that moment (Newton-Krylov,
-        warm-started from the previous frame). Valid when the tissue's lowest free modes are well
-        above the excitation's frequency (docs/quasistatic.md).
+    mechanics_mode : {"dynamic", "quasistatic", "implicit"}
+        ``dynamic``: the lattice is stepped with inertia and damping (the seed), explicitly, in substeps
+        below its stability bound. ``quasistatic``: no substeps; whenever the strain is asked for
+        (:meth:`fiber_strain_nodes`, output frames) the lattice is put at its static equilibrium under
+        the tension of that moment (Newton-Krylov, warm-started from the previous frame). Valid when the
+        tissue's lowest free modes are well above the excitation's frequency (docs/quasistatic.md).
+        ``implicit``: the same dynamics as ``dynamic`` (inertia, the Kelvin-Voigt dampers) integrated by
+        Newmark's average acceleration (:class:`~emtaichi.mechanics.implicit.ImplicitLattice`) in steps
+        of :attr:`implicit_dt`, a whole number of excitation steps chosen for accuracy
+        (:meth:`set_implicit_step`), not stability; a whole box only (no mask or fiber field).
     mask : array of bool ``shape``, optional
         A user's own tissue (True: tissue) for both subsystems: the excitation simulates only its nodes
         (no flux at its edge); the mechanics lattice keeps the cubes whose 8 corners (the excitation
@@ -279,8 +291,12 @@ class ElectroMechanics:
         if node_pass not in ("fast", "split", "gather"):
             raise ConfigError(f"node_pass must be one of fast, split, gather, got {node_pass!r}")
         self.node_pass = node_pass
-        if mechanics_mode not in ("dynamic", "quasistatic"):
-            raise ConfigError(f"mechanics_mode must be one of dynamic, quasistatic, got {mechanics_mode!r}")
+        if mechanics_mode not in MECHANICS_MODES:
+            raise ConfigError(f"mechanics_mode must be one of {', '.join(MECHANICS_MODES)}, got "
+                              f"{mechanics_mode!r}")
+        if mechanics_mode == "implicit" and (mask is not None or fiber_angles is not None):
+            raise ConfigError("mechanics_mode implicit needs the whole box (its multigrid coarsens the box): "
+                              f"got {'a tissue mask' if mask is not None else 'a fiber field'}; use dynamic")
         self.mechanics_mode = mechanics_mode
         self._qs_t = None
         self.qs_solves = 0
@@ -291,6 +307,20 @@ class ElectroMechanics:
         self.qs_tol = 1e-4
         #: linear solver of the quasi-static frames (QuasiStatic's linear_solver: auto, mg, lu, amg)
         self.qs_solver = "auto"
+        #: implicit mode: the Newmark step rule and solver settings, the model (built at the mechanics
+        #: start), its state, the step (s; a whole number of excitation steps) and the counters
+        from emtaichi.mechanics.implicit import NewmarkParams
+
+        self.newmark = NewmarkParams()
+        self.implicit = None
+        self.implicit_state = None
+        self.implicit_dt = None
+        self._implicit_every = 0          # excitation steps per implicit step
+        self._implicit_phase = 0          # excitation steps done since the last implicit step
+        self.implicit_steps = 0
+        self.implicit_iterations = 0
+        self.implicit_builds = 0
+        self.implicit_wall_s = 0.0
         self.shape = shape
         self.dx = float(dx)
         self.precision = precision
@@ -391,6 +421,9 @@ class ElectroMechanics:
     MECH_RATE = 9e6
     EXCITATION_RATE = 115e6
     QS_FRAME_SUBSTEPS = 200
+    #: an implicit step: about 4 chord steps of one V-cycle (14 force passes) and a force evaluation
+    #: (docs/electromechanics.md), in node-substep equivalents per node
+    IMPLICIT_STEP_SUBSTEPS = 80
 
     def mechanics_cost_ratio(self, output_dt: float) -> float:
         """Expected wall time of a step with mechanics over one without, minus 1 (0 without
@@ -401,6 +434,9 @@ class ElectroMechanics:
         ex = float(np.prod(self.shape)) / self.EXCITATION_RATE
         if self.mechanics_mode == "quasistatic":
             per_step = self.QS_FRAME_SUBSTEPS * self.lat.n_nodes / self.MECH_RATE * self.dt / output_dt
+        elif self.mechanics_mode == "implicit":
+            every = self._implicit_every or max(1, round(self._implicit_dt_max() / self.dt))
+            per_step = self.IMPLICIT_STEP_SUBSTEPS * self.lat.n_nodes / self.MECH_RATE / every
         else:
             per_step = self.n_sub * self.lat.n_nodes / self.MECH_RATE
         return per_step / ex
@@ -424,6 +460,31 @@ class ElectroMechanics:
         if self.lat is not None:
             self._set_substeps(dt_mech)
 
+    def _implicit_dt_max(self, mode_hz: float = IMPLICIT_MODE_HZ) -> float:
+        return self.newmark.mode_fraction / mode_hz
+
+    def set_implicit_step(self, dt_max: float, output_dt: float | None = None) -> float:
+        """The implicit mode's step: the largest whole number ``k`` of excitation steps with ``k dt <=
+        dt_max`` (at least one) that divides ``output_dt`` into whole steps when given, so that every
+        output falls on a mechanics step. Returns :attr:`implicit_dt` (s). The default, set at the
+        mechanics start when this was not called, is ``NewmarkParams.mode_fraction`` of the period of
+        :data:`IMPLICIT_MODE_HZ` (1 ms)."""
+        if not (isinstance(dt_max, (int, float)) and math.isfinite(dt_max) and dt_max > 0):
+            raise ConfigError(f"dt_max must be a positive finite number of seconds, got {dt_max!r}")
+        if self._implicit_phase:
+            raise ConfigError("the implicit step can change only on a mechanics step, not "
+                              f"{self._implicit_phase} excitation steps after one")
+        k = max(1, int(math.floor(dt_max / self.dt * (1 + 1e-9))))
+        if output_dt is not None:
+            n_out = int(round(output_dt / self.dt))
+            if n_out < 1 or abs(n_out * self.dt - output_dt) > 1e-6 * output_dt:
+                raise ConfigError(f"output_dt must be a whole number of steps of dt = {self.dt:g} s, "
+                                  f"got {output_dt!r}")
+            k = max(d for d in range(1, min(k, n_out) + 1) if n_out % d == 0)
+        self._implicit_every = k
+        self.implicit_dt = k * self.dt
+        return self.implicit_dt
+
     def reset(self) -> None:
         """Back to rest at t = 0: excitation at rest, lattice undeformed and still, no tension."""
         if self.ex is not None:
@@ -438,11 +499,16 @@ class ElectroMechanics:
         self.steps = 0
         self.mech_on = False
         self.mech_substeps_done = 0
+        self.implicit_state = None
+        self._implicit_phase = 0
 
     # -- checkpoints ----------------------------------------------------------------------------------
     _STATE_FIELDS = ("_tc", "_sf", "_pd", "ta_prescribed")
     _STATE_SCALARS = ("t", "steps", "mech_on", "mech_substeps_done", "dt", "n_sub", "dt_mech",
                       "interpolate_tension", "_qs_t", "qs_solves", "qs_wall_s", "qs_steps")
+    #: the implicit mode's (absent from checkpoints written before it: their defaults are kept)
+    _IMPLICIT_SCALARS = ("implicit_dt", "_implicit_every", "_implicit_phase", "implicit_steps",
+                         "implicit_iterations", "implicit_builds", "implicit_wall_s")
 
     def state_dict(self) -> dict:
         """Everything a checkpoint needs to continue: the excitation's and the lattice's
@@ -452,7 +518,10 @@ class ElectroMechanics:
         rebuilt there on load, so quasi-static mechanics continue bit for bit too)."""
         from emtaichi.core.state import fields_state
 
-        d = {k: getattr(self, k) for k in self._STATE_SCALARS}
+        d = {k: getattr(self, k) for k in self._STATE_SCALARS + self._IMPLICIT_SCALARS}
+        if self.implicit_state is not None:
+            st = self.implicit_state
+            d["implicit"] = {"u": st.u, "v": st.v, "a": st.a, "t": st.t}
         if self.ex is not None:
             d["ex"] = self.ex.state_dict()
         if self.lat is not None:
@@ -470,6 +539,9 @@ class ElectroMechanics:
             d = {**d, "qs_steps": d["qs_newton"]}
         for k in self._STATE_SCALARS:
             setattr(self, k, d[k])
+        for k in self._IMPLICIT_SCALARS:
+            if k in d:
+                setattr(self, k, d[k])
         self.t, self.dt = float(self.t), float(self.dt)
         if self.ex is not None:
             self.ex.load_state_dict(d["ex"])
@@ -483,6 +555,16 @@ class ElectroMechanics:
                             "solver's operators are rebuilt where it stands, so the strain continues to "
                             "within the solver's tolerance, not bit for bit")
             self.quasistatic_solver().load_state_dict(d["qs"])
+        if "implicit" in d:
+            from emtaichi.mechanics.implicit import NewmarkState
+
+            st = d["implicit"]
+            self._implicit_model()
+            self.implicit_state = NewmarkState(st["u"], st["v"], st["a"], float(st["t"]))
+            # the kept Newmark operator is not in the checkpoint: it is built again at the next step,
+            # so the motion continues within the step's tolerance, not bit for bit
+            log.info("resumed implicit mechanics at t = %.4g s: its operator is rebuilt at the next step",
+                     self.implicit_state.t)
 
     # -- geometry -----------------------------------------------------------------------------------
     def coords(self):
@@ -912,19 +994,86 @@ class ElectroMechanics:
             v = (u - np.asarray(u_prev)) / (self.t - t_prev)
             info["start_speed_max_m_per_s"] = float(np.abs(v).max())
         lat.set_state(u, v, self.ta_cube, t=self.t)
+        if self.mechanics_mode == "implicit":
+            self._start_implicit(u, v)
+            info["implicit_dt_s"] = self.implicit_dt
         info["wall_s"] = time.perf_counter() - t0
         self.mech_on = True
         self._qs_t = self.t if mode == "quasistatic" else None
         log.info("mechanics on at t = %.4g s (%s start, %.2f s)", self.t, mode, info["wall_s"])
         return info
 
+    # -- implicit mechanics ---------------------------------------------------------------------------
+    def _implicit_model(self):
+        """The implicit lattice (built once): this lattice's material, shape, fibers and switches."""
+        if self.implicit is None:
+            from emtaichi.mechanics.implicit import ImplicitLattice
+
+            lat = self.lat
+            self.implicit = ImplicitLattice(lat.params, lat.shape, self.fibers, damping=lat.damping,
+                                            penalty=lat.penalty, active=True, newmark=self.newmark)
+        return self.implicit
+
+    def _start_implicit(self, u, v) -> None:
+        """The implicit state at the mechanics start: ``u``, ``v`` (None: zero) with the acceleration of
+        the current tension; the quasi-static solver that found ``u`` is released (its multigrid and
+        twin are as large as the implicit lattice's)."""
+        if self._implicit_every == 0:
+            self.set_implicit_step(self._implicit_dt_max())
+        im = self._implicit_model()
+        self.implicit_state = im.state(u, v, self.ta_cube.to_numpy().astype(np.float64), t=self.t)
+        self._implicit_phase = 0
+        self._qs = None
+
+    def _implicit_step(self) -> None:
+        """One Newmark step of :attr:`implicit_dt` to the current time, under the tension now; the
+        explicit lattice's fields then hold its ``u`` and ``v`` (for the strain, the kinetic energy, the
+        watchdog)."""
+        if self.effects.tension:
+            self._restrict_now()
+        else:       # a prescribed tension: its end value, held from now on
+            self._check_prescribed()
+            self._copy_cube(self._tc[1 - self._tc_cur], self._tc[self._tc_cur])
+        st = self.implicit_state
+        info = self.implicit.step(st, st, self.implicit_dt, ta=self.ta_cube.to_numpy().astype(np.float64))
+        if abs(st.t - self.t) > 1e-9 * max(1.0, self.t):
+            raise RuntimeError(f"implicit mechanics at t = {st.t!r} s, the excitation at {self.t!r} s")
+        st.t = self.t
+        self.lat.u.from_numpy(st.u.astype(self.np_dtype))
+        self.lat.v.from_numpy(st.v.astype(self.np_dtype))
+        self.implicit_steps += 1
+        self.implicit_iterations += info.iterations
+        self.implicit_builds += info.builds
+        self.implicit_wall_s += info.time_s
+
+    def _step_implicit(self, n: int) -> None:
+        """``n`` excitation steps, with an implicit mechanics step after every :attr:`implicit_dt`."""
+        while n > 0:
+            c = min(n, self._implicit_every - self._implicit_phase)
+            if self.ex is not None:
+                self.ex.step(self.dt, c)
+                self.t = self.ex.t
+            else:
+                self.t += c * self.dt
+            self.steps += c
+            self.lat.t = self.t
+            n -= c
+            self._implicit_phase += c
+            if self._implicit_phase == self._implicit_every:
+                self._implicit_phase = 0
+                self._implicit_step()
+
     def step(self, n: int = 1, substep_hook=None) -> None:
-        """Advance ``n`` excitation steps of ``dt`` (each with its mechanics substeps when mechanics is on).
+        """Advance ``n`` excitation steps of ``dt`` (each with its mechanics substeps when mechanics is on;
+        in implicit mode, a mechanics step after every :attr:`implicit_dt`).
 
         ``substep_hook(t)``, if given, is called after every mechanics substep with its time (a
         diagnostic for looking inside an excitation step; it costs a Python call per substep).
         """
         n = int(n)
+        if self.lat is not None and self.mech_on and self.mechanics_mode == "implicit":
+            self._step_implicit(n)
+            return
         if self.ex is not None and not (self.lat is not None and self.mech_on
                                         and self.mechanics_mode == "dynamic"):
             # excitation only (so far): the excitation's own loop, without a Python call per step
@@ -1002,6 +1151,18 @@ class ElectroMechanics:
         self.qs_solves += 1
         self.qs_wall_s += info.time_s
         self.qs_steps += info.steps
+
+    def set_mechanics_state(self, u: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Put the running lattice at displacement ``u`` (m) and velocity ``v`` (m/s; None: zero),
+        node-shaped ``(nx, ny, nz, 3)`` of the mechanics lattice, after :meth:`start_mechanics` (a start
+        computed elsewhere, say). In implicit mode the Newmark state follows, with the acceleration of the
+        current tension; in quasi-static mode the state counts as the current time's equilibrium."""
+        if not self.mech_on:
+            raise ConfigError("set_mechanics_state needs the mechanics on: call start_mechanics first")
+        self.lat.set_state(u, v, self.ta_cube, t=self.t)
+        if self.mechanics_mode == "implicit":
+            self._start_implicit(np.asarray(u, np.float64), None if v is None else np.asarray(v, np.float64))
+        self.mark_equilibrium_current()
 
     def mark_equilibrium_current(self) -> None:
         """In quasi-static mode: the lattice's state, set by the caller, is the equilibrium of the current

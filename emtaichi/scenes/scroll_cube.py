@@ -85,10 +85,15 @@ class Params(Config, TissueFiles):
     t_end: float = param(1.0, "simulated time", unit="s", gt=0.0, le=100.0)
     output_dt: float = param(5 * units.MS, "record cadence", unit="s", gt=0.0)
     mechanics_mode: str = param("auto", "dynamic (inertia and damping, the seed), quasistatic (the "
-                                "equilibrium under each frame's tension, no substeps) or auto (quasistatic "
-                                "where the modal check finds the load's quasi-static error within 5 % of "
-                                "the strain; dynamic otherwise)",
-                                choices=("auto", "dynamic", "quasistatic"))
+                                "equilibrium under each frame's tension, no substeps), implicit (the "
+                                "dynamics in implicit Newmark steps chosen for accuracy; the whole box "
+                                "only) or auto (quasistatic where the modal check finds the load's "
+                                "quasi-static error within 5 % of the strain; dynamic otherwise)",
+                                choices=("auto", "dynamic", "quasistatic", "implicit"))
+    implicit_mode_hz: float = param(50.0, "mechanics_mode implicit: the highest frequency its step "
+                                    "resolves; the step is at most 1/20 of its period and half of "
+                                    "output_dt (50 Hz: 1 ms, the scroll's third harmonic and the slab's "
+                                    "in-plane modes)", unit="Hz", gt=0.0, le=1e5)
     qs_solver: str = param("auto", "linear solver of the quasi-static frames: mg (the Taichi multigrid), "
                            "lu (sparse LU), amg (pyamg, the numpy reference) or auto (the multigrid above 20 000 "
                            "unknowns, the LU below)", choices=("auto", "mg", "lu", "amg"))
@@ -124,6 +129,10 @@ class Params(Config, TissueFiles):
                               f"between t_analysis and t_end - (t_analysis - t_mech), got {frames:.1f}")
         if self.output_dt < self.dt:
             raise ConfigError(f"output_dt must be >= dt = {self.dt:g} s, got {self.output_dt:g}")
+        if self.mechanics_mode == "implicit" and (self.mask or self.fiber_field):
+            raise ConfigError("mechanics_mode implicit needs the whole box (its multigrid coarsens the "
+                              f"box), got {'mask' if self.mask else 'fiber_field'} = "
+                              f"{self.mask or self.fiber_field!r}; use dynamic or quasistatic")
         tissue = self.check_tissue_files()   # read and checked here, before the run writes anything
         if tissue is not None and "mechanics" in self.effects:
             from emtaichi.coupled.electromechanics import check_mechanics_tissue
@@ -165,7 +174,9 @@ def run(ctx):
                                        active_rule=p.active_rule)
     mode, modal_check = p.mechanics_mode, None
     tissue = p.tissue()
-    if mech:
+    if mech and mode == "implicit":
+        pass            # the dynamics, in steps chosen for accuracy: valid whatever the modes
+    elif mech:
         from emtaichi.mechanics import modal
 
         drive = 1.0 / modal.SCROLL_PERIOD_S
@@ -185,6 +196,12 @@ def run(ctx):
                           dt_mech=p.dt_mech if p.dt_mech > 0 else None, mechanics_mode=mode,
                           mask=tissue, fiber_angles=p.fiber_angles(tissue))
     em.qs_solver = p.qs_solver
+    if mech and mode == "implicit":
+        nm = em.newmark
+        em.set_implicit_step(min(nm.mode_fraction / p.implicit_mode_hz, nm.output_fraction * p.output_dt),
+                             p.output_dt)
+        log.info("mechanics implicit: Newmark steps of %.4g ms (%d excitation steps)", em.implicit_dt * 1e3,
+                 round(em.implicit_dt / dt))
     if p.protocol == "s1s2":
         sched = s1s2(shape, dx, t_s2=p.t_s2)
     else:
@@ -253,7 +270,7 @@ def run(ctx):
                                                  callback=start_cb))
             ck.release()
 
-        if p.t_mech - lead > 0 and mode == "dynamic":
+        if p.t_mech - lead > 0 and mode in ("dynamic", "implicit"):
             drv.at(p.t_mech - lead, first_equilibrium, name="equilibrium_s")
             drv.at(p.t_mech, start, name="mechanics_start_s")
         else:
@@ -396,6 +413,12 @@ def run(ctx):
                         quasistatic_steps=em.qs_steps, quasistatic_solver=qs.linear_solver)
             if qs.linear_solver == "mg" and qs.multigrid_levels is not None:
                 cost["multigrid_levels"] = qs.multigrid_levels
+        elif mode == "implicit":
+            cost.update(implicit_dt_s=em.implicit_dt, implicit_steps=em.implicit_steps,
+                        implicit_chord_steps=em.implicit_iterations, implicit_builds=em.implicit_builds,
+                        implicit_wall_s=em.implicit_wall_s)
+            if em.implicit is not None and em.implicit.mg is not None:
+                cost["multigrid_levels"] = [list(s) for s in em.implicit.mg.level_shapes]
     summary["cost"] = cost
     ctx.summary.update(summary)
     # activation, APD and conduction velocity from the recorded voltage, beat by beat

@@ -45,8 +45,9 @@ class Params(CubeParams):
                                 "auto (quasistatic where the modal check finds the load's quasi-static error "
                                 "within 5 % of the strain: one straight scroll with fibers along x, not "
                                 "rotating fibers, breakup or pacing; "
-                                "dynamic otherwise)",
-                                choices=("auto", "dynamic", "quasistatic"))
+                                "dynamic otherwise), or implicit (the dynamics in implicit Newmark steps "
+                                "chosen for accuracy)",
+                                choices=("auto", "dynamic", "quasistatic", "implicit"))
 
 
 Params.PRESETS = presets.SLAB

@@ -92,12 +92,29 @@ def _check_top_surface(r, name) -> int:
 
 
 def test_focal_pacing_has_no_electrical_filament(quick_runs):
-    """Target waves from a paced point: no electrical filament in any analysed frame, so no mechanical
-    filament or surface singularity can be paired."""
-    s = quick_runs["focal_slab"].summary
+    """Target waves from a paced point: no electrical filament in any analysed frame and no electrical
+    singularity on the top surface (a target wave's phase has none anywhere). Not for want of waves
+    (a slab at rest has no filament either): the record's largest beat starts inside the stimulated
+    box at the top's centre (3 dx either side per axis, scroll_cube's focal protocol), within the
+    stimulus's 2 ms and one frame after a pacing time k T. (That no mechanical one is then paired
+    follows from the pairing rule, tested in test_scroll_cube.py; at the quick size there are none.)"""
+    import h5py
+
+    r = quick_runs["focal_slab"]
+    s, cfg = r.summary, r.summary["config"]
     assert sum(s["filaments"]["elec_per_frame"]) == 0
-    assert sum(s["filaments"]["mech_paired_per_frame"]) == 0
-    assert sum(s["surface_top"]["mech_paired_per_frame"]) == 0
+    assert sum(s["surface_top"]["elec_per_frame"]) == 0
+    with h5py.File(r.h5) as f:
+        t_act = f["analysis/activation/t_act"][()]
+        grid = [f[f"grid/{k}"][()] for k in "xyz"]
+    beat = t_act[int(np.argmax(np.isfinite(t_act).sum(axis=(1, 2, 3))))]
+    first = float(np.nanmin(beat))
+    lag = first - round(first / cfg["pacing_period"]) * cfg["pacing_period"]
+    assert 0.0 <= lag <= 2e-3 + cfg["output_dt"], first
+    where = np.unravel_index(int(np.nanargmin(beat)), beat.shape)
+    centre = (grid[0].mean(), grid[1].mean(), grid[2].max())
+    for g, i, c in zip(grid, where, centre):
+        assert abs(g[i] - c) <= 3 * cfg["dx"] * (1 + 1e-9), (where, first)
 
 
 def test_plot_redraws_the_figure_pixel_for_pixel(quick_runs, tmp_path):

@@ -200,16 +200,32 @@ def test_scroll_cube_refuses_bad_input_before_writing(tmp_path):
 def test_focal_pacing_has_no_electrical_filament_where_s1s2_has_one(tmp_path):
     """Excitation-only runs of the quick cube (effects without mechanics: nothing of the lattice is
     built): S1-S2 leaves one scroll, so one electrical filament in every analysed frame; focal pacing at
-    the top surface's centre makes target waves, whose phase has no singularity anywhere."""
+    the top surface's centre makes target waves, whose phase has no singularity anywhere. Not for want of
+    waves (a cube at rest has no filament either): the focal record's largest beat starts inside the
+    stimulated box (3 dx either side per axis of the top's centre), within the stimulus's 2 ms and one
+    frame after a pacing time k T."""
     scene = find_scene("scroll_cube")
     common = {"effects": "excitation,tension", "t_end": 0.95, "t_mech": 0.5, "t_analysis": 0.55}
     out = {}
     for proto in ("s1s2", "focal"):
         res = scene.execute(tmp_path / proto, quick=True, rerun=False,
                             overrides=dict(common, protocol=proto, pacing_period=0.25))
-        out[proto] = json.loads(res.json.read_text())["elec_filaments"]["count_per_frame"]
+        s = json.loads(res.json.read_text())
+        out[proto] = s["elec_filaments"]["count_per_frame"]
         with open_record(res.h5) as r:
             assert "fields/E_f" not in r.file and "grid_mech" not in r.file
+            t_act = r.file["analysis/activation/t_act"][()]
+            grid = [r.file[f"grid/{k}"][()] for k in "xyz"]
+        if proto == "focal":
+            cfg = s["config"]
+            beat = t_act[int(np.argmax(np.isfinite(t_act).sum(axis=(1, 2, 3))))]
+            first = float(np.nanmin(beat))
+            lag = first - round(first / cfg["pacing_period"]) * cfg["pacing_period"]
+            assert 0.0 <= lag <= 2e-3 + cfg["output_dt"], first
+            where = np.unravel_index(int(np.nanargmin(beat)), beat.shape)
+            centre = (grid[0].mean(), grid[1].mean(), grid[2].max())
+            for g, i, c in zip(grid, where, centre):
+                assert abs(g[i] - c) <= 3 * cfg["dx"] * (1 + 1e-9), (where, first)
     assert out["s1s2"] == [1] * len(out["s1s2"])
     assert max(out["focal"]) == 0
 

@@ -21,6 +21,8 @@ What a user gets: the one-cube bridge is one body and solves; an edge, a node or
 refused before anything runs, by the quasi-static solver and the Taichi lattice alike, in one line that
 names the contact and where it is.
 """
+import re
+
 import numpy as np
 import pytest
 
@@ -89,12 +91,16 @@ def _zero_modes(K: np.ndarray, dofs: np.ndarray):
 
 
 def test_one_kept_cube_joins_two_blocks_into_one_rigid_body():
-    """The mask is accepted; its tangent is the lone cube's summed over the kept cubes (to round-off);
-    it has exactly the 6 rigid modes: the bridge's softest bending is 1e-4 of the largest eigenvalue, five
-    orders above the rigid modes' round-off (1e-16 relative per entry, sums of 10^2 entries)."""
+    """The mask is accepted (by a scene's check too); its tangent is the lone cube's summed over the kept
+    cubes (to round-off); it has exactly the 6 rigid modes: the bridge's softest bending is 1e-4 of the
+    largest eigenvalue, five orders above the rigid modes' round-off (1e-16 relative per entry, sums of
+    10^2 entries)."""
+    from emtaichi.coupled.electromechanics import check_mechanics_tissue
+
     cubes = kept_cubes(BRIDGE)
     assert cubes.sum() == 27 + 27 + 1
     g = LatticeGeometry(P, BRIDGE.shape, FIB, mask=BRIDGE)
+    check_mechanics_tissue(BRIDGE, BRIDGE.shape, 1)          # a scene's check lets it run
     K = TangentAssembly(g, active=False).evaluate(np.zeros(BRIDGE.shape + (3,)), tangent=True)[1].toarray()
     Ks, dofs = _scattered_tangent(cubes)
     assert np.abs(K - Ks).max() < 1e-12 * np.abs(Ks).max()
@@ -125,7 +131,7 @@ def test_blocks_touching_at_an_edge_a_node_or_not_at_all_are_mechanisms_and_refu
             build()
         msg = str(e.value)
         assert "\n" not in msg and "thicken the tissue there" in msg
-        assert __import__("re").search(words, msg), msg
+        assert re.search(words, msg), msg
 
 
 def _affine_fit(u, X, live):

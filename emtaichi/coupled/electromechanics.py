@@ -87,6 +87,12 @@ MECHANICS_MODES = ("dynamic", "quasistatic", "implicit")
 #: step is a fraction of its period (NewmarkParams.mode_fraction, 0.05: 1 ms)
 IMPLICIT_MODE_HZ = 50.0
 
+#: the implicit mode's step tolerance (largest residual force over the step's force scale), the quasi-static
+#: frames' 1e-4: on the accuracy study's quick box it took 132 chord steps where 1e-6 took 240, and its
+#: difference from the explicit lattice went from 0.657 % to 0.670 % of E_f's fluctuation
+#: (docs/electromechanics.md)
+IMPLICIT_TOL = 1e-4
+
 #: the 9 forward neighbour offsets (each unordered spring once) and their per-cube share of k
 _FORWARD = ([((1, 0, 0), 0.25), ((0, 1, 0), 0.25), ((0, 0, 1), 0.25)]
             + [((1, sy, 0), 0.5) for sy in (1, -1)] + [((1, 0, sz), 0.5) for sz in (1, -1)]
@@ -311,7 +317,7 @@ class ElectroMechanics:
         #: start), its state, the step (s; a whole number of excitation steps) and the counters
         from emtaichi.mechanics.implicit import NewmarkParams
 
-        self.newmark = NewmarkParams()
+        self.newmark = NewmarkParams(tol=IMPLICIT_TOL)
         self.implicit = None
         self.implicit_state = None
         self.implicit_dt = None

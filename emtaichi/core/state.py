@@ -1,35 +1,40 @@
 """Numpy copies of a subsystem's Taichi fields and their restore: what every ``state_dict`` is built
-from (the checkpoint file itself is :mod:`emtaichi.run.checkpoint`'s)."""
+from (the checkpoint file itself is :mod:`emtaichi.run.checkpoint`'s).
+
+All the fields of one call are copied together, by one kernel variant for the group
+(:mod:`emtaichi.core.fieldcopy`): a checkpoint of a subsystem costs one variant each way, however
+many fields it holds, where Taichi's ``to_numpy``/``from_numpy`` would build one per field.
+"""
 
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from emtaichi.core import fieldcopy
 from emtaichi.core.config import ConfigError
 
 __all__ = ["fields_state", "load_fields_state"]
 
 
+def _named_fields(obj: Any, names: Iterable[str]) -> list:
+    """``[(name, fields or field)]`` of the ``obj.NAME`` that are not None."""
+    return [(name, f) for name in names if (f := getattr(obj, name, None)) is not None]
+
+
 def fields_state(obj: Any, names: Iterable[str]) -> dict:
     """Numpy copies of the Taichi fields ``obj.NAME`` (a field, a list of fields, or None: skipped)."""
-    out = {}
-    for name in names:
-        f = getattr(obj, name, None)
-        if f is None:
-            continue
-        if isinstance(f, (list, tuple)):
-            out[name] = [g.to_numpy() for g in f]
-        else:
-            out[name] = f.to_numpy()
-    return out
+    named = _named_fields(obj, names)
+    flat = [g for _, f in named for g in (f if isinstance(f, (list, tuple)) else [f])]
+    arrays = iter(fieldcopy.to_numpy(flat))
+    return {name: ([next(arrays) for _ in f] if isinstance(f, (list, tuple)) else next(arrays))
+            for name, f in named}
 
 
 def load_fields_state(obj: Any, state: Mapping[str, Any], names: Iterable[str]) -> None:
-    """Copy arrays saved by :func:`fields_state` back into ``obj``'s fields, checking their shapes."""
-    for name in names:
-        f = getattr(obj, name, None)
-        if f is None:
-            continue
+    """Copy arrays saved by :func:`fields_state` back into ``obj``'s fields, checking their shapes
+    (all of them before any is copied)."""
+    fields, arrays = [], []
+    for name, f in _named_fields(obj, names):
         if name not in state:
             raise ConfigError(f"checkpoint has no field {type(obj).__name__}.{name}")
         fs, arrs = (f, state[name]) if isinstance(f, (list, tuple)) else ([f], [state[name]])
@@ -42,13 +47,9 @@ def load_fields_state(obj: Any, state: Mapping[str, Any], names: Iterable[str]) 
             if a.shape != want:
                 raise ConfigError(f"checkpoint field {type(obj).__name__}.{name} has shape {a.shape}, "
                                   f"the run's is {want}")
-            g.from_numpy(a)
+            fields.append(g)
+            arrays.append(a)
+    fieldcopy.from_numpy(fields, arrays)
 
 
-def _numpy_shape(f) -> tuple:
-    """Shape of ``f.to_numpy()`` without the copy: the field's shape, then a vector's or matrix's."""
-    from taichi.lang.matrix import MatrixField
-
-    if isinstance(f, MatrixField):
-        return tuple(f.shape) + ((f.n,) if getattr(f, "ndim", 2) == 1 else (f.n, f.m))
-    return tuple(f.shape)
+_numpy_shape = fieldcopy.numpy_shape

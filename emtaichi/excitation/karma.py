@@ -63,7 +63,7 @@ from typing import Sequence
 import numpy as np
 import taichi as ti
 
-from emtaichi.core import units
+from emtaichi.core import fieldcopy, units
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.tissue import check_fiber_angles, check_mask
 from emtaichi.core.precision import check_precision, dtypes
@@ -469,12 +469,13 @@ class Excitation:
         scaled[:, :3] = self._coef_np / h2
         scaled[:, 2] *= 0.25
         scaled[:, 3] = self.p.D_perp / h2 if self.dim == 3 else 0.0
-        self.coef.from_numpy(scaled.astype(self.np_dtype))
+        # the constant fields are filled together below (one copy kernel, not one per field)
+        constants = [(self.coef, scaled.astype(self.np_dtype))]
         if self.node_fibers:   # (D11, D22, D12 / 4) / dx^2 per node
             self.coef_n = ti.Vector.field(3, dt_, shape=shape)
             nc = self._node_coef_np / h2
             nc[..., 2] *= 0.25
-            self.coef_n.from_numpy(nc.astype(self.np_dtype))
+            constants.append((self.coef_n, nc.astype(self.np_dtype)))
         self._cur = 0
         # hoisted model constants (compile-time literals)
         p = self.p
@@ -484,14 +485,15 @@ class Excitation:
         self._mbits = _bits(p.M)
         if self.h_table:
             self._htab = ti.Vector.field(2, dt_, shape=(H_TABLE_N,))
-            self._htab.from_numpy(h_table_values(p.U_h).astype(self.np_dtype))
+            constants.append((self._htab, h_table_values(p.U_h).astype(self.np_dtype)))
         if self.masked:
             # tissue (1) or not (0); inner: a tissue node whose 8 in-plane neighbours are all tissue,
             # where the collapsed 9-point stencil equals the face sums (the box's interior)
             self.tissue = ti.field(ti.i8, shape=shape)
             self.inner = ti.field(ti.i8, shape=shape)
-            self.tissue.from_numpy(self.mask.astype(np.int8))
-            self.inner.from_numpy(_inner_nodes(self.mask).astype(np.int8))
+            constants += [(self.tissue, self.mask.astype(np.int8)),
+                          (self.inner, _inner_nodes(self.mask).astype(np.int8))]
+        fieldcopy.from_numpy(*zip(*constants))
         self.reset()
         log.debug("Excitation %s dx=%g fibers=%s %s: dt_max=%.4g s (diffusion %.4g 1/s, reaction "
                   "%.4g 1/s)", shape, dx, self.fibers.describe(), precision, self.dt_max,
@@ -528,25 +530,17 @@ class Excitation:
 
     def reset(self) -> None:
         """Rest state: U = v = Ta = 0, t = 0, no activation."""
-        for f in self._U:
-            f.fill(0)
-        self.v.fill(0)
-        if self.tension:
-            for f in self._Ta:
-                f.fill(0)
-        if self.track_activation:
-            self.t_act.fill(-1)
+        ta = self._Ta if self.tension else [None, None]
+        fieldcopy.fill([*self._U, self.v, *ta, self.t_act], [0, 0, 0, 0, 0, -1])
         self.t = 0.0
         self._cur = 0
 
     def set_state(self, U=None, v=None, Ta=None) -> None:
         """Set the current fields from numpy arrays (shape ``shape``)."""
-        if U is not None:
-            self.U.from_numpy(np.asarray(U, self.np_dtype))
-        if v is not None:
-            self.v.from_numpy(np.asarray(v, self.np_dtype))
-        if Ta is not None and self.tension:
-            self.Ta.from_numpy(np.asarray(Ta, self.np_dtype))
+        pairs = [(f, np.asarray(a, self.np_dtype)) for f, a in ((self.U, U), (self.v, v), (self.Ta, Ta))
+                 if a is not None and f is not None]
+        if pairs:
+            fieldcopy.from_numpy(*zip(*pairs))
 
     # -- checkpoints ------------------------------------------------------------------------------
     _STATE_FIELDS = ("_U", "v", "_Ta", "t_act")
@@ -567,11 +561,21 @@ class Excitation:
         self.t = float(d["t"])
         self._cur = int(d["cur"])
 
-    def state(self) -> dict:
-        """Current fields as numpy arrays: ``U``, ``v`` (and ``Ta``)."""
-        out = dict(U=self.U.to_numpy(), v=self.v.to_numpy())
-        if self.tension:
-            out["Ta"] = self.Ta.to_numpy()
+    def state(self, names=("U", "v", "Ta")) -> dict:
+        """Current fields as numpy arrays: those of ``names`` among ``U``, ``v``, ``Ta`` (``Ta`` only
+        with the tension), copied together. Both buffers of U and Ta are copied, whichever is
+        current, so each set of names is one copy kernel for the whole run."""
+        bad = set(names) - {"U", "v", "Ta"}
+        if bad:
+            raise ConfigError(f"names must be among U, v, Ta, got {sorted(bad)}")
+        fields = {"U": self._U, "v": [self.v],
+                  "Ta": self._Ta if self.tension and "Ta" in names else []}
+        wanted = [n for n in ("U", "v", "Ta") if n in names and fields[n]]
+        arrays = iter(fieldcopy.to_numpy([f for n in wanted for f in fields[n]]))
+        out = {}
+        for n in wanted:
+            bufs = [next(arrays) for _ in fields[n]]
+            out[n] = bufs[self._cur] if len(bufs) == 2 else bufs[0]
         return out
 
     # -- stability --------------------------------------------------------------------------------

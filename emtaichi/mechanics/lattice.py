@@ -117,7 +117,7 @@ from typing import Mapping
 import numpy as np
 import taichi as ti
 
-from emtaichi.core import units
+from emtaichi.core import fieldcopy, units
 from emtaichi.core.config import Config, ConfigError, param
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.core.fibers import Fibers
@@ -388,6 +388,8 @@ class Lattice:
         self.sf = ti.Vector.field(3, dt, shape=shape + (9,)) if self.fast else None
         self.pd = ti.Vector.field(3, dt, shape=cshape + (4,)) if self.fast and self.penalty else None
         self.fiber_dir = self.fiber_xi = self.fiber_scale = self.fiber_w = None
+        # the constant fields, filled together below (one copy kernel, not one per field)
+        constants = []
         if self.active or geometry.has_fibers:
             layers = geometry.fiber_layers()
             fshape = cshape if self.cube_fibers else nz - 1
@@ -395,10 +397,8 @@ class Lattice:
             self.fiber_xi = ti.Vector.field(3, dt, shape=fshape)
             self.fiber_scale = ti.field(dt, shape=fshape)
             self.fiber_w = ti.Vector.field(8, dt, shape=fshape)
-            self.fiber_w.from_numpy(layers.w.astype(self._np_dtype))
-            self.fiber_dir.from_numpy(layers.direction.astype(self._np_dtype))
-            self.fiber_xi.from_numpy(layers.xi.astype(self._np_dtype))
-            self.fiber_scale.from_numpy(layers.scale.astype(self._np_dtype))
+            constants += [(self.fiber_w, layers.w), (self.fiber_dir, layers.direction),
+                          (self.fiber_xi, layers.xi), (self.fiber_scale, layers.scale)]
         if self.clamp:
             self.bc_u0 = ti.Vector.field(3, dt, shape=6)
             self.bc_u1 = ti.Vector.field(3, dt, shape=6)
@@ -421,9 +421,10 @@ class Lattice:
                 full[1:-1, 1:-1, 1:-1] &= cubes[tuple(slice(1 - s, n - 1 - s) for s, n in zip(c, shape))]
             self.cube_on = ti.field(ti.i8, shape=cshape)
             self.full = ti.field(ti.i8, shape=shape)
-            self.cube_on.from_numpy(cubes.astype(np.int8))
-            self.full.from_numpy(full.astype(np.int8))
-        self.mass.from_numpy(self._masses())
+            constants += [(self.cube_on, cubes.astype(np.int8)), (self.full, full.astype(np.int8))]
+        constants.append((self.mass, self._masses()))
+        fieldcopy.from_numpy([f for f, _ in constants],
+                             [a if a.dtype == np.int8 else a.astype(self._np_dtype) for _, a in constants])
         log.debug("lattice %s %s: damping=%s penalty=%s active=%s clamp=%s", shape, precision,
                   damping, penalty, active, clamp)
 
@@ -456,9 +457,10 @@ class Lattice:
         """Swap in new parameter values (no recompilation; the node masses follow ``rho`` and ``a``)."""
         self.geometry = self.geometry.with_params(params)
         self._bound_cache.clear()
-        self.mass.from_numpy(self._masses())
-        if self.fiber_scale is not None:
-            self.fiber_scale.from_numpy(self.geometry.fiber_layers().scale.astype(self._np_dtype))
+        fieldcopy.from_numpy(
+            [self.mass, self.fiber_scale],
+            [self._masses(), None if self.fiber_scale is None
+             else self.geometry.fiber_layers().scale.astype(self._np_dtype)])
 
     def set_boundary(self, face: str, u0=(0.0, 0.0, 0.0), u1=(0.0, 0.0, 0.0),
                      omega: float | None = None) -> None:
@@ -470,8 +472,8 @@ class Lattice:
         self._bc1[i] = u1
         if omega is not None:
             self.omega = float(omega)
-        self.bc_u0.from_numpy(self._bc0.astype(self._np_dtype))
-        self.bc_u1.from_numpy(self._bc1.astype(self._np_dtype))
+        fieldcopy.from_numpy([self.bc_u0, self.bc_u1],
+                             [self._bc0.astype(self._np_dtype), self._bc1.astype(self._np_dtype)])
 
     # -- checkpoints ------------------------------------------------------------------------------
     _STATE_FIELDS = ("u", "v", "vp", "acc", "pen", "act", "mass", "bc_u0", "bc_u1")
@@ -497,9 +499,10 @@ class Lattice:
         """Set displacement (m) and velocity (m/s) arrays ``(nx, ny, nz, 3)`` (None: zero), the time,
         and evaluate the forces (``acc``) of that state."""
         z = np.zeros(self.shape + (3,), self._np_dtype)
-        self.u.from_numpy(z if u is None else np.asarray(u, self._np_dtype))
-        self.v.from_numpy(z if v is None else np.asarray(v, self._np_dtype))
-        self.acc.fill(0)  # prime is a zero-length step: a stale non-finite acc would survive 0 * acc
+        # acc zero: prime is a zero-length step, a stale non-finite acc would survive 0 * acc
+        fieldcopy.from_numpy([self.u, self.v, self.acc],
+                             [z if u is None else np.asarray(u, self._np_dtype),
+                              z if v is None else np.asarray(v, self._np_dtype), z])
         self.t = float(t)
         self.prime(ta)
 
@@ -1099,10 +1102,11 @@ class Lattice:
 
     def internal_force(self) -> np.ndarray:
         """Internal force (N) of the last force evaluation, ``m (acc + gamma vp)``, (nx, ny, nz, 3)."""
-        f = self.acc.to_numpy().astype(np.float64)
+        acc, vp, mass = fieldcopy.to_numpy([self.acc, self.vp, self.mass])
+        f = acc.astype(np.float64)
         if self.drag and self.gamma:
-            f = f + self.gamma * self.vp.to_numpy()
-        return f * self.mass.to_numpy()[..., None]
+            f = f + self.gamma * vp
+        return f * mass[..., None]
 
     def face_force(self, face: str) -> np.ndarray:
         """Sum of the internal forces on the nodes of a face (N, (3,)); minus the reaction the
@@ -1119,8 +1123,8 @@ class Lattice:
 
     def kinetic_energy(self) -> float:
         """``sum m |v|^2 / 2`` (J), in f64."""
-        v = self.v.to_numpy().astype(np.float64)
-        return float(0.5 * np.sum(self.mass.to_numpy()[..., None] * v * v))
+        v, mass = (a.astype(np.float64) for a in fieldcopy.to_numpy([self.v, self.mass]))
+        return float(0.5 * np.sum(mass[..., None] * v * v))
 
     def energy(self) -> dict:
         """Kinetic, spring and penalty energy (J) of the current state, in f64 (numpy; see
@@ -1128,9 +1132,8 @@ class Lattice:
         from emtaichi.mechanics.lattice_numpy import energy
 
         P = self.params
-        ek, es, ep = energy(self.u.to_numpy().astype(np.float64), self.v.to_numpy().astype(np.float64),
-                            self.mass.to_numpy().astype(np.float64), P.k, P.p, P.a,
-                            penalty=self.penalty)
+        u, v, mass = (a.astype(np.float64) for a in fieldcopy.to_numpy([self.u, self.v, self.mass]))
+        ek, es, ep = energy(u, v, mass, P.k, P.p, P.a, penalty=self.penalty)
         return {"kinetic": ek, "spring": es, "penalty": ep, "total": ek + es + ep}
 
     def relax(self, tol: float, gamma: float, dt: float | None = None, max_steps: int = 200_000,

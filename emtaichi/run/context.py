@@ -368,9 +368,18 @@ class RunContext:
         # the version banner Taichi prints on import is switched off by the command line (it would
         # come before a one-line refusal); the run's log says it here, once Taichi is needed
         log.info("Taichi %s on %s, default float %s; each kernel compiles on its first use (the first run "
-                 "of a 3D scene on a machine: minutes; its cache then serves later runs), while the progress "
-                 "line says \"compiling kernels\"", ".".join(map(str, ti.__version__)), arch, precision)
+                 "of a 3D scene on a machine: minutes; its cache then serves later runs of the same "
+                 "parameters, a --resume once it has compiled its own), while the progress line says "
+                 "\"compiling kernels\"", ".".join(map(str, ti.__version__)), arch, precision)
         self._taichi = precision
+        # Taichi 1.7 formats an error message's source position for every AST node it transforms,
+        # about half of every kernel's front end, in every process: memoised (same IR, same cache keys)
+        from emtaichi.run.taichi_frontend import install
+
+        install()
+        # the setup's kernels (a scene's subsystems, the mechanics mode's check) compile before any
+        # progress bar exists: say so now (a first run spends tens of seconds there)
+        logging.getLogger("emtaichi.run.progress").info("%s: compiling kernels (setup)", self.scene.name)
         return ti
 
     def progress(self, total: float, unit: str = "s", start: float = 0.0, work=None) -> Progress:

@@ -186,6 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rc = cli_main(argv)
     finally:
         sys.stderr.flush()
+        ti.set_logging_level(ti.WARN)   # Taichi's exit (its cache cleaning) logs at debug too
         os.dup2(saved, 2)
         ti.init = init
     wall = time.perf_counter() - t0

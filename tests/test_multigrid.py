@@ -16,6 +16,7 @@ from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 10
 import pytest
 import scipy.sparse as sp
 
+from emtaichi.core.config import ConfigError
 from emtaichi.core.fibers import Fibers
 from emtaichi.mechanics.lattice import Lattice, LatticeParams
 from emtaichi.mechanics.multigrid import LatticeMultigrid, axis_transfer, stencil_to_bsr
@@ -182,7 +183,7 @@ def test_vcycle_contraction_is_bounded_and_independent_of_the_size(ti_f64, preci
         lat.set_state(None, None, ta)
         qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
         mg = LatticeMultigrid(LatticeTangent(lat), pins=qs._pins, rigid_basis=qs._rigid_basis,
-                              precision=precision, coarse_dofs=100)
+                              precision=precision, coarse_dofs=100, cycle="V")
         assert mg.level_shapes[-1] == (3, 3, 3)
         mg.build()
         rates.append(mg.contraction(10))
@@ -369,7 +370,7 @@ def test_vcycles_converge_to_the_direct_solution_on_odd_counts_and_a_thin_plate(
     lat.set_state(None, None, _field(ti, np.zeros(tuple(n - 1 for n in shape))))
     qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
     mg = LatticeMultigrid(LatticeTangent(lat), pins=qs._pins, rigid_basis=qs._rigid_basis,
-                          precision="f64", coarse_dofs=60, smoother=smoother)
+                          precision="f64", coarse_dofs=60, smoother=smoother, cycle="V")
     shapes = mg.level_shapes
     assert len(shapes) >= 3, shapes
     if shape[2] == 3:
@@ -456,3 +457,61 @@ def test_prototype_aggregation_is_rigid_orthonormal_and_keeps_27_point_coarse_st
     for centre in ((1, 1, 0), (2, 1, 0)):
         at = np.all(ci == np.array(centre)[:, None], axis=0)
         assert len({tuple(o) for o in (cj[:, at] - np.array(centre)[:, None]).T}) == 9
+
+
+def _plate_multigrid(ti, coarse_dofs, **kw):
+    shape = (16, 14, 3)
+    lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, active=True,
+                  cube_tension=True, serial=False)
+    lat.set_state(None, None, _field(ti, np.zeros(tuple(n - 1 for n in shape))))
+    qs = QuasiStatic(P, shape, Fibers.rotating(), active=True)
+    mg = LatticeMultigrid(LatticeTangent(lat), pins=qs._pins, rigid_basis=qs._rigid_basis,
+                          precision="f64", coarse_dofs=coarse_dofs, **kw)
+    mg.build()
+    return mg, lat, qs
+
+
+@pytest.mark.slow       # two multigrids of their own kernels: 80 s at load 8 (compiles, mostly)
+def test_w_and_f_cycles_count_their_work_and_reach_the_two_grid_solution(ti_f64):
+    """On the thin plate's four levels (16x14x3 > 9x8x2 > 5x5x2 > 3x3x2 LU): (1) the counted work of
+    a cycle is the analytic count, 2 degree stencil applications per visit of a smoothed level (a
+    visit from a non-zero start one more), weighted by its nodes over the fine level's: V visits the
+    levels 1, 1, 1 times, W 1, 2, 4 (the level above the LU once per visit of its parent), F 1, 2, 3;
+    (2) the two-grid diagnostic (the coarse correction by k W-cycles on level 1) converges, as k
+    grows, to one cycle of the two-level multigrid whose level 1 is the LU (the same coarse space: the
+    difference contracts like the W-cycle, measured 0.67 per cycle, so 40 cycles leave below 1e-5);
+    (3) W- and F-cycles reach the direct solution (contraction below 0.79 per cycle; measured 0.67 and
+    0.69 against the V-cycle's 0.84: tests above)."""
+    ti = ti_f64
+    mg, lat, qs = _plate_multigrid(ti, 60)
+    assert mg.level_shapes == [(16, 14, 3), (9, 8, 2), (5, 5, 2), (3, 3, 2)]
+    r1, r2 = 144 / 672, 50 / 672
+    b = np.random.default_rng(3).standard_normal(3 * 672)
+    for cycle, (v1, v2, extra1, extra2) in {"V": (1, 1, 0, 0), "W": (2, 4, 1, 2),
+                                             "F": (2, 3, 1, 1)}.items():
+        for degree, coarse in ((4, None), (3, 8)):
+            mg.set_cycle(cycle=cycle, degree=degree, coarse_degree=coarse)
+            mg.solve(b, 1)
+            cd = degree if coarse is None else coarse
+            want = 2 * degree + r1 * (2 * cd * v1 + extra1) + r2 * (2 * cd * v2 + extra2)
+            assert mg.last_work == pytest.approx(want, rel=1e-12), (cycle, degree, coarse)
+    mg2, _, _ = _plate_multigrid(ti, 500)
+    assert mg2.level_shapes == [(16, 14, 3), (9, 8, 2)]
+    x2 = mg2.solve(b, 1)
+    errs = []
+    for k in (5, 10, 20, 40):
+        mg.set_cycle(two_grid_cycles=k)
+        errs.append(np.linalg.norm(mg.solve(b, 1) - x2) / np.linalg.norm(x2))
+    assert all(e1 < 0.5 * e0 for e0, e1 in zip(errs, errs[1:])), errs
+    assert errs[-1] < 1e-5, errs
+    ref = _pinned_reference(qs, b)
+    for cycle in ("W", "F"):
+        mg.set_cycle(cycle=cycle)
+        x = mg.solve(b, cycles=60)
+        assert np.abs(x - ref).max() < 1e-6 * np.abs(ref).max(), cycle
+    with pytest.raises(ConfigError, match="cycle must be one of V, W, F, got 'X'"):
+        mg.set_cycle(cycle="X")
+    with pytest.raises(ConfigError, match="coarse_degree must be an integer >= 1, got 0"):
+        mg.set_cycle(coarse_degree=0)
+    with pytest.raises(ConfigError, match="coarse_smoothing_range must be a number > 1, got 1"):
+        mg.set_cycle(coarse_smoothing_range=1)

@@ -362,7 +362,9 @@ class ImplicitLattice:
         if self.mg is None:
             self.mg = LatticeMultigrid(self.operator, precision=nm.mg_precision,
                                        coarse_dofs=nm.mg_coarse_dofs, degree=nm.mg_degree,
-                                       pin_coarsest=False)
+                                       pin_coarsest=False, cycle="V")
+            # (V: the multigrid's W default was measured on the static tangent, not on this
+            # mass-shifted operator, whose smoother alone does more)
             log.debug("implicit lattice multigrid levels %s", self.mg.level_shapes)
         self.counts["build_s"] += self.mg.build()
         self._built_dt = dt

@@ -30,8 +30,17 @@ Smoother
 Chebyshev polynomials of degree ``degree`` in ``D^-1 K`` (``D`` the nodal 3x3 diagonal blocks), on the
 interval ``[lambda_max / smoothing_range, 1.1 lambda_max]`` with ``lambda_max`` estimated by power
 iteration at set-up. Nodal blocks keep the x, y, z coupling of a node (the lattice's small-strain
-Poisson ratio is about 0.45, where point smoothers slow down). The V-cycle is one pre- and one
-post-smoothing sweep per level.
+Poisson ratio is about 0.45, where point smoothers slow down). A cycle is one pre- and one
+post-smoothing sweep per level; the coarse levels may take their own degree and interval
+(``coarse_degree``, ``coarse_smoothing_range``: they cost 1/8 of the level above).
+
+Cycles
+------
+``cycle="V"`` visits each coarser level once, ``"W"`` twice (the second visit refines the first's
+result), ``"F"`` once as an F-cycle and then once as a V-cycle; the level above the LU is visited once
+whatever the shape (the LU is exact). :attr:`LatticeMultigrid.last_work` counts a cycle's stencil
+applications, each weighted by its level's nodes over the fine level's: the work in fine-stencil
+applications that rates are compared per (docs/multigrid_bench.md).
 
 Boundaries and rigid modes
 --------------------------
@@ -74,6 +83,7 @@ _CENTRE = 13
 #: the 8 node parities of the multicolour Gauss-Seidel sweep
 _PARITIES = list(itertools.product((0, 1), repeat=3))
 SMOOTHERS = ("gauss-seidel", "chebyshev")
+CYCLES = ("V", "W", "F")
 
 
 # -- kernels (fields as templates: one instance per level) --------------------------------------------
@@ -384,6 +394,14 @@ class LatticeMultigrid:
         Chebyshev degree of each pre- and post-smoothing sweep (applications of the level's stencil).
     smoothing_range : float
         The Chebyshev interval is ``[lambda_max / smoothing_range, 1.1 lambda_max]`` of ``D^-1 K``.
+    cycle : {"W", "V", "F"}
+        The cycle's shape (see the module docstring). W, the default, contracts the seed's slab
+        0.23 per cycle against the V-cycle's 0.36 for 1.18 times the work: the best rate per unit
+        of work measured (docs/multigrid_bench.md, "Cheap levers"); "V" is the former default.
+    coarse_degree : int, optional
+        Chebyshev degree on the levels below the fine one (default: ``degree``).
+    coarse_smoothing_range : float, optional
+        ``smoothing_range`` on the levels below the fine one (default: ``smoothing_range``).
     power_its : int
         Power iterations for ``lambda_max`` per level at :meth:`build`.
     """
@@ -391,7 +409,8 @@ class LatticeMultigrid:
     def __init__(self, tangent, *, clamped: np.ndarray | None = None, pins=None, rigid_basis=None,
                  precision: str = "f32", coarse_dofs: int = 20_000, smoother: str = "chebyshev",
                  sweeps: int = 2, degree: int = 4, smoothing_range: float = 20.0,
-                 power_its: int = 12, pin_coarsest: bool = True) -> None:
+                 power_its: int = 12, pin_coarsest: bool = True, cycle: str = "W",
+                 coarse_degree: int | None = None, coarse_smoothing_range: float | None = None) -> None:
         if smoother not in SMOOTHERS:
             raise ConfigError(f"smoother must be one of {', '.join(SMOOTHERS)}, got {smoother!r}")
         if not (isinstance(sweeps, int) and sweeps >= 1):
@@ -401,18 +420,15 @@ class LatticeMultigrid:
         check_precision(precision)
         if not (isinstance(coarse_dofs, int) and coarse_dofs >= 3):
             raise ConfigError(f"coarse_dofs must be an integer >= 3, got {coarse_dofs!r}")
-        if not (isinstance(degree, int) and degree >= 1):
-            raise ConfigError(f"degree must be an integer >= 1, got {degree!r}")
-        if not (isinstance(smoothing_range, (int, float)) and smoothing_range > 1):
-            raise ConfigError(f"smoothing_range must be > 1, got {smoothing_range!r}")
         self.tangent = tangent
         self.lattice = tangent.lat
         self.shape = tuple(self.lattice.shape)
         self.a = float(self.lattice.params.a)
         self.precision = precision
         self.dtype, self.np_dtype = dtypes(precision)
-        self.degree = int(degree)
-        self.smoothing_range = float(smoothing_range)
+        self.set_cycle(cycle=cycle, degree=degree, smoothing_range=smoothing_range,
+                       coarse_degree=coarse_degree, coarse_smoothing_range=coarse_smoothing_range)
+        self.last_work = 0.0
         self.power_its = int(power_its)
         clamped = np.zeros(self.shape + (3,), bool) if clamped is None else np.asarray(clamped, bool)
         if clamped.shape != self.shape + (3,):
@@ -448,6 +464,35 @@ class LatticeMultigrid:
         self.built = False
         self.build_time_s = 0.0
         log.debug("multigrid levels %s", [lv.shape for lv in self.levels])
+
+    def set_cycle(self, *, cycle: str = "W", degree: int = 4, smoothing_range: float = 20.0,
+                  coarse_degree: int | None = None, coarse_smoothing_range: float | None = None,
+                  two_grid_cycles: int | None = None) -> None:
+        """Set the cycle's shape and smoothing (the constructor's parameters of those names); none of
+        them changes the set-up, so a built multigrid is compared across them without rebuilding.
+
+        ``two_grid_cycles`` (a diagnostic): the fine level's coarse correction is that many W-cycles
+        on the second level from zero, i.e. nearly the exact coarse solve of a two-grid method, whose
+        rate bounds what any cycle over this coarse space can reach (None: the cycle's own)."""
+        if cycle not in CYCLES:
+            raise ConfigError(f"cycle must be one of {', '.join(CYCLES)}, got {cycle!r}")
+        for name, v, optional in (("degree", degree, False), ("coarse_degree", coarse_degree, True),
+                                  ("two_grid_cycles", two_grid_cycles, True)):
+            if not (optional and v is None) and not (isinstance(v, int) and not isinstance(v, bool)
+                                                     and v >= 1):
+                raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        for name, v, optional in (("smoothing_range", smoothing_range, False),
+                                  ("coarse_smoothing_range", coarse_smoothing_range, True)):
+            if not (optional and v is None) and not (isinstance(v, (int, float))
+                                                     and not isinstance(v, bool) and v > 1):
+                raise ConfigError(f"{name} must be a number > 1, got {v!r}")
+        self.cycle = cycle
+        self.degree = int(degree)
+        self.smoothing_range = float(smoothing_range)
+        self.coarse_degree = int(degree if coarse_degree is None else coarse_degree)
+        self.coarse_smoothing_range = float(smoothing_range if coarse_smoothing_range is None
+                                            else coarse_smoothing_range)
+        self.two_grid_cycles = two_grid_cycles
 
     # -- helpers ------------------------------------------------------------------------------------
     def _nd(self, arr):
@@ -562,20 +607,31 @@ class LatticeMultigrid:
     # -- the cycle ----------------------------------------------------------------------------------
     def _smooth(self, lv):
         """One Chebyshev sweep on ``K x = b`` from the current ``x``, with ``r`` its residual on entry."""
+        fine = lv is self.levels[0]
+        degree = self.degree if fine else self.coarse_degree
         hi = 1.1 * lv.lam
-        lo = hi / self.smoothing_range
+        lo = hi / (self.smoothing_range if fine else self.coarse_smoothing_range)
         theta, delta = 0.5 * (hi + lo), 0.5 * (hi - lo)
         sigma = theta / delta
         rho = 1.0 / sigma
         _k_cheb_first(lv.Dinv, lv.r, lv.d, lv.x, 1.0 / theta)
-        for _ in range(self.degree - 1):
+        for _ in range(degree - 1):
             _k_sub_apply(lv.S, lv.d, lv.r)
+            self._count(lv)
             rho_new = 1.0 / (2.0 * sigma - rho)
             _k_cheb_next(lv.Dinv, lv.r, lv.d, lv.x, rho_new * rho, 2.0 * rho_new / delta)
             rho = rho_new
 
+    def _count(self, lv, n: int = 1) -> None:
+        """Add ``n`` stencil applications on ``lv`` to :attr:`last_work` (fine-application units)."""
+        self.last_work += n * lv.n_nodes / self.levels[0].n_nodes
+
     def _vcycle(self, l: int) -> None:
-        """``levels[l].x`` = one V-cycle for ``levels[l].b`` from zero."""
+        """``levels[l].x`` = one cycle (of the shape ``cycle``) for ``levels[l].b`` from zero."""
+        self._cycle(l, self.cycle, zero=True)
+
+    def _cycle(self, l: int, kind: str, zero: bool) -> None:
+        """One cycle of shape ``kind`` for ``levels[l].b``, from zero or from the current ``x``."""
         lv = self.levels[l]
         if l == len(self.levels) - 1:
             b = lv.b.to_numpy().astype(np.float64).reshape(-1)
@@ -583,28 +639,43 @@ class LatticeMultigrid:
                 b[self._coarse_pins] = 0.0
             lv.x.from_numpy(self._lu.solve(b).reshape(lv.shape + (3,)).astype(self.np_dtype))
             return
-        lv.x.fill(0)
         gs = self.smoother == "gauss-seidel"
+        if zero:
+            lv.x.fill(0)
         if gs:
             self._gauss_seidel(lv, _PARITIES)
         else:
-            lv.r.copy_from(lv.b)
+            if zero:
+                lv.r.copy_from(lv.b)
+            else:
+                _k_residual(lv.S, lv.x, lv.b, lv.r)
+                self._count(lv)
             self._smooth(lv)
         _k_residual(lv.S, lv.x, lv.b, lv.r)
+        self._count(lv)
         cv = self.levels[l + 1]
         self._restrict(lv, lv.r, cv.b, cv.mask)
-        self._vcycle(l + 1)
+        if l == 0 and self.two_grid_cycles is not None:
+            visits = ["W"] * self.two_grid_cycles
+        else:
+            visits = {"V": ["V"], "W": ["W", "W"], "F": ["F", "V"]}[kind]
+        if l + 1 == len(self.levels) - 1:
+            visits = visits[:1]                # the LU is exact: a second visit changes nothing
+        for n, k in enumerate(visits):
+            self._cycle(l + 1, k, zero=(n == 0))
         self._transfer(lv, cv.x, lv.x, add=True)
         if gs:
             self._gauss_seidel(lv, _PARITIES[::-1])
         else:
             _k_residual(lv.S, lv.x, lv.b, lv.r)
+            self._count(lv)
             self._smooth(lv)
 
     def _gauss_seidel(self, lv, order):
         for _ in range(self.sweeps):
             for c in order:
                 _k_gs_colour(lv.S, lv.Dinv, lv.b, lv.x, *c)
+            self._count(lv)
 
     def _unpin(self, x: np.ndarray) -> np.ndarray:
         if self.pins:
@@ -613,10 +684,11 @@ class LatticeMultigrid:
         return x
 
     def solve(self, b: np.ndarray, cycles: int = 1) -> np.ndarray:
-        """``cycles`` V-cycles (iterative refinement on the fine stencil) for ``K x = b``.
+        """``cycles`` cycles (iterative refinement on the fine stencil) for ``K x = b``.
 
         ``b`` (N, ``(3 n_nodes,)`` or node-shaped): the right-hand side; its clamped components are
-        ignored. Returns ``x`` (m, flat f64) with zero at the clamped dofs and the pins."""
+        ignored. Returns ``x`` (m, flat f64) with zero at the clamped dofs and the pins.
+        :attr:`last_work` is then the solve's stencil applications in fine-level units."""
         if not self.built:
             raise RuntimeError("LatticeMultigrid.build() must run before solve()")
         fine = self.levels[0]
@@ -627,11 +699,13 @@ class LatticeMultigrid:
             bf = b.reshape(-1)
             bf[self.pins] -= np.linalg.solve(self._RN[self.pins].T, self._RN.T @ bf)
         fine.b.from_numpy(b.astype(self.np_dtype))
+        self.last_work = 0.0
         self._vcycle(0)
         x = fine.x.to_numpy().astype(np.float64)
         for _ in range(cycles - 1):
             self._fine_in.from_numpy(x.astype(self.np_dtype))
             _k_residual(fine.S, self._fine_in, fine.b, fine.r)
+            self._count(fine)
             fine.b.copy_from(fine.r)
             self._vcycle(0)
             x = x + fine.x.to_numpy()

@@ -18,10 +18,18 @@ it), so the window's cost is reported both as mechanics alone (dynamic: fused fr
 and in total, over every frame but the first (whose dynamic step compiles the coupled kernel). ``E_f`` errors of quasi-static against dynamic: relative L2 over all frames of the window
 and nodes, and the largest per-frame relative L2.
 
+``--qs-only``: no dynamic frames (the run is ``mechanics_mode="quasistatic"``, whose step advances the
+excitation alone): per frame the excitation's wall time, the quasi-static solve's, its chord steps and
+V-cycles (the multigrid's cycles, ``krylov_iterations`` summed), no ``E_f`` comparison;
+``--mg-alternate V,W`` gives the frames those cycles in turn (a comparison in one process). ``--mg-cycle``,
+``--mg-coarse-degree``, ``--mg-coarse-range``: the multigrid's cycle settings
+(:meth:`~emtaichi.mechanics.multigrid.LatticeMultigrid.set_cycle`), set on it after its first build.
+
 The excitation state at ``t_mech - 20 dt`` is cached in ``--cache`` (keyed by every parameter it depends
 on), so repeated cases skip the excitation prelude.
 
     python scenes/bench_qs_vs_dynamic.py --case cube --fibers x --m 1 --window-ms 60 [--out DIR]
+    python scenes/bench_qs_vs_dynamic.py --case slab --m 1 --window-ms 15 --qs-only [--mg-cycle W]
 """
 
 import argparse
@@ -65,7 +73,7 @@ def run_case(args):
     lp = LatticeParams.from_wave_speed(C=args.C, D_e=args.D_e, a=dx, p_over_E=3.0)
     em = ElectroMechanics(shape, dx, dt, Effects.parse("excitation,tension,mechanics"),
                           karma=KarmaParams(Re=0.8), lattice=lp, fibers=fib, precision=args.precision,
-                          mech_coarsen=args.m)
+                          mech_coarsen=args.m, mechanics_mode="quasistatic" if args.qs_only else "dynamic")
     qs = em.quasistatic_solver(args.tol)
     if args.linear_solver:
         qs.linear_solver = args.linear_solver
@@ -119,6 +127,16 @@ def run_case(args):
     em.step(lead)
     info = em.start_mechanics("quasistatic", tol=args.tol, previous=(u_prev, t_prev))
     row["start"] = {k: v for k, v in info.items() if k != "krylov_iterations"}
+    mg_settings = {k: v for k, v in (("cycle", args.mg_cycle), ("coarse_degree", args.mg_coarse_degree),
+                                     ("coarse_smoothing_range", args.mg_coarse_range)) if v is not None}
+    if mg_settings:
+        mg = qs.kept.mg
+        if mg is None:
+            raise SystemExit("--mg-cycle and --mg-coarse-*: the solver did not build the multigrid")
+        mg.set_cycle(degree=mg.degree, smoothing_range=mg.smoothing_range, **mg_settings)
+    row["mg_settings"] = mg_settings
+    if args.qs_only:
+        return _qs_only(args, em, qs, row)
     nf = int(round(args.output_ms * 1e-3 / dt))
     n_frames = int(round(args.window_ms / args.output_ms))
     frames = []
@@ -173,6 +191,51 @@ def run_case(args):
     return row
 
 
+def _qs_only(args, em, qs, row):
+    """The window's quasi-static frames alone: excitation steps, then the equilibrium, per frame."""
+    import taichi as ti
+
+    nf = int(round(args.output_ms * 1e-3 / em.dt))
+    n_frames = int(round(args.window_ms / args.output_ms))
+    alternate = args.mg_alternate.split(",") if args.mg_alternate else None
+    frames = []
+    for f in range(n_frames):
+        if alternate:
+            # frame by frame, the cycles in turn: a comparison in one process under one load
+            mg = qs.kept.mg
+            mg.set_cycle(cycle=alternate[f % len(alternate)], degree=mg.degree,
+                         smoothing_range=mg.smoothing_range)
+        ti.sync()
+        t0 = time.perf_counter()
+        em.step(nf)
+        ti.sync()
+        t_exc = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        u, qi = em.equilibrium(args.tol)
+        t_qs = time.perf_counter() - t0
+        em.set_mechanics_state(u)
+        fr = {"t": em.t, "exc_s": t_exc, "qs_s": t_qs, "qs_solver_s": qi.time_s, "steps": qi.steps,
+              "vcycles": int(sum(qi.krylov_iterations)), "amg_setups": qi.amg_setups,
+              "tangent_builds": qi.tangent_builds, "residual": qi.residual, "converged": qi.converged,
+              "load": os.getloadavg()[0], "cycle": qs.kept.mg.cycle if qs.kept.mg is not None else None}
+        frames.append(fr)
+        print(f"  t={em.t:.4f} [{fr['cycle']}] excitation {t_exc:.2f} s, qs {t_qs:.2f} s (chord steps {qi.steps}, "
+              f"V-cycles {fr['vcycles']}, setups {qi.amg_setups}, residual {qi.residual:.2e}), "
+              f"load {fr['load']:.1f}", flush=True)
+    body = frames[1:] or frames
+    row.update(frames=frames, qs_only=True, qs_frame_s=float(np.mean([f["qs_s"] for f in body])),
+               exc_frame_s=float(np.mean([f["exc_s"] for f in body])),
+               steps_per_frame=float(np.mean([f["steps"] for f in body])),
+               vcycles_per_frame=float(np.mean([f["vcycles"] for f in body])))
+    label = (f"cycles {args.mg_alternate} in turn" if args.mg_alternate
+             else row["mg_settings"] or "default cycle")
+    print(f"{args.case} m={args.m} qs-only {label}: quasi-static "
+          f"{row['qs_frame_s']:.2f} s/frame, {row['steps_per_frame']:.1f} chord steps and "
+          f"{row['vcycles_per_frame']:.1f} V-cycles per frame, excitation {row['exc_frame_s']:.2f} s/frame "
+          "(frames after the first)", flush=True)
+    return row
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="cube", choices=sorted(CASES))
@@ -192,6 +255,15 @@ def main(argv=None):
                     help="override the V-cycles per chord step (multigrid and AMG)")
     ap.add_argument("--mg-degree", type=int, default=None, help="override the multigrid's Chebyshev degree")
     ap.add_argument("--precision", default="f32", choices=("f32", "f64"))
+    ap.add_argument("--qs-only", action="store_true",
+                    help="skip the dynamic frames (mechanics_mode quasistatic: the excitation steps alone)")
+    ap.add_argument("--mg-cycle", default=None, choices=("V", "W", "F"), help="the multigrid's cycle shape")
+    ap.add_argument("--mg-alternate", default=None,
+                    help="--qs-only: the multigrid's cycles frame by frame in turn, e.g. V,W")
+    ap.add_argument("--mg-coarse-degree", type=int, default=None,
+                    help="the multigrid's Chebyshev degree below the fine level")
+    ap.add_argument("--mg-coarse-range", type=float, default=None,
+                    help="the multigrid's smoothing_range below the fine level")
     ap.add_argument("--cache", default="/tmp/qsbench_cache")
     ap.add_argument("--out", default="fields")
     ap.add_argument("--tag", default="")
@@ -207,7 +279,8 @@ def main(argv=None):
     row["cpu_threads"] = os.cpu_count()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = f"bench_qs_vs_dynamic_{args.case}_m{args.m}_{args.fibers.replace(':', '_')}{args.tag}.json"
+    name = (f"bench_qs_vs_dynamic_{args.case}_m{args.m}_{args.fibers.replace(':', '_')}"
+            f"{'_qsonly' if args.qs_only else ''}{args.tag}.json")
     (out / name).write_text(json.dumps(row, indent=2) + "\n")
     print(f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; wrote {out / name}")
     return 0

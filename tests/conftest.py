@@ -55,6 +55,10 @@ from emtaichi.run.context import OFFLINE_CACHE_BYTES  # noqa: E402
 def _init_taichi(precision: str):
     import taichi as ti
 
+    from emtaichi.run.taichi_frontend import install
+
+    install()     # Taichi's source-position messages memoised, as the scene runner does (same kernels)
+
     # the suite's compiled kernels outgrow Taichi's default 100 MB offline cache, whose LRU cleaning then
     # evicts a quarter on every run: the next run recompiles them (a 14-minute suite took 22)
     ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN,

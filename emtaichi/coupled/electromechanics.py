@@ -59,6 +59,7 @@ from typing import Sequence
 import numpy as np
 import taichi as ti
 
+from emtaichi.core import fieldcopy
 from emtaichi.core.config import ConfigError
 from emtaichi.core.precision import check_precision, dtypes
 from emtaichi.excitation.karma import Excitation, KarmaParams
@@ -387,13 +388,16 @@ class ElectroMechanics:
                 self._sf = ti.Vector.field(3, self.dtype, shape=mshape + (9,))
                 self._pd = ti.Vector.field(3, self.dtype, shape=cs + (4,))
             self._tc_cur = 0
+            # the restriction tables (12 constant fields) are filled by one grouped copy below: one
+            # kernel variant instead of 12 (emtaichi.core.fieldcopy; docs/hard_cases.md)
+            tables, table_values = [], []
             self._rw_idx, self._rw_w = [], []
             for d in range(3):
                 idx, w = _packed(self._W[d])
                 fi = ti.field(ti.i32, shape=idx.shape)
                 fw = ti.field(self.dtype, shape=w.shape)
-                fi.from_numpy(idx)
-                fw.from_numpy(w.astype(self.np_dtype))
+                tables += [fi, fw]
+                table_values += [idx, w.astype(self.np_dtype)]
                 self._rw_idx.append(fi)
                 self._rw_w.append(fw)
             self._K = tuple(int(self._W[d].astype(bool).sum(axis=1).max()) for d in range(3))
@@ -408,10 +412,11 @@ class ElectroMechanics:
                 idx, w = _packed(Wn)
                 fi = ti.field(ti.i32, shape=idx.shape)
                 fw = ti.field(self.dtype, shape=w.shape)
-                fi.from_numpy(idx)
-                fw.from_numpy(w.astype(self.np_dtype))
+                tables += [fi, fw]
+                table_values += [idx, w.astype(self.np_dtype)]
                 self._rn_idx.append(fi)
                 self._rn_w.append(fw)
+            fieldcopy.from_numpy(tables, table_values)
             self._Kn = tuple(self._rn_idx[d].shape[1] for d in range(3))
             if E.prescribed_tension:
                 self.ta_prescribed = ti.field(self.dtype, shape=shape)

@@ -56,10 +56,12 @@ class TaichiTwin:
 
     def forces(self, u, tabar):
         """Internal forces (N) at rest at displacement ``u`` under the cube tension ``tabar``."""
+        from emtaichi.core import fieldcopy
+
         lattice, ta_f = self.lattice, self.ta_f
-        if ta_f is not None:
-            ta_f.from_numpy(np.ascontiguousarray(tabar, np.float64))
-        lattice.u.from_numpy(u)
-        lattice.v.from_numpy(self._zero)
+        # one grouped copy each way: two kernel variants instead of four (docs/hard_cases.md)
+        fieldcopy.from_numpy([ta_f, lattice.u, lattice.v],
+                             [None if ta_f is None else np.ascontiguousarray(tabar, np.float64),
+                              np.asarray(u, np.float64), self._zero])
         lattice.prime(ta_f)
-        return lattice.acc.to_numpy() * self._mass
+        return fieldcopy.to_numpy([lattice.acc])[0] * self._mass

@@ -231,9 +231,8 @@ def run(ctx):
     times, kinetic = [], []
 
     def frame(t, step):
-        st = {"U": em.ex.U.to_numpy()}
-        if effects.tension:
-            st["Ta"] = em.ex.Ta.to_numpy()
+        # one grouped copy of the voltage (and tension): one kernel variant for the run
+        st = em.ex.state(("U", "Ta") if effects.tension else ("U",))
         if mech:
             if not em.mech_on:
                 return

@@ -117,7 +117,7 @@ def run_size(name, shape, precisions):
         rho = mg.contraction(12)
         b = np.random.default_rng(1).standard_normal(3 * int(np.prod(shape)))
         t_v = _timed(lambda: mg.solve(b, 1), 3)
-        rows.append({"lattice": name, "shape": list(shape), "precision": prec, "cycle": mg.cycle,
+        rows.append({"lattice": name, "shape": list(shape), "precision": prec, "cycle": mg.cycle_shape,
                      "levels": [list(s) for s in mg.level_shapes], "build_s": t_build,
                      "contraction": rho, "vcycle_s": t_v, "force_pass_s": t_force, "substep_s": t_sub,
                      "vcycle_in_force_passes": t_v / t_force, "vcycle_in_substeps": t_v / t_sub})

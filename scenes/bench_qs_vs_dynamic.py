@@ -217,7 +217,7 @@ def _qs_only(args, em, qs, row):
         fr = {"t": em.t, "exc_s": t_exc, "qs_s": t_qs, "qs_solver_s": qi.time_s, "steps": qi.steps,
               "vcycles": int(sum(qi.krylov_iterations)), "amg_setups": qi.amg_setups,
               "tangent_builds": qi.tangent_builds, "residual": qi.residual, "converged": qi.converged,
-              "load": os.getloadavg()[0], "cycle": qs.kept.mg.cycle if qs.kept.mg is not None else None}
+              "load": os.getloadavg()[0], "cycle": qs.kept.mg.cycle_shape if qs.kept.mg is not None else None}
         frames.append(fr)
         print(f"  t={em.t:.4f} [{fr['cycle']}] excitation {t_exc:.2f} s, qs {t_qs:.2f} s (chord steps {qi.steps}, "
               f"V-cycles {fr['vcycles']}, setups {qi.amg_setups}, residual {qi.residual:.2e}), "

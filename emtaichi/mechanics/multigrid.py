@@ -83,7 +83,12 @@ _CENTRE = 13
 #: the 8 node parities of the multicolour Gauss-Seidel sweep
 _PARITIES = list(itertools.product((0, 1), repeat=3))
 SMOOTHERS = ("gauss-seidel", "chebyshev")
-CYCLES = ("V", "W", "F")
+CYCLES = ("auto", "V", "W", "F")
+#: ``cycle="auto"``: the W-cycle from this many levels on, the V-cycle below. Measured (docs/multigrid_bench.md,
+#: "Cheap levers"; warm quasi-static frames with the cycles alternating in one process): on the seed's slab
+#: (4 levels) W took one chord step fewer per frame (5 against 6 to 7), 0.89 to 0.95 of the V frame's time;
+#: on the 40^3 cube (3 levels) both took 5 steps, each W step 1.13 to 1.16 times as long
+AUTO_W_LEVELS = 4
 
 
 # -- kernels (fields as templates: one instance per level) --------------------------------------------
@@ -394,10 +399,12 @@ class LatticeMultigrid:
         Chebyshev degree of each pre- and post-smoothing sweep (applications of the level's stencil).
     smoothing_range : float
         The Chebyshev interval is ``[lambda_max / smoothing_range, 1.1 lambda_max]`` of ``D^-1 K``.
-    cycle : {"W", "V", "F"}
-        The cycle's shape (see the module docstring). W, the default, contracts the seed's slab
-        0.23 per cycle against the V-cycle's 0.36 for 1.18 times the work: the best rate per unit
-        of work measured (docs/multigrid_bench.md, "Cheap levers"); "V" is the former default.
+    cycle : {"auto", "W", "V", "F"}
+        The cycle's shape (see the module docstring). W contracts the seed's slab 0.23 per cycle
+        against the V-cycle's 0.36 for 1.18 times the work: the best rate per unit of work measured
+        (docs/multigrid_bench.md, "Cheap levers"). ``auto`` (the default) takes W on hierarchies of
+        :data:`AUTO_W_LEVELS` levels or more, where it saved a chord step per frame, and V below,
+        where it saved none (:attr:`cycle_shape`).
     coarse_degree : int, optional
         Chebyshev degree on the levels below the fine one (default: ``degree``).
     coarse_smoothing_range : float, optional
@@ -409,7 +416,7 @@ class LatticeMultigrid:
     def __init__(self, tangent, *, clamped: np.ndarray | None = None, pins=None, rigid_basis=None,
                  precision: str = "f32", coarse_dofs: int = 20_000, smoother: str = "chebyshev",
                  sweeps: int = 2, degree: int = 4, smoothing_range: float = 20.0,
-                 power_its: int = 12, pin_coarsest: bool = True, cycle: str = "W",
+                 power_its: int = 12, pin_coarsest: bool = True, cycle: str = "auto",
                  coarse_degree: int | None = None, coarse_smoothing_range: float | None = None) -> None:
         if smoother not in SMOOTHERS:
             raise ConfigError(f"smoother must be one of {', '.join(SMOOTHERS)}, got {smoother!r}")
@@ -465,7 +472,7 @@ class LatticeMultigrid:
         self.build_time_s = 0.0
         log.debug("multigrid levels %s", [lv.shape for lv in self.levels])
 
-    def set_cycle(self, *, cycle: str = "W", degree: int = 4, smoothing_range: float = 20.0,
+    def set_cycle(self, *, cycle: str = "auto", degree: int = 4, smoothing_range: float = 20.0,
                   coarse_degree: int | None = None, coarse_smoothing_range: float | None = None,
                   two_grid_cycles: int | None = None) -> None:
         """Set the cycle's shape and smoothing (the constructor's parameters of those names); none of
@@ -493,6 +500,13 @@ class LatticeMultigrid:
         self.coarse_smoothing_range = float(smoothing_range if coarse_smoothing_range is None
                                             else coarse_smoothing_range)
         self.two_grid_cycles = two_grid_cycles
+
+    @property
+    def cycle_shape(self) -> str:
+        """The cycle run: :attr:`cycle`, with ``auto`` resolved by the number of levels."""
+        if self.cycle != "auto":
+            return self.cycle
+        return "W" if len(getattr(self, "levels", ())) >= AUTO_W_LEVELS else "V"
 
     # -- helpers ------------------------------------------------------------------------------------
     def _nd(self, arr):
@@ -628,7 +642,7 @@ class LatticeMultigrid:
 
     def _vcycle(self, l: int) -> None:
         """``levels[l].x`` = one cycle (of the shape ``cycle``) for ``levels[l].b`` from zero."""
-        self._cycle(l, self.cycle, zero=True)
+        self._cycle(l, self.cycle_shape, zero=True)
 
     def _cycle(self, l: int, kind: str, zero: bool) -> None:
         """One cycle of shape ``kind`` for ``levels[l].b``, from zero or from the current ``x``."""

@@ -13,8 +13,9 @@ state it was built at, in the form its ``linear_solver`` asks for:
   solver's tolerance; a chord step applies ``chord_cycles`` V-cycles;
 - ``mg``: the geometric multigrid in Taichi (:class:`~emtaichi.mechanics.multigrid.LatticeMultigrid`) on the
   stencil probed from the exact Jacobian-vector product (:class:`~emtaichi.mechanics.tangent.LatticeTangent`)
-  of the solver's f64 Taichi twin of the lattice: V-cycles on the consistent right-hand side for a chord
-  step, GMRES on the pinned stencil preconditioned by one V-cycle for a Newton step.
+  of the solver's f64 Taichi twin of the lattice: its cycles (W on four levels or more, V below) on the
+  consistent right-hand side for a chord step, GMRES on the pinned stencil preconditioned by one cycle
+  for a Newton step.
 
 The settings are read from the solver at each call, so a setting changed between solves applies from the
 next build. The solver builds when a step makes no progress, after ``max_chord`` steps, and when the

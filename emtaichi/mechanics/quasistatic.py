@@ -178,14 +178,15 @@ class QuasiStatic:
     lu_max_dofs : int
         Size limit of ``auto``'s LU.
     mg_precision : {"f32", "f64"}
-        Precision of the multigrid's stencils and V-cycles (its solves only propose steps: the residual
+        Precision of the multigrid's stencils and cycles (its solves only propose steps: the residual
         is always the f64 force).
     mg_degree : int
         Chebyshev degree of the multigrid's smoothing sweeps (4: the best contraction per unit of
         work measured, docs/quasistatic.md).
     mg_cycles : int
-        V-cycles per chord step with the multigrid (1: Anderson mixing over single cycles converged in
-        as many steps as 2 cycles per step took, at half the cost).
+        Multigrid cycles per chord step (its ``cycle="auto"``: W on four levels or more, V below; 1:
+        Anderson mixing over single cycles converged in as many steps as 2 cycles per step took, at
+        half the cost).
     mg_coarse_dofs : int
         The multigrid coarsens until a level has at most this many unknowns (solved by a sparse LU).
     reuse_tangent : bool

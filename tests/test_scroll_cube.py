@@ -8,6 +8,7 @@ import pytest
 from emtaichi.core.config import ConfigError
 from emtaichi.record.hdf5 import open_record
 from emtaichi.apps.registry import find_scene
+from scene_checks import assert_largest_beat_starts_at_the_paced_top_centre  # tests/ helper
 
 
 @pytest.fixture(autouse=True)
@@ -218,14 +219,7 @@ def test_focal_pacing_has_no_electrical_filament_where_s1s2_has_one(tmp_path):
             grid = [r.file[f"grid/{k}"][()] for k in "xyz"]
         if proto == "focal":
             cfg = s["config"]
-            beat = t_act[int(np.argmax(np.isfinite(t_act).sum(axis=(1, 2, 3))))]
-            first = float(np.nanmin(beat))
-            lag = first - round(first / cfg["pacing_period"]) * cfg["pacing_period"]
-            assert 0.0 <= lag <= 2e-3 + cfg["output_dt"], first
-            where = np.unravel_index(int(np.nanargmin(beat)), beat.shape)
-            centre = (grid[0].mean(), grid[1].mean(), grid[2].max())
-            for g, i, c in zip(grid, where, centre):
-                assert abs(g[i] - c) <= 3 * cfg["dx"] * (1 + 1e-9), (where, first)
+            assert_largest_beat_starts_at_the_paced_top_centre(t_act, grid, cfg)
     assert out["s1s2"] == [1] * len(out["s1s2"])
     assert max(out["focal"]) == 0
 

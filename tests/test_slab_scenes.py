@@ -10,6 +10,7 @@ import pytest
 
 from emtaichi.apps.registry import find_scene
 from emtaichi.scenes.scroll_cube import _bend, _unpaired_geometry
+from scene_checks import assert_largest_beat_starts_at_the_paced_top_centre  # tests/ helper
 
 SCENES = ("scroll_slab_rotating", "breakup_slab", "focal_slab")
 
@@ -107,14 +108,7 @@ def test_focal_pacing_has_no_electrical_filament(quick_runs):
     with h5py.File(r.h5) as f:
         t_act = f["analysis/activation/t_act"][()]
         grid = [f[f"grid/{k}"][()] for k in "xyz"]
-    beat = t_act[int(np.argmax(np.isfinite(t_act).sum(axis=(1, 2, 3))))]
-    first = float(np.nanmin(beat))
-    lag = first - round(first / cfg["pacing_period"]) * cfg["pacing_period"]
-    assert 0.0 <= lag <= 2e-3 + cfg["output_dt"], first
-    where = np.unravel_index(int(np.nanargmin(beat)), beat.shape)
-    centre = (grid[0].mean(), grid[1].mean(), grid[2].max())
-    for g, i, c in zip(grid, where, centre):
-        assert abs(g[i] - c) <= 3 * cfg["dx"] * (1 + 1e-9), (where, first)
+    assert_largest_beat_starts_at_the_paced_top_centre(t_act, grid, cfg)
 
 
 def test_plot_redraws_the_figure_pixel_for_pixel(quick_runs, tmp_path):

@@ -228,7 +228,9 @@ def test_scroll_slab_is_the_cube_run_with_the_slab_defaults():
     slab = find_scene("scroll_slab")
     p = slab.resolve()
     assert (p.nx, p.ny, p.nz, p.dx) == (150, 150, 40, 3e-4)
-    assert p.t_s2 == 0.35 and p.mech_coarsen == 3 and p.t_analysis < p.t_end
+    # the slab's default is balanced: the seed's single lattice (quasi-static by the modal check)
+    assert p.t_s2 == 0.35 and p.preset == "balanced" and p.mech_coarsen == 1 and p.t_analysis < p.t_end
+    assert slab.resolve(overrides={"preset": "fast"}).mech_coarsen == 3
     assert slab.run is find_scene("scroll_cube").run
     with pytest.raises(ConfigError, match="mech_coarsen must be"):
         slab.resolve(overrides={"mech_coarsen": "5"})

@@ -27,7 +27,11 @@ def quick_runs(tmp_path_factory):
 
 
 def test_thin_presets_change_only_their_case():
-    """Each scene is scroll_slab with the case's parameters: the same fields and defaults elsewhere."""
+    """Each scene is scroll_slab with the case's parameters: the same fields and defaults elsewhere, but
+    for the preset: the thin cases default to fast (their balanced is dynamic, hours), scroll_slab to
+    balanced (quasi-static on the single lattice), and the fields a preset sets follow it."""
+    from emtaichi.core.presets import SLAB
+
     base = find_scene("scroll_slab").params()
     case = {"scroll_slab_rotating": {"fibers": "rotating"},
             "breakup_slab": {"fibers": "rotating", "Re": 1.0},
@@ -37,7 +41,10 @@ def test_thin_presets_change_only_their_case():
         assert p.field_names() == base.field_names()
         changed = {k for k in p.field_names() if getattr(p, k) != getattr(base, k)}
         assert set(diff) <= changed
-        assert changed - set(diff) <= {"pacing_period"}, name
+        assert changed - set(diff) <= {"pacing_period", "preset", "mech_coarsen", "mechanics_mode"}, name
+        assert p.preset == "fast" and base.preset == "balanced"
+        for k in ("mech_coarsen", "mechanics_mode"):
+            assert getattr(p, k) == SLAB["fast"][k] and getattr(base, k) == SLAB["balanced"][k]
         for k, v in diff.items():
             assert getattr(p, k) == v
 

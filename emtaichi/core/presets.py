@@ -29,9 +29,10 @@ CUBE = {
              "mechanics_mode": "dynamic"},
 }
 
-#: the slab (scroll_slab): fast puts the mechanics 3a apart (the slab's default: minutes per simulated
-#: second; balanced, the single lattice, is quasi-static for the scroll with fibers along x and dynamic
-#: with rotating fibers, breakup and pacing, as the modal check finds: 85 min measured once on the rotating slab forced quasi-static, hours dynamic, on 2 cores)
+#: the slab (scroll_slab): fast puts the mechanics 3a apart (minutes; the thin cases' default); balanced,
+#: the single lattice, is quasi-static for the scroll with fibers along x (scroll_slab's default: 19 min and
+#: 7.3 GB on the quiet 2-core machine) and dynamic with rotating fibers, breakup and pacing, as the modal
+#: check finds (hours on 2 cores)
 SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
 
 #: excitation only (scroll_3d_ep): the time step and the precision

@@ -4,9 +4,9 @@ The slab of the paper's figures of a single scroll wave and of filament breakup 
 Dynamics", docs/model.md): 150 x 150 x 40 nodes at a = 0.3 mm, the paper's S1-S2 protocol with S2 at
 0.35 s, fibers along x or rotating through the wall (x at the bottom, y at the top), Re = 0.8 (one scroll)
 or 1.0 (breakup into many). The same run as ``scroll_cube`` (its parameters, records, analysis and figure;
-docs/electromechanics.md) with the slab's defaults: the mechanics lattice at 3 a (mech_coarsen = 3; the
-paper's single lattice is ``--set mech_coarsen=1``, hours of mechanics per simulated second on 2 cores) over
-the analysis window 1.1 to 1.5 s. The paper reports for the single scroll a central paired
+docs/electromechanics.md) with the slab's defaults: the ``balanced`` preset, the paper's single lattice,
+quasi-static (19 minutes on 2 cores; ``--set preset=fast`` puts the mechanics lattice 3 a apart, minutes),
+over the analysis window 1.1 to 1.5 s. The paper reports for the single scroll a central paired
 electromechanical filament pair, with unpaired mechanical filaments around it (more of them, and bent, with
 rotating fibers), and for Re = 1.0 a multiplication of electrical filaments with mechanical ones beside them.
 The seed's other slab cases are thin presets of this scene: ``scroll_slab_rotating`` (rotating fibers),
@@ -22,35 +22,62 @@ from emtaichi.run.scene import Scene
 from emtaichi.scenes.scroll_cube import Params as CubeParams
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
 
+def _mech_coarsen(default: int):
+    return param(default, "mechanics lattice spacing in excitation spacings (1: the seed's one lattice)",
+                 unit="1", ge=1, le=4)
+
+
+def _mechanics_mode(default: str):
+    return param(default, "auto (quasistatic where the modal check finds the load's quasi-static error within "
+                 "5 % of the strain: one straight scroll with fibers along x, not rotating fibers, breakup or "
+                 "pacing; dynamic otherwise), dynamic (inertia and damping, the seed, explicit substeps), "
+                 "quasistatic (the equilibrium of each frame: the limit the seed intends) or implicit (the "
+                 "dynamics in implicit Newmark steps chosen for accuracy)",
+                 choices=("auto", "dynamic", "quasistatic", "implicit"))
+
+
 @dataclass(frozen=True)
 class Params(CubeParams):
-    preset: str = param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics "
-                        "at 3a, minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single "
-                        "lattice, filaments moved by about 4 cells), balanced (meets the budget: the single "
-                        "lattice, dynamic here, hours on 2 cores) or seed; a --set of one of its parameters "
-                        "overrides it", choices=presets.NAMES)
+    preset: str = param("balanced", "numerical preset (docs/accuracy.md): balanced (the default here: the "
+                        "seed's single lattice, quasi-static for this scroll by the modal check, 19 min and "
+                        "7.3 GB on 2 cores), fast (mechanics at 3a, minutes, outside the accuracy budget: "
+                        "E_f's fluctuation 45 % off the single lattice, filaments moved by about 4 cells) or "
+                        "seed; a --set of one of its parameters overrides it", choices=presets.NAMES)
     nx: int = param(150, "nodes along x", ge=8, le=400)
     ny: int = param(150, "nodes along y", ge=8, le=400)
     nz: int = param(40, "nodes along z (through the wall)", ge=3, le=200)
-    mech_coarsen: int = param(3, "mechanics lattice spacing in excitation spacings (1: the seed's one "
-                              "lattice)", unit="1", ge=1, le=4)
+    mech_coarsen: int = _mech_coarsen(1)
     t_s2: float = param(0.35, "S2 time (x < L/2 depolarised)", unit="s", gt=0.0)
     t_mech: float = param(1.05, "mechanics starts (from its equilibrium under the tension then)",
                           unit="s", ge=0.0)
     t_analysis: float = param(1.1, "first analysed frame; as long before t_end is dropped too (Hilbert "
                               "edge artefacts)", unit="s", ge=0.0)
     t_end: float = param(1.55, "simulated time", unit="s", gt=0.0, le=100.0)
-    mechanics_mode: str = param("dynamic", "dynamic (inertia and damping, the seed; the default here: "
-                                "the slab's plate modes sit near the scroll's frequency), quasistatic or "
-                                "auto (quasistatic where the modal check finds the load's quasi-static error "
-                                "within 5 % of the strain: one straight scroll with fibers along x, not "
-                                "rotating fibers, breakup or pacing; "
-                                "dynamic otherwise), or implicit (the dynamics in implicit Newmark steps "
-                                "chosen for accuracy)",
-                                choices=("auto", "dynamic", "quasistatic", "implicit"))
+    mechanics_mode: str = _mechanics_mode("auto")
 
 
 Params.PRESETS = presets.SLAB
+
+
+def thin_case_mech_coarsen():
+    """The thin cases' ``mech_coarsen`` field: 3, their ``fast`` preset's."""
+    return _mech_coarsen(3)
+
+
+def thin_case_mechanics_mode():
+    """The thin cases' ``mechanics_mode`` field: dynamic, their ``fast`` preset's."""
+    return _mechanics_mode("dynamic")
+
+
+def thin_case_preset():
+    """The ``preset`` field of the slab's thin cases (rotating fibers, breakup, pacing): ``fast`` by default,
+    since their ``balanced`` is the single lattice dynamic (the modal check has no load model for them:
+    about 2 h on 2 cores), where ``scroll_slab``'s is quasi-static (19 min)."""
+    return param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics at 3a, "
+                 "minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single lattice), "
+                 "balanced (the single lattice, dynamic for this case: about 2 h on 2 cores; "
+                 "--set mechanics_mode=quasistatic for the quasi-static limit, about 20 min) or seed",
+                 choices=presets.NAMES)
 
 #: the tests' small slab (every scene of the slab family): 9 nodes through the wall, so the coarse
 #: lattice keeps 4 cubes (with 2, rotating fibers curl the thin bilayer so far that the start's

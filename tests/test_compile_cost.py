@@ -1,7 +1,7 @@
 """The compile cost of a run: kernel variants, counted by Taichi's own kernel objects (issue 31, item 12).
 
 Every kernel variant a process builds costs its Python front end again in every process, and a load
-from the offline cache (emtaichi.run.kernel_census, docs/hard_cases.md). Taichi's field.to_numpy(),
+from the offline cache (emtaichi.apps.kernel_census, docs/hard_cases.md). Taichi's field.to_numpy(),
 from_numpy() and fill() build one variant per field; emtaichi.core.fieldcopy copies a group of fields
 with one. These tests count variants (KernelCensus wraps the Kernel method that builds them) and
 assert the bound the design guarantees: the copies of a subsystem do not grow with its fields. No
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from emtaichi.core.fibers import Fibers
-from emtaichi.run.kernel_census import KernelCensus
+from emtaichi.apps.kernel_census import KernelCensus
 
 
 def _fields(ti):

@@ -12,11 +12,11 @@ process,
 
 :class:`KernelCensus` records both per variant by wrapping those two methods of Taichi 1.7's
 ``taichi.lang.kernel_impl.Kernel`` (private API: the census is a measuring device for the tests and for
-``python -m emtaichi.run.kernel_census``, never installed in a run). The command runs an ``emtaichi``
+``python -m emtaichi.apps.kernel_census``, never installed in a run). The command runs an ``emtaichi``
 command line under the census and prints the variants by kernel, with Taichi's own count of cache hits
 (``Create kernel ... from cache``) and fresh compiles (``Cache kernel ...``), read from its debug log::
 
-    python -m emtaichi.run.kernel_census run scroll_cube --quick --out fields/census --no-rerun
+    python -m emtaichi.apps.kernel_census run scroll_cube --quick --out fields/census --no-rerun
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def _site() -> str:
     """The innermost emtaichi frame of the call that builds a variant (``file:line function``)."""
     for fr in reversed(traceback.extract_stack()[:-2]):
         path = fr.filename.replace(os.sep, "/")
-        if "/emtaichi/" in path and not path.endswith("/run/kernel_census.py"):
+        if "/emtaichi/" in path and not path.endswith("/apps/kernel_census.py"):
             return f"{path.rsplit('/emtaichi/', 1)[-1]}:{fr.lineno} {fr.name}"
     return ""
 
@@ -162,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     fresh compiles, and where Taichi's copies were asked for."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: python -m emtaichi.run.kernel_census EMTAICHI_ARGS...  (e.g. run scroll_cube "
+        print("usage: python -m emtaichi.apps.kernel_census EMTAICHI_ARGS...  (e.g. run scroll_cube "
               "--quick --out fields/census --no-rerun)")
         return 0 if argv else 2
     import taichi as ti

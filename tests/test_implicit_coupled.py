@@ -107,6 +107,7 @@ def test_the_step_divides_the_output_interval_and_bad_input_is_refused(ti_f64):
         ElectroMechanics(SHAPE, DX, 1e-4, mechanics_mode="newmark")
 
 
+@pytest.mark.slow
 def test_a_resumed_implicit_run_ends_where_the_uninterrupted_one_does(ti_f64):
     """Implicit steps of two excitation steps; a checkpoint (state_dict) taken after 7 of 16 excitation
     steps, i.e. inside an implicit step's interval, loaded into a fresh stepper: the rest of the run ends

@@ -497,6 +497,9 @@ def test_w_and_f_cycles_count_their_work_and_reach_the_two_grid_solution(ti_f64)
             assert mg.last_work == pytest.approx(want, rel=1e-12), (cycle, degree, coarse)
     mg2, _, _ = _plate_multigrid(ti, 500)
     assert mg2.level_shapes == [(16, 14, 3), (9, 8, 2)]
+    # cycle="auto" (the default): W on four levels or more, V below (AUTO_W_LEVELS)
+    mg.set_cycle(cycle="auto")
+    assert (mg.cycle_shape, mg2.cycle_shape) == ("W", "V")
     x2 = mg2.solve(b, 1)
     errs = []
     for k in (5, 10, 20, 40):
@@ -509,7 +512,7 @@ def test_w_and_f_cycles_count_their_work_and_reach_the_two_grid_solution(ti_f64)
         mg.set_cycle(cycle=cycle)
         x = mg.solve(b, cycles=60)
         assert np.abs(x - ref).max() < 1e-6 * np.abs(ref).max(), cycle
-    with pytest.raises(ConfigError, match="cycle must be one of V, W, F, got 'X'"):
+    with pytest.raises(ConfigError, match="cycle must be one of auto, V, W, F, got 'X'"):
         mg.set_cycle(cycle="X")
     with pytest.raises(ConfigError, match="coarse_degree must be an integer >= 1, got 0"):
         mg.set_cycle(coarse_degree=0)

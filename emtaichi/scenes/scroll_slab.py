@@ -75,8 +75,9 @@ def thin_case_preset():
     about 2 h on 2 cores), where ``scroll_slab``'s is quasi-static (19 min)."""
     return param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics at 3a, "
                  "minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single lattice), "
-                 "balanced (the single lattice, dynamic for this case: about 2 h on 2 cores; "
-                 "--set mechanics_mode=quasistatic for the quasi-static limit, about 20 min) or seed",
+                 "balanced (the single lattice, dynamic for this case: about 2 h on 2 cores; with "
+                 "--set mechanics_mode=quasistatic its quasi-static limit, about 20 min expected, not "
+                 "measured) or seed",
                  choices=presets.NAMES)
 
 #: the tests' small slab (every scene of the slab family): 9 nodes through the wall, so the coarse

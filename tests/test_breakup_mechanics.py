@@ -51,7 +51,7 @@ the load was 6 and another run of this module shared the cores). The slow one: 4
 """
 
 import numpy as np
-from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
+from conftest import _init_taichi  # the tests folder is on the path
 import pytest
 
 from emtaichi.core.fibers import Fibers
@@ -120,9 +120,7 @@ def _both(shape, t_end):
 
     out = {}
     for prec in ("f32", "f64"):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN,
-                random_seed=0)
+        _init_taichi(prec)     # the fixtures' initialisation, one per precision
         try:
             out[prec] = _run(ti, prec, shape, t_end)
         finally:

@@ -18,7 +18,7 @@ import math
 import warnings
 
 import numpy as np
-from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
+from conftest import _init_taichi  # the tests folder is on the path
 import pytest
 
 from emtaichi.core.fibers import Fibers
@@ -599,8 +599,7 @@ def test_breakup_re1_f32_agrees_with_f64():
 
     out = {}
     for prec in ("f32", "f64"):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
+        _init_taichi(prec)     # the fixtures' initialisation, one per precision
         try:
             out[prec] = _breakup_run(ti, prec, 1.6)
         finally:

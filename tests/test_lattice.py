@@ -8,7 +8,7 @@ any bar length (roller ends make the linear state affine, see test_bar_small_str
 import math
 
 import numpy as np
-from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
+from conftest import _init_taichi  # the tests folder is on the path
 import pytest
 
 from emtaichi.core.config import ConfigError
@@ -607,8 +607,7 @@ def test_f32_and_f64_trajectories_agree():
     u0 = 0.05 * P.a * rng.standard_normal(shape + (3,))
     out = {}
     for prec in ("f64", "f32"):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, prec), offline_cache=True,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN)
+        _init_taichi(prec)     # the fixtures' initialisation, one per precision
         try:
             dt_ = getattr(ti, prec)
             lat = L.Lattice(P, shape, Fibers.rotating(), active=True)

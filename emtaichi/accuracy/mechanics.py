@@ -151,7 +151,7 @@ def excitation_record(quick: bool) -> dict:
 def mechanics_run(quick: bool, s: Setting) -> dict:
     """Run the lattice of setting ``s`` over the window on the recorded tension: ``E_f`` per frame at the
     mechanics nodes, the mechanics grid, and the wall time of the window (the start separately)."""
-    from emtaichi.coupled.electromechanics import IMPLICIT_MODE_HZ, Effects, ElectroMechanics
+    from emtaichi.coupled.electromechanics import Effects, ElectroMechanics
     from emtaichi.core.fibers import Fibers
     from emtaichi.mechanics.lattice import LatticeParams
 
@@ -165,8 +165,7 @@ def mechanics_run(quick: bool, s: Setting) -> dict:
     bound = em.lat.stability(0.0)["dt_max"]
     em.set_time_step(b.dt, s.dt_frac * bound)
     if s.mode == "implicit":       # the scenes' rule: 1/20 of a 50 Hz period, at most half a frame
-        em.set_implicit_step(min(em.newmark.mode_fraction / IMPLICIT_MODE_HZ,
-                                 em.newmark.output_fraction * b.output_dt), b.output_dt)
+        em.set_implicit_step(em.implicit_dt_max(output_dt=b.output_dt), b.output_dt)
     ta = rec["ta"]
     j0 = rec["k_mech"] - rec["k_first"]        # index of t_mech in ta
     t_mech = rec["k_mech"] * b.dt

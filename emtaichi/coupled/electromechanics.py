@@ -446,7 +446,7 @@ class ElectroMechanics:
         if self.mechanics_mode == "quasistatic":
             per_step = self.QS_FRAME_SUBSTEPS * self.lat.n_nodes / self.MECH_RATE * self.dt / output_dt
         elif self.mechanics_mode == "implicit":
-            every = self._implicit_every or max(1, round(self._implicit_dt_max() / self.dt))
+            every = self._implicit_every or max(1, round(self.implicit_dt_max() / self.dt))
             per_step = self.IMPLICIT_STEP_SUBSTEPS * self.lat.n_nodes / self.MECH_RATE / every
         else:
             per_step = self.n_sub * self.lat.n_nodes / self.MECH_RATE
@@ -471,8 +471,13 @@ class ElectroMechanics:
         if self.lat is not None:
             self._set_substeps(dt_mech)
 
-    def _implicit_dt_max(self, mode_hz: float = IMPLICIT_MODE_HZ) -> float:
-        return self.newmark.mode_fraction / mode_hz
+    def implicit_dt_max(self, mode_hz: float = IMPLICIT_MODE_HZ, output_dt: float | None = None) -> float:
+        """The longest implicit step the rule allows (s): ``NewmarkParams.mode_fraction`` of the period of
+        ``mode_hz`` and, with ``output_dt``, ``output_fraction`` of it (the argument of
+        :meth:`set_implicit_step`)."""
+        nm = self.newmark
+        bound = nm.mode_fraction / mode_hz
+        return bound if output_dt is None else min(bound, nm.output_fraction * output_dt)
 
     def set_implicit_step(self, dt_max: float, output_dt: float | None = None) -> float:
         """The implicit mode's step: the largest whole number ``k`` of excitation steps with ``k dt <=
@@ -1030,7 +1035,7 @@ class ElectroMechanics:
         the current tension; the quasi-static solver that found ``u`` is released (its multigrid and
         twin are as large as the implicit lattice's)."""
         if self._implicit_every == 0:
-            self.set_implicit_step(self._implicit_dt_max())
+            self.set_implicit_step(self.implicit_dt_max())
         im = self._implicit_model()
         self.implicit_state = im.state(u, v, self.ta_cube.to_numpy().astype(np.float64), t=self.t)
         self._implicit_phase = 0
@@ -1057,17 +1062,23 @@ class ElectroMechanics:
         self.implicit_builds += info.builds
         self.implicit_wall_s += info.time_s
 
+    def _advance_excitation(self, n: int) -> None:
+        """``n`` steps without mechanics substeps: the excitation's own loop (no Python call per step), or
+        the clock alone without an excitation."""
+        if self.ex is not None:
+            self.ex.step(self.dt, n)
+            self.t = self.ex.t
+        else:
+            self.t += n * self.dt
+        self.steps += n
+        if self.lat is not None:
+            self.lat.t = self.t
+
     def _step_implicit(self, n: int) -> None:
         """``n`` excitation steps, with an implicit mechanics step after every :attr:`implicit_dt`."""
         while n > 0:
             c = min(n, self._implicit_every - self._implicit_phase)
-            if self.ex is not None:
-                self.ex.step(self.dt, c)
-                self.t = self.ex.t
-            else:
-                self.t += c * self.dt
-            self.steps += c
-            self.lat.t = self.t
+            self._advance_excitation(c)
             n -= c
             self._implicit_phase += c
             if self._implicit_phase == self._implicit_every:
@@ -1087,12 +1098,7 @@ class ElectroMechanics:
             return
         if self.ex is not None and not (self.lat is not None and self.mech_on
                                         and self.mechanics_mode == "dynamic"):
-            # excitation only (so far): the excitation's own loop, without a Python call per step
-            self.ex.step(self.dt, n)
-            self.t = self.ex.t
-            self.steps += n
-            if self.lat is not None:
-                self.lat.t = self.t
+            self._advance_excitation(n)
             return
         for _ in range(n):
             self._step_one(substep_hook)

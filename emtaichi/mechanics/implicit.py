@@ -325,12 +325,14 @@ class ImplicitLattice:
         lattice primed at that state."""
         if tabar is not None:
             self._load(tabar)
+        from emtaichi.core import fieldcopy
+
         lat = self.lattice
-        lat.u.from_numpy(np.ascontiguousarray(u, np.float64))
-        lat.v.from_numpy(np.ascontiguousarray(v, np.float64))
+        # grouped copies, as the quasi-static twin's (emtaichi.core.fieldcopy): two kernel variants, not three
+        fieldcopy.from_numpy([lat.u, lat.v], [np.asarray(u, np.float64), np.asarray(v, np.float64)])
         lat.prime(self.ta_f)
         self.counts["forces"] += 1
-        return lat.acc.to_numpy() * self._m
+        return fieldcopy.to_numpy([lat.acc])[0] * self._m
 
     def state(self, u=None, v=None, ta=None, t: float = 0.0) -> NewmarkState:
         """A state at ``u``, ``v`` (None: zero) with its consistent acceleration ``F(u, v; Ta) / m``."""

@@ -506,7 +506,7 @@ class LatticeMultigrid:
         """The cycle run: :attr:`cycle`, with ``auto`` resolved by the number of levels."""
         if self.cycle != "auto":
             return self.cycle
-        return "W" if len(getattr(self, "levels", ())) >= AUTO_W_LEVELS else "V"
+        return "W" if len(self.levels) >= AUTO_W_LEVELS else "V"
 
     # -- helpers ------------------------------------------------------------------------------------
     def _nd(self, arr):

@@ -197,9 +197,7 @@ def run(ctx):
                           mask=tissue, fiber_angles=p.fiber_angles(tissue))
     em.qs_solver = p.qs_solver
     if mech and mode == "implicit":
-        nm = em.newmark
-        em.set_implicit_step(min(nm.mode_fraction / p.implicit_mode_hz, nm.output_fraction * p.output_dt),
-                             p.output_dt)
+        em.set_implicit_step(em.implicit_dt_max(p.implicit_mode_hz, p.output_dt), p.output_dt)
         log.info("mechanics implicit: Newmark steps of %.4g ms (%d excitation steps)", em.implicit_dt * 1e3,
                  round(em.implicit_dt / dt))
     if p.protocol == "s1s2":

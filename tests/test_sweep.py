@@ -167,15 +167,16 @@ def test_a_typo_in_the_plot_key_is_refused_before_any_point_runs(tmp_path, capsy
     assert not (tmp_path / "o").exists()
 
 
-def test_a_plot_key_of_another_scene_stops_the_sweep_after_its_first_point(client, tmp_path):
+def test_a_plot_key_of_another_scene_stops_the_sweep_after_its_first_point(tmp_path):
     """--plot names a value of some scene's summary but not of this one's: found when the first point
     finishes (one ConfigError naming the key and the values there are); every point whose record is
     complete is ok in the table (a point that ended meanwhile is not marked cancelled), the others are
-    cancelled for --resume."""
+    cancelled for --resume. The sweep's own cluster: its workers end before the records are read, so no
+    point can finish after its row was written (on a scheduler not started by the sweep one may)."""
     sets = {"cells": ["20", "30", "40", "50", "60", "70"], **BASE}
     with pytest.raises(ConfigError, match=r"--plot must be a value of pulse_1d's summary, got 'mech_count_mean'; "
                                           r"point .* has .*apd_s"):
-        sweep.run_sweep(SCENE, sets, quick=True, out=tmp_path, client=client, plot="mech_count_mean")
+        sweep.run_sweep(SCENE, sets, quick=True, out=tmp_path, workers=2, plot="mech_count_mean")
     root = tmp_path / f"{SCENE}-sweep"
     table = json.loads((root / "sweep.json").read_text())
     status = [p["status"] for p in table["points"]]

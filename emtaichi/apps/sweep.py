@@ -453,6 +453,7 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
         logging.getLogger("distributed").setLevel(logging.WARNING)
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")   # inherited by spawned workers
     cluster = own_client = None
+    in_flight: dict = {}
     try:
         if client is None:
             if scheduler is None:
@@ -495,7 +496,6 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
                  client.scheduler.address, where)
         by_id = {r["id"]: r for r in rows}
         waiting = list(todo)
-        in_flight: dict = {}
 
         def fill() -> None:
             # no more points in flight than worker threads: a worker holds only the point it runs, so a
@@ -550,9 +550,24 @@ def _execute(name: str, todo: list[Point], rows: list[dict], root: Path, quick: 
         # what Dask says while its workers are stopped mid-task (tasks failed, nannies killing) is
         # the interruption itself: the user gets the one line of main()
         logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        if in_flight and client is not None:
+            with contextlib.suppress(Exception):
+                client.cancel(list(in_flight))
         if own_client is not None and cluster is not None:   # and on the workers this sweep started
             with contextlib.suppress(Exception):
                 own_client.run(quiet_dask)
+            # the workers end before the records are read: a point still running could otherwise
+            # finish its record after its row was marked cancelled (the table would contradict it)
+            with contextlib.suppress(Exception):
+                own_client.close()
+            with contextlib.suppress(Exception):
+                cluster.close()
+            own_client = cluster = None
+        elif in_flight:
+            # Dask cannot stop a task that a worker already runs: on a scheduler not started here
+            # such a point may still complete its record, which --resume then counts as done
+            log.warning("sweep %s: %d point(s) were running on the scheduler's workers and may still "
+                        "finish; `--resume` keeps a finished point's record", name, len(in_flight))
         for r in rows:
             if r["status"] == "pending":
                 # a point that ended while the sweep stopped keeps what it wrote: its row says ok

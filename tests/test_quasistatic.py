@@ -459,3 +459,38 @@ def test_a_taichi_whose_runtime_cannot_be_read_is_said_not_skipped_silently(monk
         assert taichi_ready() is False
     assert len(caplog.records) == 1 and "LU or pyamg" in caplog.records[0].getMessage()
     assert "impl" in caplog.records[0].getMessage()
+
+
+def test_a_nested_cold_start_reaches_the_same_equilibrium_in_fewer_steps():
+    """A ``nested`` cold solve starts from the equilibrium of the box twice as coarse (and that one from
+    its own coarser box), interpolated: the same equilibrium as the staged solve from rest (both to
+    1e-10 of the force scale: 1e-7 of max |u|, as above), reached in fewer steps on this lattice. The
+    guess is the coarse lattice's equilibrium, which differs from this one's by the discretisation at
+    2a: on this 21 x 21 x 9 box under a rotating-fiber tension 4.8 % of max |u| (measured), so it must be
+    far closer than rest (bound 15 %; the rigid motion, which the solve removes, taken out). A masked
+    or clamped box, or one thinner than 5 nodes, does not nest."""
+    from emtaichi.mechanics.supports import remove_rigid
+
+    P = LatticeParams.seed_slab()
+    shape = (21, 21, 9)
+    ta = _smooth_ta(shape, 0.1)
+    staged = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10, linear_solver="lu")
+    plain = staged.solve(ta, stages=4)
+    nest = QuasiStatic(P, shape, Fibers.rotating(), active=True, tol=1e-10, linear_solver="lu")
+    assert not nest.nests                       # a box of 4 000 nodes is below the default threshold
+    nest.nested_min_nodes = 100
+    assert nest.nests
+    guess = remove_rigid(nest.coarse_guess(nest.tension(ta), 4), nest.reference_positions(), nest.mass)
+    umax = np.abs(staged.u).max()
+    assert np.abs(guess - staged.u).max() < 0.15 * umax
+    info = nest.solve(ta, stages=4, nested=True)
+    assert info.residual < 1e-10
+    assert np.abs(nest.u - staged.u).max() < 1e-7 * umax
+    assert info.steps < plain.steps
+    mask = np.ones(shape, bool)
+    mask[0, 0, :] = False
+    for other in (QuasiStatic(P, shape, Fibers.rotating(), mask=mask, linear_solver="lu"),
+                  QuasiStatic(P, shape, Fibers.rotating(), clamp={"z-": "xyz"}, linear_solver="lu"),
+                  QuasiStatic(P, (21, 21, 4), Fibers.rotating(), linear_solver="lu")):
+        other.nested_min_nodes = 100
+        assert not other.nests

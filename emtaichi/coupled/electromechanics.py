@@ -933,17 +933,18 @@ class ElectroMechanics:
     def equilibrium(self, tol: float = 1e-6, callback=None):
         """Static equilibrium displacement (m, ``(nx, ny, nz, 3)`` of the mechanics lattice) under the
         current tension, by Newton-Krylov (:class:`~emtaichi.mechanics.quasistatic.QuasiStatic`, warm-started
-        from its previous solve; from rest, in :data:`START_LOAD_STAGES` load steps).
+        from its previous solve; from rest, in :data:`START_LOAD_STAGES` load steps, on a large box from
+        the coarser boxes' equilibria: ``nested``).
         ``callback(step, residual)`` is called between the solver's steps (progress, interrupts).
         Returns ``(u, info)``; the lattice itself is not changed."""
         self._restrict_now()
         qs = self.quasistatic_solver(tol)
         stages = START_LOAD_STAGES if qs.at_rest else 1
         info = qs.solve(self.ta_cube.to_numpy().astype(np.float64), tol=tol, stages=stages,
-                        callback=callback)
+                        callback=callback, nested=True)
         return qs.u.copy(), info
 
-    def start_mechanics(self, mode: str = "quasistatic", tol: float = 1e-6, previous=None,
+    def start_mechanics(self, mode: str = "quasistatic", tol: float | None = None, previous=None,
                         max_steps: int = 200_000, callback=None) -> dict:
         """Switch the mechanics on at the current time, without a jolt.
 
@@ -953,8 +954,11 @@ class ElectroMechanics:
             ``quasistatic``: start from the static equilibrium under the current tension (Newton-Krylov,
             :meth:`equilibrium`); ``relax``: reach it by dynamic relaxation with a drag (the lattice's
             :meth:`~emtaichi.mechanics.lattice.Lattice.relax`, slower on large lattices); ``rest``: undeformed.
-        tol : float
-            Largest nodal force left, relative to the active force scale ``Ta_max E a_m^2``.
+        tol : float, optional
+            Largest nodal force left, relative to the active force scale ``Ta_max E a_m^2``. By default
+            the frames' :attr:`qs_tol` in the quasi-static mode (the start is the first frame's
+            equilibrium, no more exact than the others) and 1e-6 otherwise (a dynamic lattice started off
+            its equilibrium rings).
         previous : (u, t), optional
             An equilibrium displacement at an earlier time ``t`` (from :meth:`equilibrium`): the start
             velocity is then the quasi-static one, ``(u_now - u) / (t_now - t)``, so the lattice does
@@ -974,6 +978,8 @@ class ElectroMechanics:
             raise ConfigError("mechanics is not among the effects of this run")
         if mode not in ("quasistatic", "relax", "rest"):
             raise ConfigError(f"mode must be one of quasistatic, relax, rest, got {mode!r}")
+        if tol is None:
+            tol = self.qs_tol if self.mechanics_mode == "quasistatic" else 1e-6
         self._check_prescribed()
         self._restrict_now()
         lat = self.lat

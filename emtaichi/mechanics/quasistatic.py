@@ -90,6 +90,15 @@ def _check_int(name: str, value, low: int) -> None:
     _check(name, value, isinstance(value, int) and value >= low, f"an integer >= {low}")
 
 
+#: a cold solve (:meth:`QuasiStatic.solve` with ``nested``) on a free, whole box of at least this many
+#: nodes starts from the equilibrium of the box twice as coarse, interpolated (nested iteration, each
+#: level's own cold solve nested again): the load's continuation and the large rotations of a thin
+#: plate are found at an eighth of the cost, and the fine lattice only corrects the discretisation
+NESTED_MIN_NODES = 20_000
+#: tolerance of the coarse levels' equilibria (their discretisation differs from the fine one's by more)
+NESTED_TOL = 1e-3
+
+
 def coarse_shape(shape, m: int) -> tuple:
     """Node counts of a lattice of spacing ``m a`` covering (at most) the extent of ``shape`` at ``a``."""
     return tuple((int(n) - 1) // int(m) + 1 for n in shape)
@@ -301,6 +310,9 @@ class QuasiStatic:
         self._clamped, self._pins, self._rigid_basis = sup.clamped, sup.pins, sup.rigid_basis
         self.u = np.zeros(shape + (3,))
         self._u_prev = None
+        #: the smallest box a ``nested`` cold solve starts on the coarser one (:data:`NESTED_MIN_NODES`;
+        #: the coarse levels inherit it)
+        self.nested_min_nodes = NESTED_MIN_NODES
         #: the tangent kept across steps and solves (LU, AMG hierarchy or multigrid) and its solves
         self.kept = KeptTangent(self, self.assembly, sup)
         log.debug("quasistatic %s: penalty=%s active=%s clamp=%s pins=%s krylov=%s", shape,
@@ -418,7 +430,7 @@ class QuasiStatic:
         return n if math.isfinite(n) else math.inf
 
     def solve(self, ta=None, u0: np.ndarray | None = None, tol: float | None = None, *,
-              stages: int = 1, stage_tol: float = 1e-2, callback=None) -> SolveInfo:
+              stages: int = 1, stage_tol: float = 1e-2, callback=None, nested: bool = False) -> SolveInfo:
         """Static equilibrium under ``ta``; the solution is left in :attr:`u`.
 
         Parameters
@@ -444,6 +456,10 @@ class QuasiStatic:
             ``callback(step, residual)`` before every step (the steps done so far, counted over all
             stages, and the relative residual reached): a progress line's and an interrupt's point
             inside a long solve. An exception it raises ends the solve (the solver keeps its last solution).
+        nested : bool
+            A cold solve (from rest, no ``u0``) of a free whole box of at least :data:`NESTED_MIN_NODES`
+            nodes starts from :meth:`coarse_guess`: the ``stages`` then run on the coarse levels, and
+            this lattice takes one stage from their interpolated equilibrium.
 
         Returns
         -------
@@ -460,9 +476,56 @@ class QuasiStatic:
             raise ConfigError(f"stages must be an integer >= 1, got {stages!r}")
         if not (isinstance(stage_tol, (int, float)) and stage_tol > 0):
             raise ConfigError(f"stage_tol must be > 0, got {stage_tol!r}")
+        if nested and u0 is None and self.at_rest and self.nests:
+            t0 = time.perf_counter()
+            u0 = self.coarse_guess(self.tension(ta), stages, float(stage_tol), callback)
+            info = self._solve(self.tension(ta), u0, tol, callback, 0)
+            return SolveInfo(info.converged, info.residual, info.force_scale, info.steps,
+                             info.krylov_iterations, info.residuals, info.amg_setups,
+                             time.perf_counter() - t0, info.tangent_builds, info.force_evals)
         if stages > 1:
             return self._solve_stages(ta, u0, tol, stages, float(stage_tol), callback)
         return self._solve(self.tension(ta), u0, tol, callback, 0)
+
+    @property
+    def nests(self) -> bool:
+        """Whether a ``nested`` cold solve starts on the coarser box: a free whole box (no mask, fiber
+        field or clamps) of at least :attr:`nested_min_nodes` nodes and 5 through its thinnest side."""
+        g = self.geometry
+        return (self.active and not (g.masked or g.cube_fibers or self.clamp)
+                and self.n_nodes >= self.nested_min_nodes and min(self.shape) >= 5)
+
+    def coarse_guess(self, tabar, stages: int = 1, stage_tol: float = 1e-2, callback=None) -> np.ndarray:
+        """A start for the cold solve under the cube tension ``tabar``: the equilibrium (to
+        :data:`NESTED_TOL`) of the box twice as coarse, of the same material and fibers, under the
+        means of ``tabar`` over its cubes (each of 2 x 2 x 2 of these; the coarse box covers this one
+        but for at most one cube per axis), interpolated trilinearly to these nodes (nearest beyond the
+        coarse box) and m (u). The coarse solve is itself ``nested`` and takes the ``stages``; it
+        uses a Taichi twin for its forces where this solver has one."""
+        from scipy.ndimage import map_coordinates
+
+        P = self.params
+        shape = coarse_shape(self.shape, 2)
+        nc = [n - 1 for n in shape]
+        tc = np.asarray(tabar, np.float64)[:2 * nc[0], :2 * nc[1], :2 * nc[2]]
+        tc = tc.reshape(nc[0], 2, nc[1], 2, nc[2], 2).mean(axis=(1, 3, 5))
+        lp = LatticeParams.from_moduli(P.E, P.eta, P.rho, 2 * P.a, P.p_bar, active_rule=P.active_rule,
+                                       ta_max=P.ta_max)
+        coarse = QuasiStatic(lp, shape, self.fibers, penalty=self.penalty, active=True, tol=NESTED_TOL,
+                             linear_solver="auto" if self.linear_solver == "mg" else self.linear_solver)
+        coarse.nested_min_nodes = self.nested_min_nodes
+        if self._twin is not None:
+            coarse.use_lattice_forces(TaichiTwin.lattice_for(coarse.geometry, penalty=self.penalty,
+                                                             active=True))
+        info = coarse.solve(tc, tol=NESTED_TOL, stages=stages, stage_tol=max(stage_tol, NESTED_TOL),
+                            callback=callback, nested=True)
+        log.info("quasi-static cold start: the equilibrium of the %s box at %.3g mm (%d steps, %.1f s) "
+                 "starts the %s one", "x".join(map(str, shape)), 2e3 * P.a, info.steps, info.time_s,
+                 "x".join(map(str, self.shape)))
+        grid = np.meshgrid(*[np.arange(n) / 2.0 for n in self.shape], indexing="ij")
+        u = np.stack([map_coordinates(coarse.u[..., k], grid, order=1, mode="nearest") for k in range(3)],
+                     axis=-1)
+        return self.supports.apply(u)
 
     def _solve_stages(self, ta, u0, tol, stages, stage_tol, callback) -> SolveInfo:
         """:meth:`solve` along the load path ``ta * k / stages`` (the continuation of ``stages``)."""

@@ -312,8 +312,10 @@ def test_seed_slab_scroll_leaves_its_plate_modes_alone():
 def test_resolve_mode_cube_quasistatic_plate_dynamic(caplog):
     """auto without a load model: a cube (lowest mode about 7x a scroll's 16.7 Hz at the seed's
     material) runs quasi-static, a thin plate of the same material (bending near the scroll's
-    frequency) dynamic, each said in one line; an explicit quasistatic on the plate is kept, with a
-    warning; dynamic needs no check."""
+    frequency) dynamic, each said in one line; an explicit quasistatic on the plate is kept, said in one
+    info line (quasi-static at the seed's estimated C = 353 m/s: the limit the seed intends), with a
+    warning where even that fails (a drive of 100 kHz, above the plate's lowest mode at 353 m/s);
+    dynamic needs no check."""
     with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
         mode, chk = modal.resolve_mode("auto", P, (25, 25, 25), A, DRIVE)
     assert mode == "quasistatic" and chk.holds and chk.ratio > modal.MODE_RATIO
@@ -325,8 +327,14 @@ def test_resolve_mode_cube_quasistatic_plate_dynamic(caplog):
     assert [r.message.startswith("mechanics dynamic: no load model") for r in caplog.records] == [True]
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
-        mode, _ = modal.resolve_mode("quasistatic", P, (31, 31, 4), A, DRIVE)
-    assert mode == "quasistatic"
+        mode, chk = modal.resolve_mode("quasistatic", P, (31, 31, 4), A, DRIVE)
+    assert mode == "quasistatic" and not chk.holds and chk.physical_holds
+    assert [r.levelname for r in caplog.records] == ["INFO"]
+    assert "the limit the seed intends" in caplog.records[0].message
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="emtaichi.mechanics.modal"):
+        mode, chk = modal.resolve_mode("quasistatic", P, (31, 31, 4), A, 1e5)
+    assert mode == "quasistatic" and not chk.physical_holds
     assert [r.levelname for r in caplog.records] == ["WARNING"]
     assert modal.resolve_mode("dynamic", P, (31, 31, 4), A, DRIVE) == ("dynamic", None)
 

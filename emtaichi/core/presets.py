@@ -6,11 +6,12 @@ mechanics mode), never of tissue parameters. What each costs and changes was mea
 
 - ``seed``: the seed's own steps, excitation 0.2 ms and mechanics 3.27 us, on one lattice, in f64 (the
   study's reference for the mechanics);
-- ``balanced``: excitation 0.1 ms, the single lattice in f32, quasi-static (the multigrid's equilibrium
-  at each frame) where the modal check finds the load's quasi-static error within 5 % of the strain
-  (the cube, and the slab's scroll with fibers along x, which does not drive its plate modes), dynamic
-  at 0.9 of its stability bound where it does not (the slab with rotating fibers, breakup and pacing,
-  which have no load model; emtaichi.mechanics.modal);
+- ``balanced``: excitation 0.1 ms, the single lattice in f32. On the cube quasi-static (the multigrid's
+  equilibrium at each frame) where the modal check finds the load's quasi-static error within 5 % of the
+  strain, dynamic at 0.9 of its stability bound where it does not (emtaichi.mechanics.modal); on the
+  slab quasi-static in every case: the limit the seed intends (at its estimated C = 353 m/s every slab
+  case is quasi-static), against which the C = 5 m/s lattice's plate ringing is the seed's shortcut's
+  error, not balanced's (docs/accuracy.md);
 - ``fast``: as balanced with the mechanics on a lattice 2a (the cube) or 3a (the slab) apart: several
   times cheaper, outside the budget (the mechanical filaments move by one to four cells).
 """
@@ -30,10 +31,10 @@ CUBE = {
 }
 
 #: the slab (scroll_slab): fast puts the mechanics 3a apart (minutes; the thin cases' default); balanced,
-#: the single lattice, is quasi-static for the scroll with fibers along x (scroll_slab's default: 19 min and
-#: 7.3 GB on the quiet 2-core machine) and dynamic with rotating fibers, breakup and pacing, as the modal
-#: check finds (hours on 2 cores)
-SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3}}
+#: the single lattice, is quasi-static in every case (scroll_slab's default: 19 min and 7.3 GB on the quiet
+#: 2-core machine; with rotating fibers about 27 min, where the dynamic lattice would take hours)
+SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3},
+        "balanced": {**CUBE["balanced"], "mechanics_mode": "quasistatic"}}
 
 #: excitation only (scroll_3d_ep): the time step and the precision
 EXCITATION = {"fast": {"dt": 0.2 * units.MS, "precision": "f32"},

@@ -370,7 +370,9 @@ def resolve_mode(mode: str, params, shape, a: float, drive_hz: float, mask=None,
     too thin for the estimate). ``mask``, ``fibers`` and ``load`` as :func:`check`'s.
 
     ``auto`` is quasi-static where :attr:`ModalCheck.holds`, dynamic otherwise, said in one log line
-    with the reason; an explicit ``quasistatic`` is kept, with a warning where the check fails."""
+    with the reason; an explicit ``quasistatic`` is kept: said in one info line where the check holds at
+    the physical wave speed (the limit the seed intends, whatever the lattice's reduced C drives), with a
+    warning where it fails there too."""
     if mode == "dynamic":
         return mode, None
     try:
@@ -385,7 +387,17 @@ def resolve_mode(mode: str, params, shape, a: float, drive_hz: float, mask=None,
     if mode == "auto":
         mode = "quasistatic" if chk.holds else "dynamic"
         log.info("mechanics %s: %s", mode, chk.describe())
-    elif not chk.holds:
+    elif chk.holds:
+        log.info("mechanics quasistatic: %s", chk.describe())
+    elif chk.physical_holds:
+        # the seed lowered C to 5 m/s only to make explicit steps affordable: what that lattice's
+        # dynamics adds is the shortcut's error, not the quasi-static limit's
+        log.info("mechanics quasistatic: the limit the seed intends, quasi-static at C = %g m/s (error %s); "
+                 "the lattice's C = %g m/s dynamics, the seed's shortcut, may differ from it by %s: %s",
+                 chk.physical_wave_speed, _pct(chk.physical_strain_error), chk.wave_speed,
+                 _pct(chk.strain_error), chk.describe())
+    else:
         log.warning("mechanics quasistatic as asked, although the check finds the strain may be off by "
-                    "%s: %s", _pct(chk.strain_error), chk.describe())
+                    "%s, even at C = %g m/s: %s", _pct(chk.strain_error), chk.physical_wave_speed,
+                    chk.describe())
     return mode, chk

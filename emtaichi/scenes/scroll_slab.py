@@ -39,7 +39,7 @@ def _mechanics_mode(default: str):
 @dataclass(frozen=True)
 class Params(CubeParams):
     preset: str = param("balanced", "numerical preset (docs/accuracy.md): balanced (the default here: the "
-                        "seed's single lattice, quasi-static for this scroll by the modal check, 19 min and "
+                        "seed's single lattice, quasi-static: the limit the seed intends, 19 min and "
                         "7.3 GB on 2 cores), fast (mechanics at 3a, minutes, outside the accuracy budget: "
                         "E_f's fluctuation 45 % off the single lattice, filaments moved by about 4 cells) or "
                         "seed; a --set of one of its parameters overrides it", choices=presets.NAMES)
@@ -53,7 +53,7 @@ class Params(CubeParams):
     t_analysis: float = param(1.1, "first analysed frame; as long before t_end is dropped too (Hilbert "
                               "edge artefacts)", unit="s", ge=0.0)
     t_end: float = param(1.55, "simulated time", unit="s", gt=0.0, le=100.0)
-    mechanics_mode: str = _mechanics_mode("auto")
+    mechanics_mode: str = _mechanics_mode("quasistatic")
 
 
 Params.PRESETS = presets.SLAB
@@ -69,15 +69,18 @@ def thin_case_mechanics_mode():
     return _mechanics_mode("dynamic")
 
 
+#: the thin cases' balanced run on 2 cores, minutes (measured: docs/accuracy.md, the README's slab table)
+THIN_BALANCED_MIN = "25 to 30"
+
+
 def thin_case_preset():
     """The ``preset`` field of the slab's thin cases (rotating fibers, breakup, pacing): ``fast`` by default,
-    since their ``balanced`` is the single lattice dynamic (the modal check has no load model for them:
-    about 2 h on 2 cores), where ``scroll_slab``'s is quasi-static (19 min)."""
+    since their ``balanced`` (the single lattice, quasi-static) takes longer than the 20 minutes a default
+    run may, where ``scroll_slab``'s takes 19."""
     return param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics at 3a, "
                  "minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single lattice), "
-                 "balanced (the single lattice, dynamic for this case: about 2 h on 2 cores; with "
-                 "--set mechanics_mode=quasistatic its quasi-static limit, about 20 min expected, not "
-                 "measured) or seed",
+                 f"balanced (the seed's single lattice, quasi-static: the limit the seed intends, "
+                 f"{THIN_BALANCED_MIN} min on 2 cores) or seed (dynamic, hours)",
                  choices=presets.NAMES)
 
 #: the tests' small slab (every scene of the slab family): 9 nodes through the wall, so the coarse

@@ -28,8 +28,9 @@ def quick_runs(tmp_path_factory):
 
 def test_thin_presets_change_only_their_case():
     """Each scene is scroll_slab with the case's parameters: the same fields and defaults elsewhere, but
-    for the preset: the thin cases default to fast (their balanced is dynamic, hours), scroll_slab to
-    balanced (quasi-static on the single lattice), and the fields a preset sets follow it."""
+    for the preset: the thin cases default to fast (their balanced, quasi-static on the single lattice,
+    takes longer than a default run may), scroll_slab to balanced (quasi-static on the single lattice),
+    and the fields a preset sets follow it; the slab's balanced is quasi-static in every case."""
     from emtaichi.core.presets import SLAB
 
     base = find_scene("scroll_slab").params()
@@ -45,6 +46,8 @@ def test_thin_presets_change_only_their_case():
         assert p.preset == "fast" and base.preset == "balanced"
         for k in ("mech_coarsen", "mechanics_mode"):
             assert getattr(p, k) == SLAB["fast"][k] and getattr(base, k) == SLAB["balanced"][k]
+        bal = find_scene(name).resolve(overrides={"preset": "balanced"})
+        assert (bal.mech_coarsen, bal.mechanics_mode) == (1, "quasistatic"), name
         for k, v in diff.items():
             assert getattr(p, k) == v
 

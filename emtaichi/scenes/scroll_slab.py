@@ -69,8 +69,8 @@ def thin_case_mechanics_mode():
     return _mechanics_mode("dynamic")
 
 
-#: the thin cases' balanced run on 2 cores, minutes (measured: docs/accuracy.md, the README's slab table)
-THIN_BALANCED_MIN = "25 to 30"
+#: the thin cases' balanced run on 2 cores, minutes (one run each on a shared machine: the README's slab table)
+THIN_BALANCED_MIN = "26 to 41"
 
 
 def thin_case_preset():

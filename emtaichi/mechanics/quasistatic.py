@@ -93,7 +93,7 @@ def _check_int(name: str, value, low: int) -> None:
 #: a cold solve (:meth:`QuasiStatic.solve` with ``nested``) on a free, whole box of at least this many
 #: nodes starts from the equilibrium of the box twice as coarse, interpolated (nested iteration, each
 #: level's own cold solve nested again): the load's continuation and the large rotations of a thin
-#: plate are found at an eighth of the cost, and the fine lattice only corrects the discretisation
+#: plate are found on an eighth of the nodes, and the fine lattice only corrects the discretisation
 NESTED_MIN_NODES = 20_000
 #: tolerance of the coarse levels' equilibria (their discretisation differs from the fine one's by more)
 NESTED_TOL = 1e-3
@@ -499,9 +499,10 @@ class QuasiStatic:
         """A start for the cold solve under the cube tension ``tabar``: the equilibrium (to
         :data:`NESTED_TOL`) of the box twice as coarse, of the same material and fibers, under the
         means of ``tabar`` over its cubes (each of 2 x 2 x 2 of these; the coarse box covers this one
-        but for at most one cube per axis), interpolated trilinearly to these nodes (nearest beyond the
-        coarse box) and m (u). The coarse solve is itself ``nested`` and takes the ``stages``; it
-        uses a Taichi twin for its forces where this solver has one."""
+        but for at most one cube per axis), interpolated trilinearly to these nodes (the nearest coarse
+        value beyond the coarse box). Returns the displacement (m, ``(nx, ny, nz, 3)``). The coarse solve
+        is itself ``nested`` and takes the ``stages``; it uses a Taichi twin for its forces where this
+        solver has one."""
         from scipy.ndimage import map_coordinates
 
         P = self.params

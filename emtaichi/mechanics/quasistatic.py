@@ -499,8 +499,8 @@ class QuasiStatic:
         """A start for the cold solve under the cube tension ``tabar``: the equilibrium (to
         :data:`NESTED_TOL`) of the box twice as coarse, of the same material and fibers, under the
         means of ``tabar`` over its cubes (each of 2 x 2 x 2 of these; the coarse box covers this one
-        but for at most one cube per axis), interpolated trilinearly to these nodes (the nearest coarse
-        value beyond the coarse box). Returns the displacement (m, ``(nx, ny, nz, 3)``). The coarse solve
+        but for at most one cube per axis), interpolated trilinearly to these nodes (extrapolated
+        linearly beyond the coarse box). Returns the displacement (m, ``(nx, ny, nz, 3)``). The coarse solve
         is itself ``nested`` and takes the ``stages``; it uses a Taichi twin for its forces where this
         solver has one."""
         from scipy.ndimage import map_coordinates
@@ -523,9 +523,15 @@ class QuasiStatic:
         log.info("quasi-static cold start: the equilibrium of the %s box at %.3g mm (%d steps, %.1f s) "
                  "starts the %s one", "x".join(map(str, shape)), 2e3 * P.a, info.steps, info.time_s,
                  "x".join(map(str, self.shape)))
+        # one layer extrapolated linearly beyond each high face: the fine nodes past the coarse box (at
+        # most half a coarse cube) keep the coarse box's bending there, where the nearest value would
+        # shear the whole layer (on a bent plate a force far above the others)
+        uc = coarse.u
+        for ax in range(3):
+            hi = np.take(uc, [-1], axis=ax)
+            uc = np.concatenate([uc, 2.0 * hi - np.take(uc, [-2], axis=ax)], axis=ax)
         grid = np.meshgrid(*[np.arange(n) / 2.0 for n in self.shape], indexing="ij")
-        u = np.stack([map_coordinates(coarse.u[..., k], grid, order=1, mode="nearest") for k in range(3)],
-                     axis=-1)
+        u = np.stack([map_coordinates(uc[..., k], grid, order=1, mode="nearest") for k in range(3)], axis=-1)
         return self.supports.apply(u)
 
     def _solve_stages(self, ta, u0, tol, stages, stage_tol, callback) -> SolveInfo:

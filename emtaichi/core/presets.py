@@ -32,7 +32,7 @@ CUBE = {
 
 #: the slab (scroll_slab): fast puts the mechanics 3a apart (minutes; the thin cases' default); balanced,
 #: the single lattice, is quasi-static in every case (scroll_slab's default: 19 min and 7.3 GB on the quiet
-#: 2-core machine; the thin cases 26 to 41 min on a shared one, where the dynamic lattice would take hours)
+#: 2-core machine; the thin cases 21 to 41 min, where the dynamic lattice would take hours)
 SLAB = {**CUBE, "fast": {**CUBE["fast"], "mech_coarsen": 3},
         "balanced": {**CUBE["balanced"], "mechanics_mode": "quasistatic"}}
 

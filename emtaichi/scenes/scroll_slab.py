@@ -69,8 +69,9 @@ def thin_case_mechanics_mode():
     return _mechanics_mode("dynamic")
 
 
-#: the thin cases' balanced run on 2 cores, minutes (one run each on a shared machine: the README's slab table)
-THIN_BALANCED_MIN = "26 to 41"
+#: the thin cases' balanced run on 2 cores, minutes (one run each, the rotating one on the quiet machine:
+#: the README's slab table)
+THIN_BALANCED_MIN = "21 to 41"
 
 
 def thin_case_preset():

@@ -52,7 +52,8 @@ def _figures_a_reader_trusts():
 from emtaichi.run.context import OFFLINE_CACHE_BYTES  # noqa: E402
 
 
-def _init_taichi(precision: str):
+def _init_taichi(precision: str, arch: str = "cpu", log_level: str = "warn"):
+    """``ti.init`` as every test wants it (``arch`` and ``log_level`` by name: a GPU comparison's)."""
     import taichi as ti
 
     from emtaichi.run.taichi_frontend import install
@@ -61,8 +62,9 @@ def _init_taichi(precision: str):
 
     # the suite's compiled kernels outgrow Taichi's default 100 MB offline cache, whose LRU cleaning then
     # evicts a quarter on every run: the next run recompiles them (a 14-minute suite took 22)
-    ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True, log_level=ti.WARN,
-            random_seed=0, offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
+    ti.init(arch=getattr(ti, arch), default_fp=getattr(ti, precision), offline_cache=True,
+            log_level=getattr(ti, log_level.upper()), random_seed=0,
+            offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
     return ti
 
 

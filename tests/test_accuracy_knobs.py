@@ -11,7 +11,7 @@ far less than a time step.
 import math
 
 import numpy as np
-from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
+from conftest import _init_taichi  # the tests folder is on the path
 import pytest
 
 from emtaichi import accuracy
@@ -22,13 +22,7 @@ from emtaichi.accuracy import excitation, solver2d
 def rows():
     import taichi as ti
 
-    def init(precision):
-        ti.init(arch=ti.cpu, default_fp=getattr(ti, precision), offline_cache=True,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.WARN,
-                random_seed=0)
-        return ti
-
-    accuracy.set_initialiser(init)
+    accuracy.set_initialiser(_init_taichi)     # the fixtures' initialisation
     try:
         out = {k.key: k.run(True) for k in solver2d.KNOBS + excitation.KNOBS}
     finally:

@@ -4,7 +4,7 @@ tension, coarse mechanics (conservative restriction), time interpolation of the 
 import math
 
 import numpy as np
-from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
+from conftest import _init_taichi  # the tests folder is on the path
 import pytest
 
 from emtaichi.core.config import ConfigError
@@ -317,8 +317,7 @@ def test_gpu_backend_matches_cpu_when_present():
         pytest.skip("no GPU backend (CUDA, Vulkan) on this machine")
     out = {}
     for arch in (gpus[0], "cpu"):
-        ti.init(arch=getattr(ti, arch), default_fp=ti.f32, offline_cache=True,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.ERROR)
+        _init_taichi("f32", arch=arch, log_level="error")     # the fixtures' initialisation on each arch
         em = m.ElectroMechanics(shape, dx, dt, fibers=Fibers.rotating())
         U0, v0, Ta0 = _initial_state(shape, np.random.default_rng(6))
         em.ex.set_state(U0, v0, Ta0)

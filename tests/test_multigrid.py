@@ -12,7 +12,7 @@ Boxes are small; ``coarse_dofs`` is lowered so that they still have two or three
 import json
 
 import numpy as np
-from emtaichi.run.context import OFFLINE_CACHE_BYTES  # past Taichi's default 100 MB, its LRU evicts the suite's kernels
+from conftest import _init_taichi  # the tests folder is on the path
 import pytest
 import scipy.sparse as sp
 
@@ -288,8 +288,7 @@ def test_multigrid_on_a_gpu_matches_the_cpu_when_present():
     b = np.random.default_rng(3).standard_normal(3 * int(np.prod(shape)))
     out = {}
     for arch in (gpus[0], "cpu"):
-        ti.init(arch=getattr(ti, arch), default_fp=ti.f32, offline_cache=True,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, log_level=ti.ERROR)
+        _init_taichi("f32", arch=arch, log_level="error")     # the fixtures' initialisation on each arch
         lat = Lattice(P, shape, Fibers.rotating(), precision="f64", damping=False, active=True,
                       cube_tension=True, serial=False)
         ta = ti.field(ti.f64, shape=tuple(n - 1 for n in shape))

@@ -738,8 +738,8 @@ class LatticeMultigrid:
         return self.levels[level].S.to_numpy()
 
     def contraction(self, cycles: int = 12, seed: int = 0) -> float:
-        """Mean error contraction per cycle (of the shape ``cycle``) of the system the quasi-static solver solves (clamps
-        and pins as Dirichlet), ``K_p x = 0`` from a random start: ``(|e_n| / |e_k|)^(1/(n-k))`` over
+        """Mean error contraction per cycle (of the shape ``cycle``) of the system the quasi-static
+        solver solves (clamps and pins as Dirichlet), ``K_p x = 0`` from a random start: ``(|e_n| / |e_k|)^(1/(n-k))`` over
         the cycles after the first two (``k = 2``), a geometric mean of the asymptotic rate, the
         h-independence measure. Without pins the rigid component is removed from the error instead."""
         rng = np.random.default_rng(seed)

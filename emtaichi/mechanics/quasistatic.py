@@ -61,7 +61,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping
 
 import numpy as np
@@ -478,11 +478,10 @@ class QuasiStatic:
             raise ConfigError(f"stage_tol must be > 0, got {stage_tol!r}")
         if nested and u0 is None and self.at_rest and self.nests:
             t0 = time.perf_counter()
-            u0 = self.coarse_guess(self.tension(ta), stages, float(stage_tol), callback)
-            info = self._solve(self.tension(ta), u0, tol, callback, 0)
-            return SolveInfo(info.converged, info.residual, info.force_scale, info.steps,
-                             info.krylov_iterations, info.residuals, info.amg_setups,
-                             time.perf_counter() - t0, info.tangent_builds, info.force_evals)
+            tabar = self.tension(ta)
+            info = self._solve(tabar, self.coarse_guess(tabar, stages, float(stage_tol), callback), tol,
+                               callback, 0)
+            return replace(info, time_s=time.perf_counter() - t0)   # the coarse levels' too
         if stages > 1:
             return self._solve_stages(ta, u0, tol, stages, float(stage_tol), callback)
         return self._solve(self.tension(ta), u0, tol, callback, 0)

@@ -11,22 +11,14 @@ still selects the paired surface singularities "reasonably". The run, records, a
 from dataclasses import dataclass
 
 from emtaichi.core.config import param
-from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
-from emtaichi.scenes.scroll_cube import check_fibers
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
 from emtaichi.scenes.scroll_slab import QUICK
-from emtaichi.scenes.scroll_slab import Params as SlabParams
-from emtaichi.scenes.scroll_slab import thin_case_mech_coarsen, thin_case_mechanics_mode, thin_case_preset
+from emtaichi.scenes.scroll_slab import ThinCaseParams
 
 
 @dataclass(frozen=True)
-class Params(SlabParams):
-    preset: str = thin_case_preset()
-    mech_coarsen: int = thin_case_mech_coarsen()
-    mechanics_mode: str = thin_case_mechanics_mode()
-    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
-                        allowed="x, y, degrees, rotating[:B:T]")
+class Params(ThinCaseParams):
     Re: float = param(1.0, "restitution parameter (1.0: breakup; 0.8: one stable scroll)", unit="1", gt=0.0,
                       le=20.0)
 

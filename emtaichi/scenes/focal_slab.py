@@ -14,21 +14,14 @@ wavefronts in the slab at once. The run, records, analysis and figure are ``scro
 from dataclasses import dataclass
 
 from emtaichi.core.config import param
-from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
-from emtaichi.scenes.scroll_cube import check_fibers, needs, plot_for, run
+from emtaichi.scenes.scroll_cube import needs, plot_for, run
 from emtaichi.scenes.scroll_slab import QUICK
-from emtaichi.scenes.scroll_slab import Params as SlabParams
-from emtaichi.scenes.scroll_slab import thin_case_mech_coarsen, thin_case_mechanics_mode, thin_case_preset
+from emtaichi.scenes.scroll_slab import ThinCaseParams
 
 
 @dataclass(frozen=True)
-class Params(SlabParams):
-    preset: str = thin_case_preset()
-    mech_coarsen: int = thin_case_mech_coarsen()
-    mechanics_mode: str = thin_case_mechanics_mode()
-    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
-                        allowed="x, y, degrees, rotating[:B:T]")
+class Params(ThinCaseParams):
     protocol: str = param("focal", "focal (the default here: pacing at the top surface's centre, target "
                           "waves) or s1s2 (a scroll wave)", choices=("s1s2", "focal"))
     pacing_period: float = param(0.14, "focal pacing period: 1:1 over the analysis window from 120 ms on "

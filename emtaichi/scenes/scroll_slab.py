@@ -18,8 +18,10 @@ from dataclasses import dataclass
 from emtaichi.core import presets
 from emtaichi.core import units
 from emtaichi.core.config import param
+from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
 from emtaichi.scenes.scroll_cube import Params as CubeParams
+from emtaichi.scenes.scroll_cube import check_fibers
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
 
 def _mech_coarsen(default: int):
@@ -59,30 +61,27 @@ class Params(CubeParams):
 Params.PRESETS = presets.SLAB
 
 
-def thin_case_mech_coarsen():
-    """The thin cases' ``mech_coarsen`` field: 3, their ``fast`` preset's."""
-    return _mech_coarsen(3)
-
-
-def thin_case_mechanics_mode():
-    """The thin cases' ``mechanics_mode`` field: dynamic, their ``fast`` preset's."""
-    return _mechanics_mode("dynamic")
-
-
 #: the thin cases' balanced run on 2 cores, minutes (one run each, the rotating one on the quiet machine:
 #: the README's slab table)
 THIN_BALANCED_MIN = "21 to 41"
 
 
-def thin_case_preset():
-    """The ``preset`` field of the slab's thin cases (rotating fibers, breakup, pacing): ``fast`` by default,
-    since their ``balanced`` (the single lattice, quasi-static) takes longer than the 20 minutes a default
-    run may, where ``scroll_slab``'s takes 19."""
-    return param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics at 3a, "
-                 "minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single lattice), "
-                 f"balanced (the seed's single lattice, quasi-static: the limit the seed intends, "
-                 f"{THIN_BALANCED_MIN} min on 2 cores) or seed (dynamic, hours)",
-                 choices=presets.NAMES)
+@dataclass(frozen=True)
+class ThinCaseParams(Params):
+    """The slab's thin cases (scroll_slab_rotating, breakup_slab, focal_slab): fibers rotating through the
+    wall, and ``fast`` by default (with its mechanics lattice 3a apart, dynamic), since their ``balanced``
+    (the single lattice, quasi-static) takes longer than the 20 minutes a default run may, where
+    ``scroll_slab``'s takes 19."""
+
+    preset: str = param("fast", "numerical preset (docs/accuracy.md): fast (the default here: mechanics at 3a, "
+                        "minutes, outside the accuracy budget: E_f's fluctuation 45 % off the single lattice), "
+                        f"balanced (the seed's single lattice, quasi-static: the limit the seed intends, "
+                        f"{THIN_BALANCED_MIN} min on 2 cores) or seed (dynamic, hours)",
+                        choices=presets.NAMES)
+    mech_coarsen: int = _mech_coarsen(3)
+    mechanics_mode: str = _mechanics_mode("dynamic")
+    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
+                        allowed="x, y, degrees, rotating[:B:T]")
 
 #: the tests' small slab (every scene of the slab family): 9 nodes through the wall, so the coarse
 #: lattice keeps 4 cubes (with 2, rotating fibers curl the thin bilayer so far that the start's
@@ -91,7 +90,7 @@ QUICK = {"nx": 40, "ny": 40, "nz": 9, "dx": 0.5 * units.MM, "mech_coarsen": 2, "
          "t_mech": 0.5, "t_analysis": 0.52, "t_end": 0.6, "output_dt": 2.5 * units.MS}
 
 scene = Scene("scroll_slab", Params, run, needs=needs, plot=plot_for(Params), quick=QUICK,
-              doc="the seed's 4.5 cm slab with mechanics (coarse lattice by default): one scroll (Re 0.8) "
+              doc="the seed's 4.5 cm slab with mechanics (the seed's single lattice by default): one scroll (Re 0.8) "
                   "or breakup (Re 1.0), fibers x or rotating")
 
 if __name__ == "__main__":

@@ -9,23 +9,15 @@ are ``scroll_slab``'s (docs/electromechanics.md); only the defaults differ.
 
 from dataclasses import dataclass
 
-from emtaichi.core.config import param
-from emtaichi.core.fibers import ROTATING_HELP
 from emtaichi.run.scene import Scene
-from emtaichi.scenes.scroll_cube import check_fibers
 from emtaichi.scenes.scroll_cube import needs, plot_for, run
 from emtaichi.scenes.scroll_slab import QUICK
-from emtaichi.scenes.scroll_slab import Params as SlabParams
-from emtaichi.scenes.scroll_slab import thin_case_mech_coarsen, thin_case_mechanics_mode, thin_case_preset
+from emtaichi.scenes.scroll_slab import ThinCaseParams
 
 
 @dataclass(frozen=True)
-class Params(SlabParams):
-    preset: str = thin_case_preset()
-    mech_coarsen: int = thin_case_mech_coarsen()
-    mechanics_mode: str = thin_case_mechanics_mode()
-    fibers: str = param("rotating", "fiber architecture; " + ROTATING_HELP, check=check_fibers,
-                        allowed="x, y, degrees, rotating[:B:T]")
+class Params(ThinCaseParams):
+    """scroll_slab's fields with the thin cases' defaults (fibers rotating, fast)."""
 
 
 scene = Scene("scroll_slab_rotating", Params, run, needs=needs, plot=plot_for(Params), quick=QUICK,
